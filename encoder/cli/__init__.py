@@ -1,0 +1,1 @@
+"""Command-line tools (``pwt-info``, ``pwt-convert``, ``pwt-demo``, ...)."""

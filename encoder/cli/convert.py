@@ -1,0 +1,58 @@
+"""``pwt-convert INPUT -o OUTPUT``: convert a BTF between formats.
+
+The output format follows OUTPUT's extension (``.rbtf``, ``.zip``, ``.btf``, a
+folder name without extension) or ``--format``.  Format options are passed
+only when given; a format that does not take an option says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from encoder.cli.common import run
+from pwt_mitsuba.formats import open_btf, registry, write_btf
+from pwt_mitsuba.progress import Progress
+
+
+def _parser():
+    names = ", ".join(f.name for f in registry.formats() if f.write)
+    p = argparse.ArgumentParser(
+        prog="pwt-convert",
+        description=f"Convert a BTF to another format (writers: {names}).")
+    p.add_argument("input", help="BTF file or folder (any supported format)")
+    p.add_argument("-o", "--output", required=True, help="output file or folder")
+    p.add_argument("--format", help="output format name (default: from the extension)")
+    p.add_argument("--dtype", choices=("float16", "float32"),
+                   help="sample type of .rbtf / EXR / DFMF outputs")
+    p.add_argument("--components", type=int, help="DFMF: SVD components per channel")
+    p.add_argument("--color-model", type=int, help="DFMF: colour model (0 RGB, 1 YUV)")
+    p.add_argument("--image-format", choices=("jpg", "png", "exr", "hdr"),
+                   help="zip/folder: image type of the members")
+    p.add_argument("--quality", type=int, help="zip: JPEG quality (1-100)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    return p
+
+
+_OPTIONS = {"dtype": "dtype", "components": "components", "color_model": "color_model",
+            "image_format": "image_format", "quality": "quality"}
+
+
+def _main(argv):
+    a = _parser().parse_args(argv)
+    opts = {k: getattr(a, attr) for attr, k in _OPTIONS.items() if getattr(a, attr) is not None}
+    with open_btf(a.input) as btf:
+        fmt = registry.for_output(a.output, a.format)
+        prog = Progress(btf.n_views, f"{fmt.name}: views", enabled=not a.quiet)
+        write_btf(btf, a.output, format=a.format, progress=prog.update, **opts)
+    if not a.quiet:
+        print(f"wrote {a.output} ({fmt.name})")
+    return 0
+
+
+def main(argv=None):
+    sys.exit(run(_main, argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,63 @@
+"""Describe a BTF file: format, sizes, direction tables, value range, bytes.
+
+Example
+-------
+>>> import tempfile, os
+>>> from pwt_mitsuba import compute as C
+>>> from pwt_mitsuba.btf import FunctionBTF
+>>> from pwt_mitsuba.directions import Directions
+>>> from pwt_mitsuba.formats import write_btf
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 2, 0.0)))
+>>> p = os.path.join(tempfile.mkdtemp(), "t.rbtf")
+>>> write_btf(FunctionBTF(lambda i: C.full((3, 2, 2, 3), 0.5), d, d, 2, 2), p)
+>>> s = describe(p)
+>>> s["format"], s["n_views"], s["value_range"]
+('rawbtf', 3, [0.5, 0.5])
+"""
+
+from __future__ import annotations
+
+import os
+
+import drjit as dr
+
+from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.progress import Progress
+
+__all__ = ["describe", "bytes_on_disk", "value_range"]
+
+
+def bytes_on_disk(path) -> int:
+    """Size of a file, or the total size of the files in a folder."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        total = 0
+        for root, _, files in os.walk(path):
+            for f in files:
+                total += os.path.getsize(os.path.join(root, f))
+        return total
+    return os.path.getsize(path)
+
+
+def value_range(btf, progress: bool = False) -> list:
+    """[min, max] over every view, light, texel and channel (decodes each view once)."""
+    lo, hi = float("inf"), float("-inf")
+    p = Progress(btf.n_views, "range: views", enabled=progress)
+    for _, t in btf.views():
+        a = t.array
+        mn, mx = dr.min(a, axis=None), dr.max(a, axis=None)
+        lo, hi = min(lo, float(mn[0] if hasattr(mn, "__len__") else mn)), \
+            max(hi, float(mx[0] if hasattr(mx, "__len__") else mx))
+        p.update()
+    return [lo, hi]
+
+
+def describe(path, *, with_range: bool = True, progress: bool = False) -> dict:
+    """Everything ``pwt-info`` reports, as a JSON-ready dict."""
+    with open_btf(path) as btf:
+        s = btf.summary()
+        s["bytes"] = bytes_on_disk(path)
+        s["path"] = os.fspath(path)
+        s["value_range"] = value_range(btf, progress) if with_range else None
+        s["meta"] = btf.meta
+    return s

@@ -1,0 +1,12 @@
+"""pwt-mitsuba: Polynomial Wavelet Tree compression of BTFs, rendered in Mitsuba 3.
+
+This package holds everything a renderer needs without the encoder: the BTF
+data model (:mod:`pwt_mitsuba.btf`), direction sets and the paraboloid map
+(:mod:`pwt_mitsuba.directions`), the readers and writers of every BTF file
+format (:mod:`pwt_mitsuba.formats`) and, later, the Mitsuba plugins.
+It never imports :mod:`encoder`.
+"""
+
+__version__ = "0.1.0"
+
+from .errors import BTFError  # noqa: E402,F401

@@ -1,0 +1,169 @@
+"""The in-memory BTF model shared by every reader, writer, encoder and plugin.
+
+A :class:`BTF` describes a measured (or generated) bidirectional texture
+function and decodes **one view at a time**: a UBO2014 file decompresses to
+~44 GB, so nothing here ever holds the whole BTF.
+
+Data layout of :meth:`BTF.view` -- a float32 tensor ``[n_lights, height, width, 3]``:
+
+* linear RGB values (JPEG inputs are decoded with gamma 2.2), never clamped;
+* ``t[l, y, x, c]``: light ``l`` of :attr:`BTF.light_dirs`, texel row ``y`` and
+  column ``x``. **Row orientation**: row ``y = 0`` is the first row stored in
+  the file -- the top row of an image file, and row ``y = 0`` of UBO2014's
+  ``xy = y * W + x`` indexing (like btflib and pysmtb; unlike ``btf.hh``, which
+  flips rows on load).  Column ``x`` runs along the +x (u) axis of the
+  direction frame;
+* a value is the radiance toward the view under a distant light of unit
+  irradiance measured perpendicular to the light, so when
+  :attr:`BTF.cosine_included` is true it already contains cos(theta_light).
+
+Example
+-------
+>>> from pwt_mitsuba.directions import Directions
+>>> from pwt_mitsuba import compute as C
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 4, 0.0)))
+>>> b = FunctionBTF(lambda i: C.full((5, 2, 3, 3), 0.5), d, d, 3, 2, name="grey")
+>>> b.view(0).shape, b.n_views, b.n_lights
+((5, 2, 3, 3), 5, 5)
+"""
+
+from __future__ import annotations
+
+import abc
+import os
+
+from . import compute as C
+from .directions import Directions
+from .errors import BTFError
+
+__all__ = ["BTF", "FunctionBTF", "TensorBTF"]
+
+
+class BTF(abc.ABC):
+    """Abstract BTF: metadata plus per-view decoding.
+
+    Subclasses implement :meth:`_read_view` and set the attributes in
+    ``__init__`` by calling ``super().__init__``.
+    """
+
+    #: short name of the on-disk format ("rawbtf", "ubo2003-zip", "ubo2014-dfmf", ...)
+    format: str = "memory"
+
+    def __init__(self, *, path, name: str, width: int, height: int,
+                 view_dirs: Directions, light_dirs: Directions,
+                 cosine_included: bool = True, meta: dict | None = None):
+        self.path = None if path is None else os.fspath(path)
+        self.name = str(name)
+        self.width = int(width)
+        self.height = int(height)
+        self.view_dirs = view_dirs
+        self.light_dirs = light_dirs
+        self.cosine_included = bool(cosine_included)
+        self.meta = dict(meta or {})
+        if self.width <= 0 or self.height <= 0:
+            raise BTFError(self.path, f"image size {self.width} x {self.height} is empty")
+
+    # -- sizes ----------------------------------------------------------------
+    @property
+    def n_views(self) -> int:
+        return len(self.view_dirs)
+
+    @property
+    def n_lights(self) -> int:
+        return len(self.light_dirs)
+
+    @property
+    def view_shape(self) -> tuple:
+        """Shape of one view tensor: (n_lights, height, width, 3)."""
+        return (self.n_lights, self.height, self.width, 3)
+
+    # -- data -----------------------------------------------------------------
+    def view(self, i: int):
+        """Decode view ``i``: float32 tensor ``[n_lights, height, width, 3]``.
+
+        Raises :class:`BTFError` when the stored data is corrupt, has the wrong
+        shape, or holds NaN / Inf values.
+        """
+        i = int(i)
+        if not 0 <= i < self.n_views:
+            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        t = self._read_view(i)
+        if tuple(t.shape) != self.view_shape:
+            raise BTFError(self.path, f"view {i} decodes to shape {tuple(t.shape)}, "
+                                      f"expected {self.view_shape}")
+        if not C.all_finite(t):
+            raise BTFError(self.path, f"view {i} (theta={self.view_dirs.theta[i]:g}, "
+                                      f"phi={self.view_dirs.phi[i]:g}) holds NaN or Inf values")
+        return t
+
+    def views(self):
+        """Iterate over ``(index, tensor)`` for every view, decoding one at a time."""
+        for i in range(self.n_views):
+            yield i, self.view(i)
+
+    @abc.abstractmethod
+    def _read_view(self, i: int):
+        """Decode view ``i`` without validation (subclasses)."""
+
+    # -- summary --------------------------------------------------------------
+    def summary(self) -> dict:
+        """Metadata as a JSON-ready dict (no pixel data is decoded)."""
+        return {
+            "format": self.format,
+            "name": self.name,
+            "path": self.path,
+            "width": self.width,
+            "height": self.height,
+            "n_views": self.n_views,
+            "n_lights": self.n_lights,
+            "cosine_included": self.cosine_included,
+            "view_dirs": self.view_dirs.to_json(),
+            "light_dirs": self.light_dirs.to_json(),
+        }
+
+    def close(self):
+        """Release file handles (no-op by default)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __repr__(self):
+        return (f"<{type(self).__name__} {self.name!r} format={self.format} "
+                f"{self.width}x{self.height} views={self.n_views} lights={self.n_lights}>")
+
+
+class FunctionBTF(BTF):
+    """A BTF whose views come from a Python callable ``fn(i) -> tensor``.
+
+    Used for generated data (the synthetic generator streams views through it
+    into a writer) and in tests.
+    """
+
+    format = "memory"
+
+    def __init__(self, fn, view_dirs: Directions, light_dirs: Directions,
+                 width: int, height: int, *, name: str = "memory",
+                 cosine_included: bool = True, meta: dict | None = None):
+        super().__init__(path=None, name=name, width=width, height=height,
+                         view_dirs=view_dirs, light_dirs=light_dirs,
+                         cosine_included=cosine_included, meta=meta)
+        self._fn = fn
+
+    def _read_view(self, i):
+        return self._fn(i)
+
+
+class TensorBTF(FunctionBTF):
+    """A small BTF held as a list of view tensors (tests, tiny data)."""
+
+    def __init__(self, views, view_dirs: Directions, light_dirs: Directions, **kw):
+        views = list(views)
+        if len(views) != len(view_dirs):
+            raise BTFError(None, f"{len(views)} view tensors for {len(view_dirs)} view directions")
+        if not views:
+            raise BTFError(None, "no views")
+        nl, h, w, c = views[0].shape
+        super().__init__(lambda i: views[i], view_dirs, light_dirs, w, h, **kw)

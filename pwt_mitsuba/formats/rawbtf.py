@@ -1,0 +1,257 @@
+"""The project's raw-BTF container (``.rbtf``): lossless, per-view, checked.
+
+Layout (little-endian; full description in ``docs/rawbtf.md``)::
+
+    8 bytes   magic  b"PWTRBTF\\x00"
+    u32       format version (currently 1)
+    u32       header length N
+    N bytes   header, UTF-8 JSON (sizes, dtype, direction tables, metadata)
+    u32       CRC-32 of the header bytes
+    V x       view table entry: u64 offset, u64 stored length, u32 CRC-32
+    u32       CRC-32 of the view table
+    ...       view blocks: zlib stream of the byte-shuffled float16/float32
+              array [n_lights, height, width, 3], one block per view
+
+Values are stored exactly as float16 (default; values must fit half range) or
+float32.  Each view decodes on its own, so readers stream view by view.
+
+Example
+-------
+>>> import tempfile, os
+>>> from pwt_mitsuba import compute as C
+>>> from pwt_mitsuba.btf import FunctionBTF
+>>> from pwt_mitsuba.directions import Directions
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 3, 0.0)))
+>>> b = FunctionBTF(lambda i: C.full((4, 2, 2, 3), 0.25 * (i + 1)), d, d, 2, 2)
+>>> p = os.path.join(tempfile.mkdtemp(), "x.rbtf")
+>>> write_rawbtf(b, p)
+>>> r = open_rawbtf(p)
+>>> float(r.view(2).array[0])
+0.75
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+import zlib
+
+from .. import compute as C
+from ..atomic import atomic_output
+from ..btf import BTF
+from ..directions import Directions
+from ..errors import BTFError
+from .registry import Format, register
+
+__all__ = ["open_rawbtf", "write_rawbtf", "RawBTF", "MAGIC", "VERSION"]
+
+MAGIC = b"PWTRBTF\x00"
+VERSION = 1
+_ENTRY = struct.Struct("<QQI")
+_DTYPES = {"float16": 2, "float32": 4}
+HALF_MAX = 65504.0
+
+
+def _shuffle(raw: bytes, itemsize: int) -> bytes:
+    import numpy as np
+    a = np.frombuffer(raw, dtype=np.uint8).reshape(-1, itemsize)
+    return a.T.tobytes()
+
+
+def _unshuffle(raw: bytes, itemsize: int) -> bytes:
+    import numpy as np
+    a = np.frombuffer(raw, dtype=np.uint8).reshape(itemsize, -1)
+    return a.T.tobytes()
+
+
+class RawBTF(BTF):
+    """Reader of ``.rbtf`` files (validates everything before decoding)."""
+
+    format = "rawbtf"
+
+    def __init__(self, path):
+        path = os.fspath(path)
+        try:
+            size = os.path.getsize(path)
+            self._fh = open(path, "rb")
+        except OSError as e:
+            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
+        try:
+            self._parse_header(path, size)
+        except BaseException:
+            self._fh.close()
+            raise
+
+    def _read_exact(self, path, n, what):
+        b = self._fh.read(n)
+        if len(b) != n:
+            raise BTFError(path, f"file is truncated (in {what})")
+        return b
+
+    def _parse_header(self, path, size):
+        fh = self._fh
+        magic = self._read_exact(path, 8, "signature")
+        if magic != MAGIC:
+            raise BTFError(path, f"not a raw-BTF container (signature {magic!r})")
+        version, hlen = struct.unpack("<II", self._read_exact(path, 8, "version"))
+        if version > VERSION:
+            raise BTFError(path, f"raw-BTF format version {version} is newer than this "
+                                 f"reader (version {VERSION}); upgrade pwt-mitsuba")
+        if version < 1:
+            raise BTFError(path, f"invalid raw-BTF format version {version}")
+        if hlen > size - 20:
+            raise BTFError(path, f"header length {hlen} exceeds the file size {size}")
+        hbytes = self._read_exact(path, hlen, "header")
+        (hcrc,) = struct.unpack("<I", self._read_exact(path, 4, "header checksum"))
+        if zlib.crc32(hbytes) != hcrc:
+            raise BTFError(path, "header checksum mismatch (file is corrupt)")
+        try:
+            h = json.loads(hbytes.decode("utf-8"))
+            width, height = int(h["width"]), int(h["height"])
+            dtype = str(h["dtype"])
+            views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
+            lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
+            name = str(h.get("name", os.path.splitext(os.path.basename(path))[0]))
+            cos_inc = bool(h.get("cosine_included", True))
+            meta = dict(h.get("meta", {}))
+            shuffle = bool(h.get("shuffle", True))
+        except BTFError as e:
+            raise BTFError(path, e.problem) from None
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise BTFError(path, f"header is malformed ({e!r})") from None
+        if dtype not in _DTYPES:
+            raise BTFError(path, f"unsupported sample type {dtype!r}")
+        if width <= 0 or height <= 0 or width * height > 1 << 31:
+            raise BTFError(path, f"invalid image size {width} x {height}")
+        super().__init__(path=path, name=name, width=width, height=height,
+                         view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
+                         meta=meta)
+        self.dtype = dtype
+        self._shuffle = shuffle
+        nv = self.n_views
+        tsize = nv * _ENTRY.size
+        if fh.tell() + tsize + 4 > size:
+            raise BTFError(path, "file is truncated (in the view table)")
+        table = self._read_exact(path, tsize, "view table")
+        (tcrc,) = struct.unpack("<I", self._read_exact(path, 4, "view table checksum"))
+        if zlib.crc32(table) != tcrc:
+            raise BTFError(path, "view table checksum mismatch (file is corrupt)")
+        data_start = fh.tell()
+        self._table = []
+        for i in range(nv):
+            off, n, crc = _ENTRY.unpack_from(table, i * _ENTRY.size)
+            if off < data_start or off + n > size:
+                raise BTFError(path, f"view {i} lies outside the file (truncated?)")
+            self._table.append((off, n, crc))
+        self.raw_view_bytes = self.n_lights * height * width * 3 * _DTYPES[dtype]
+
+    def _read_view(self, i):
+        import numpy as np
+        off, n, crc = self._table[i]
+        self._fh.seek(off)
+        blob = self._fh.read(n)
+        if len(blob) != n:
+            raise BTFError(self.path, f"view {i} is truncated")
+        if zlib.crc32(blob) != crc:
+            raise BTFError(self.path, f"view {i} checksum mismatch (file is corrupt)")
+        want = self.raw_view_bytes
+        try:
+            d = zlib.decompressobj()
+            raw = d.decompress(blob, want)
+            if len(raw) != want or d.unconsumed_tail or not d.eof:
+                raise BTFError(self.path, f"view {i} holds the wrong amount of data "
+                                          f"({len(raw)} bytes, expected {want})")
+        except zlib.error as e:
+            raise BTFError(self.path, f"view {i} cannot be decompressed ({e})") from None
+        isz = _DTYPES[self.dtype]
+        if self._shuffle:
+            raw = _unshuffle(raw, isz)
+        a = np.frombuffer(raw, dtype=np.float16 if isz == 2 else np.float32)
+        return C.from_numpy(a.reshape(self.view_shape))
+
+    def close(self):
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def open_rawbtf(path) -> RawBTF:
+    """Open a ``.rbtf`` container."""
+    return RawBTF(path)
+
+
+def write_rawbtf(btf: BTF, path, *, dtype: str = "float16", level: int = 6,
+                 progress=None, inputs=()) -> None:
+    """Write ``btf`` as a raw-BTF container, streaming one view at a time.
+
+    Parameters
+    ----------
+    btf : BTF
+        Source (any reader's BTF, or a :class:`~pwt_mitsuba.btf.FunctionBTF`).
+    path : str
+        Output file; written under a temporary name and renamed at the end.
+    dtype : {"float16", "float32"}
+        Stored sample type.  float16 refuses values beyond half range.
+    level : int
+        zlib level (0-9).
+    progress : callable or None
+        Called once per view written.
+    """
+    import numpy as np
+    if dtype not in _DTYPES:
+        raise BTFError(path, f"unsupported dtype {dtype!r}; use float16 or float32")
+    header = {
+        "name": btf.name, "width": btf.width, "height": btf.height, "channels": 3,
+        "dtype": dtype, "codec": "zlib", "shuffle": True,
+        "cosine_included": btf.cosine_included,
+        "view_dirs": btf.view_dirs.to_json(), "light_dirs": btf.light_dirs.to_json(),
+        "layout": "[light][row][column][rgb], row 0 = first stored row",
+        "meta": btf.meta,
+    }
+    hbytes = json.dumps(header, sort_keys=True).encode("utf-8")
+    nv = btf.n_views
+    np_dtype = np.float16 if dtype == "float16" else np.float32
+    src = [btf.path] + list(inputs)
+    with atomic_output(path, inputs=src) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(MAGIC)
+            f.write(struct.pack("<II", VERSION, len(hbytes)))
+            f.write(hbytes)
+            f.write(struct.pack("<I", zlib.crc32(hbytes)))
+            table_pos = f.tell()
+            f.write(b"\0" * (nv * _ENTRY.size + 4))
+            entries = []
+            for i in range(nv):
+                a = C.to_numpy(btf.view(i))
+                if dtype == "float16":
+                    m = float(np.max(np.abs(a))) if a.size else 0.0
+                    if m > HALF_MAX:
+                        raise BTFError(path, f"view {i} has values up to {m:g}, beyond "
+                                             f"float16 range; write with dtype='float32'")
+                raw = _shuffle(a.astype(np_dtype).tobytes(), _DTYPES[dtype])
+                blob = zlib.compress(raw, level)
+                entries.append((f.tell(), len(blob), zlib.crc32(blob)))
+                f.write(blob)
+                if progress is not None:
+                    progress()
+            table = b"".join(_ENTRY.pack(*e) for e in entries)
+            f.seek(table_pos)
+            f.write(table)
+            f.write(struct.pack("<I", zlib.crc32(table)))
+
+
+register(Format(
+    name="rawbtf",
+    extensions=(".rbtf",),
+    sniff=lambda path, head: head is not None and head.startswith(MAGIC),
+    open=open_rawbtf,
+    write=write_rawbtf,
+    description="pwt-mitsuba raw-BTF container (lossless float16/float32, per-view zlib)",
+    write_options=("dtype",),
+))

@@ -1,0 +1,242 @@
+"""The BTF model, direction sets, the raw-BTF container, safe outputs, pwt-info / pwt-convert."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import struct
+import zlib
+
+import drjit as dr
+import pytest
+
+from conftest import make_btf
+from pwt_mitsuba import compute as C
+from pwt_mitsuba.btf import FunctionBTF
+from pwt_mitsuba.directions import Directions, from_paraboloid, paraboloid
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.formats import open_btf, write_btf
+from pwt_mitsuba.formats import rawbtf
+
+
+def max_abs_diff(a, b):
+    return float(dr.max(dr.abs(a.array - b.array), axis=None)[0])
+
+
+# -- directions -------------------------------------------------------------------------------
+def test_ubo_direction_sets():
+    d81, d151 = Directions.ubo81(), Directions.ubo151()
+    assert len(d81) == 81 and len(d151) == 151
+    assert d81.theta[:8] == (0, 15, 15, 15, 15, 15, 15, 30)
+    assert d81.phi[1:7] == (0, 60, 120, 180, 240, 300)
+    assert d81.theta[-1] == 75 and d81.phi[-1] == 345
+    # UBO2014 ring offsets: theta 11 ring starts at 15 deg, theta 52.5 at 7.5 deg
+    assert d151.theta[1] == 11.0 and d151.phi[1] == 15.0
+    i = d151.theta.index(52.5)
+    assert d151.phi[i] == 7.5 and d151.phi[i + 1] == 27.5
+
+
+def test_vectors_and_paraboloid_roundtrip():
+    d = Directions.ubo81()
+    for (x, y, z), (t, p) in zip(d.xyz(), zip(d.theta, d.phi)):
+        assert math.isclose(x * x + y * y + z * z, 1.0, rel_tol=1e-12)
+        u, v = paraboloid(x, y, z)
+        assert math.isclose(math.hypot(u, v), math.tan(math.radians(t) / 2), abs_tol=1e-12)
+        x2, y2, z2 = from_paraboloid(u, v)
+        assert max(abs(x - x2), abs(y - y2), abs(z - z2)) < 1e-12
+    vec = d.vectors
+    assert vec.shape == (81, 3)
+    assert abs(float(vec.array[3 * 5 + 2]) - math.cos(math.radians(15))) < 1e-6
+
+
+def test_direction_lookup_and_validation(tmp_path):
+    d = Directions.ubo81()
+    assert d.index_of(45, 40) == d.theta.index(45) + 2
+    assert d.index_of(0, 123) == 0            # phi meaningless at the pole
+    assert d.index_of(50, 0) == -1
+    with pytest.raises(BTFError, match="theta"):
+        Directions((0.0, 95.0), (0.0, 0.0))
+    with pytest.raises(BTFError, match="thetas"):
+        Directions((0.0, 10.0), (0.0,))
+    with pytest.raises(BTFError, match="not finite"):
+        Directions((float("nan"),), (0.0,))
+    p = tmp_path / "dirs.json"
+    p.write_text(json.dumps({"theta": [0, 30], "phi": [0, 90]}))
+    assert Directions.named(str(p)).theta == (0.0, 30.0)
+    p.write_text("{not json")
+    with pytest.raises(BTFError, match="dirs.json"):
+        Directions.named(str(p))
+
+
+# -- model --------------------------------------------------------------------------------------
+def test_model_validates_views():
+    d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 2, 0.0)))
+    bad_shape = FunctionBTF(lambda i: C.zeros((3, 2, 2, 1)), d, d, 2, 2)
+    with pytest.raises(BTFError, match="shape"):
+        bad_shape.view(0)
+    nan = FunctionBTF(lambda i: C.full((3, 2, 2, 3), float("nan")), d, d, 2, 2)
+    with pytest.raises(BTFError, match="NaN"):
+        nan.view(1)
+    with pytest.raises(IndexError):
+        nan.view(3)
+
+
+# -- raw-BTF container ----------------------------------------------------------------------------
+@pytest.mark.parametrize("dtype,tol", [("float16", 1e-3), ("float32", 0.0)])
+def test_rawbtf_roundtrip(tmp_path, dtype, tol):
+    b = make_btf(width=7, height=5)
+    p = tmp_path / "a.rbtf"
+    write_btf(b, str(p), dtype=dtype)
+    r = open_btf(str(p))
+    assert r.format == "rawbtf"
+    assert (r.width, r.height, r.n_views, r.n_lights) == (7, 5, 9, 9)
+    assert r.view_dirs.same_as(b.view_dirs) and r.light_dirs.same_as(b.light_dirs)
+    for i in range(b.n_views):
+        ref = b.view(i)
+        got = r.view(i)
+        err = max_abs_diff(ref, got)
+        # half precision: relative 2^-11 of values below 1
+        assert err <= tol, (i, err)
+    # the row orientation survives: the texel (x=1, y=0) differs from (x=0, y=1)
+    v0 = r.view(0)
+    assert abs(float(v0.array[3 * 1]) - float(b.view(0).array[3 * 1])) <= max(tol, 1e-7)
+
+
+def test_rawbtf_half_range_and_float32(tmp_path):
+    d = Directions.from_rings(((0.0, 1, 0.0),))
+    hdr = FunctionBTF(lambda i: C.full((1, 1, 2, 3), 1.0e6), d, d, 2, 1)
+    with pytest.raises(BTFError, match="float16 range"):
+        write_btf(hdr, str(tmp_path / "h.rbtf"))
+    assert not os.listdir(tmp_path)                 # nothing partial left
+    write_btf(hdr, str(tmp_path / "h.rbtf"), dtype="float32")
+    assert float(open_btf(str(tmp_path / "h.rbtf")).view(0).array[0]) == 1.0e6
+
+
+def _valid_file(tmp_path):
+    p = tmp_path / "v.rbtf"
+    write_btf(make_btf(width=4, height=3), str(p))
+    return p, p.read_bytes()
+
+
+def test_rawbtf_bad_signature(tmp_path):
+    p, data = _valid_file(tmp_path)
+    p.write_bytes(b"XXXXXXXX" + data[8:])
+    with pytest.raises(BTFError, match="unrecognised"):
+        open_btf(str(p))
+    with pytest.raises(BTFError, match="signature"):
+        rawbtf.open_rawbtf(str(p))
+
+
+def test_rawbtf_future_version(tmp_path):
+    p, data = _valid_file(tmp_path)
+    p.write_bytes(data[:8] + struct.pack("<I", 99) + data[12:])
+    with pytest.raises(BTFError, match="version 99 is newer"):
+        open_btf(str(p))
+
+
+@pytest.mark.parametrize("cut", [10, 40, 200, -10])
+def test_rawbtf_truncated(tmp_path, cut):
+    p, data = _valid_file(tmp_path)
+    p.write_bytes(data[:cut])
+    with pytest.raises(BTFError, match=str(p.name)):
+        b = open_btf(str(p))
+        for i in range(b.n_views):
+            b.view(i)
+
+
+def test_rawbtf_bitflips_detected(tmp_path):
+    p, data = _valid_file(tmp_path)
+    hlen = struct.unpack_from("<I", data, 12)[0]
+    for pos, what in ((16 + 5, "header checksum"), (len(data) - 3, "checksum")):
+        bad = bytearray(data)
+        bad[pos] ^= 0x40
+        p.write_bytes(bytes(bad))
+        with pytest.raises(BTFError, match=what):
+            b = open_btf(str(p))
+            for i in range(b.n_views):
+                b.view(i)
+    assert hlen > 0
+
+
+def test_rawbtf_huge_count_is_refused_quickly(tmp_path):
+    # a header claiming 10^7 views must fail against the file length, not allocate
+    p, data = _valid_file(tmp_path)
+    hlen = struct.unpack_from("<I", data, 12)[0]
+    h = json.loads(data[16:16 + hlen])
+    h["view_dirs"] = {"theta": [10.0] * 2_000_000, "phi": [0.0] * 2_000_000}
+    hb = json.dumps(h).encode()
+    p.write_bytes(data[:12] + struct.pack("<I", len(hb)) + hb + struct.pack("<I", zlib.crc32(hb))
+                  + data[16 + hlen + 4:])
+    with pytest.raises(BTFError, match="truncated"):
+        open_btf(str(p))
+
+
+# -- safe outputs ---------------------------------------------------------------------------------
+def test_no_partial_output_on_failure(tmp_path):
+    d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 2, 0.0)))
+
+    def view(i):
+        if i == 2:
+            raise KeyboardInterrupt
+        return C.full((3, 2, 2, 3), 0.5)
+
+    with pytest.raises(KeyboardInterrupt):
+        write_btf(FunctionBTF(view, d, d, 2, 2), str(tmp_path / "x.rbtf"))
+    assert os.listdir(tmp_path) == []
+
+
+def test_output_checks(tmp_path):
+    p, data = _valid_file(tmp_path)
+    with pytest.raises(BTFError, match="overwrite the input"):
+        write_btf(open_btf(str(p)), str(p))
+    assert p.read_bytes() == data
+    with pytest.raises(BTFError, match="does not exist"):
+        write_btf(make_btf(), str(tmp_path / "nope" / "x.rbtf"))
+    with pytest.raises(BTFError, match="no writer for extension"):
+        write_btf(make_btf(), str(tmp_path / "x.unknown"))
+    with pytest.raises(BTFError, match="does not take"):
+        write_btf(make_btf(), str(tmp_path / "x.rbtf"), quality=3)
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        with pytest.raises(BTFError, match="not writable"):
+            write_btf(make_btf(), str(ro / "x.rbtf"))
+
+
+def test_open_missing_and_empty(tmp_path):
+    with pytest.raises(BTFError, match="no such file"):
+        open_btf(str(tmp_path / "missing.rbtf"))
+    (tmp_path / "empty.btf").write_bytes(b"")
+    with pytest.raises(BTFError, match="empty"):
+        open_btf(str(tmp_path / "empty.btf"))
+
+
+# -- tools --------------------------------------------------------------------------------------
+def test_info_and_convert_cli(tmp_path, capsys):
+    from encoder.cli import convert, info
+    src = tmp_path / "a.rbtf"
+    write_btf(make_btf(width=5, height=3), str(src), dtype="float32")
+    with pytest.raises(SystemExit) as e:
+        info.main([str(src), "--json"])
+    assert e.value.code == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["format"] == "rawbtf"
+    assert (s["width"], s["height"], s["n_views"], s["n_lights"]) == (5, 3, 9, 9)
+    assert s["bytes"] == os.path.getsize(src)
+    lo, hi = s["value_range"]
+    assert 0.15 - 1e-6 <= lo < 0.2 and 1.0 < hi <= 1.33 + 1e-6   # analytic bounds of make_btf
+    dst = tmp_path / "b.rbtf"
+    with pytest.raises(SystemExit) as e:
+        convert.main([str(src), "-o", str(dst), "--dtype", "float16", "-q"])
+    assert e.value.code == 0
+    a, b = open_btf(str(src)), open_btf(str(dst))
+    assert b.meta == a.meta and max_abs_diff(a.view(3), b.view(3)) < 1e-3
+    # a bad input gives one clear line and exit status 2
+    (tmp_path / "bad.rbtf").write_bytes(b"PWTRBTF\x00garbage")
+    with pytest.raises(SystemExit) as e:
+        info.main([str(tmp_path / "bad.rbtf")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "bad.rbtf" in err and "Traceback" not in err
