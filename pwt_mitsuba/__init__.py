@@ -10,3 +10,24 @@ It never imports :mod:`encoder`.
 __version__ = "0.1.0"
 
 from .errors import BTFError  # noqa: E402,F401
+
+
+def register(variant: str | None = None) -> list:
+    """Register the Mitsuba plugins (``btf``, ``pwt``) for ``variant`` or the active one.
+
+    Registration is per variant: call again after each ``mi.set_variant``.
+    """
+    from .plugins import register as _register
+    return _register(variant)
+
+
+def _register_active():
+    try:
+        import mitsuba as mi
+        if mi.variant():
+            register()
+    except ImportError:  # pragma: no cover - mitsuba is a dependency
+        pass
+
+
+_register_active()

@@ -1,0 +1,41 @@
+"""Mitsuba plugins of pwt-mitsuba: the ``btf`` BSDF (and, with the encoder, ``pwt``).
+
+Registration is per Mitsuba variant: a Python BSDF class binds the ``mi.BSDF``
+of the variant active when it is defined.  :func:`register` builds the classes
+for the active variant and registers them; ``import pwt_mitsuba`` calls it when
+a variant is already set.  Call ``pwt_mitsuba.register()`` again after every
+``mi.set_variant``.
+
+Example
+-------
+>>> import mitsuba as mi
+>>> _ = mi.set_variant("scalar_rgb")
+>>> register()
+['btf']
+"""
+
+from __future__ import annotations
+
+__all__ = ["register", "registered"]
+
+_done = {}
+
+
+def register(variant: str | None = None) -> list:
+    """Register the plugins for ``variant`` (default: the active one); return their names."""
+    import mitsuba as mi
+    from ..variants import ensure_variant
+    variant = ensure_variant(variant)
+    if variant in _done:
+        return list(_done[variant])
+    from . import btf_bsdf
+    classes = {"btf": btf_bsdf.make_class()}
+    for name, cls in classes.items():
+        mi.register_bsdf(name, (lambda c: (lambda props: c(props)))(cls))
+    _done[variant] = tuple(classes)
+    return list(classes)
+
+
+def registered() -> dict:
+    """Variants with registered plugins and the plugin names."""
+    return dict(_done)

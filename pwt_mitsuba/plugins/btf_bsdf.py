@@ -1,0 +1,186 @@
+"""The ``btf`` BSDF: renders measured BTF data, uncompressed (the ground truth).
+
+.. _bsdf-btf:
+
+Measured BTF (:monosp:`btf`)
+----------------------------
+
+.. pluginparameters::
+
+ * - filename
+   - |string|
+   - Any BTF the readers accept: UBO2003/ATRIUM zip, UBO2014 ``.btf``, an image
+     folder, ``.rbtf``. (Default: none, required)
+ * - scale
+   - |float|
+   - Multiplier of every value. (Default: 1.0)
+   - |exposed|, |differentiable|
+ * - uv_scale
+   - |string|
+   - One number or "su, sv": texture repeats per unit of the mesh's uv.
+     (Default: 1)
+ * - to_uv
+   - |transform|
+   - Affine uv transform, instead of ``uv_scale``. (Default: identity)
+ * - two_sided
+   - |bool|
+   - Show the BTF on both sides of the surface. (Default: false)
+
+The value returned by ``eval`` for view ``si.wi`` and light ``wo`` (shading
+frame; the texture's u axis is +x) is the stored BTF value, which already
+includes cos(theta_light): bilinear in space (periodic), and barycentric over
+3 views x 3 lights of the Delaunay triangulation of the measured directions in
+paraboloid space.  Views and lights beyond the measured range are pulled onto
+its boundary; the light's cosine then scales the value so it falls to zero at
+the horizon.  Samples are cosine-weighted hemisphere directions, from the
+routine the ``pwt`` BSDF shares, so renders with the same seed trace the same
+paths.  The data is kept as one half-float texture atlas (all images with a
+one-texel periodic border): about ``n_views * n_lights * (H + 2) * (W + 2) * 8``
+bytes on LLVM (3 channels pad to 4).
+
+.. tabs::
+
+    .. code-tab:: xml
+
+        <bsdf type="btf">
+            <string name="filename" value="corduroy.rbtf"/>
+            <string name="uv_scale" value="4"/>
+        </bsdf>
+
+    .. code-tab:: python
+
+        'type': 'btf',
+        'filename': 'corduroy.rbtf',
+        'uv_scale': '4'
+"""
+
+from __future__ import annotations
+
+import os
+
+import drjit as dr
+import mitsuba as mi
+
+from .. import compute as C
+from ..dirmap import DirectionMap
+from ..errors import BTFError
+from ..formats import open_btf
+from .atlas import build_atlas, tile_coords
+from .common import (DirectionTables, UVMap, cosine_pdf, cosine_sample, light_paraboloid_clamped,
+                     local_directions)
+
+__all__ = ["make_class"]
+
+
+def resolve_filename(props, plugin: str) -> str:
+    if "filename" not in props:
+        raise BTFError(None, f"{plugin}: the 'filename' parameter is required")
+    name = str(props.get("filename"))
+    fr = mi.file_resolver()
+    path = str(fr.resolve(name))
+    if not os.path.exists(path):
+        raise BTFError(path, f"{plugin}: file not found")
+    return path
+
+
+def to_variant_tensor16(flat, shape):
+    """Compute-backend flat array -> half tensor of the active variant."""
+    if isinstance(flat, mi.Float) or type(flat).__module__ == mi.Float.__module__:
+        return mi.TensorXf16(mi.TensorXf(flat, shape=shape))
+    return mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
+
+
+def make_class():
+    """Build the ``btf`` BSDF class for the active variant."""
+
+    class BTFBSDF(mi.BSDF):
+        __doc__ = __doc__
+
+        def __init__(self, props):
+            mi.BSDF.__init__(self, props)
+            self.filename = resolve_filename(props, "btf")
+            self.scale = mi.Float(float(props.get("scale", 1.0)))
+            dr.make_opaque(self.scale)
+            self.two_sided = bool(props.get("two_sided", False))
+            self.uvmap = UVMap(props, "btf")
+            with open_btf(self.filename) as btf:
+                self.name = btf.name
+                self.w, self.h = btf.width, btf.height
+                self.n_views, self.n_lights = btf.n_views, btf.n_lights
+                self.cosine_included = btf.cosine_included
+                self.views = DirectionTables(DirectionMap(btf.view_dirs))
+                self.lights = DirectionTables(DirectionMap(btf.light_dirs))
+                flat, ah, aw = build_atlas((t for _, t in btf.views()), self.h, self.w, 3)
+            self.atlas_h, self.atlas_w = ah, aw
+            self.texture = mi.Texture2f16(to_variant_tensor16(flat, (ah, aw, 3)),
+                                          filter_mode=dr.FilterMode.Linear,
+                                          wrap_mode=dr.WrapMode.Clamp)
+            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+                     | mi.BSDFFlags.SpatiallyVarying)
+            if self.two_sided:
+                flags = flags | mi.BSDFFlags.BackSide
+            self.m_flags = flags
+            self.m_components = [flags]
+
+        # -- the BTF value ---------------------------------------------------------
+        def _value(self, si, wo, active):
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            d = 1.0 + dr.maximum(wi.z, 0.0)
+            (v0, v1, v2), (a0, a1, a2) = self.views.weights(wi.x / d, wi.y / d)
+            lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
+            (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv)
+            uv = self.uvmap(si.uv)
+            u = uv.x - dr.floor(uv.x)
+            v = uv.y - dr.floor(uv.y)
+            result = mi.Color3f(0.0)
+            for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
+                for li, wl in ((l0, b0), (l1, b1), (l2, b2)):
+                    x, y = tile_coords(u, v, mi.Float(vi), mi.Float(li), self.h, self.w,
+                                       self.atlas_h, self.atlas_w)
+                    c = self.texture.eval(mi.Point2f(x, y), active=ok)
+                    result += (wv * wl) * mi.Color3f(c[0], c[1], c[2])
+            result = dr.maximum(result, 0.0) * (fac * self.scale)
+            return dr.select(ok, result, 0.0), ok
+
+        def eval(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value
+
+        def pdf(self, ctx, si, wo, active=True):
+            return cosine_pdf(si, wo, self.two_sided, active)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value, cosine_pdf(si, wo, self.two_sided, active)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
+            value, ok2 = self._value(si, bs.wo, ok)
+            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
+            return bs, weight
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            # the BTF value at normal light, divided by cos = 1, times pi -> albedo-like
+            wo = mi.Vector3f(0.0, 0.0, 1.0)
+            value, _ = self._value(si, wo, active)
+            return value * dr.pi
+
+        def traverse(self, callback):
+            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys):
+            dr.make_opaque(self.scale)
+
+        def texture_bytes(self) -> int:
+            """Render-time memory of the data: the half-float atlas (3 channels padded to 4)."""
+            ch = 4 if dr.is_jit_v(mi.Float) else 3
+            return self.atlas_h * self.atlas_w * ch * 2
+
+        def to_string(self):
+            return (f"BTFBSDF[\n  filename = \"{self.filename}\",\n  name = \"{self.name}\",\n"
+                    f"  resolution = {self.w} x {self.h},\n  views = {self.n_views},\n"
+                    f"  lights = {self.n_lights},\n  scale = {self.scale},\n"
+                    f"  {self.uvmap},\n  two_sided = {self.two_sided},\n"
+                    f"  texture_bytes = {self.texture_bytes()}\n]")
+
+    return BTFBSDF

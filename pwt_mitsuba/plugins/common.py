@@ -1,0 +1,239 @@
+"""What the ``btf`` and ``pwt`` BSDFs share, written against the active variant.
+
+* :func:`cosine_sample` / :func:`cosine_pdf` -- the one cosine-weighted
+  hemisphere sampling routine both plugins use, so two renders with the same
+  seed trace the same paths and their difference isolates the compression
+  error;
+* :func:`local_directions` -- view (``si.wi``) and light (``wo``) in the
+  shading frame, mirrored to the upper hemisphere for two-sided materials,
+  with the mask "both cosines positive";
+* :class:`DirectionTables` -- :class:`~pwt_mitsuba.dirmap.DirectionMap` as
+  gatherable arrays, and the per-lane barycentric weights of a direction;
+* :class:`UVMap` -- ``to_uv`` / ``uv_scale`` handling;
+* :func:`dyn_float` / :func:`dyn_uint` -- gatherable arrays in any variant.
+
+Everything here must be called after ``mi.set_variant``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from ..errors import BTFError
+
+__all__ = ["cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
+           "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped"]
+
+
+def dyn_float(values):
+    """A float32 table of ``values`` for :func:`gather_f` in the active variant."""
+    if dr.is_jit_v(mi.Float):
+        return mi.Float(values)
+    return [float(x) for x in values]
+
+
+def dyn_uint(values):
+    """A uint32 table of ``values`` for :func:`gather_u` in the active variant."""
+    if dr.is_jit_v(mi.Float):
+        return mi.UInt32(values)
+    return [int(x) for x in values]
+
+
+def gather_f(table, index):
+    """``table[index]`` per lane (JIT variants) or for one lane (scalar variants)."""
+    if isinstance(table, list):
+        return table[int(index)]
+    return dr.gather(mi.Float, table, index)
+
+
+def gather_u(table, index):
+    """Integer version of :func:`gather_f`."""
+    if isinstance(table, list):
+        return table[int(index)]
+    return dr.gather(mi.UInt32, table, index)
+
+
+def local_directions(si, wo, two_sided: bool, active=True):
+    """Shading-frame view and light directions and the "both above" mask.
+
+    For two-sided materials a view from below mirrors both directions to the
+    upper hemisphere (so the back side shows the same BTF).
+    """
+    wi = mi.Vector3f(si.wi)
+    wo = mi.Vector3f(wo)
+    if two_sided:
+        flip = mi.Frame3f.cos_theta(wi) < 0
+        wi.z = dr.select(flip, -wi.z, wi.z)
+        wo.z = dr.select(flip, -wo.z, wo.z)
+    cos_i = mi.Frame3f.cos_theta(wi)
+    cos_o = mi.Frame3f.cos_theta(wo)
+    return wi, wo, active & (cos_i > 0) & (cos_o > 0)
+
+
+def cosine_sample(si, sample2, two_sided: bool, active=True):
+    """Cosine-weighted hemisphere sample on the side of ``si.wi``.
+
+    Returns ``(bs, active)``: a :class:`mitsuba.BSDFSample3f` with ``wo``,
+    ``pdf``, ``eta``, ``sampled_type`` and ``sampled_component`` set, and the
+    lanes where the sample is valid.
+    """
+    cos_i = mi.Frame3f.cos_theta(si.wi)
+    wo = mi.warp.square_to_cosine_hemisphere(sample2)
+    if two_sided:
+        wo.z = dr.select(cos_i < 0, -wo.z, wo.z)
+        active = active & (cos_i != 0)
+    else:
+        active = active & (cos_i > 0)
+    bs = dr.zeros(mi.BSDFSample3f)
+    bs.wo = wo
+    bs.pdf = dr.select(active, mi.warp.square_to_cosine_hemisphere_pdf(mi.Vector3f(wo.x, wo.y, dr.abs(wo.z))), 0.0)
+    bs.eta = 1.0
+    bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
+    bs.sampled_component = mi.UInt32(0)
+    return bs, active & (bs.pdf > 0)
+
+
+def cosine_pdf(si, wo, two_sided: bool, active=True):
+    """Density of :func:`cosine_sample` for direction ``wo``."""
+    _, wo_l, ok = local_directions(si, wo, two_sided, active)
+    return dr.select(ok, dr.maximum(wo_l.z, 0.0) * dr.inv_pi, 0.0)
+
+
+class DirectionTables:
+    """A :class:`~pwt_mitsuba.dirmap.DirectionMap` as arrays of the active variant.
+
+    :meth:`weights` maps paraboloid coordinates (u, v) of a direction to the
+    indices of three measured directions and their barycentric weights.
+    Directions outside the measured range are first pulled radially onto the
+    hull of the measured set (:meth:`clamp`), so the weights stay valid and
+    vary continuously.
+    """
+
+    def __init__(self, dmap):
+        t = dmap.tables()
+        self.n = len(dmap.dirs)
+        self.degenerate = dmap.degenerate
+        self.res = int(t["res"])
+        self.n_angles = int(t["n_angles"])
+        self.cx, self.cy = (float(c) for c in t["centroid"])
+        self.tri = dyn_uint(t["tri_vertices"])
+        self.pts = dyn_float(t["points"])
+        self.map = dyn_uint(t["tri_of_texel"])
+        self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
+
+    def clamp(self, u, v):
+        """Pull (u, v) radially onto the measured hull when outside it.
+
+        Returns ``(u', v', outside)``.
+        """
+        du, dv = u - self.cx, v - self.cy
+        r = dr.sqrt(du * du + dv * dv)
+        ang = dr.atan2(dv, du)
+        ang = dr.select(ang < 0, ang + 2 * math.pi, ang)
+        s = ang * (self.n_angles / (2 * math.pi))
+        k = mi.UInt32(dr.clip(mi.Int32(dr.floor(s)), 0, self.n_angles - 1))
+        f = dr.clip(s - mi.Float(k), 0.0, 1.0)
+        rh = dr.lerp(gather_f(self.hull, k), gather_f(self.hull, k + 1), f)
+        rh = rh * (1.0 - 1e-5)
+        outside = r > rh
+        sc = dr.select(outside, rh / dr.maximum(r, 1e-12), 1.0)
+        return self.cx + du * sc, self.cy + dv * sc, outside
+
+    def weights(self, u, v):
+        """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0)."""
+        if self.degenerate:
+            z = mi.UInt32(0)
+            i1 = gather_u(self.tri, z + 1)
+            return (z, i1, i1), (mi.Float(0.5), mi.Float(0.5) if self.n > 1 else mi.Float(0.0),
+                                 mi.Float(0.0) if self.n > 1 else mi.Float(0.5))
+        u, v, _ = self.clamp(u, v)
+        r = self.res
+        ix = mi.UInt32(dr.clip(mi.Int32(dr.floor((u + 1.0) * 0.5 * r)), 0, r - 1))
+        iy = mi.UInt32(dr.clip(mi.Int32(dr.floor((v + 1.0) * 0.5 * r)), 0, r - 1))
+        t = gather_u(self.map, iy * r + ix)
+        i0 = gather_u(self.tri, 3 * t)
+        i1 = gather_u(self.tri, 3 * t + 1)
+        i2 = gather_u(self.tri, 3 * t + 2)
+        ax, ay = gather_f(self.pts, 2 * i0), gather_f(self.pts, 2 * i0 + 1)
+        bx, by = gather_f(self.pts, 2 * i1), gather_f(self.pts, 2 * i1 + 1)
+        cx, cy = gather_f(self.pts, 2 * i2), gather_f(self.pts, 2 * i2 + 1)
+        d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        w0 = ((bx - u) * (cy - v) - (by - v) * (cx - u)) / d
+        w1 = ((u - ax) * (cy - ay) - (v - ay) * (cx - ax)) / d
+        w2 = 1.0 - w0 - w1
+        w0, w1, w2 = dr.maximum(w0, 0.0), dr.maximum(w1, 0.0), dr.maximum(w2, 0.0)
+        inv = 1.0 / dr.maximum(w0 + w1 + w2, 1e-12)
+        return (i0, i1, i2), (w0 * inv, w1 * inv, w2 * inv)
+
+
+def light_paraboloid_clamped(tables: DirectionTables, wo, cosine_included: bool):
+    """Paraboloid coordinates of light ``wo`` pulled into the measured range.
+
+    Returns ``(u, v, factor)``: when the light lies beyond the measured range
+    its direction is clamped onto the hull, and ``factor`` =
+    cos(theta_light) / cos(theta_clamped) (for data that includes the cosine)
+    makes the value fall continuously to zero at the horizon.
+    """
+    z = dr.maximum(wo.z, 0.0)
+    d = 1.0 + z
+    u, v = wo.x / d, wo.y / d
+    uc, vc, outside = tables.clamp(u, v)
+    factor = mi.Float(1.0)
+    if cosine_included:
+        r2 = uc * uc + vc * vc
+        zc = (1.0 - r2) / (1.0 + r2)
+        factor = dr.select(outside, z / dr.maximum(zc, 1e-6), 1.0)
+    return uc, vc, factor
+
+
+class UVMap:
+    """Texture-coordinate transform from ``to_uv`` (a transform) or ``uv_scale``.
+
+    ``uv_scale`` takes one number or "su, sv"; ``to_uv`` an affine transform
+    as for Mitsuba's ``bitmap`` texture.  Both may not be given together.
+    """
+
+    def __init__(self, props, plugin: str):
+        has_t = "to_uv" in props
+        has_s = "uv_scale" in props
+        if has_t and has_s:
+            raise BTFError(None, f"{plugin}: give either 'to_uv' or 'uv_scale', not both")
+        self.su, self.sv, self.ou, self.ov = 1.0, 1.0, 0.0, 0.0
+        self.m = None
+        if has_s:
+            val = props.get("uv_scale")
+            if isinstance(val, str):
+                parts = [p for p in val.replace(",", " ").split() if p]
+                try:
+                    nums = [float(p) for p in parts]
+                except ValueError:
+                    raise BTFError(None, f"{plugin}: uv_scale {val!r} is not a number") from None
+            else:
+                nums = [float(val)]
+            if len(nums) == 1:
+                nums = nums * 2
+            if len(nums) != 2 or not all(math.isfinite(x) and x != 0 for x in nums):
+                raise BTFError(None, f"{plugin}: uv_scale must be one or two non-zero numbers")
+            self.su, self.sv = nums
+        if has_t:
+            t = props.get("to_uv")
+            M = t.matrix
+            # 3x3 (ScalarTransform3f) or 4x4 (ScalarTransform4f): take the 2-D affine part
+            n = 3 if dr.shape(M)[0] == 3 else 4
+            last = n - 1
+            self.m = ((float(M[0][0]), float(M[0][1]), float(M[0][last])),
+                      (float(M[1][0]), float(M[1][1]), float(M[1][last])))
+
+    def __call__(self, uv):
+        if self.m is not None:
+            (a, b, c), (d, e, f) = self.m
+            return mi.Point2f(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f)
+        return mi.Point2f(uv.x * self.su + self.ou, uv.y * self.sv + self.ov)
+
+    def __repr__(self):
+        if self.m is not None:
+            return f"to_uv={self.m}"
+        return f"uv_scale=({self.su:g}, {self.sv:g})"

@@ -1,0 +1,164 @@
+"""The ``btf`` BSDF: reproduces stored samples, stays finite, samples correctly, loads from XML."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+from conftest import make_btf
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.formats import write_btf
+
+VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])
+
+
+@pytest.fixture(params=VARIANTS)
+def variant(request):
+    mi.set_variant(request.param)
+    import pwt_mitsuba.plugins as P
+    P.register()
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def btf_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("btf") / "small.rbtf"
+    b = make_btf(width=6, height=4)
+    write_btf(b, str(p), dtype="float32")
+    return str(p), b
+
+
+def _si(uv, wi):
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.uv = mi.Point2f(*uv)
+    si.wi = mi.Vector3f(*wi)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    si.n = mi.Normal3f(0, 0, 1)
+    return si
+
+
+def _c(v, k):
+    x = v[k]
+    return float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
+def test_reproduces_stored_samples(variant, btf_file):
+    path, b = btf_file
+    bsdf = mi.load_dict({"type": "btf", "filename": path})
+    ctx = mi.BSDFContext()
+    d = b.view_dirs.xyz()
+    rng = random.Random(3)
+    for _ in range(12):
+        vi, li = rng.randrange(9), rng.randrange(9)
+        x, y = rng.randrange(6), rng.randrange(4)
+        val = bsdf.eval(ctx, _si(((x + 0.5) / 6, (y + 0.5) / 4), d[vi]), mi.Vector3f(*d[li]))
+        ref = b.view(vi).array
+        for c in range(3):
+            want = float(ref[((li * 4 + y) * 6 + x) * 3 + c])
+            assert abs(_c(val, c) - want) <= 2e-3 * max(1.0, want), (vi, li, x, y, c)
+
+
+def test_interpolates_between_texels_and_tiles(variant, btf_file):
+    path, b = btf_file
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "uv_scale": "2"})
+    ctx = mi.BSDFContext()
+    d = b.view_dirs.xyz()
+    ref = b.view(0).array
+
+    def texel(x, y, c=0):
+        return float(ref[((0 * 4 + y) * 6 + x) * 3 + c])
+
+    # halfway between texel 5 and (wrapped) texel 0 of row 2, in the second repeat
+    u = (1.0 + 6.0 / 6.0) / 2.0     # uv_scale 2: u = 1.0 -> tile-local 0.0, the wrap edge
+    val = bsdf.eval(ctx, _si((u, (2 + 0.5) / 4 / 2), d[0]), mi.Vector3f(*d[0]))
+    want = 0.5 * (texel(5, 2) + texel(0, 2))
+    assert abs(_c(val, 0) - want) < 2e-3
+
+
+def test_finite_nonnegative_everywhere(variant, btf_file):
+    path, _ = btf_file
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "two_sided": True})
+    ctx = mi.BSDFContext()
+    rng = random.Random(7)
+    n = 64 if variant == "scalar_rgb" else 1
+    for _ in range(n):
+        if variant == "scalar_rgb":
+            uv = (rng.uniform(-50, 50), rng.uniform(-50, 50))
+            wi = [rng.gauss(0, 1) for _ in range(3)]
+            wo = [rng.gauss(0, 1) for _ in range(3)]
+            wi[2] = abs(wi[2]) * (0.05 if rng.random() < 0.3 else 1.0)
+            val = bsdf.eval(ctx, _si(uv, dr.normalize(mi.Vector3f(*wi))),
+                            dr.normalize(mi.Vector3f(*wo)))
+            assert all(math.isfinite(_c(val, c)) and _c(val, c) >= 0 for c in range(3))
+        else:
+            N = 20000
+            s = mi.PCG32(N)
+            si = dr.zeros(mi.SurfaceInteraction3f, N)
+            si.uv = mi.Point2f(s.next_float32() * 100 - 50, s.next_float32() * 100 - 50)
+            si.wi = mi.warp.square_to_uniform_sphere(mi.Point2f(s.next_float32(), s.next_float32()))
+            si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+            wo = mi.warp.square_to_uniform_sphere(mi.Point2f(s.next_float32(), s.next_float32()))
+            val = bsdf.eval(ctx, si, wo)
+            for c in range(3):
+                assert dr.all(dr.isfinite(val[c]) & (val[c] >= 0))
+            # below the horizon on the view side of a one-sided copy: zero
+            one = mi.load_dict({"type": "btf", "filename": path})
+            wo_below = mi.Vector3f(wo.x, wo.y, -dr.abs(wo.z))
+            si.wi = mi.Vector3f(si.wi.x, si.wi.y, dr.abs(si.wi.z))
+            assert dr.all(one.eval(ctx, si, wo_below)[0] == 0)
+
+
+def test_continuous_towards_horizon(variant, btf_file):
+    # beyond the measured range (75 deg rings... here 60 deg) the value falls smoothly to 0
+    path, _ = btf_file
+    bsdf = mi.load_dict({"type": "btf", "filename": path})
+    ctx = mi.BSDFContext()
+    prev = None
+    for k in range(60, 91):
+        t = math.radians(min(k, 89.999))
+        val = _c(bsdf.eval(ctx, _si((0.3, 0.6), (0, 0, 1)),
+                           mi.Vector3f(math.sin(t), 0.0, math.cos(t))), 0)
+        if prev is not None:
+            assert abs(val - prev) < 0.05
+        prev = val
+    assert prev < 1e-3
+
+
+def test_chi2_sampling(variant, btf_file):
+    if variant == "scalar_rgb":
+        pytest.skip("chi2 runs in the vectorised variant")
+    from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+    path, _ = btf_file
+    extra = {"type": "btf", "filename": path}
+    for wi in ((0.0, 0.0, 1.0), (0.6, 0.1, 0.79)):
+        sample_func, pdf_func = BSDFAdapter("btf", extra, wi=list(wi))
+        chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func,
+                             pdf_func=pdf_func, sample_dim=3)
+        assert chi2.run(), chi2.messages
+
+
+def test_xml_and_errors(variant, btf_file, tmp_path):
+    path, _ = btf_file
+    xml = tmp_path / "scene.xml"
+    xml.write_text(f"""<scene version="3.0.0">
+  <shape type="rectangle">
+    <bsdf type="btf"><string name="filename" value="{path}"/><float name="scale" value="2"/></bsdf>
+  </shape>
+</scene>""")
+    scene = mi.load_file(str(xml))
+    params = mi.traverse(scene)
+    key = [k for k in params.keys() if k.endswith("scale")]
+    assert key and abs(float(dr.ravel(params[key[0]])[0]) - 2.0) < 1e-6 if variant != "scalar_rgb" \
+        else key
+    with pytest.raises(Exception, match="missing.rbtf"):
+        mi.load_dict({"type": "btf", "filename": str(tmp_path / "missing.rbtf")})
+    bad = tmp_path / "corrupt.rbtf"
+    bad.write_bytes(b"PWTRBTF\x00\x01\x00\x00\x00garbage")
+    with pytest.raises(Exception, match="corrupt.rbtf"):
+        mi.load_dict({"type": "btf", "filename": str(bad)})
+    with pytest.raises(Exception, match="uv_scale"):
+        mi.load_dict({"type": "btf", "filename": path, "uv_scale": "abc"})
