@@ -1,0 +1,45 @@
+"""``pwt-render SCENE.xml [-D key=value ...] [--spp N] [--variant V] [--seed S] -o out.exr``
+
+Like the ``mitsuba`` command, with the ``btf`` and ``pwt`` plugins registered:
+writes an EXR and a tone-mapped PNG beside it, and prints the render time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from encoder.cli.common import run
+from encoder.render import load_scene, parse_defines, render, save_image
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="pwt-render", description=__doc__.splitlines()[2].strip())
+    p.add_argument("scene", help="Mitsuba XML scene")
+    p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter, e.g. -D btf=cloth.pwt -D bsdf_type=pwt")
+    p.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    p.add_argument("--variant", help="Mitsuba variant (default: llvm_ad_rgb if available)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
+    p.add_argument("-o", "--output", required=True, help="output EXR path")
+    return p
+
+
+def _main(argv):
+    a = _parser().parse_args(argv)
+    if a.spp is not None and a.spp <= 0:
+        raise SystemExit("pwt-render: --spp must be positive")
+    scene = load_scene(a.scene, parse_defines(a.defines), a.variant)
+    img, secs = render(scene, a.spp, a.seed)
+    paths = save_image(img, a.output, exposure=a.exposure)
+    print(f"rendered {a.scene} in {secs:.2f} s -> {', '.join(paths)}")
+    return 0
+
+
+def main(argv=None):
+    sys.exit(run(_main, argv))
+
+
+if __name__ == "__main__":
+    main()
