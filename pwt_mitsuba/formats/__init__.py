@@ -28,6 +28,8 @@ from ..btf import BTF
 from ..errors import BTFError
 from . import registry
 from . import rawbtf  # noqa: F401  (registers itself)
+from .. import pwtfile  # noqa: F401  (registers the .pwt reader)
+from . import ubo2014  # noqa: F401  (registers itself)
 
 __all__ = ["open_btf", "write_btf", "registry"]
 

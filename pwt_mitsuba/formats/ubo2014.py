@@ -1,0 +1,720 @@
+"""UBO2014 ``.btf`` files (Bonn BTF database): DFMF and FMF reader, DFMF writer.
+
+The University of Bonn distributes its UBO2014 BTFs as matrix factorisations:
+per (decorrelated) colour channel ``c`` the BTF matrix of ``rows = nL * nV``
+(light-view pairs) by ``cols = W * H`` (texels) is stored as ``U_c`` (rows x
+K_c) and ``SxV_c`` (cols x K_c, singular values folded in), so that::
+
+    channel_c[lv, xy] = sum_k U_c[lv, k] * SxV_c[xy, k],  lv = v * nL + l,  xy = y * W + x
+
+Supported on reading (chosen by content, not by extension):
+
+* DFMF, signature ``!DFMF08FCR`` (or ``!DFMF08FC`` without the rotations
+  block): one factorisation per channel, colour models 0 (RGB), 1 (YUV) and
+  11 (log-YUV); scalars IEEE half, float32 or float64;
+* FMF, signature ``!FMF12FCE`` / ``!FMF12FCER``: one factorisation shared by
+  all channels (U row ``lv * C + c``), with the dynamic range reduction
+  ``exp(value) - 1e-5`` when the header's ``drr`` field is non-zero.
+
+Decoding runs per view: :meth:`UBO2014BTF.view` reads only that view's ``U``
+rows (one seek), multiplies them with the cached ``SxV`` tensor by one
+``dr.matmul`` per channel and converts the colours on whole images at once.
+Values are never clamped (the data is HDR).  Row orientation: row ``y`` of the
+view tensor is row ``y`` of ``xy = y * W + x`` -- no flip (like btflib and
+pysmtb; ``btf.hh`` flips rows).
+
+Every count and size of the header is checked against the file length before
+anything is allocated, so a corrupt size field gives a :class:`BTFError`
+instead of a huge allocation.
+
+Writing (:func:`write_dfmf`) produces ``!DFMF08FCR`` files (meta block version 4
+with the cosine flag, colour model 0 or 1, half or float scalars) from a
+truncated SVD with ``components`` terms per channel, computed by randomized
+subspace iteration that streams the source BTF view by view.  The byte layout
+is described in ``docs/formats-ubo2014.md``.
+
+Example
+-------
+>>> import tempfile, os
+>>> from pwt_mitsuba import compute as C
+>>> from pwt_mitsuba.btf import FunctionBTF
+>>> from pwt_mitsuba.directions import Directions
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 3, 0.0)))
+>>> b = FunctionBTF(lambda i: C.full((4, 2, 3, 3), 0.5), d, d, 3, 2)
+>>> p = os.path.join(tempfile.mkdtemp(), "grey.btf")
+>>> write_dfmf(b, p, components=2, progress=False)
+>>> r = open_ubo2014(p)
+>>> r.format, r.width, r.height, r.n_views
+('ubo2014-dfmf', 3, 2, 4)
+>>> abs(float(r.view(1).array[5]) - 0.5) < 1e-3
+True
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+
+import drjit as dr
+
+from .. import compute as C
+from .. import linalg
+from ..atomic import atomic_output
+from ..btf import BTF
+from ..directions import Directions
+from ..errors import BTFError
+from ..progress import Progress
+from .registry import Format, register
+
+__all__ = ["UBO2014BTF", "open_ubo2014", "write_dfmf", "COLOR_MODELS", "SIGNATURE_DFMF",
+           "YUV_TO_RGB", "LOG_EPS"]
+
+SIGNATURE_DFMF = b"!DFMF08FCR"
+#: Colour models this module decodes (btflib numbering).
+COLOR_MODELS = {0: "RGB", 1: "YUV", 11: "log-YUV"}
+#: Colour models known from btflib but not decoded here (named in the error).
+_UNSUPPORTED_MODELS = {3: "PCA colour matrix", 4: "YCoCg", 9: "a log variant",
+                       10: "a log variant", 12: "a log variant"}
+#: [R, G, B] = YUV_TO_RGB . [Y, U, V]  (btflib's YUV).
+YUV_TO_RGB = ((1.0, 0.0, 1.13983), (1.0, -0.39465, -0.5806), (1.0, 2.03211, 0.0))
+#: epsilon of the logarithmic models and of FMF's dynamic range reduction.
+LOG_EPS = 1e-5
+_SCALARS = {2: "<f2", 4: "<f4", 8: "<f8"}
+_DTYPE_SIZES = {"float16": 2, "float32": 4, "float64": 8}
+HALF_MAX = 65504.0
+_META_MIN = 4 + 4 + 3 * 80 + 4 + 12  # size, version, 3 strings, ppmm, rgb scale
+
+
+# ---------------------------------------------------------------------------
+# bounded reading
+# ---------------------------------------------------------------------------
+class _Cursor:
+    """Sequential little-endian reads that never go past the file length."""
+
+    def __init__(self, fh, path, size):
+        self.fh, self.path, self.size = fh, path, size
+
+    @property
+    def pos(self) -> int:
+        return self.fh.tell()
+
+    @property
+    def left(self) -> int:
+        return self.size - self.fh.tell()
+
+    def need(self, n: int, what: str):
+        if n > self.left:
+            raise BTFError(self.path, f"file is truncated or corrupt: {what} needs {n} bytes "
+                                      f"at offset {self.pos}, only {max(self.left, 0)} remain")
+
+    def read(self, n: int, what: str) -> bytes:
+        self.need(n, what)
+        b = self.fh.read(n)
+        if len(b) != n:
+            raise BTFError(self.path, f"file is truncated (in {what})")
+        return b
+
+    def unpack(self, fmt: str, what: str):
+        s = struct.Struct("<" + fmt)
+        return s.unpack(self.read(s.size, what))
+
+    def u8(self, what):
+        return self.unpack("B", what)[0]
+
+    def u32(self, what):
+        return self.unpack("I", what)[0]
+
+    def i32(self, what):
+        return self.unpack("i", what)[0]
+
+    def skip(self, n: int, what: str):
+        self.need(n, what)
+        self.fh.seek(n, os.SEEK_CUR)
+
+
+def _cstr(raw: bytes) -> str:
+    return raw.split(b"\0", 1)[0].decode("latin-1").strip()
+
+
+def _to_tensor(raw: bytes, scalar_size: int, shape):
+    """Little-endian scalars (file bytes) -> float32 tensor (I/O boundary)."""
+    import numpy as np
+    a = np.frombuffer(raw, dtype=_SCALARS[scalar_size])
+    return C.from_numpy(a.reshape(shape))
+
+
+# ---------------------------------------------------------------------------
+# reader
+# ---------------------------------------------------------------------------
+class UBO2014BTF(BTF):
+    """A UBO2014 DFMF or FMF file, decoded one view at a time.
+
+    Attributes beyond :class:`~pwt_mitsuba.btf.BTF`: ``variant`` (``"DFMF"`` or
+    ``"FMF"``), ``color_model`` (DFMF), ``drr`` (FMF), ``components`` (K per
+    factorisation), ``scalar_sizes``; the file's meta strings, ppmm, RGB scale
+    and rotation count are in :attr:`meta`.
+    """
+
+    format = "ubo2014-dfmf"
+
+    def __init__(self, path):
+        path = os.fspath(path)
+        try:
+            size = os.path.getsize(path)
+            self._fh = open(path, "rb")
+        except OSError as e:
+            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
+        self._sxv = {}
+        try:
+            self._parse(_Cursor(self._fh, path, size))
+        except BaseException:
+            self._fh.close()
+            raise
+
+    # -- header -------------------------------------------------------------
+    def _parse(self, cur: _Cursor):
+        path = cur.path
+        head = cur.fh.read(10)
+        if head.startswith(b"!DFMF08FC"):
+            variant, base = "DFMF", 9
+        elif head.startswith(b"!FMF12FCE"):
+            variant, base = "FMF", 9
+        elif head[:1] == b"!" and head[1:4] in (b"FMF", b"PVF", b"BDI"):
+            raise BTFError(path, f"UBO BTF variant {head[:10]!r} is not supported "
+                                 f"(only DFMF !DFMF08FCR and FMF !FMF12FCE[R])")
+        else:
+            raise BTFError(path, f"not a UBO2014 BTF: bad signature {head[:10]!r} "
+                                 f"(expected !DFMF08FCR or !FMF12FCER)")
+        has_rot = head[base:base + 1] == b"R"
+        if has_rot:  # an "R" could also be the low byte of a signature-without-R meta size
+            with_r = struct.unpack("<I", (cur.fh.read(4) + b"\0\0\0\0")[:4])[0]
+            has_rot = _META_MIN <= with_r <= cur.size
+        cur.fh.seek(base + (1 if has_rot else 0))
+        meta = {"signature": (head[:base + 1] if has_rot else head[:base]).decode("ascii")}
+
+        # meta block
+        m0 = cur.pos
+        msize = cur.u32("meta block size")
+        if msize < _META_MIN or m0 + msize > cur.size:
+            raise BTFError(path, f"meta block size {msize} is invalid for a file of "
+                                 f"{cur.size} bytes")
+        mend = m0 + msize
+        version = cur.u32("meta version")
+        meta["meta_version"] = version
+        meta["measurement_setup"] = _cstr(cur.read(80, "meta strings"))
+        meta["image_sensor"] = _cstr(cur.read(80, "meta strings"))
+        meta["light_source"] = _cstr(cur.read(80, "meta strings"))
+        (meta["ppmm"],) = cur.unpack("f", "ppmm")
+        meta["rgb_scale"] = list(cur.unpack("3f", "RGB scale"))
+        cosine = False
+        n_channels = 3
+        names = ["R", "G", "B"]
+
+        def inside(n, what):
+            if cur.pos + n > mend:
+                raise BTFError(path, f"meta block (size {msize}) is too short for {what}")
+
+        if version > 1:
+            inside(4, "the cosine flag")
+            cosine = bool(cur.u32("cosine flag"))
+        if version > 2:
+            inside(4, "the XML length")
+            n = cur.u32("XML length")
+            inside(n, f"its XML ({n} bytes)")
+            xml = cur.read(n, "XML")
+            meta["xml"] = xml.split(b"\0", 1)[0].decode("utf-8", "replace")
+        if version > 3:
+            inside(4, "the channel count")
+            n_channels = cur.u32("channel count")
+            inside(4 * n_channels, f"{n_channels} channel names")
+            names = []
+            for c in range(n_channels):
+                inside(4, "a channel name length")
+                n = cur.u32("channel name length")
+                inside(n, f"channel name {c} ({n} bytes)")
+                names.append(_cstr(cur.read(n, "channel name")))
+        cur.fh.seek(mend)
+        meta["channel_names"] = names
+        if n_channels != 3:
+            raise BTFError(path, f"{n_channels} colour channels; only 3-channel (colour) "
+                                 f"BTFs are supported")
+
+        # direction tables (radians in the file)
+        n_views = cur.u32("view count")
+        if n_views == 0:
+            raise BTFError(path, "the view count is 0")
+        cur.need(12 * n_views, f"{n_views} view directions")
+        vth, vph, lights0 = [], [], None
+        for v in range(n_views):
+            t, p, nl = cur.unpack("ffI", f"view direction {v}")
+            if nl == 0:
+                raise BTFError(path, f"view {v} has no light directions")
+            if lights0 is not None and nl != len(lights0) // 2:
+                raise BTFError(path, f"view {v} lists {nl} light directions but view 0 "
+                                     f"lists {len(lights0) // 2}; the light counts must agree")
+            cur.need(8 * nl + 12 * (n_views - v - 1),
+                     f"{nl} light directions of view {v} and the remaining views")
+            ls = struct.unpack(f"<{2 * nl}f", cur.read(8 * nl, f"lights of view {v}"))
+            if lights0 is None:
+                lights0 = ls
+            elif ls != lights0:
+                bad = [k for k in range(len(ls)) if not abs(ls[k] - lights0[k]) <= 1e-5]
+                if bad:
+                    j = bad[0] // 2
+                    a = (ls[2 * j], ls[2 * j + 1])
+                    b = (lights0[2 * j], lights0[2 * j + 1])
+                    raise BTFError(path, f"light {j} of view {v} is (theta, phi) = "
+                                         f"({a[0]:.6g}, {a[1]:.6g}) rad but "
+                                         f"({b[0]:.6g}, {b[1]:.6g}) in view 0; per-view light "
+                                         f"tables are not supported")
+            vth.append(t)
+            vph.append(p)
+        n_lights = len(lights0) // 2
+        try:
+            view_dirs = Directions.from_radians(vth, vph)
+            light_dirs = Directions.from_radians(lights0[0::2], lights0[1::2])
+        except BTFError as e:
+            raise BTFError(path, f"direction table: {e.problem}") from None
+        width, height = cur.unpack("II", "image size")
+        if width == 0 or height == 0:
+            raise BTFError(path, f"image size {width} x {height} is empty")
+        if has_rot:
+            n_rot = cur.u32("rotation count")
+            cur.need(36 * n_rot, f"{n_rot} rotation matrices")
+            rot = cur.read(36 * n_rot, "rotations")
+            meta["n_rotations"] = n_rot
+            if n_rot <= 4096:
+                meta["rotations"] = [list(struct.unpack_from("<9f", rot, 36 * i))
+                                     for i in range(n_rot)]
+
+        rows, cols = n_lights * n_views, width * height
+        if variant == "DFMF":
+            self._parse_dfmf(cur, meta, rows, cols, n_channels)
+        else:
+            self._parse_fmf(cur, meta, rows, cols, n_channels)
+        if cur.left != 0:
+            raise BTFError(path, f"{cur.left} unexpected bytes after the end of the data "
+                                 f"(corrupt size field?)")
+        super().__init__(path=path, name=os.path.splitext(os.path.basename(path))[0],
+                         width=width, height=height, view_dirs=view_dirs,
+                         light_dirs=light_dirs, cosine_included=cosine, meta=meta)
+        self.variant = variant
+        self.format = "ubo2014-" + variant.lower()
+
+    def _factor(self, cur, what, rows_expected, cols_expected, scalar_size, k):
+        """Locate S, U, SxV of one factorisation; returns its layout dict."""
+        path = cur.path
+        if scalar_size not in _SCALARS:
+            raise BTFError(path, f"{what}: unsupported scalar size {scalar_size} "
+                                 f"(expected 2, 4 or 8 bytes)")
+        k2, rows, cols = cur.unpack("III", f"{what} sizes")
+        if k is not None and k2 != k:
+            raise BTFError(path, f"{what}: component counts disagree ({k} and {k2})")
+        if k2 == 0:
+            raise BTFError(path, f"{what}: 0 components")
+        if rows != rows_expected:
+            raise BTFError(path, f"{what}: U has {rows} rows but the direction tables give "
+                                 f"{rows_expected}")
+        if cols != cols_expected:
+            raise BTFError(path, f"{what}: SxV has {cols} rows but the image size gives "
+                                 f"{cols_expected}")
+        nbytes = (k2 + rows * k2 + cols * k2) * scalar_size
+        cur.need(nbytes, f"{what} ({k2} components, {scalar_size}-byte scalars)")
+        s_off = cur.pos
+        u_off = s_off + k2 * scalar_size
+        v_off = u_off + rows * k2 * scalar_size
+        cur.fh.seek(s_off + nbytes)
+        return {"k": k2, "ss": scalar_size, "u": u_off, "sxv": v_off, "cols": cols,
+                "what": what}
+
+    def _parse_dfmf(self, cur, meta, rows, cols, n_channels):
+        path = cur.path
+        max_k = cur.u32("maximum component count")
+        model = cur.i32("colour model")
+        mean = cur.unpack("3f", "colour mean")
+        matrix = cur.unpack("9f", "colour matrix")
+        if model not in COLOR_MODELS:
+            known = _UNSUPPORTED_MODELS.get(model)
+            raise BTFError(path, f"colour model {model}"
+                                 f"{' (' + known + ')' if known else ''} is not supported "
+                                 f"(supported: " + ", ".join(f"{k} {v}" for k, v in
+                                                             COLOR_MODELS.items()) + ")")
+        self._factors = []
+        for c in range(n_channels):
+            ss = cur.u8(f"scalar size of channel {c}")
+            f = self._factor(cur, f"channel {c}", rows, cols, ss, None)
+            if f["k"] > max_k:
+                raise BTFError(path, f"channel {c} has {f['k']} components, more than the "
+                                     f"header's maximum {max_k}")
+            self._factors.append(f)
+        self.color_model = model
+        self.drr = 0
+        self.components = [f["k"] for f in self._factors]
+        self.scalar_sizes = [f["ss"] for f in self._factors]
+        meta.update(color_model=model, color_model_name=COLOR_MODELS[model],
+                    color_mean=list(mean), color_matrix=list(matrix),
+                    components=list(self.components), scalar_sizes=list(self.scalar_sizes))
+
+    def _parse_fmf(self, cur, meta, rows, cols, n_channels):
+        path = cur.path
+        hv = cur.u8("FMF header version")
+        if hv >= 3:
+            raise BTFError(path, f"FMF header version {hv} is newer than this reader (<= 2)")
+        drr = cur.u32("dynamic range reduction flag") if hv >= 1 else 0
+        if hv >= 2:
+            hw, hh = cur.unpack("II", "height map size")
+            cur.skip(2 * hw * hh, f"{hw} x {hh} height map")
+            meta["height_map_size"] = [hw, hh]
+        k = cur.u32("component count")
+        ss = cur.u8("scalar size")
+        f = self._factor(cur, "FMF factorisation", rows * n_channels, cols, ss, k)
+        self._factors = [f]
+        self.color_model = 0
+        self.drr = drr
+        self.components = [f["k"]]
+        self.scalar_sizes = [f["ss"]]
+        meta.update(fmf_header_version=hv, drr=drr, components=[f["k"]],
+                    scalar_sizes=[f["ss"]])
+
+    # -- data ---------------------------------------------------------------
+    def _read_block(self, off, count, ss, shape, what):
+        self._fh.seek(off)
+        raw = self._fh.read(count * ss)
+        if len(raw) != count * ss:
+            raise BTFError(self.path, f"file is truncated (in {what})")
+        t = _to_tensor(raw, ss, shape)
+        if not C.all_finite(t):
+            raise BTFError(self.path, f"{what} holds NaN or Inf values (file is corrupt)")
+        return t
+
+    def _sxv_of(self, i):
+        t = self._sxv.get(i)
+        if t is None:
+            f = self._factors[i]
+            t = self._read_block(f["sxv"], f["cols"] * f["k"], f["ss"], (f["cols"], f["k"]),
+                                 f"SxV of {f['what']}")
+            dr.eval(t)
+            self._sxv[i] = t
+        return t
+
+    def _rows(self, i, first, count):
+        """``count`` rows of U of factorisation ``i`` from row ``first`` times SxV^T."""
+        f = self._factors[i]
+        k, ss = f["k"], f["ss"]
+        u = self._read_block(f["u"] + first * k * ss, count * k, ss, (count, k),
+                             f"U of {f['what']} (rows {first}..{first + count - 1})")
+        return dr.matmul(u, self._sxv_of(i), Bt=True)  # [count, cols]
+
+    def _read_view(self, v):
+        nl, cols = self.n_lights, self.width * self.height
+        if self.variant == "DFMF":
+            c0, c1, c2 = (self._rows(c, v * nl, nl) for c in range(3))
+            rgb = _decode_colors(self.color_model, c0, c1, c2)
+            t = dr.stack(rgb, axis=-1)  # [nl, cols, 3]
+        else:
+            x = self._rows(0, v * nl * 3, nl * 3)  # row l * 3 + c
+            if self.drr:
+                x = dr.exp(x) - LOG_EPS
+            t = dr.transpose(dr.reshape(C.TensorXf, x, (nl, 3, cols)), (0, 2, 1))
+        t = dr.reshape(C.TensorXf, t, (nl, self.height, self.width, 3))
+        dr.eval(t)
+        return t
+
+    def close(self):
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def _decode_colors(model, c0, c1, c2):
+    """Decorrelated channels (tensors) -> (R, G, B) tensors, never clamped."""
+    if model == 0:
+        return c0, c1, c2
+    if model == 11:
+        y = dr.exp(c0) - LOG_EPS
+        c1 = c1 * (y + LOG_EPS)
+        c2 = c2 * (y + LOG_EPS)
+        c0 = y
+    m = YUV_TO_RGB
+    return tuple(m[r][0] * c0 + m[r][1] * c1 + m[r][2] * c2 for r in range(3))
+
+
+def open_ubo2014(path) -> UBO2014BTF:
+    """Open a UBO2014 ``.btf`` file (DFMF or FMF)."""
+    return UBO2014BTF(path)
+
+
+# ---------------------------------------------------------------------------
+# writer
+# ---------------------------------------------------------------------------
+def _inv3(m):
+    (a, b, c), (d, e, f), (g, h, i) = m
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return ((( e * i - f * h) / det, -(b * i - c * h) / det, (b * f - c * e) / det),
+            (-(d * i - f * g) / det, (a * i - c * g) / det, -(a * f - c * d) / det),
+            (( d * h - e * g) / det, -(a * h - b * g) / det, (a * e - b * d) / det))
+
+
+#: [Y, U, V] = RGB_TO_YUV . [R, G, B]: the exact inverse of :data:`YUV_TO_RGB`.
+RGB_TO_YUV = _inv3(YUV_TO_RGB)
+
+_T64 = dr.float64_array_t(C.TensorXf)
+_F64 = dr.float64_array_t(C.Float)
+
+
+def _small_to_lists(t):
+    """A [b, k, k] tensor -> list of b list-of-rows matrices (Python floats)."""
+    b, r, c = t.shape
+    flat = list(t.array)
+    return [[flat[(i * r + j) * c:(i * r + j + 1) * c] for j in range(r)] for i in range(b)]
+
+
+def _lists_to_t64(mats):
+    b, r, c = len(mats), len(mats[0]), len(mats[0][0])
+    flat = [x for m in mats for row in m for x in row]
+    return _T64(_F64(flat), shape=(b, r, c))
+
+
+def _orthonormalize(y):
+    """Orthonormal columns spanning those of each ``y[b]`` ([b, n, k] float32).
+
+    Cholesky-QR done twice in float64: Gram matrix by ``dr.matmul``, its
+    eigen-decomposition by :func:`pwt_mitsuba.linalg.eigh`.  Directions whose
+    Gram eigenvalue is below 1e-13 of the largest (numerically absent) become
+    zero columns.
+    """
+    q = _T64(y)
+    for _ in range(2):
+        g = dr.matmul(q, q, At=True)  # [b, k, k]
+        dr.eval(g)
+        ts = []
+        for gm in _small_to_lists(g):
+            w, v = linalg.eigh(gm)
+            top = max(w[0], 0.0)
+            scale = [1.0 / math.sqrt(x) if x > 1e-13 * top and x > 0 else 0.0 for x in w]
+            ts.append([[v[r][j] * scale[j] for j in range(len(w))] for r in range(len(w))])
+        q = dr.matmul(q, _lists_to_t64(ts))
+        dr.eval(q)
+    return C.TensorXf(q)
+
+
+class _Channels:
+    """Streams a BTF view by view as the [3, nL, W*H] decorrelated channel matrix."""
+
+    def __init__(self, btf, model, progress, passes):
+        self.btf, self.passes, self.progress = btf, passes, progress
+        self.nl, self.n = btf.n_lights, btf.width * btf.height
+        self.pass_no = 0
+        self.to_yuv = None
+        if model == 1:
+            self.to_yuv = C.tensor([x for r in RGB_TO_YUV for x in r], (3, 3))
+
+    def views(self):
+        """Yield (v, A_v) for every view, A_v of shape [3, nL, W*H]."""
+        self.pass_no += 1
+        nl, n = self.nl, self.n
+        for v in range(self.btf.n_views):
+            t = self.btf.view(v)
+            a = dr.transpose(dr.reshape(C.TensorXf, t, (nl * n, 3)))  # [3, nl*n]
+            if self.to_yuv is not None:
+                a = dr.matmul(self.to_yuv, a)
+            yield v, dr.reshape(C.TensorXf, a, (3, nl, n))
+            if isinstance(self.progress, Progress):
+                self.progress.update(note=f"pass {self.pass_no}/{self.passes}")
+            elif self.progress is not None:
+                self.progress()
+
+
+def _randomized_svd(chan, k_max, oversample, power_iterations, seed):
+    """Truncated SVD of the three channel matrices (rows nL*nV, cols W*H).
+
+    Returns (U [3, rows, k], SxV [3, cols, k], S as 3 lists), k = k_max, by
+    randomized subspace iteration: Y = A Omega, ``power_iterations`` times
+    Q <- orth(A orth(A^T Q)), then Z = A^T Q and the eigen-decomposition of
+    the small Gram matrix Z^T Z (= B B^T for B = Q^T A).
+    """
+    btf = chan.btf
+    nl, n, nv = chan.nl, chan.n, btf.n_views
+    m = nl * nv
+    kp = min(k_max + oversample, m, n)
+    omega = dr.rng(seed=seed).normal(C.TensorXf, (n, kp))
+
+    def apply_a(x):  # x: [n, kp] or [3, n, kp] -> orth(A x): [3, m, kp]
+        blocks = []
+        for v, a in chan.views():
+            b = dr.matmul(a, x)  # [3, nl, kp]
+            dr.eval(b)
+            blocks.append(b)
+        return _orthonormalize(dr.concat(blocks, axis=1))
+
+    def apply_at(q):  # q: [3, m, kp] -> A^T q: [3, n, kp]
+        z = None
+        for v, a in chan.views():
+            qv = q[:, v * nl:(v + 1) * nl, :]
+            p = dr.matmul(a, qv, At=True)
+            z = p if z is None else z + p
+            dr.eval(z)
+        return z
+
+    q = apply_a(omega)
+    for _ in range(power_iterations):
+        q = apply_a(_orthonormalize(apply_at(q)))
+    z = apply_at(q)  # = B^T, [3, n, kp]
+    z64 = _T64(z)
+    g = dr.matmul(z64, z64, At=True)
+    dr.eval(g)
+    ws, sv = [], []
+    for gm in _small_to_lists(g):
+        w, vecs = linalg.eigh(gm)
+        ws.append([row[:k_max] for row in vecs])
+        sv.append([math.sqrt(max(x, 0.0)) for x in w[:k_max]])
+    w = C.TensorXf(_lists_to_t64(ws))  # [3, kp, k]
+    u = dr.matmul(q, w)
+    sxv = dr.matmul(z, w)
+    dr.eval(u, sxv)
+    return u, sxv, sv
+
+
+def _parse_model(color_model, path):
+    names = {"rgb": 0, "yuv": 1}
+    m = names.get(color_model.lower()) if isinstance(color_model, str) else color_model
+    if m not in (0, 1):
+        raise BTFError(path, f"the DFMF writer takes color_model 0 ('rgb') or 1 ('yuv'), "
+                             f"not {color_model!r}")
+    return int(m)
+
+
+def _fixed(s: str, n: int = 80) -> bytes:
+    b = str(s).encode("latin-1", "replace")[:n - 1]
+    return b + b"\0" * (n - len(b))
+
+
+def _header_bytes(btf, model, k_list) -> bytes:
+    """Signature, meta block (version 4), directions, size, rotations, DFMF fields."""
+    meta = btf.meta or {}
+    names = ["R", "G", "B"] if model == 0 else ["Y", "U", "V"]
+    body = struct.pack("<I", 4)
+    body += _fixed(meta.get("measurement_setup", "pwt-mitsuba"))
+    body += _fixed(meta.get("image_sensor", ""))
+    body += _fixed(meta.get("light_source", ""))
+    try:
+        ppmm = float(meta.get("ppmm", 0.0) or 0.0)
+    except (TypeError, ValueError):
+        ppmm = 0.0
+    body += struct.pack("<f3f", ppmm if math.isfinite(ppmm) else 0.0, 1.0, 1.0, 1.0)
+    body += struct.pack("<I", 1 if btf.cosine_included else 0)
+    body += struct.pack("<I", 0)  # no XML
+    body += struct.pack("<I", 3)
+    for nm in names:
+        body += struct.pack("<I", len(nm)) + nm.encode("ascii")
+    out = [SIGNATURE_DFMF, struct.pack("<I", 4 + len(body)), body]
+    lights = b"".join(struct.pack("<ff", math.radians(t), math.radians(p))
+                      for t, p in zip(btf.light_dirs.theta, btf.light_dirs.phi))
+    out.append(struct.pack("<I", btf.n_views))
+    for t, p in zip(btf.view_dirs.theta, btf.view_dirs.phi):
+        out.append(struct.pack("<ffI", math.radians(t), math.radians(p), btf.n_lights))
+        out.append(lights)
+    out.append(struct.pack("<III", btf.width, btf.height, 0))  # no rotations
+    out.append(struct.pack("<Ii3f9f", max(k_list), model, 0.0, 0.0, 0.0,
+                           1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0))
+    return b"".join(out)
+
+
+def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "float16",
+               power_iterations: int = 2, oversample: int = 8, seed: int = 0,
+               progress=None, inputs=()) -> None:
+    """Write ``btf`` as a UBO2014 DFMF file (``!DFMF08FCR``) by truncated SVD.
+
+    Parameters
+    ----------
+    btf : BTF
+        Source, read view by view ``2 + 2 * power_iterations`` times.
+    path : str
+        Output ``.btf`` file, written under a temporary name and renamed at the end.
+    components : int or sequence of 3 ints
+        K, the number of SVD terms per channel (clipped to the matrix rank bound
+        min(nL * nV, W * H)).  A sequence gives K per channel (e.g. fewer for chroma).
+    color_model : {1 or "yuv", 0 or "rgb"}
+        Decorrelation before factorising: btflib's YUV (model 1) or plain RGB (0).
+    dtype : {"float16", "float32", "float64"}
+        Stored scalars (IEEE half by default, as UBO2014's own files).
+    power_iterations, oversample, seed : int
+        Randomized subspace iteration: ``oversample`` extra probe vectors,
+        ``power_iterations`` refinement steps, random seed of the probes.
+    progress : callable, Progress, False or None
+        Called once per view of each of the P passes.  A
+        :class:`~pwt_mitsuba.progress.Progress` gets its total set to P * n_views
+        and a ``pass i/P`` note.  None shows a progress line; False shows nothing.
+    """
+    path = os.fspath(path)
+    model = _parse_model(color_model, path)
+    if dtype not in _DTYPE_SIZES:
+        raise BTFError(path, f"unsupported dtype {dtype!r}; use float16, float32 or float64")
+    if isinstance(components, str):  # command-line form "16" or "16,8,8"
+        try:
+            components = [int(x) for x in components.split(",")]
+        except ValueError:
+            raise BTFError(path, f"components must be integers, not {components!r}") from None
+        components = components[0] if len(components) == 1 else components
+    ks = [components] * 3 if isinstance(components, int) else list(components)
+    if len(ks) != 3 or any(not isinstance(k, int) or k < 1 for k in ks):
+        raise BTFError(path, f"components must be a positive integer or 3 of them, "
+                             f"not {components!r}")
+    if int(power_iterations) < 0 or int(oversample) < 0:
+        raise BTFError(path, "power_iterations and oversample must be >= 0")
+    rows, cols = btf.n_lights * btf.n_views, btf.width * btf.height
+    ks = [min(k, rows, cols) for k in ks]
+    passes = 2 + 2 * int(power_iterations)
+    if progress is None:
+        progress = Progress(passes * btf.n_views, f"DFMF {os.path.basename(path)}")
+    elif progress is False:
+        progress = None
+    elif hasattr(progress, "total"):
+        progress.total = passes * btf.n_views
+    src = [btf.path] + list(inputs)
+    import numpy as np
+    np_dtype = _SCALARS[_DTYPE_SIZES[dtype]]
+    with atomic_output(path, inputs=src) as tmp:
+        chan = _Channels(btf, model, progress, passes)
+        u, sxv, sv = _randomized_svd(chan, max(ks), int(oversample), int(power_iterations),
+                                     int(seed))
+        u_np, v_np = C.to_numpy(u), C.to_numpy(sxv)  # I/O boundary: file bytes
+        for name, a in (("U", u_np), ("SxV", v_np)):
+            if dtype == "float16":
+                big = float(np.max(np.abs(a))) if a.size else 0.0
+                if big > HALF_MAX:
+                    raise BTFError(path, f"the {name} factor reaches {big:g}, beyond float16 "
+                                         f"range; write with dtype='float32'")
+        with open(tmp, "wb") as f:
+            f.write(_header_bytes(btf, model, ks))
+            for c in range(3):
+                k = ks[c]
+                f.write(struct.pack("<BIII", _DTYPE_SIZES[dtype], k, rows, cols))
+                f.write(np.asarray(sv[c][:k], dtype=np_dtype).tobytes())
+                f.write(u_np[c, :, :k].astype(np_dtype).tobytes())
+                f.write(v_np[c, :, :k].astype(np_dtype).tobytes())
+
+
+def _sniff(path, head) -> bool:
+    return head is not None and (head.startswith(b"!DFMF08FC") or head.startswith(b"!FMF")
+                                 or head.startswith(b"!PVF06FC")
+                                 or head.startswith(b"!BDIF06R2"))
+
+
+register(Format(
+    name="ubo2014",
+    extensions=(".btf",),
+    sniff=_sniff,
+    open=open_ubo2014,
+    write=write_dfmf,
+    description="UBO2014 .btf: DFMF / FMF matrix factorisation (Bonn BTF database); "
+                "writes DFMF by truncated SVD",
+    write_options=("components", "color_model", "dtype", "power_iterations", "oversample",
+                   "seed"),
+))

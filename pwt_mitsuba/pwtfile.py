@@ -1,0 +1,577 @@
+"""The ``.pwt`` file: compressed BTFs (Polynomial Wavelet Trees, PTM, per-view PCA).
+
+This is the one module that reads and writes ``.pwt`` files; the Mitsuba
+plugin loads them through it without the encoder.  The byte layout is
+documented in ``docs/format.md``; in short (little-endian)::
+
+    8 bytes   magic b"PWTFILE\\x00"
+    u32       format version (VERSION)
+    u32       header length N
+    N bytes   header, UTF-8 JSON: kind, sizes, direction tables, wavelet,
+              depth, light basis, quantisation, codec
+    u32       CRC-32 of the header bytes
+    V x       view table entry: u64 offset, u64 stored length, u32 CRC-32
+    u32       CRC-32 of the view table
+    ...       one block per view (its codec is named in the header)
+
+Kinds:
+
+* ``pwt``      -- per view: wavelet packet tree of the light-basis coefficient
+  images; per (subband, colour channel) a polynomial degree; coefficients
+  quantised with a per-subband step, zig-zag integers in byte planes, LZMA2;
+* ``ptm-rgb``  -- Malzbender PTM, 6 bytes per texel and channel (18 B/texel);
+* ``ptm-lrgb`` -- luminance PTM + RGB (9 B/texel);
+* ``pca``      -- per-view PCA: mean + K eigen-images (8 bit) and K weights per light.
+
+:func:`open_pwt` returns a :class:`PWTBTF` (a :class:`~pwt_mitsuba.btf.BTF`)
+whose ``view(i)`` decodes view ``i`` at the measured lights, and whose
+:meth:`PWTBTF.eval_view` evaluates it at any light directions.
+
+Example
+-------
+>>> import os, tempfile
+>>> from pwt_mitsuba.directions import Directions
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (40.0, 5, 0.0)))
+>>> hdr = ptm_header(name="grey", width=2, height=2, view_dirs=d, light_dirs=d, kind="ptm-rgb")
+>>> blk = ptm_block([0.0] * 5 + [1.0 / 255], [0] * 6, bytes([0, 0, 0, 0, 0, 128] * 12))
+>>> p = os.path.join(tempfile.mkdtemp(), "g.pwt")
+>>> _ = write_pwt(p, hdr, [blk] * len(d))
+>>> b = open_pwt(p)
+>>> round(float(b.view(3).array[0]), 4), b.kind
+(0.502, 'ptm-rgb')
+"""
+
+from __future__ import annotations
+
+import json
+import lzma
+import math
+import os
+import struct
+import zlib
+
+import drjit as dr
+
+from . import compute as C
+from .atomic import atomic_output
+from .btf import BTF
+from .directions import Directions, paraboloid
+from .errors import BTFError
+from .formats.registry import Format, register
+
+__all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "pwt_header",
+           "ptm_header", "pca_header", "ptm_block", "pca_block", "pwt_block",
+           "n_monomials", "monomial_exponents", "monomial_rows", "ptm_rows",
+           "OPPONENT", "LZMA_FILTERS"]
+
+MAGIC = b"PWTFILE\x00"
+VERSION = 1
+KINDS = ("pwt", "ptm-rgb", "ptm-lrgb", "pca")
+_ENTRY = struct.Struct("<QQI")
+
+#: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
+OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
+            (1 / math.sqrt(2), 0.0, -1 / math.sqrt(2)),
+            (1 / math.sqrt(6), -2 / math.sqrt(6), 1 / math.sqrt(6)))
+
+#: the LZMA2 raw stream settings of ``pwt`` view blocks
+LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
+
+
+# -- polynomial bases -------------------------------------------------------------
+def n_monomials(degree: int) -> int:
+    """Number of bivariate monomials of total degree <= ``degree``."""
+    return (degree + 1) * (degree + 2) // 2 if degree >= 0 else 0
+
+
+def monomial_exponents(degree: int) -> list:
+    """Graded order of monomials u**i v**j: degree 0, then 1 (u, v), 2 (u2, uv, v2) ..."""
+    return [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
+
+
+def monomial_rows(dirs: Directions, degree: int) -> list:
+    """Design matrix (list of rows) of graded monomials in paraboloid (u, v)."""
+    ex = monomial_exponents(degree)
+    return [[u ** i * v ** j for i, j in ex] for u, v in dirs.paraboloid()]
+
+
+def ptm_rows(dirs: Directions) -> list:
+    """Malzbender's PTM design matrix: (lu^2, lv^2, lu lv, lu, lv, 1) with (lu, lv) = (x, y)."""
+    return [[x * x, y * y, x * y, x, y, 1.0] for x, y, _ in dirs.xyz()]
+
+
+# -- headers and blocks (writers) -------------------------------------------------
+def _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta):
+    return {"kind": kind, "name": name, "width": int(width), "height": int(height),
+            "channels": 3, "view_dirs": view_dirs.to_json(), "light_dirs": light_dirs.to_json(),
+            "cosine_included": bool(cosine_included), "meta": dict(meta or {})}
+
+
+def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
+               basis, shells, step, subband_scale, bits, cosine_included=True, meta=None):
+    """Header of a ``pwt`` file.
+
+    ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
+    such that the light basis functions are ``monomial_rows(dirs) @ T``;
+    ``shells[d]`` is the number of basis functions of degree d;
+    coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``.
+    """
+    h = _base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
+              "light_coords": "paraboloid", "colour": "opponent",
+              "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],
+              "step": float(step), "subband_scale": [float(x) for x in subband_scale],
+              "bits": int(bits), "codec": "lzma2-raw",
+              "layout": "block = degrees int8[subband][channel], then zig-zag integers "
+                        "as bits/8 byte planes in [subband][channel][basis][row][column] order"})
+    return h
+
+
+def ptm_header(*, name, width, height, view_dirs, light_dirs, kind="ptm-rgb",
+               cosine_included=True, meta=None):
+    """Header of a ``ptm-rgb`` / ``ptm-lrgb`` file."""
+    if kind not in ("ptm-rgb", "ptm-lrgb"):
+        raise BTFError(None, f"unknown PTM kind {kind!r}")
+    h = _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h.update({"light_coords": "ptm-xy", "codec": "none",
+              "layout": "f32 scale[6], i32 bias[6], "
+                        + ("u8 coefficients[channel][row][column][6]" if kind == "ptm-rgb"
+                           else "f32 rgb_scale, u8 luminance[row][column][6], u8 rgb[row][column][3]")})
+    return h
+
+
+def pca_header(*, name, width, height, view_dirs, light_dirs, components,
+               cosine_included=True, meta=None):
+    """Header of a per-view ``pca`` file with ``components`` eigen-images per view."""
+    h = _base_header("pca", name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h.update({"components": int(components), "codec": "none",
+              "layout": "u32 K, f32 scale[K+1], f32 bias[K+1], f32 weights[light][K], "
+                        "u8 images[K+1][row][column][rgb] (image 0 = mean)"})
+    return h
+
+
+def ptm_block(scales, biases, coeff_bytes: bytes, rgb_scale=None, rgb_bytes: bytes = b"") -> bytes:
+    """One PTM view block (``ptm-lrgb`` when ``rgb_scale`` is given)."""
+    out = struct.pack("<6f6i", *[float(s) for s in scales], *[int(b) for b in biases])
+    if rgb_scale is not None:
+        out += struct.pack("<f", float(rgb_scale))
+    return out + bytes(coeff_bytes) + bytes(rgb_bytes)
+
+
+def pca_block(scales, biases, weights, image_bytes: bytes) -> bytes:
+    """One PCA view block; ``weights`` is a flat list [light][K]."""
+    k = len(scales) - 1
+    return (struct.pack("<I", k) + struct.pack(f"<{k + 1}f", *scales)
+            + struct.pack(f"<{k + 1}f", *biases) + struct.pack(f"<{len(weights)}f", *weights)
+            + bytes(image_bytes))
+
+
+def pwt_block(degrees: bytes, planes: bytes) -> bytes:
+    """One PWT view block: LZMA2 raw stream of the degree table and the byte planes."""
+    return lzma.compress(bytes(degrees) + bytes(planes), format=lzma.FORMAT_RAW,
+                         filters=LZMA_FILTERS)
+
+
+def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
+    """Write a ``.pwt`` file from a header and an iterable of per-view blocks.
+
+    Blocks are consumed one at a time (streaming).  Returns the file size in
+    bytes.  The file appears only when complete.
+    """
+    if header.get("kind") not in KINDS:
+        raise BTFError(path, f"unknown .pwt kind {header.get('kind')!r}")
+    hbytes = json.dumps(header, sort_keys=True).encode("utf-8")
+    nv = len(header["view_dirs"]["theta"])
+    with atomic_output(path, inputs=inputs) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(MAGIC)
+            f.write(struct.pack("<II", VERSION, len(hbytes)))
+            f.write(hbytes)
+            f.write(struct.pack("<I", zlib.crc32(hbytes)))
+            table_pos = f.tell()
+            f.write(b"\0" * (nv * _ENTRY.size + 4))
+            entries = []
+            for blk in blocks:
+                entries.append((f.tell(), len(blk), zlib.crc32(blk)))
+                f.write(blk)
+            if len(entries) != nv:
+                raise BTFError(path, f"{len(entries)} view blocks for {nv} views")
+            table = b"".join(_ENTRY.pack(*e) for e in entries)
+            f.seek(table_pos)
+            f.write(table)
+            f.write(struct.pack("<I", zlib.crc32(table)))
+    return os.path.getsize(path)
+
+
+# -- reader -----------------------------------------------------------------------
+def _colour_to_rgb(opp, n, hw):
+    """[n, 3 (opponent), hw] flat -> [n, hw, 3] RGB flat."""
+    p = dr.arange(C.UInt32, n * hw * 3)
+    c = p % 3
+    q = p // 3
+    k = q // hw
+    t = q - k * hw
+    out = C.Float(0.0)
+    for j in range(3):
+        v = dr.gather(C.Float, opp, (k * 3 + j) * hw + t)
+        w = dr.select(c == 0, OPPONENT[j][0], dr.select(c == 1, OPPONENT[j][1], OPPONENT[j][2]))
+        out = out + w * v
+    return out
+
+
+class PWTBTF(BTF):
+    """A compressed BTF read from a ``.pwt`` file (any kind)."""
+
+    format = "pwt"
+
+    def __init__(self, path):
+        path = os.fspath(path)
+        try:
+            size = os.path.getsize(path)
+            self._fh = open(path, "rb")
+        except OSError as e:
+            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
+        self.bytes_on_disk = size
+        try:
+            self._parse(path, size)
+        except BaseException:
+            self._fh.close()
+            raise
+
+    def _read(self, path, n, what):
+        b = self._fh.read(n)
+        if len(b) != n:
+            raise BTFError(path, f"file is truncated (in the {what})")
+        return b
+
+    def _parse(self, path, size):
+        magic = self._read(path, 8, "signature")
+        if magic != MAGIC:
+            raise BTFError(path, f"not a .pwt file (signature {magic!r})")
+        version, hlen = struct.unpack("<II", self._read(path, 8, "version field"))
+        if version > VERSION:
+            raise BTFError(path, f".pwt format version {version} is newer than this reader "
+                                 f"(version {VERSION}); upgrade pwt-mitsuba")
+        if version < 1:
+            raise BTFError(path, f"invalid .pwt format version {version}")
+        if hlen > size - 20:
+            raise BTFError(path, f"file is truncated (header length {hlen}, file size {size})")
+        hbytes = self._read(path, hlen, "header")
+        (hcrc,) = struct.unpack("<I", self._read(path, 4, "header checksum"))
+        if zlib.crc32(hbytes) != hcrc:
+            raise BTFError(path, "header checksum mismatch (file is corrupt)")
+        try:
+            h = json.loads(hbytes.decode("utf-8"))
+            kind = h["kind"]
+            views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
+            lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
+            width, height = int(h["width"]), int(h["height"])
+        except BTFError as e:
+            raise BTFError(path, e.problem) from None
+        except (ValueError, KeyError, TypeError, AttributeError) as e:
+            raise BTFError(path, f"header is malformed ({e!r})") from None
+        if kind not in KINDS:
+            raise BTFError(path, f"unknown .pwt kind {kind!r} (known: {', '.join(KINDS)})")
+        super().__init__(path=path, name=str(h.get("name", "pwt")), width=width, height=height,
+                         view_dirs=views, light_dirs=lights,
+                         cosine_included=bool(h.get("cosine_included", True)),
+                         meta=dict(h.get("meta", {})))
+        self.header = h
+        self.kind = kind
+        try:
+            self._setup_kind(h)
+        except (ValueError, KeyError, TypeError, IndexError) as e:
+            raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
+        nv = self.n_views
+        tsize = nv * _ENTRY.size
+        if self._fh.tell() + tsize + 4 > size:
+            raise BTFError(path, "file is truncated (in the view table)")
+        table = self._read(path, tsize, "view table")
+        (tcrc,) = struct.unpack("<I", self._read(path, 4, "view table checksum"))
+        if zlib.crc32(table) != tcrc:
+            raise BTFError(path, "view table checksum mismatch (file is corrupt)")
+        start = self._fh.tell()
+        self._table = []
+        for i in range(nv):
+            off, n, crc = _ENTRY.unpack_from(table, i * _ENTRY.size)
+            if off < start or off + n > size:
+                raise BTFError(path, f"view {i} lies outside the file (file is truncated)")
+            self._table.append((off, n, crc))
+
+    def _setup_kind(self, h):
+        from . import wavelets
+        hw = self.width * self.height
+        if self.kind == "pwt":
+            self.wavelet = str(h["wavelet"])
+            self.depth = int(h["depth"])
+            self.max_degree = int(h["max_degree"])
+            self.basis = [[float(x) for x in r] for r in h["basis"]]
+            self.shells = [int(s) for s in h["shells"]]
+            self.step = float(h["step"])
+            self.subband_scale = [float(x) for x in h["subband_scale"]]
+            self.bits = int(h["bits"])
+            self.n_basis = sum(self.shells)
+            wavelets.check_shape(self.height, self.width, self.depth)
+            ns = 4 ** self.depth
+            if len(self.subband_scale) != ns:
+                raise ValueError(f"{len(self.subband_scale)} subband scales for {ns} subbands")
+            if len(self.basis) != n_monomials(self.max_degree) or \
+                    any(len(r) != self.n_basis for r in self.basis):
+                raise ValueError("basis matrix does not match max_degree and shells")
+            if len(self.shells) != self.max_degree + 1 or not 1 <= self.bits <= 32:
+                raise ValueError("shells or bits out of range")
+            self.cum = [0]
+            for s in self.shells:
+                self.cum.append(self.cum[-1] + s)
+        elif self.kind == "ptm-rgb":
+            self.fixed_size = 48 + 18 * hw
+        elif self.kind == "ptm-lrgb":
+            self.fixed_size = 52 + 9 * hw
+        elif self.kind == "pca":
+            k = int(h["components"])
+            self.components = k
+            self.fixed_size = 4 + 8 * (k + 1) + 4 * self.n_lights * k + (k + 1) * hw * 3
+        self._basis_cache = {}
+
+    # -- raw blocks -----------------------------------------------------------
+    def _block(self, i):
+        off, n, crc = self._table[i]
+        self._fh.seek(off)
+        blob = self._fh.read(n)
+        if len(blob) != n:
+            raise BTFError(self.path, f"view {i} is truncated")
+        if zlib.crc32(blob) != crc:
+            raise BTFError(self.path, f"view {i} checksum mismatch (file is corrupt)")
+        if self.kind == "pwt":
+            try:
+                blob = lzma.decompress(blob, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+            except lzma.LZMAError as e:
+                raise BTFError(self.path, f"view {i} cannot be decompressed ({e})") from None
+        elif len(blob) != self.fixed_size:
+            raise BTFError(self.path, f"view {i} block holds {len(blob)} bytes, expected "
+                                      f"{self.fixed_size}")
+        return blob
+
+    # -- light basis ------------------------------------------------------------
+    def light_matrix(self, dirs: Directions):
+        """[n_dirs, n_basis] tensor: the stored light basis evaluated at ``dirs``."""
+        key = (dirs.theta, dirs.phi)
+        m = self._basis_cache.get(key)
+        if m is None:
+            if self.kind == "pwt":
+                A = monomial_rows(dirs, self.max_degree)
+                T = self.basis
+                rows = [[math.fsum(a[t] * T[t][k] for t in range(len(a)))
+                         for k in range(self.n_basis)] for a in A]
+            else:
+                rows = ptm_rows(dirs)
+            m = C.tensor([x for r in rows for x in r], (len(dirs), len(rows[0])))
+            self._basis_cache[key] = m
+        return m
+
+    # -- decoding ---------------------------------------------------------------
+    def _read_view(self, i):
+        return self.eval_view(i, self.light_dirs)
+
+    def eval_view(self, i: int, lights: Directions):
+        """View ``i`` evaluated at any light directions: tensor [len(lights), H, W, 3].
+
+        PWT and PTM evaluate their polynomials; PCA interpolates its per-light
+        weights (inverse-distance weighting of the 3 nearest measured lights in
+        the paraboloid plane).
+        """
+        i = int(i)
+        if not 0 <= i < self.n_views:
+            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        blob = self._block(i)
+        try:
+            if self.kind == "pwt":
+                return self._eval_pwt(i, blob, lights)
+            if self.kind in ("ptm-rgb", "ptm-lrgb"):
+                return self._eval_ptm(blob, lights)
+            return self._eval_pca(blob, lights)
+        except (struct.error, ValueError, IndexError) as e:
+            raise BTFError(self.path, f"view {i} block is malformed ({e})") from None
+
+    def coefficients(self, i: int):
+        """PWT only: dequantised coefficient images of view ``i``.
+
+        Returns a tensor ``[n_basis, 3, H, W]`` in the opponent colour space
+        (``OPPONENT``), one image per light basis function.
+        """
+        if self.kind != "pwt":
+            raise BTFError(self.path, f"coefficients() needs a pwt file, this is {self.kind}")
+        return self._pwt_coefficients(i, self._block(i))
+
+    def degrees(self, i: int) -> list:
+        """PWT only: degree per (subband, channel) of view ``i`` (-1 = pruned)."""
+        ns = 4 ** self.depth
+        return [int(b) for b in struct.unpack(f"<{ns * 3}b", self._block(i)[:ns * 3])]
+
+    def _pwt_coefficients(self, i, blob):
+        import numpy as np
+        from . import wavelets
+        ns = 4 ** self.depth
+        h, w = self.height >> self.depth, self.width >> self.depth
+        hw = h * w
+        if len(blob) < ns * 3:
+            raise BTFError(self.path, f"view {i} block is too short for its degree table")
+        degs = struct.unpack(f"<{ns * 3}b", blob[:ns * 3])
+        band_ids = []          # band id = (k * 3 + ch) * ns + s, in storage order
+        for s in range(ns):
+            for ch in range(3):
+                d = degs[s * 3 + ch]
+                if not -1 <= d <= self.max_degree:
+                    raise BTFError(self.path, f"view {i} has degree {d} outside "
+                                              f"[-1, {self.max_degree}]")
+                for k in range(self.cum[d + 1] if d >= 0 else 0):
+                    band_ids.append((k * 3 + ch) * ns + s)
+        nb = (self.bits + 7) // 8
+        n = len(band_ids) * hw
+        body = blob[ns * 3:]
+        if len(body) != n * nb:
+            raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
+                                      f"expected {n * nb}")
+        total = self.n_basis * 3 * ns * hw
+        if n == 0:
+            flat = dr.zeros(C.Float, total)
+        else:
+            planes = np.frombuffer(body, dtype=np.uint8).reshape(nb, n)
+            u = np.zeros(n, dtype=np.uint32)
+            for b in range(nb):
+                u |= planes[b].astype(np.uint32) << np.uint32(8 * b)
+            uz = C.UInt32(u)
+            q = C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
+            scale = C.Float([self.step * x for x in self.subband_scale])
+            bid = C.UInt32(band_ids)
+            p = dr.arange(C.UInt32, n)
+            j = p // hw
+            b_of = dr.gather(C.UInt32, bid, j)
+            val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
+            flat = dr.zeros(C.Float, total)
+            dr.scatter(flat, val, b_of * hw + (p - j * hw))
+        coeffs = C.TensorXf(flat, shape=(self.n_basis * 3, ns, h, w, 1))
+        img = wavelets.wp_reconstruct(coeffs, self.wavelet)
+        return C.TensorXf(img.array, shape=(self.n_basis, 3, self.height, self.width))
+
+    def _eval_pwt(self, i, blob, lights):
+        c = self._pwt_coefficients(i, blob)
+        hw = self.height * self.width
+        Q = self.light_matrix(lights)                                   # [n, nb]
+        flat = C.TensorXf(c.array, shape=(self.n_basis, 3 * hw))
+        y = dr.matmul(Q, flat)                                          # [n, 3*hw] opponent
+        rgb = _colour_to_rgb(y.array, len(lights), hw)
+        return C.TensorXf(rgb, shape=(len(lights), self.height, self.width, 3))
+
+    def _eval_ptm(self, blob, lights):
+        import numpy as np
+        hw = self.height * self.width
+        sc = struct.unpack_from("<6f", blob, 0)
+        bi = struct.unpack_from("<6i", blob, 24)
+        Q = self.light_matrix(lights)                                   # [n, 6]
+        n = len(lights)
+        if self.kind == "ptm-rgb":
+            raw = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=48).astype(np.float32))
+            k = dr.arange(C.UInt32, 18 * hw) % 6
+            coef = (raw - dr.gather(C.Float, C.Float(bi), k)) * dr.gather(C.Float, C.Float(sc), k)
+            # [3][hw][6] -> [6, 3*hw]
+            p = dr.arange(C.UInt32, 18 * hw)
+            kk = p // (3 * hw)
+            t = p - kk * (3 * hw)
+            cm = dr.gather(C.Float, coef, t * 6 + kk)
+            y = dr.matmul(Q, C.TensorXf(cm, shape=(6, 3 * hw)))         # [n, 3(ch) * hw]
+            p = dr.arange(C.UInt32, n * hw * 3)
+            c = p % 3
+            q = p // 3
+            l = q // hw
+            tt = q - l * hw
+            out = dr.gather(C.Float, y.array, l * (3 * hw) + c * hw + tt)
+            return C.TensorXf(out, shape=(n, self.height, self.width, 3))
+        (rgb_scale,) = struct.unpack_from("<f", blob, 48)
+        lum = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=52, count=6 * hw)
+                      .astype(np.float32))
+        rgb = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=52 + 6 * hw, count=3 * hw)
+                      .astype(np.float32)) * (rgb_scale / 255.0)
+        k = dr.arange(C.UInt32, 6 * hw) % 6
+        coef = (lum - dr.gather(C.Float, C.Float(bi), k)) * dr.gather(C.Float, C.Float(sc), k)
+        p = dr.arange(C.UInt32, 6 * hw)
+        kk = p // hw
+        cm = dr.gather(C.Float, coef, (p - kk * hw) * 6 + kk)
+        L = dr.matmul(Q, C.TensorXf(cm, shape=(6, hw)))                 # [n, hw]
+        p = dr.arange(C.UInt32, n * hw * 3)
+        q = p // 3
+        out = dr.gather(C.Float, L.array, q) * dr.gather(C.Float, rgb, p % (3 * hw))
+        return C.TensorXf(out, shape=(n, self.height, self.width, 3))
+
+    def _pca_weights(self, W, lights):
+        """Weights [n, K] at ``lights``: exact at measured lights, else 3-nearest IDW."""
+        k = self.components
+        if lights.same_as(self.light_dirs):
+            return C.tensor(W, (len(lights), k))
+        meas = self.light_dirs.paraboloid()
+        rows = []
+        for u, v in lights.paraboloid():
+            d = sorted(((u - a) ** 2 + (v - b) ** 2, j) for j, (a, b) in enumerate(meas))[:3]
+            if d[0][0] < 1e-12:
+                wts = [(1.0, d[0][1])]
+            else:
+                wts = [(1.0 / dd, j) for dd, j in d]
+            tot = sum(w for w, _ in wts)
+            rows.append([sum(w * W[j * k + c] for w, j in wts) / tot for c in range(k)])
+        return C.tensor([x for r in rows for x in r], (len(lights), k))
+
+    def _eval_pca(self, blob, lights):
+        import numpy as np
+        hw3 = self.height * self.width * 3
+        (k,) = struct.unpack_from("<I", blob, 0)
+        if k != self.components:
+            raise ValueError(f"block has {k} components, header says {self.components}")
+        sc = struct.unpack_from(f"<{k + 1}f", blob, 4)
+        bi = struct.unpack_from(f"<{k + 1}f", blob, 4 + 4 * (k + 1))
+        off = 4 + 8 * (k + 1)
+        W = struct.unpack_from(f"<{self.n_lights * k}f", blob, off)
+        off += 4 * self.n_lights * k
+        raw = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=off).astype(np.float32))
+        j = dr.arange(C.UInt32, (k + 1) * hw3) // hw3
+        img = raw * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
+        n = len(lights)
+        mean = dr.gather(C.Float, img, dr.arange(C.UInt32, n * hw3) % hw3)
+        if k == 0:
+            return C.TensorXf(mean, shape=(n, self.height, self.width, 3))
+        E = C.TensorXf(dr.gather(C.Float, img, hw3 + dr.arange(C.UInt32, k * hw3)),
+                       shape=(k, hw3))
+        y = dr.matmul(self._pca_weights(W, lights), E)
+        return C.TensorXf(y.array + mean, shape=(n, self.height, self.width, 3))
+
+    def summary(self) -> dict:
+        s = super().summary()
+        s.update({"kind": self.kind, "bytes": self.bytes_on_disk})
+        if self.kind == "pwt":
+            s.update({"wavelet": self.wavelet, "depth": self.depth,
+                      "max_degree": self.max_degree, "bits": self.bits})
+        return s
+
+    def close(self):
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+def open_pwt(path) -> PWTBTF:
+    """Open a ``.pwt`` file (any kind) as a BTF."""
+    return PWTBTF(path)
+
+
+register(Format(
+    name="pwt",
+    extensions=(".pwt",),
+    sniff=lambda path, head: head is not None and head.startswith(MAGIC),
+    open=open_pwt,
+    write=None,
+    description="compressed BTF: Polynomial Wavelet Tree, PTM or per-view PCA (pwt-encode)",
+))
