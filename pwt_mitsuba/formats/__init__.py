@@ -30,6 +30,7 @@ from . import registry
 from . import rawbtf  # noqa: F401  (registers itself)
 from .. import pwtfile  # noqa: F401  (registers the .pwt reader)
 from . import ubo2014  # noqa: F401  (registers itself)
+from . import ubo2003  # noqa: F401  (registers ubo2003-zip and image-folder)
 
 __all__ = ["open_btf", "write_btf", "registry"]
 

@@ -1,0 +1,443 @@
+"""UBO2003 / ATRIUM BTFs: a zip archive, or a folder, of one image per (view, light).
+
+Two formats share this module:
+
+* ``ubo2003-zip`` -- a ``.zip`` whose members are named
+  ``... tlTTT plPPP tvTTT pvPPP.ext`` (see :mod:`.ubo_names`), as the Bonn
+  UBO2003 and ATRIUM databases ship them.  Members may be 8-bit JPEG (the
+  original data), PNG, OpenEXR or Radiance ``.hdr`` (ATRIUM HDR);
+* ``image-folder`` -- a folder (searched recursively) of such images.
+
+Reading (value conventions in :mod:`.images`): JPEG and PNG values are decoded
+with gamma 2.2, ``(v / 255) ** 2.2`` (not the sRGB curve); EXR and HDR values
+are linear and kept as stored.  The direction tables come from the names:
+views and lights each sorted by theta, then phi (the UBO index order; a set
+equal to :meth:`Directions.ubo81` is that table).  Opening builds an index of
+the members and reads every image *header* -- missing or duplicate
+(tl, pl, tv, pv) images and images of different sizes are reported right
+away -- but decodes no pixels; :meth:`view` decodes only the images of one
+view.  Row 0 of a view tensor is the top row of the images.
+
+Writing: one image per (view, light), named
+``tvTTT_pvPPP/NNNNN tlTTT plPPP tvTTT pvPPP.ext`` with angles rounded to
+integer degrees (two directions that round alike raise :class:`BTFError`);
+``image_format`` 'jpg' (default for zips; 8 bit, gamma 2.2, ``quality``),
+'png' (8 bit, gamma 2.2), 'exr' (default for folders; linear half or float,
+``dtype``) or 'hdr' (RGBE).  8-bit formats clamp values to [0, 1].
+
+Example
+-------
+>>> import tempfile, os
+>>> from pwt_mitsuba import compute as C
+>>> from pwt_mitsuba.btf import FunctionBTF
+>>> from pwt_mitsuba.directions import Directions
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 2, 0.0)))
+>>> b = FunctionBTF(lambda i: C.full((3, 4, 4, 3), 0.25), d, d, 4, 4, name="grey")
+>>> p = os.path.join(tempfile.mkdtemp(), "grey.zip")
+>>> write_ubo2003_zip(b, p, image_format="png")
+>>> r = open_ubo2003_zip(p)
+>>> r.format, r.n_views, r.n_lights, r.view_dirs.theta
+('ubo2003-zip', 3, 3, (0.0, 45.0, 45.0))
+>>> abs(float(r.view(1).array[0]) - 0.25) < 0.005
+True
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+import zlib
+
+from ..atomic import atomic_output
+from ..btf import BTF
+from ..directions import Directions
+from ..errors import BTFError
+from . import registry
+from .images import (KINDS, decode_image, encode_images, image_info, normalise_format,
+                     to_linear)
+from .registry import Format, register
+from .ubo_names import format_key, format_ubo_name, parse_ubo_name, ubo_degrees
+
+__all__ = ["UBOImageSet", "UBO2003Zip", "ImageFolder", "open_ubo2003_zip",
+           "open_image_folder", "write_ubo2003_zip", "write_image_folder"]
+
+_ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
+_HEAD = 4096
+_LIST = 5          # how many names an error message lists
+
+
+def _listing(items) -> str:
+    items = list(items)
+    shown = ", ".join(items[:_LIST])
+    return shown + (f" and {len(items) - _LIST} more" if len(items) > _LIST else "")
+
+
+def _directions(pairs) -> Directions:
+    """(theta, phi) pairs -> Directions ordered by theta, then phi (UBO order)."""
+    order = sorted(set(pairs))
+    d = Directions(tuple(t for t, _ in order), tuple(p for _, p in order))
+    u = Directions.ubo81()
+    if len(d) == len(u) and d.theta == u.theta and d.phi == u.phi:
+        return u
+    return d
+
+
+class UBOImageSet(BTF):
+    """A BTF stored as one UBO-named image per (view, light).
+
+    Subclasses provide the member list and :meth:`_read_member`; this class
+    builds and checks the index and decodes views.
+    """
+
+    def __init__(self, path, members, *, name, kind_word):
+        self.path = path          # named by errors raised while checking the headers
+        keys = {}
+        for m in members:
+            k = parse_ubo_name(m)
+            if k is not None:
+                keys.setdefault(k.angles, []).append(m)
+        if not keys:
+            few = _listing(repr(m) for m in members) if members else "none"
+            raise BTFError(path, f"{kind_word} holds no images named with the UBO pattern "
+                                 f"'... tlTTT plPPP tvTTT pvPPP.jpg|png|exr|hdr' "
+                                 f"(members: {few})")
+        dups = {a: ms for a, ms in keys.items() if len(ms) > 1}
+        if dups:
+            desc = _listing(f"{format_key(*a)} ({' and '.join(repr(m) for m in sorted(ms))})"
+                            for a, ms in sorted(dups.items()))
+            raise BTFError(path, f"duplicate image(s) for {len(dups)} (light, view) "
+                                 f"pair(s): {desc}")
+        views = _directions((a[2], a[3]) for a in keys)
+        lights = _directions((a[0], a[1]) for a in keys)
+        table = []
+        missing = []
+        for tv, pv in zip(views.theta, views.phi):
+            row = []
+            for tl, pl in zip(lights.theta, lights.phi):
+                ms = keys.get((tl, pl, tv, pv))
+                if ms is None:
+                    missing.append(format_key(tl, pl, tv, pv))
+                    row.append(None)
+                else:
+                    row.append(ms[0])
+            table.append(row)
+        if missing:
+            raise BTFError(path, f"{len(missing)} image(s) missing of the "
+                                 f"{len(views)} views x {len(lights)} lights = "
+                                 f"{len(views) * len(lights)}: {_listing(missing)}")
+        self._table = table
+        width, height, kinds = self._check_headers(path, table)
+        super().__init__(path=path, name=name, width=width, height=height,
+                         view_dirs=views, light_dirs=lights, cosine_included=True,
+                         meta={"image_kinds": sorted(kinds),
+                               "images": len(views) * len(lights)})
+
+    # -- member access (subclasses) -----------------------------------------
+    def _read_member(self, member: str, n: int | None = None) -> bytes:
+        """The member's bytes (the first ``n`` at least when ``n`` is given)."""
+        raise NotImplementedError
+
+    def _member_file(self, member: str):
+        """A file holding the member's bytes, or ``None`` (zip members)."""
+        return None
+
+    # -- checks and decoding --------------------------------------------------
+    def _check_headers(self, path, table):
+        """Read every image header: same size everywhere (no pixels decoded)."""
+        first = None
+        kinds = set()
+        for row in table:
+            for m in row:
+                info = image_info(self._read_member(m, _HEAD), path=path, member=m,
+                                  complete=False)
+                if info is None:
+                    info = image_info(self._read_member(m), path=path, member=m)
+                kinds.add(info.kind)
+                if first is None:
+                    first = (m, info)
+                elif (info.width, info.height) != (first[1].width, first[1].height):
+                    raise BTFError(path, f"member {m!r} is {info.width} x {info.height} "
+                                         f"pixels, but {first[0]!r} is "
+                                         f"{first[1].width} x {first[1].height}")
+        return first[1].width, first[1].height, kinds
+
+    def _read_view(self, i):
+        images = []
+        for m in self._table[i]:
+            a = decode_image(self._read_member(m), file=self._member_file(m),
+                             path=self.path, member=m)
+            if a.shape[:2] != (self.height, self.width):
+                raise BTFError(self.path, f"member {m!r} is {a.shape[1]} x {a.shape[0]} "
+                                          f"pixels, expected {self.width} x {self.height}")
+            images.append(a)
+        return to_linear(images)
+
+    def member(self, view: int, light: int) -> str:
+        """Name of the image of (view, light)."""
+        return self._table[view][light]
+
+
+class UBO2003Zip(UBOImageSet):
+    """Reader of UBO2003 / ATRIUM ``.zip`` archives (format ``ubo2003-zip``)."""
+
+    format = "ubo2003-zip"
+
+    def __init__(self, path):
+        path = os.fspath(path)
+        try:
+            self._zip = zipfile.ZipFile(path, "r")
+        except FileNotFoundError:
+            raise BTFError(path, "no such file") from None
+        except OSError as e:
+            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
+        except (zipfile.BadZipFile, ValueError, EOFError) as e:
+            raise BTFError(path, f"not a readable zip archive ({e})") from None
+        try:
+            members = [z.filename for z in self._zip.infolist() if not z.is_dir()]
+            name = os.path.splitext(os.path.basename(path))[0]
+            super().__init__(path, members, name=name, kind_word="zip archive")
+        except BaseException:
+            self._zip.close()
+            raise
+
+    def _read_member(self, member, n=None):
+        try:
+            with self._zip.open(member) as f:
+                return f.read() if n is None else f.read(n)
+        except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, OSError,
+                NotImplementedError, RuntimeError) as e:
+            raise BTFError(self.path, f"member {member!r} cannot be read from the "
+                                      f"archive ({e})") from None
+
+    def close(self):
+        self._zip.close()
+
+
+class ImageFolder(UBOImageSet):
+    """Reader of a folder (recursive) of UBO-named images (format ``image-folder``)."""
+
+    format = "image-folder"
+
+    def __init__(self, path):
+        path = os.fspath(path)
+        if not os.path.isdir(path):
+            raise BTFError(path, "not a folder")
+        self._root = path
+        members = []
+        for dirpath, dirnames, filenames in os.walk(path):
+            dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+            rel = os.path.relpath(dirpath, path)
+            for f in sorted(filenames):
+                if not f.startswith("."):
+                    members.append(f if rel == "." else f"{rel}/{f}".replace(os.sep, "/"))
+        name = os.path.basename(os.path.normpath(path))
+        super().__init__(path, members, name=name, kind_word="folder")
+
+    def _member_file(self, member):
+        return os.path.join(self._root, *member.split("/"))
+
+    def _read_member(self, member, n=None):
+        try:
+            with open(self._member_file(member), "rb") as f:
+                return f.read() if n is None else f.read(n)
+        except OSError as e:
+            raise BTFError(self.path, f"member {member!r} cannot be read: "
+                                      f"{e.strerror or e}") from None
+
+
+def open_ubo2003_zip(path) -> UBO2003Zip:
+    """Open a UBO2003 / ATRIUM zip archive (JPEG, PNG, EXR or HDR members)."""
+    return UBO2003Zip(path)
+
+
+def open_image_folder(path) -> ImageFolder:
+    """Open a folder of UBO-named images (searched recursively)."""
+    return ImageFolder(path)
+
+
+# -- writing -------------------------------------------------------------------
+def _integer_names(dirs: Directions, what: str, path):
+    """Integer-degree (theta, phi) per direction; error when two coincide."""
+    seen = {}
+    out = []
+    for i, (t, p) in enumerate(zip(dirs.theta, dirs.phi)):
+        key = (int(round(t)), ubo_degrees(p))
+        if key in seen:
+            j = seen[key]
+            raise BTFError(path, f"{what} directions {j} (theta={dirs.theta[j]:g}, "
+                                 f"phi={dirs.phi[j]:g}) and {i} (theta={t:g}, phi={p:g}) "
+                                 f"both round to theta={key[0]}, phi={key[1]}: UBO image "
+                                 f"names hold integer degrees")
+        seen[key] = i
+        out.append(key)
+    return out
+
+
+def _writer_options(path, image_format, quality, dtype):
+    """Validate writer options -> (kind, quality, dtype)."""
+    try:
+        kind = normalise_format(image_format)
+    except ValueError as e:
+        raise BTFError(path, str(e)) from None
+    if quality is not None and kind != "jpeg":
+        raise BTFError(path, f"option quality applies to JPEG only, not {kind.upper()}")
+    if dtype is not None and kind != "exr":
+        raise BTFError(path, f"option dtype applies to EXR only, not {kind.upper()}")
+    if quality is None:
+        quality = 95
+    try:
+        quality = int(quality)
+    except (TypeError, ValueError):
+        raise BTFError(path, f"quality must be an integer 1-100, not {quality!r}") from None
+    if not 1 <= quality <= 100:
+        raise BTFError(path, f"quality must be in 1-100, not {quality}")
+    dtype = "float16" if dtype is None else str(dtype)
+    if dtype not in ("float16", "float32"):
+        raise BTFError(path, f"unsupported EXR dtype {dtype!r}; use float16 or float32")
+    return kind, quality, dtype
+
+
+def _image_writer(btf: BTF, path, image_format, quality, dtype):
+    """Check options and names up front; returns ``kind`` and ``write(emit, progress)``.
+
+    ``write`` encodes every view of ``btf`` and hands ``(member name, bytes)``
+    to ``emit``, calling ``progress()`` after each view.
+    """
+    kind, quality, dtype = _writer_options(path, image_format, quality, dtype)
+    views = _integer_names(btf.view_dirs, "view", path)
+    lights = _integer_names(btf.light_dirs, "light", path)
+    ext = KINDS[kind]
+    nl = btf.n_lights
+
+    def write(emit, progress):
+        for v, (tv, pv) in enumerate(views):
+            datas = encode_images(btf.view(v), kind, quality=quality, dtype=dtype, path=path)
+            for l, ((tl, pl), data) in enumerate(zip(lights, datas)):
+                emit(format_ubo_name(v * nl + l, tl, pl, tv, pv, ext), data)
+            if progress is not None:
+                progress()
+    return kind, write
+
+
+def write_ubo2003_zip(btf: BTF, path, *, image_format: str = "jpg", quality=None,
+                      dtype=None, progress=None, inputs=()) -> None:
+    """Write ``btf`` as a UBO2003-style zip: one image per (view, light).
+
+    Parameters
+    ----------
+    btf : BTF
+        Any BTF; views are read one at a time.
+    path : str
+        Output ``.zip`` (written under a temporary name, renamed when complete).
+    image_format : {"jpg", "png", "exr", "hdr"}
+        Member type: 8-bit gamma-2.2 JPEG (default) or PNG -- both clamp to
+        [0, 1] --, linear OpenEXR, or Radiance RGBE.
+    quality : int, optional
+        JPEG quality 1-100 (default 95); JPEG only.
+    dtype : {"float16", "float32"}, optional
+        EXR sample type (default float16, lossless at half precision); EXR only.
+    progress : callable, optional
+        Called once per view written.
+
+    Example
+    -------
+    >>> import tempfile, os, zipfile
+    >>> from pwt_mitsuba import compute as C
+    >>> from pwt_mitsuba.btf import FunctionBTF
+    >>> from pwt_mitsuba.directions import Directions
+    >>> d = Directions.from_rings(((0.0, 1, 0.0),))
+    >>> p = os.path.join(tempfile.mkdtemp(), "one.zip")
+    >>> write_ubo2003_zip(FunctionBTF(lambda i: C.full((1, 2, 2, 3), 0.5), d, d, 2, 2), p)
+    >>> zipfile.ZipFile(p).namelist()
+    ['tv000_pv000/00000 tl000 pl000 tv000 pv000.jpg']
+    """
+    kind, write = _image_writer(btf, path, image_format, quality, dtype)
+    # JPEG / PNG are compressed already: store them; deflate EXR / HDR
+    method = zipfile.ZIP_STORED if kind in ("jpeg", "png") else zipfile.ZIP_DEFLATED
+    with atomic_output(path, inputs=[btf.path] + list(inputs)) as tmp:
+        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+            def emit(name, data):
+                info = zipfile.ZipInfo(name, date_time=(2003, 1, 1, 0, 0, 0))
+                info.compress_type = method
+                zf.writestr(info, data)
+            write(emit, progress)
+
+
+def write_image_folder(btf: BTF, path, *, image_format: str = "exr", quality=None,
+                       dtype=None, progress=None, inputs=()) -> None:
+    """Write ``btf`` as a folder of UBO-named images (EXR by default).
+
+    The folder is built under a temporary name next to ``path`` and renamed
+    when complete; options as in :func:`write_ubo2003_zip`, but
+    ``image_format`` defaults to ``'exr'`` (linear, half precision).
+
+    Example
+    -------
+    >>> import tempfile, os
+    >>> from pwt_mitsuba import compute as C
+    >>> from pwt_mitsuba.btf import FunctionBTF
+    >>> from pwt_mitsuba.directions import Directions
+    >>> d = Directions.from_rings(((30.0, 2, 0.0),))
+    >>> p = os.path.join(tempfile.mkdtemp(), "set")
+    >>> write_image_folder(FunctionBTF(lambda i: C.full((2, 2, 2, 3), 3.0), d, d, 2, 2), p)
+    >>> sorted(os.listdir(p))
+    ['tv030_pv000', 'tv030_pv180']
+    >>> float(open_image_folder(p).view(1).array[0])
+    3.0
+    """
+    _, write = _image_writer(btf, path, image_format, quality, dtype)
+    with atomic_output(path, inputs=[btf.path] + list(inputs), directory=True) as tmp:
+        def emit(name, data):
+            target = os.path.join(tmp, *name.split("/"))
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            with open(target, "wb") as f:
+                f.write(data)
+        write(emit, progress)
+
+
+# -- detection -----------------------------------------------------------------
+def _sniff_zip(path, head) -> bool:
+    """A zip archive with UBO-named members -- or a zip no other format claims,
+    so that an empty or foreign zip gets this reader's clear error message."""
+    if head is None or not head.startswith(_ZIP_SIGNATURES):
+        return False
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if any(parse_ubo_name(n) is not None for n in zf.namelist()):
+                return True
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        pass
+    return not any(f.name != "ubo2003-zip" and not f.is_dir and f.sniff(path, head)
+                   for f in registry.formats())
+
+
+def _sniff_folder(path, head) -> bool:
+    """A folder holding at least one UBO-named image (searched recursively)."""
+    for dirpath, dirnames, filenames in os.walk(path):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".")]
+        if any(parse_ubo_name(f) is not None for f in filenames):
+            return True
+    return False
+
+
+register(Format(
+    name="ubo2003-zip",
+    extensions=(".zip",),
+    sniff=_sniff_zip,
+    open=open_ubo2003_zip,
+    write=write_ubo2003_zip,
+    description="UBO2003 / ATRIUM zip of images named '... tlTTT plPPP tvTTT pvPPP.ext' "
+                "(JPEG/PNG gamma 2.2, EXR/HDR linear)",
+    write_options=("image_format", "quality", "dtype"),
+))
+
+register(Format(
+    name="image-folder",
+    extensions=(),
+    sniff=_sniff_folder,
+    open=open_image_folder,
+    write=write_image_folder,
+    is_dir=True,
+    description="folder of UBO-named EXR/PNG/JPEG/HDR images (recursive)",
+    write_options=("image_format", "quality", "dtype"),
+))
