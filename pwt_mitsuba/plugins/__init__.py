@@ -11,7 +11,7 @@ Example
 >>> import mitsuba as mi
 >>> _ = mi.set_variant("scalar_rgb")
 >>> register()
-['btf']
+['btf', 'pwt']
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ def register(variant: str | None = None) -> list:
     variant = ensure_variant(variant)
     if variant in _done:
         return list(_done[variant])
-    from . import btf_bsdf
-    classes = {"btf": btf_bsdf.make_class()}
+    from . import btf_bsdf, pwt_bsdf
+    classes = {"btf": btf_bsdf.make_class(), "pwt": pwt_bsdf.make_class()}
     for name, cls in classes.items():
         mi.register_bsdf(name, (lambda c: (lambda props: c(props)))(cls))
     _done[variant] = tuple(classes)

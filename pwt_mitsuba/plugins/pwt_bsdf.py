@@ -1,0 +1,340 @@
+"""The ``pwt`` BSDF: renders a compressed BTF (``.pwt``: PWT, PTM or per-view PCA).
+
+.. _bsdf-pwt:
+
+Polynomial Wavelet Tree BTF (:monosp:`pwt`)
+-------------------------------------------
+
+.. pluginparameters::
+
+ * - filename
+   - |string|
+   - A ``.pwt`` file written by ``pwt-encode`` (kind ``pwt``, ``ptm-rgb``,
+     ``ptm-lrgb`` or ``pca``). (Default: none, required)
+ * - scale
+   - |float|
+   - Multiplier of every value. (Default: 1.0)
+   - |exposed|, |differentiable|
+ * - uv_scale
+   - |string|
+   - One number or "su, sv": texture repeats per unit of the mesh's uv. (Default: 1)
+ * - to_uv
+   - |transform|
+   - Affine uv transform, instead of ``uv_scale``. (Default: identity)
+ * - two_sided
+   - |bool|
+   - Show the BTF on both sides of the surface. (Default: false)
+ * - mipmap
+   - |bool|
+   - Select a mip level from the ray footprint (``si.duv_dx``, ``si.duv_dy``)
+     when the integrator provides it. (Default: true)
+ * - mip_bias
+   - |float|
+   - Added to the mip level (log2 of the footprint in texels); without a
+     footprint it is the level itself. (Default: 0.0)
+
+At load the plugin decodes every view's coefficient planes -- for ``pwt``
+files the inverse wavelet transform is precomputed on the polynomial
+coefficients -- and stores them, with a mip pyramid whose coarse levels are
+partial reconstructions of the wavelet tree, in one half-float texture atlas
+(:mod:`pwt_mitsuba.plugins.mipatlas`).  Planes that are zero in every view
+(basis functions the encoder pruned everywhere) are not stored.  A lookup:
+
+* the view direction ``si.wi`` goes through a precomputed paraboloid map of
+  the Delaunay triangulation of the measured views to 3 views and their
+  barycentric weights;
+* the light direction ``wo`` goes through the paraboloid map into the
+  polynomials (PTM: the light's (x, y)); lights beyond the measured range are
+  clamped onto it and scaled by the cosine ratio, so values stay finite,
+  non-negative and continuous down to the horizon;
+* one bilinear (periodic) texture lookup per view returns all planes, at the
+  mip level nearest to log2(footprint in texels) + ``mip_bias``.  Mitsuba
+  3.9's ``path`` integrator passes no uv footprint to BSDFs, so there the
+  level is ``mip_bias`` alone (0: full resolution).
+
+``eval`` returns the BTF value (cosine included), ``sample`` / ``pdf`` use the
+cosine-weighted routine shared with the ``btf`` BSDF.
+
+.. tabs::
+
+    .. code-tab:: xml
+
+        <bsdf type="pwt">
+            <string name="filename" value="corduroy.pwt"/>
+            <string name="uv_scale" value="4"/>
+        </bsdf>
+
+    .. code-tab:: python
+
+        'type': 'pwt',
+        'filename': 'corduroy.pwt',
+        'uv_scale': '4'
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from .. import compute as C
+from ..dirmap import DirectionMap
+from ..errors import BTFError
+from ..planes import pca_weights, plane_layout, view_planes
+from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
+from .btf_bsdf import resolve_filename, to_variant_tensor16
+from .common import (DirectionTables, UVMap, cosine_pdf, cosine_sample, dyn_float, gather_f,
+                     gather_u, light_paraboloid_clamped, local_directions)
+from .mipatlas import MipLayout, build_mip_atlas, max_levels, mip_chain
+
+__all__ = ["make_class"]
+
+
+def _pow2(n: int) -> int:
+    p = 1
+    while p < n:
+        p *= 2
+    return p
+
+
+def make_class():
+    """Build the ``pwt`` BSDF class for the active variant."""
+
+    class PWTBSDF(mi.BSDF):
+        __doc__ = __doc__
+
+        def __init__(self, props):
+            mi.BSDF.__init__(self, props)
+            self.filename = resolve_filename(props, "pwt")
+            self.scale = mi.Float(float(props.get("scale", 1.0)))
+            dr.make_opaque(self.scale)
+            self.two_sided = bool(props.get("two_sided", False))
+            self.mipmap = bool(props.get("mipmap", True))
+            self.mip_bias = float(props.get("mip_bias", 0.0))
+            self.uvmap = UVMap(props, "pwt")
+            with open_pwt(self.filename) as f:
+                self._load(f)
+            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+                     | mi.BSDFFlags.SpatiallyVarying)
+            if self.two_sided:
+                flags = flags | mi.BSDFFlags.BackSide
+            self.m_flags = flags
+            self.m_components = [flags]
+
+        # -- loading -----------------------------------------------------------------
+        def _load(self, f):
+            self.kind = f.kind
+            self.name = f.name
+            self.w, self.h = f.width, f.height
+            self.n_views, self.n_lights = f.n_views, f.n_lights
+            self.cosine_included = f.cosine_included
+            self.file_bytes = f.bytes_on_disk
+            lay = plane_layout(f)
+            self.n_basis, self.n_colour = lay["n_basis"], lay["n_colour"]
+            self.views = DirectionTables(DirectionMap(f.view_dirs))
+            self.lights = DirectionTables(DirectionMap(f.light_dirs))
+            if self.kind == "pwt":
+                self.wavelet = f.wavelet
+                self.exponents = monomial_exponents(f.max_degree)
+                self.T = f.basis
+            else:
+                self.wavelet = "haar"
+            if self.kind == "pca":
+                self.K = f.components
+                w = []
+                for i in range(self.n_views):
+                    w.extend(pca_weights(f, i))
+                self.pca_w = dyn_float(w)            # [view][light][K]
+            planes = [view_planes(f, i) for i in range(self.n_views)]
+            # keep only planes that are non-zero in some view
+            n_planes = lay["n_planes"]
+            hw = self.h * self.w
+            used = [False] * n_planes
+            for t in planes:
+                m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)
+                for k, x in enumerate(m.array):
+                    used[k] = used[k] or float(x) > 0.0
+            if self.kind == "ptm-lrgb":
+                used[6:9] = [True, True, True]
+            self.plane_ids = [k for k in range(n_planes) if used[k]]
+            if not self.plane_ids:
+                self.plane_ids = [0]
+            self.slot = {k: s for s, k in enumerate(self.plane_ids)}
+            keep = C.UInt32(self.plane_ids)
+            p = len(self.plane_ids)
+            self.levels = max_levels(self.h, self.w) if self.mipmap else 1
+            chains = []
+            for t in planes:
+                idx = dr.arange(C.UInt32, p * hw)
+                sel = dr.gather(C.Float, t.array, dr.gather(C.UInt32, keep, idx // hw) * hw
+                                + idx % hw)
+                chains.append(mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)),
+                                        self.levels, self.wavelet))
+            self.channels = _pow2(p) if dr.is_jit_v(mi.Float) else p
+            self.layout = L = MipLayout(self.n_views, self.h, self.w, self.levels)
+            flat = build_mip_atlas(L, chains, self.channels)
+            self.texture = mi.Texture2f16(
+                to_variant_tensor16(flat, (L.atlas_h, L.atlas_w, self.channels)),
+                filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+            self.lvl_y0 = dyn_float([float(y) for y in L.level_y0])
+            self.lvl_h = dyn_float([float(x) for x in L.level_h])
+            self.lvl_w = dyn_float([float(x) for x in L.level_w])
+
+        # -- light basis -------------------------------------------------------------
+        def _basis(self, wo_l, view_index=None):
+            """Light basis values b_k for one view's lanes (list of n_basis floats)."""
+            if self.kind == "pwt":
+                u, v, fac = light_paraboloid_clamped(self.lights, wo_l,
+                                                     self.cosine_included)
+                powu, powv = [mi.Float(1.0)], [mi.Float(1.0)]
+                dmax = max(i + j for i, j in self.exponents)
+                for _ in range(dmax):
+                    powu.append(powu[-1] * u)
+                    powv.append(powv[-1] * v)
+                mono = [powu[i] * powv[j] for i, j in self.exponents]
+                out = []
+                for k in range(self.n_basis):
+                    acc = mi.Float(0.0)
+                    for t, m in enumerate(mono):
+                        c = self.T[t][k]
+                        if c != 0.0:
+                            acc = dr.fma(m, c, acc)
+                    out.append(acc)
+                return out, fac
+            if self.kind in ("ptm-rgb", "ptm-lrgb"):
+                u, v, fac = light_paraboloid_clamped(self.lights, wo_l,
+                                                     self.cosine_included)
+                # back to the unit vector's (x, y) for Malzbender's basis
+                r2 = u * u + v * v
+                x, y = 2 * u / (1 + r2), 2 * v / (1 + r2)
+                return [x * x, y * y, x * y, x, y, mi.Float(1.0)], fac
+            raise AssertionError
+
+        # -- the BTF value ---------------------------------------------------------
+        def _level(self, si):
+            if self.levels == 1:
+                return mi.Float(0.0)
+            a = self.uvmap(mi.Point2f(si.duv_dx.x, si.duv_dx.y))
+            b = self.uvmap(mi.Point2f(si.duv_dy.x, si.duv_dy.y))
+            o = self.uvmap(mi.Point2f(0.0, 0.0))
+            ax, ay = (a.x - o.x) * self.w, (a.y - o.y) * self.h
+            bx, by = (b.x - o.x) * self.w, (b.y - o.y) * self.h
+            fp = dr.maximum(dr.sqrt(ax * ax + ay * ay), dr.sqrt(bx * bx + by * by))
+            # no footprint (Mitsuba's path integrator passes none to BSDFs): mip_bias alone
+            lod = dr.select(fp > 0, dr.log2(dr.maximum(fp, 1e-20)), 0.0) + self.mip_bias
+            return dr.clip(dr.round(lod), 0.0, float(self.levels - 1))
+
+        def _fetch(self, view, level, u, v, active):
+            L = self.layout
+            lvl = mi.UInt32(level)
+            h = gather_f(self.lvl_h, lvl)
+            w = gather_f(self.lvl_w, lvl)
+            y0 = gather_f(self.lvl_y0, lvl)
+            row = mi.Float(view // L.cols)
+            col = mi.Float(view % L.cols)
+            x = (col * (w + 2) + 1 + u * w) / L.atlas_w
+            y = (y0 + row * (h + 2) + 1 + v * h) / L.atlas_h
+            return self.texture.eval(mi.Point2f(x, y), active=active)
+
+        def _plane(self, c, k):
+            s = self.slot.get(k)
+            return None if s is None else c[s]
+
+        def _combine(self, c, b, view, wo_l):
+            """Colour value of one view from its fetched planes ``c`` and basis ``b``."""
+            nc = self.n_colour
+            if self.kind == "ptm-lrgb":
+                lum = mi.Float(0.0)
+                for k in range(6):
+                    p = self._plane(c, k)
+                    if p is not None:
+                        lum = dr.fma(b[k], p, lum)
+                return mi.Color3f(lum * c[self.slot[6]], lum * c[self.slot[7]],
+                                  lum * c[self.slot[8]])
+            acc = [mi.Float(0.0) for _ in range(nc)]
+            for k in range(self.n_basis):
+                for j in range(nc):
+                    p = self._plane(c, k * nc + j)
+                    if p is not None:
+                        acc[j] = dr.fma(b[k], p, acc[j])
+            if self.kind == "pwt":
+                rgb = [OPPONENT[0][ch] * acc[0] + OPPONENT[1][ch] * acc[1]
+                       + OPPONENT[2][ch] * acc[2] for ch in range(3)]
+                return mi.Color3f(*rgb)
+            return mi.Color3f(acc[0], acc[1], acc[2])
+
+        def _pca_basis(self, view, wo_l):
+            u, v, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
+            (l0, l1, l2), (w0, w1, w2) = self.lights.weights(u, v)
+            out = [mi.Float(1.0)]
+            base = view * (self.n_lights * self.K)
+            for k in range(self.K):
+                acc = mi.Float(0.0)
+                for li, wl in ((l0, w0), (l1, w1), (l2, w2)):
+                    acc = dr.fma(wl, gather_f(self.pca_w, base + li * self.K + k), acc)
+                out.append(acc)
+            return out, fac
+
+        def _value(self, si, wo, active):
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            d = 1.0 + dr.maximum(wi.z, 0.0)
+            (v0, v1, v2), (a0, a1, a2) = self.views.weights(wi.x / d, wi.y / d)
+            uv = self.uvmap(si.uv)
+            u = uv.x - dr.floor(uv.x)
+            v = uv.y - dr.floor(uv.y)
+            level = self._level(si) if self.mipmap else mi.Float(0.0)
+            if self.kind != "pca":
+                b, fac = self._basis(wo_l)
+            result = mi.Color3f(0.0)
+            for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
+                c = self._fetch(vi, level, u, v, ok)
+                if self.kind == "pca":
+                    b, fac = self._pca_basis(vi, wo_l)
+                result += wv * self._combine(c, b, vi, wo_l)
+            result = dr.maximum(result, 0.0) * (fac * self.scale)
+            return dr.select(ok, result, 0.0), ok
+
+        def eval(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value
+
+        def pdf(self, ctx, si, wo, active=True):
+            return cosine_pdf(si, wo, self.two_sided, active)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value, cosine_pdf(si, wo, self.two_sided, active)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
+            value, ok2 = self._value(si, bs.wo, ok)
+            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
+            return bs, weight
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            value, _ = self._value(si, mi.Vector3f(0.0, 0.0, 1.0), active)
+            return value * dr.pi
+
+        def traverse(self, callback):
+            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys):
+            dr.make_opaque(self.scale)
+
+        def texture_bytes(self) -> int:
+            """Render-time memory of the coefficient atlas (half floats, all mip levels)."""
+            return self.layout.atlas_h * self.layout.atlas_w * self.channels * 2
+
+        def to_string(self):
+            return (f"PWTBSDF[\n  filename = \"{self.filename}\",\n  kind = {self.kind},\n"
+                    f"  name = \"{self.name}\",\n  resolution = {self.w} x {self.h},\n"
+                    f"  views = {self.n_views},\n  lights = {self.n_lights},\n"
+                    f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
+                    f" (texture channels {self.channels}),\n"
+                    f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
+                    f"  scale = {self.scale},\n  {self.uvmap},\n"
+                    f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"
+                    f"  texture_bytes = {self.texture_bytes()}\n]")
+
+    return PWTBSDF
