@@ -7,7 +7,7 @@ documented in ``docs/format.md``; in short (little-endian)::
     8 bytes   magic b"PWTFILE\\x00"
     u32       format version (VERSION)
     u32       header length N
-    N bytes   header, UTF-8 JSON: kind, sizes, direction tables, wavelet,
+    N bytes   header, zlib-compressed UTF-8 JSON: kind, sizes, direction tables, wavelet,
               depth, light basis, quantisation, codec
     u32       CRC-32 of the header bytes
     V x       view table entry: u64 offset, u64 stored length, u32 CRC-32
@@ -59,7 +59,7 @@ from .directions import Directions, paraboloid
 from .errors import BTFError
 from .formats.registry import Format, register
 
-__all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "pwt_header",
+__all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "header_bytes", "pwt_header",
            "ptm_header", "pca_header", "ptm_block", "pca_block", "pwt_block",
            "n_monomials", "monomial_exponents", "monomial_rows", "ptm_rows",
            "OPPONENT", "LZMA_FILTERS"]
@@ -75,7 +75,7 @@ OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
             (1 / math.sqrt(6), -2 / math.sqrt(6), 1 / math.sqrt(6)))
 
 #: the LZMA2 raw stream settings of ``pwt`` view blocks
-LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 9 | lzma.PRESET_EXTREME}]
+LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0}]
 
 
 # -- polynomial bases -------------------------------------------------------------
@@ -172,6 +172,11 @@ def pwt_block(degrees: bytes, planes: bytes) -> bytes:
                          filters=LZMA_FILTERS)
 
 
+def header_bytes(header: dict) -> bytes:
+    """The stored form of a header: zlib-compressed UTF-8 JSON."""
+    return zlib.compress(json.dumps(header, sort_keys=True).encode("utf-8"), 9)
+
+
 def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
     """Write a ``.pwt`` file from a header and an iterable of per-view blocks.
 
@@ -180,7 +185,7 @@ def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
     """
     if header.get("kind") not in KINDS:
         raise BTFError(path, f"unknown .pwt kind {header.get('kind')!r}")
-    hbytes = json.dumps(header, sort_keys=True).encode("utf-8")
+    hbytes = header_bytes(header)
     nv = len(header["view_dirs"]["theta"])
     with atomic_output(path, inputs=inputs) as tmp:
         with open(tmp, "wb") as f:
@@ -261,14 +266,14 @@ class PWTBTF(BTF):
         if zlib.crc32(hbytes) != hcrc:
             raise BTFError(path, "header checksum mismatch (file is corrupt)")
         try:
-            h = json.loads(hbytes.decode("utf-8"))
+            h = json.loads(zlib.decompress(hbytes).decode("utf-8"))
             kind = h["kind"]
             views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
             lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
             width, height = int(h["width"]), int(h["height"])
         except BTFError as e:
             raise BTFError(path, e.problem) from None
-        except (ValueError, KeyError, TypeError, AttributeError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, zlib.error) as e:
             raise BTFError(path, f"header is malformed ({e!r})") from None
         if kind not in KINDS:
             raise BTFError(path, f"unknown .pwt kind {kind!r} (known: {', '.join(KINDS)})")

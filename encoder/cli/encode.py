@@ -1,0 +1,90 @@
+"""``pwt-encode INPUT -o OUT.pwt``: compress a BTF (PWT, or the PTM / PCA baselines).
+
+Example
+-------
+``pwt-encode leather.rbtf -o leather.pwt --wavelet cdf97 --ratio 0.25``
+``pwt-encode leather.rbtf -o leather-ptm.pwt --kind ptm-rgb``
+``pwt-encode leather.rbtf --export-ptm 0 -o view0.ptm``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from encoder.cli.common import fail, run
+from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.wavelets import WAVELETS
+
+
+def _parser():
+    p = argparse.ArgumentParser(
+        prog="pwt-encode",
+        description="Compress a BTF into a .pwt file: Polynomial Wavelet Tree (default), "
+                    "or the PTM-RGB / PTM-LRGB / per-view PCA baselines.")
+    p.add_argument("input", help="any BTF pwt-info reads")
+    p.add_argument("-o", "--output", required=True, help="output .pwt (or .ptm with --export-ptm)")
+    p.add_argument("--kind", default="pwt", choices=("pwt", "ptm-rgb", "ptm-lrgb", "pca"))
+    p.add_argument("--wavelet", default="cdf97", choices=WAVELETS)
+    p.add_argument("--depth", type=int, default=None,
+                   help="wavelet packet levels (default: subbands of >= 16 x 16, at most 3)")
+    p.add_argument("--max-degree", type=int, default=6, help="highest polynomial degree")
+    p.add_argument("--bits", type=int, default=16,
+                   help="integer width of quantised coefficients (limits the finest step)")
+    p.add_argument("--components", type=int, default=4, help="PCA components per view")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--psnr", type=float, help="quality target: PSNR in dB (peak = max value)")
+    g.add_argument("--rmse", type=float, help="quality target: RMSE in linear units")
+    g.add_argument("--energy", type=float, help="keep this fraction of the energy (0..1)")
+    g.add_argument("--size", type=float, help="size budget in bytes")
+    g.add_argument("--ratio", type=float,
+                   help="size budget as a fraction of PTM-RGB bytes (default 0.25)")
+    p.add_argument("--export-ptm", type=int, metavar="VIEW",
+                   help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
+    p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def _main(argv):
+    from encoder.pca import encode_pca
+    from encoder.ptm import encode_ptm, export_hp_ptm
+    from encoder.pwt_encode import Target, encode_pwt
+    a = _parser().parse_args(argv)
+    btf = open_btf(a.input)
+    progress = not a.quiet and sys.stderr.isatty()
+    crit = [(k, getattr(a, k)) for k in ("psnr", "rmse", "energy", "size", "ratio")
+            if getattr(a, k) is not None]
+    if a.export_ptm is not None:
+        kind = a.kind if a.kind in ("ptm-rgb", "ptm-lrgb") else "ptm-rgb"
+        export_hp_ptm(btf, a.export_ptm, a.output, kind=kind)
+        print(f"wrote {a.output} (HP PTM 1.2, {kind}, view {a.export_ptm})")
+        return 0
+    if a.kind == "pwt":
+        target = Target(*crit[0]) if crit else Target("ratio", 0.25)
+        rep = encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
+                         max_degree=a.max_degree, bits=a.bits, progress=progress)
+    else:
+        if crit:
+            fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
+        if a.kind == "pca":
+            rep = encode_pca(btf, a.output, components=a.components, progress=progress)
+        else:
+            rep = encode_ptm(btf, a.output, kind=a.kind, progress=progress)
+    if a.json:
+        print(json.dumps(rep, indent=2, sort_keys=True))
+    else:
+        line = f"wrote {a.output}: {rep['bytes']} bytes ({rep['bytes'] / rep['ptm_rgb_bytes']:.3f} x PTM-RGB)"
+        if "psnr" in rep:
+            line += f", RMSE {rep['rmse']:.6g}, PSNR {rep['psnr']:.2f} dB"
+        print(line)
+    return 0
+
+
+def main(argv=None) -> int:
+    return run(_main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,598 @@
+"""The Polynomial Wavelet Tree encoder (Baril et al. 2008): BTF -> ``.pwt``.
+
+Per view, following the paper:
+
+1. **fit** every texel's light dependence with the orthonormal graded
+   polynomial basis of :func:`encoder.fit.light_basis` in the paraboloid light
+   coordinates (one ``dr.matmul`` for the whole view), in an orthonormal
+   opponent colour space (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
+2. **wavelet packet** decomposition (:mod:`pwt_mitsuba.wavelets`) of each
+   coefficient image -- linear, so identical to fitting the wavelet
+   coefficients of the light images, but ``n_basis`` instead of ``n_lights``
+   transforms;
+3. **importance statistics** per band (view, subband, channel, basis
+   function): energy, plus per-subband energy of the light-varying part, mean
+   and variance (reported);
+4. **rate-distortion allocation**: a global quantiser step ``delta`` (per
+   subband ``delta / sqrt(w_s)``, ``w_s`` the wavelet synthesis weight, so the
+   pixel-domain error is uniform); for every (view, subband, channel) the
+   polynomial degree (``-1`` = subband pruned) minimising
+   ``distortion + lambda * bytes`` with ``lambda = (4 ln 2 / 3) delta**2``,
+   bytes estimated from the empirical entropy of the quantised integers;
+   ``delta`` is found by bisection so that the stopping criterion holds, then
+   checked against the real file (actual LZMA2 bytes; exact distortion by
+   inverse transform), and corrected until it does.
+
+Stopping criteria (exactly one): ``psnr`` (dB, peak = max reference value),
+``rmse``, ``energy`` (fraction of the BTF's energy sum(value**2) kept, i.e.
+error energy <= (1 - F) * energy), ``size`` (bytes) or ``ratio`` (fraction of
+the PTM-RGB size 18 x texels x views).  Default: ``ratio 0.25``.
+
+Streaming: views are read one at a time; the fitted wavelet coefficients
+(``n_basis / n_lights`` of the data) are kept in memory, or in a temporary
+spill file when they exceed ``spill_bytes``.
+
+Example
+-------
+>>> import os, tempfile
+>>> from pwt_mitsuba.btf import FunctionBTF
+>>> from pwt_mitsuba.directions import Directions
+>>> from pwt_mitsuba import compute as C
+>>> d = Directions.from_rings(((0.0, 1, 0.0), (30.0, 6, 0.0), (60.0, 8, 0.0)))
+>>> b = FunctionBTF(lambda i: C.full((15, 8, 8, 3), 0.5), d, d, 8, 8)
+>>> p = os.path.join(tempfile.mkdtemp(), "x.pwt")
+>>> r = encode_pwt(b, p, target=Target("ratio", 0.5), depth=1, max_degree=2, progress=False)
+>>> r["bytes"] <= r["budget_bytes"], r["rmse"] < 1e-3
+(True, True)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import tempfile
+import time
+from dataclasses import dataclass
+
+import drjit as dr
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba import wavelets
+from pwt_mitsuba.btf import BTF
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.progress import Progress
+from pwt_mitsuba.pwtfile import OPPONENT, header_bytes, pwt_block, pwt_header, write_pwt
+
+from .fit import fit_view, light_basis
+
+__all__ = ["Target", "TARGETS", "encode_pwt", "ptm_rgb_bytes", "default_depth", "PWTEncoder"]
+
+TARGETS = ("psnr", "rmse", "energy", "size", "ratio")
+_LAMBDA = 4.0 * math.log(2.0) / 3.0       # distortion per byte, in units of delta**2
+_BAND_OVERHEAD = 0.25                    # bytes charged per stored band (LZMA bookkeeping)
+_VIEW_OVERHEAD = 20 + 16                 # view-table entry + LZMA stream end, per view
+
+
+@dataclass(frozen=True)
+class Target:
+    """A stopping criterion: ``kind`` in :data:`TARGETS` and its value."""
+
+    kind: str
+    value: float
+
+    def __post_init__(self):
+        if self.kind not in TARGETS:
+            raise BTFError(None, f"unknown stopping criterion {self.kind!r}; use one of "
+                                 f"{', '.join(TARGETS)}")
+        v = float(self.value)
+        ok = {"psnr": v > 0, "rmse": v > 0, "energy": 0 < v < 1, "size": v >= 1,
+              "ratio": v > 0}[self.kind]
+        if not (ok and math.isfinite(v)):
+            raise BTFError(None, f"--{self.kind} {self.value} is out of range")
+
+    @property
+    def is_size(self) -> bool:
+        return self.kind in ("size", "ratio")
+
+
+def ptm_rgb_bytes(btf: BTF) -> int:
+    """Size of an RGB-PTM of ``btf``: 18 bytes per texel per view."""
+    return 18 * btf.width * btf.height * btf.n_views
+
+
+def default_depth(width: int, height: int) -> int:
+    """Packet depth leaving subbands of at least 16 x 16 texels (at most 3 levels)."""
+    d = 0
+    while d < 3 and min(width, height) >> (d + 1) >= 16 and wavelets.max_depth(height, width) > d:
+        d += 1
+    return d
+
+
+class _Store:
+    """Chunks of per-view float arrays, in memory or in a temporary spill file."""
+
+    def __init__(self, total_bytes, spill_bytes):
+        self.mem = {}
+        self.index = {}
+        self.fh = None
+        if total_bytes > spill_bytes:
+            self.fh = tempfile.TemporaryFile(prefix="pwt-encode-")
+
+    def put(self, key, arr):
+        if self.fh is None:
+            self.mem[key] = arr
+        else:
+            self.fh.seek(0, 2)
+            self.index[key] = (self.fh.tell(), dr.width(arr))
+            self.fh.write(C.to_numpy(arr).tobytes())
+
+    def get(self, key):
+        if self.fh is None:
+            return self.mem[key]
+        import numpy as np
+        off, n = self.index[key]
+        self.fh.seek(off)
+        return C.Float(np.frombuffer(self.fh.read(n * 4), dtype=np.float32))
+
+    def close(self):
+        if self.fh is not None:
+            self.fh.close()
+
+
+def _to_opponent_planes(c, nb, hw):
+    """[nb, hw * 3] RGB coefficients -> [nb * 3, hw] opponent planes (flat)."""
+    p = dr.arange(C.UInt32, nb * 3 * hw)
+    t = p % hw
+    q = p // hw
+    ch = q % 3
+    k = q // 3
+    base = (k * hw + t) * 3
+    out = C.Float(0.0)
+    for j in range(3):
+        w = dr.select(ch == 0, OPPONENT[0][j], dr.select(ch == 1, OPPONENT[1][j], OPPONENT[2][j]))
+        out = out + w * dr.gather(C.Float, c.array, base + j)
+    return out
+
+
+def _host(a, dtype="float64") -> list:
+    return C.to_numpy(a, dtype).tolist()
+
+
+_CHUNK_ELEMS = 1 << 24
+
+
+class PWTEncoder:
+    """Streaming PWT encoder of one BTF (see the module docstring).
+
+    Use :func:`encode_pwt`; the class keeps the state of the two phases
+    (:meth:`analyse`, then rate control with :meth:`estimate` and
+    :meth:`encode_all`).  Views are processed in chunks of ``cv`` views whose
+    coefficients are concatenated, so rate control runs a handful of kernels
+    per step, not a handful per view.
+    """
+
+    def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, max_degree=6, bits=16,
+                 spill_bytes=1 << 30, progress=True):
+        wavelets._steps(wavelet)
+        if depth is None:
+            depth = default_depth(btf.width, btf.height)
+        try:
+            wavelets.check_shape(btf.height, btf.width, depth)
+        except BTFError as e:
+            raise BTFError(btf.path, e.problem) from None
+        if not 2 <= int(bits) <= 24:
+            raise BTFError(btf.path, f"--bits {bits} is out of range [2, 24]")
+        if max_degree < 0 or max_degree > 12:
+            raise BTFError(btf.path, f"--max-degree {max_degree} is out of range [0, 12]")
+        self.btf = btf
+        self.wavelet = wavelet
+        self.depth = int(depth)
+        self.bits = int(bits)
+        self.max_degree = int(max_degree)
+        self.progress = progress
+        self.spill_bytes = spill_bytes
+        self.basis = light_basis(btf.light_dirs, self.max_degree)
+        if self.basis.n_basis > btf.n_lights:
+            raise BTFError(btf.path, f"degree {self.max_degree} needs {self.basis.n_basis} "
+                                     f"basis functions but there are {btf.n_lights} lights; "
+                                     f"lower --max-degree")
+        self.nb = self.basis.n_basis
+        self.cum = self.basis.cum
+        self.ns = 4 ** self.depth
+        self.h, self.w = btf.height >> self.depth, btf.width >> self.depth
+        self.hw = self.h * self.w
+        self.n_bands = self.nb * 3 * self.ns
+        self.n_elem = self.n_bands * self.hw
+        self.cv = max(1, min(btf.n_views, _CHUNK_ELEMS // self.n_elem))
+        self.chunks = [(v, min(v + self.cv, btf.n_views)) for v in range(0, btf.n_views, self.cv)]
+        self.weights = wavelets.synthesis_weights(self.wavelet, self.depth)
+        self.mult = [1.0 / math.sqrt(w) for w in self.weights]   # step multiplier per subband
+        self._mult = C.Float(self.mult)
+        self._w = C.Float(self.weights)
+        self.timings = {}
+        self.header_bytes = self.header_size()
+
+    # -- phase 1: read, fit, transform, statistics --------------------------------
+    def analyse(self):
+        btf = self.btf
+        nv, hw_full = btf.n_views, btf.width * btf.height
+        Qt, Q = self.basis.qt(), self.basis.q()
+        self.store = _Store(nv * self.n_elem * 4, self.spill_bytes)
+        E, pending = [], []
+        self.resid = []        # per view: squared error of the max-degree fit
+        self.maxabs = 0.0      # max over bands of |coefficient| / subband multiplier
+        self.energy = 0.0
+        self.peak = 0.0
+        self.n_values = nv * btf.n_lights * hw_full * 3
+        imp_var = [0.0] * self.ns
+        imp_sum = [0.0] * self.ns
+        imp_sq = [0.0] * self.ns
+        t_read = t_fit = 0.0
+        prog = Progress(nv, "pwt-encode: fit", enabled=self.progress)
+        mult_b = dr.gather(C.Float, self._mult, dr.arange(C.UInt32, self.n_bands) % self.ns)
+        for i in range(nv):
+            t0 = time.perf_counter()
+            y = btf.view(i)
+            dr.eval(y)
+            t1 = time.perf_counter()
+            t_read += t1 - t0
+            c = fit_view(Qt, y)                                        # [nb, hw*3]
+            yhat = dr.matmul(Q, c)
+            r = y.array - yhat.array
+            planes = _to_opponent_planes(c, self.nb, hw_full)
+            cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.nb * 3, btf.height,
+                                                                 btf.width, 1)),
+                                       self.wavelet, self.depth).array
+            e_b = dr.block_sum(cw * cw, self.hw)
+            m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
+            sums = dr.block_sum(cw, self.hw)
+            stats = [dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array), dr.max(m_b)]
+            dr.eval(cw, e_b, sums, *stats)
+            pending.append(cw)
+            E.append(e_b)
+            st = _host(dr.concat(stats))
+            self.resid.append(max(st[0], 0.0))
+            self.energy += st[1]
+            self.peak = max(self.peak, st[2])
+            self.maxabs = max(self.maxabs, st[3])
+            e_h, s_h = _host(e_b), _host(sums)
+            for s in range(self.ns):
+                imp_var[s] += sum(e_h[b] for b in range(3 * self.ns + s, self.n_bands, self.ns))
+                for ch in range(3):
+                    imp_sum[s] += s_h[ch * self.ns + s]
+                    imp_sq[s] += e_h[ch * self.ns + s]
+            ci = len(self.store.mem) + len(self.store.index)
+            if i + 1 == self.chunks[ci][1]:
+                arr = pending[0] if len(pending) == 1 else dr.concat(pending)
+                dr.eval(arr)
+                self.store.put(ci, arr)
+                pending = []
+            t_fit += time.perf_counter() - t1
+            prog.update()
+        self.E = dr.concat(E) if len(E) > 1 else E[0]
+        dr.eval(self.E)
+        self.resid_total = sum(self.resid)
+        n_dc = nv * 3 * self.hw
+        paths = wavelets.subband_paths(self.depth)
+        self.importance = {
+            p: {"light_varying_energy": imp_var[s], "mean": imp_sum[s] / n_dc,
+                "variance": imp_sq[s] / n_dc - (imp_sum[s] / n_dc) ** 2}
+            for s, p in enumerate(paths)}
+        self.timings["read_s"] = t_read
+        self.timings["fit_s"] = t_fit
+
+    # -- phase 2: rate-distortion ---------------------------------------------------
+    def _quantise(self, cw, delta):
+        band = dr.arange(C.UInt32, dr.width(cw)) // self.hw
+        step = dr.gather(C.Float, self._mult, band % self.ns) * dr.opaque(C.Float, delta)
+        q = dr.round(cw / step)
+        return q, step, band
+
+    def _chunk_stats(self, ci, delta):
+        """Per band of a chunk at step delta: (quantisation error, estimated bits)."""
+        cw = self.store.get(ci)
+        q, step, band = self._quantise(cw, delta)
+        nbands = dr.width(cw) // self.hw
+        err = cw - q * step
+        qerr = dr.block_sum(err * err, self.hw)
+        a = dr.abs(q)
+        esc = a > 127.0
+        z = dr.select(esc, 255, C.UInt32(C.Int32(q) + 127))
+        hist = dr.zeros(C.Float, nbands * 256)
+        dr.scatter_add(hist, C.Float(1.0), band * 256 + z)
+        ent = dr.select(hist > 0, -hist * dr.log2(hist * (1.0 / self.hw)), 0.0)
+        bits = dr.block_sum(ent, 256) + dr.block_sum(
+            dr.select(esc, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, 0.0), self.hw)
+        dr.eval(qerr, bits)
+        return qerr, bits
+
+    def _stats(self, delta):
+        parts = [self._chunk_stats(ci, delta) for ci in range(len(self.chunks))]
+        if len(parts) == 1:
+            return parts[0]
+        return dr.concat([p[0] for p in parts]), dr.concat([p[1] for p in parts])
+
+    def _choose(self, delta, qerr, bits, kappa):
+        """Degree per (view, subband, channel) minimising D + lambda R, for all views.
+
+        Returns (degrees Int32 array [view][subband][channel], D, bytes).
+        """
+        lam = dr.opaque(C.Float, _LAMBDA * delta * delta)
+        kap = dr.opaque(C.Float, kappa / 8.0)
+        ns, nb = self.ns, self.nb
+        ng = self.btf.n_views * ns * 3
+        g = dr.arange(C.UInt32, ng)
+        v = g // (ns * 3)
+        r = g - v * (ns * 3)
+        s = r // 3
+        ch = r - s * 3
+        ws = dr.gather(C.Float, self._w, s)
+        base = v * self.n_bands + ch * ns + s
+        tail = dr.zeros(C.Float, ng)
+        for k in range(nb):
+            tail += dr.gather(C.Float, self.E, base + k * 3 * ns)
+        tail = tail * ws
+        best_j, best_deg = C.Float(tail), dr.full(C.Int32, -1, ng)
+        best_d, best_r = C.Float(tail), dr.zeros(C.Float, ng)
+        acc_d = dr.zeros(C.Float, ng)
+        acc_r = dr.zeros(C.Float, ng)
+        k = 0
+        for deg in range(self.max_degree + 1):
+            n_sh = self.cum[deg + 1] - self.cum[deg]
+            for _ in range(n_sh):
+                b = base + k * 3 * ns
+                acc_d += ws * dr.gather(C.Float, qerr, b)
+                acc_r += kap * dr.gather(C.Float, bits, b) + _BAND_OVERHEAD
+                tail -= ws * dr.gather(C.Float, self.E, b)
+                k += 1
+            if n_sh == 0:
+                continue
+            dist = acc_d + dr.maximum(tail, 0.0)
+            j = dist + lam * acc_r
+            better = j < best_j
+            best_j = dr.select(better, j, best_j)
+            best_deg = dr.select(better, deg, best_deg)
+            best_d = dr.select(better, dist, best_d)
+            best_r = dr.select(better, acc_r, best_r)
+        tot = dr.concat([dr.sum(best_d), dr.sum(best_r)])
+        dr.eval(best_deg, tot)
+        d_tot, r_tot = _host(tot)
+        r_tot += self.btf.n_views * (_VIEW_OVERHEAD + ns * 3 * 0.25)
+        return best_deg, d_tot + self.resid_total, r_tot
+
+    def estimate(self, delta, kappa=1.0):
+        """(total distortion, total bytes) estimated at step ``delta``."""
+        qerr, bits = self._stats(delta)
+        _, d, r = self._choose(delta, qerr, bits, kappa)
+        return d, r + self.header_bytes
+
+    def _kept_bands(self, degrees):
+        ns = self.ns
+        out = []
+        for s in range(ns):
+            for ch in range(3):
+                d = degrees[s * 3 + ch]
+                for k in range(self.cum[d + 1] if d >= 0 else 0):
+                    out.append((k * 3 + ch) * ns + s)
+        return out
+
+    def encode_all(self, delta, kappa, label=None):
+        """Blocks of every view at ``delta``: (blocks, exact distortion, degrees per view)."""
+        import numpy as np
+        qerr, bits = self._stats(delta)
+        deg_arr, _, _ = self._choose(delta, qerr, bits, kappa)
+        ns3 = self.ns * 3
+        degs_flat = _host(deg_arr, "int32")
+        degs = [degs_flat[v * ns3:(v + 1) * ns3] for v in range(self.btf.n_views)]
+        cum = C.Int32(self.cum)
+        nbytes = (self.bits + 7) // 8
+        blocks, dist = [], 0.0
+        prog = Progress(self.btf.n_views, label or "pwt-encode: write",
+                        enabled=self.progress and label is not None)
+        for ci, (v0, v1) in enumerate(self.chunks):
+            cw = self.store.get(ci)
+            q, step, band = self._quantise(cw, delta)
+            bl = dr.arange(C.UInt32, (v1 - v0) * self.n_bands)
+            vl = bl // self.n_bands
+            b = bl - vl * self.n_bands
+            k = b // (3 * self.ns)
+            ch = (b // self.ns) % 3
+            s = b % self.ns
+            dg = dr.gather(C.Int32, deg_arr, (vl + v0) * ns3 + s * 3 + ch)
+            kept = C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1))
+            mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
+            err = cw - q * step * mask
+            img = wavelets.wp_reconstruct(
+                C.TensorXf(err, shape=((v1 - v0) * self.nb * 3, self.ns, self.h, self.w, 1)),
+                self.wavelet)
+            dv = dr.block_sum(img.array * img.array, self.n_elem)
+            qi = C.Int32(q)
+            zz = C.UInt32((qi << 1) ^ (qi >> 31))
+            dr.eval(zz, dv)
+            dist += sum(_host(dv))
+            for v in range(v0, v1):
+                kept_b = self._kept_bands(degs[v])
+                if kept_b:
+                    n = len(kept_b) * self.hw
+                    p = dr.arange(C.UInt32, n)
+                    j = p // self.hw
+                    src = (dr.gather(C.UInt32, C.UInt32(kept_b), j) * self.hw + (p - j * self.hw)
+                           + (v - v0) * self.n_elem)
+                    u = C.to_numpy(dr.gather(C.UInt32, zz, src), "uint32")
+                    planes = b"".join(((u >> np.uint32(8 * i)) & np.uint32(255))
+                                      .astype(np.uint8).tobytes() for i in range(nbytes))
+                else:
+                    planes = b""
+                deg_bytes = struct.pack(f"<{ns3}b", *degs[v])
+                blocks.append(pwt_block(deg_bytes, planes))
+                prog.update()
+        return blocks, dist + self.resid_total, degs
+
+    def header(self, delta):
+        btf = self.btf
+        T = [[float(f"{x:.12g}") for x in r] for r in self.basis.T]
+        return pwt_header(name=btf.name, width=btf.width, height=btf.height,
+                          view_dirs=btf.view_dirs, light_dirs=btf.light_dirs,
+                          wavelet=self.wavelet, depth=self.depth, max_degree=self.max_degree,
+                          basis=T, shells=self.basis.shells, step=delta,
+                          subband_scale=self.mult, bits=self.bits,
+                          cosine_included=btf.cosine_included,
+                          meta=dict(btf.meta, encoder="pwt-encode"))
+
+    def header_size(self):
+        return 8 + 8 + len(header_bytes(self.header(1.0))) + 4 + 4 + 16
+
+
+# -- driver ---------------------------------------------------------------------------
+def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24):
+    """Step ``delta`` in [lo, hi] with f(delta) <= goal, as close to ``goal`` as found.
+
+    ``f`` is monotone in ``delta`` (distortion increases, bytes decrease);
+    Illinois regula falsi on (log delta, log f), which converges in a few
+    evaluations because rate and log distortion are nearly linear in log delta.
+    Returns the feasible end of the final bracket.
+    """
+    def g(x):
+        return math.log(max(f(math.exp(x)), 1e-300)) - math.log(goal)
+    fe, ie = (math.log(lo), math.log(hi)) if increasing else (math.log(hi), math.log(lo))
+    gf, gi = g(fe), g(ie)                    # feasible end: g <= 0
+    if gf > 0:
+        return math.exp(fe)
+    if gi <= 0:
+        return math.exp(ie)
+    side = 0
+    for _ in range(iters):
+        m = fe - gf * (ie - fe) / (gi - gf) if gi != gf else 0.5 * (fe + ie)
+        if not min(fe, ie) < m < max(fe, ie):
+            m = 0.5 * (fe + ie)
+        gm = g(m)
+        if gm <= 0:
+            fe, gf = m, gm
+            if side == -1:
+                gi *= 0.5
+            side = -1
+            if gm > -rtol:
+                break
+        else:
+            ie, gi = m, gm
+            if side == 1:
+                gf *= 0.5
+            side = 1
+    return math.exp(fe)
+
+
+def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
+               max_degree=6, bits=16, progress=True, inputs=(), spill_bytes=1 << 30) -> dict:
+    """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
+
+    The report holds ``bytes`` (file size), ``budget_bytes`` (size targets),
+    ``ptm_rgb_bytes``, ``mse``/``rmse``/``psnr`` over the measured lights
+    (exact, computed from the written coefficients), ``delta``, the degree
+    histogram, per-subband ``importance`` and ``timings``.
+
+    Raises :class:`BTFError` with a clear message when a quality target cannot
+    be met (e.g. the max-degree fit alone is too coarse) or a size budget is
+    smaller than the smallest possible file.
+    """
+    target = target or Target("ratio", 0.25)
+    t_start = time.perf_counter()
+    enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,
+                     spill_bytes=spill_bytes, progress=progress)
+    try:
+        enc.analyse()
+        ptm = ptm_rgb_bytes(btf)
+        n = enc.n_values
+        lo = max(enc.maxabs / (2 ** (enc.bits - 1) - 2), 1e-30)
+        hi = max(enc.maxabs * 4.0, lo * 2)
+        resid = enc.resid_total
+        t_rc = time.perf_counter()
+        report = {"target": {"kind": target.kind, "value": target.value}}
+        if target.is_size:
+            budget = int(target.value if target.kind == "size" else target.value * ptm)
+            report["budget_bytes"] = budget
+            kappa = 1.0
+            best = None
+            for _round in range(8):
+                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget, lo, hi,
+                               increasing=False)
+                blocks, dist, degs = enc.encode_all(delta, kappa)
+                size = enc.header_bytes + sum(len(b) + 20 for b in blocks)
+                if size <= budget and (best is None or dist < best[1]):
+                    best = (delta, dist, blocks, degs, size)
+                _, est = enc.estimate(delta, kappa)
+                payload_est = est - enc.header_bytes
+                payload = size - enc.header_bytes
+                if best is not None and size >= 0.985 * budget:
+                    break
+                kappa *= max(payload, 1) / max(payload_est, 1)
+            if best is None:
+                # fall back: coarsen until it fits (all-pruned is the smallest file)
+                delta = hi
+                blocks, dist, degs = enc.encode_all(delta, kappa)
+                size = enc.header_bytes + sum(len(b) + 20 for b in blocks)
+                if size > budget:
+                    raise BTFError(path, f"the size budget of {budget} bytes is below the "
+                                         f"smallest possible .pwt of this BTF ({size} bytes: "
+                                         f"header, direction tables and one mean per view)")
+                best = (delta, dist, blocks, degs, size)
+            delta, dist, blocks, degs, _ = best
+        else:
+            if target.kind == "psnr":
+                dmax = n * enc.peak ** 2 / 10 ** (target.value / 10.0)
+            elif target.kind == "rmse":
+                dmax = n * target.value ** 2
+            else:
+                dmax = (1.0 - target.value) * enc.energy
+            if resid > dmax:
+                got = _quality(resid, n, enc.peak, enc.energy)
+                raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g}: the "
+                                         f"degree-{enc.max_degree} polynomial fit alone gives "
+                                         f"{got[target.kind]:.6g}; raise --max-degree")
+            rho = 1.0
+            delta = None
+            for _round in range(6):
+                goal = resid + (dmax - resid) * rho
+                delta = _solve(lambda x: enc.estimate(x)[0], goal, lo, hi, increasing=True)
+                blocks, dist, degs = enc.encode_all(delta, 1.0)
+                if dist <= dmax * (1 + 1e-6):
+                    break
+                if delta <= lo * 1.0001:
+                    got = _quality(dist, n, enc.peak, enc.energy)
+                    raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g} "
+                                             f"with --bits {enc.bits}: best is "
+                                             f"{got[target.kind]:.6g}; raise --bits")
+                est_d = enc.estimate(delta)[0]
+                rho *= max(min((est_d - resid) / max(dist - resid, 1e-300), 1.0), 0.05) * 0.98
+            else:
+                got = _quality(dist, n, enc.peak, enc.energy)
+                raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g}: best "
+                                         f"reached {got[target.kind]:.6g}")
+        enc.timings["rate_control_s"] = time.perf_counter() - t_rc
+        size = write_pwt(path, enc.header(delta), blocks, inputs=[btf.path, *inputs])
+        report.update(_quality(dist, n, enc.peak, enc.energy))
+        hist = {}
+        for dg in degs:
+            for d in dg:
+                hist[d] = hist.get(d, 0) + 1
+        report.update({
+            "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm,
+            "ratio_vs_ptm_rgb": size / ptm, "delta": delta, "wavelet": enc.wavelet,
+            "depth": enc.depth, "max_degree": enc.max_degree, "bits": enc.bits,
+            "degree_histogram": {str(k): v for k, v in sorted(hist.items())},
+            "fit_residual_mse": resid / n, "peak": enc.peak,
+            "importance": enc.importance,
+        })
+        enc.timings["total_s"] = time.perf_counter() - t_start
+        report["timings"] = dict(enc.timings)
+        return report
+    finally:
+        enc.store.close() if hasattr(enc, "store") else None
+
+
+def _quality(dist, n, peak, energy) -> dict:
+    mse = max(dist, 0.0) / n
+    rmse = math.sqrt(mse)
+    psnr = float("inf") if mse == 0 else 10.0 * math.log10(peak * peak / mse)
+    return {"mse": mse, "rmse": rmse, "psnr": psnr,
+            "energy": 1.0 - max(dist, 0.0) / energy if energy > 0 else 1.0}

@@ -1,0 +1,187 @@
+"""The PWT encoder: exactness, quantisation bound, stopping criteria, CLI."""
+
+import math
+
+import drjit as dr
+import numpy as np
+import pytest
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba.btf import FunctionBTF
+from pwt_mitsuba.directions import Directions
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.pwtfile import open_pwt
+from encoder.evaluate import evaluate
+from encoder.fit import light_basis
+from encoder.pwt_encode import Target, encode_pwt, ptm_rgb_bytes
+
+RINGS = ((0.0, 1, 0.0), (20.0, 6, 0.0), (40.0, 10, 0.0), (60.0, 12, 15.0), (75.0, 12, 0.0))
+
+
+def glossy_btf(size=32, rings=RINGS, n_views=7, gloss=30.0):
+    """texture x tilted-normal diffuse + glossy lobe, view-dependent shift (analytic)."""
+    lights = Directions.from_rings(rings)
+    views = Directions.from_rings(rings[:2])
+    views = Directions(views.theta[:n_views], views.phi[:n_views])
+    L = lights.xyz()
+    lx, ly, lz = (C.Float([v[k] for v in L]) for k in range(3))
+    nl = len(lights)
+
+    def view(i):
+        vx, vy, vz = views.xyz()[i]
+        p = dr.arange(C.UInt32, nl * size * size * 3)
+        c = p % 3
+        x = (p // 3) % size
+        y = (p // (3 * size)) % size
+        l_ = p // (3 * size * size)
+        fx = (C.Float(x) + 2.0 * vx) / size
+        fy = (C.Float(y) + 2.0 * vy) / size
+        tex = 0.5 + 0.25 * dr.sin(6.2831853 * 2 * fx) * dr.cos(6.2831853 * fy) \
+            + 0.1 * dr.sin(6.2831853 * (3 * fx + 2 * fy))
+        alb = tex * dr.select(c == 0, 0.8, dr.select(c == 1, 0.5, 0.3))
+        gx, gy, gz = (dr.gather(C.Float, a, l_) for a in (lx, ly, lz))
+        nx, ny = 0.3 * dr.cos(6.2831853 * 2 * fx), 0.2 * dr.sin(6.2831853 * fy)
+        nz = dr.sqrt(1 - nx * nx - ny * ny)
+        cosl = dr.maximum(gx * nx + gy * ny + gz * nz, 0.0)
+        hx, hy, hz = gx + vx, gy + vy, gz + vz
+        ch = dr.maximum((hx * nx + hy * ny + hz * nz) / dr.sqrt(hx * hx + hy * hy + hz * hz), 0.0)
+        v = alb * cosl + 0.3 * dr.power(ch, gloss) * cosl
+        return C.TensorXf(v, shape=(nl, size, size, 3))
+
+    return FunctionBTF(view, views, lights, size, size, name="glossy")
+
+
+def poly_btf(size=8, degree=3, rings=RINGS):
+    """Exactly a degree-`degree` polynomial in paraboloid (u, v), texel-varying coefficients."""
+    lights = Directions.from_rings(rings)
+    views = Directions((0.0, 30.0), (0.0, 90.0))
+    uv = lights.paraboloid()
+    mon = [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
+    M = C.Float([u ** a * v ** b for u, v in uv for a, b in mon])
+    nm, nl = len(mon), len(lights)
+
+    def view(i):
+        p = dr.arange(C.UInt32, nl * size * size * 3)
+        t = (p // 3) % (size * size)
+        c = p % 3
+        l_ = p // (3 * size * size)
+        out = dr.zeros(C.Float, dr.width(p))
+        for k in range(nm):
+            coef = dr.sin(C.Float(t) * (0.37 + 0.11 * k) + C.Float(c) * 1.3 + k + i) / (1 + k)
+            out += coef * dr.gather(C.Float, M, l_ * nm + k)
+        return C.TensorXf(out + 1.0, shape=(nl, size, size, 3))
+
+    return FunctionBTF(view, views, lights, size, size, name="poly")
+
+
+def test_light_basis_is_orthonormal_and_nested():
+    b = light_basis(Directions.from_rings(RINGS), 4)
+    Q = np.array(b.Q)
+    np.testing.assert_allclose(Q.T @ Q, np.eye(b.n_basis), atol=1e-10)
+    assert b.shells == [1, 2, 3, 4, 5] and b.cum[-1] == 15
+
+
+@pytest.mark.parametrize("wavelet", ["haar", "cdf53", "cdf97"])
+def test_exact_polynomial_is_reconstructed_when_nothing_is_pruned(tmp_path, wavelet):
+    b = poly_btf(degree=3)
+    out = tmp_path / "p.pwt"
+    rep = encode_pwt(b, out, target=Target("rmse", 2e-6), wavelet=wavelet, depth=2,
+                     max_degree=3, bits=24, progress=False)
+    assert rep["fit_residual_mse"] < 1e-11
+    r = evaluate(b, open_pwt(out))
+    assert r["rmse"] < 4e-6, r["rmse"]
+    assert abs(r["rmse"] - rep["rmse"]) < 1e-6        # the encoder's exact error is the file's
+
+
+def test_quantisation_error_within_bound(tmp_path):
+    b = glossy_btf(size=16, n_views=2)
+    out = tmp_path / "q.pwt"
+    rep = encode_pwt(b, out, target=Target("psnr", 28.0), wavelet="haar", depth=2,
+                     max_degree=4, progress=False)
+    f = open_pwt(out)
+    # exact coefficients of view 0, from the encoder's own fit, in the wavelet domain
+    from encoder.pwt_encode import PWTEncoder
+    enc = PWTEncoder(b, wavelet="haar", depth=2, max_degree=4, progress=False)
+    enc.analyse()
+    cw = C.to_numpy(enc.store.get(0))[:enc.n_elem].reshape(enc.nb * 3, enc.ns, -1)
+    from pwt_mitsuba import wavelets as W
+    dec = f.coefficients(0)                                # [nb, 3, H, W] opponent
+    dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(enc.nb * 3, 16, 16, 1)),
+                                   "haar", 2)).reshape(enc.nb * 3, enc.ns, -1)
+    degs = f.degrees(0)
+    steps = [f.step * m for m in f.subband_scale]
+    checked = 0
+    for s in range(enc.ns):
+        for ch in range(3):
+            d = degs[s * 3 + ch]
+            for k in range(enc.cum[d + 1] if d >= 0 else 0):
+                e = np.abs(cw[k * 3 + ch, s] - dw[k * 3 + ch, s]).max()
+                assert e <= 0.5 * steps[s] * (1 + 1e-3) + 1e-6
+                checked += 1
+    assert checked > 0
+    assert rep["psnr"] >= 28.0
+
+
+@pytest.mark.parametrize("kind,value", [("ratio", 0.25), ("ratio", 0.1), ("size", 20000)])
+def test_size_budget_is_never_exceeded(tmp_path, kind, value):
+    b = glossy_btf()
+    out = tmp_path / "s.pwt"
+    rep = encode_pwt(b, out, target=Target(kind, value), progress=False)
+    budget = value if kind == "size" else value * ptm_rgb_bytes(b)
+    assert out.stat().st_size == rep["bytes"] <= budget
+    assert rep["bytes"] >= 0.7 * budget                 # the budget is used, not wasted
+    r = evaluate(b, open_pwt(out))
+    assert abs(r["rmse"] - rep["rmse"]) < 1e-5
+
+
+@pytest.mark.parametrize("kind,value", [("psnr", 32.0), ("rmse", 0.02), ("energy", 0.995)])
+def test_quality_targets_are_met(tmp_path, kind, value):
+    b = glossy_btf(size=16, n_views=3)
+    out = tmp_path / "t.pwt"
+    rep = encode_pwt(b, out, target=Target(kind, value), progress=False)
+    r = evaluate(b, open_pwt(out))
+    if kind == "psnr":
+        assert r["psnr"] >= value - 1e-6
+    elif kind == "rmse":
+        assert r["rmse"] <= value * (1 + 1e-6)
+    else:
+        assert rep["energy"] >= value
+
+
+def test_unreachable_quality_says_so(tmp_path):
+    b = glossy_btf(size=8, gloss=200.0)
+    with pytest.raises(BTFError, match="raise --max-degree"):
+        encode_pwt(b, tmp_path / "u.pwt", target=Target("psnr", 90.0), max_degree=2,
+                   progress=False)
+    assert not (tmp_path / "u.pwt").exists()
+    with pytest.raises(BTFError, match="smallest possible"):
+        encode_pwt(b, tmp_path / "u.pwt", target=Target("size", 100), progress=False)
+
+
+def test_bad_options():
+    b = glossy_btf(size=8)
+    with pytest.raises(BTFError, match="out of range"):
+        Target("energy", 1.5)
+    with pytest.raises(BTFError, match="unknown stopping"):
+        Target("speed", 1)
+    with pytest.raises(BTFError, match="divisible"):
+        encode_pwt(b, "/tmp/never.pwt", depth=4, progress=False)
+
+
+def test_cli_encode_and_eval(tmp_path, capsys):
+    import json
+    from encoder.cli import encode as cli_encode
+    from encoder.cli import evaluate as cli_eval
+    from pwt_mitsuba.formats import write_btf
+    src = tmp_path / "g.rbtf"
+    write_btf(glossy_btf(), src, dtype="float32")
+    out = tmp_path / "g.pwt"
+    assert cli_encode.main([str(src), "-o", str(out), "--ratio", "0.3", "--json", "--quiet"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert cli_eval.main([str(src), str(out), "--json"]) == 0
+    ev = json.loads(capsys.readouterr().out)
+    assert {"rmse", "psnr", "bytes", "ptm_rgb_bytes"} <= set(ev)
+    assert ev["bytes"] == rep["bytes"] and abs(ev["rmse"] - rep["rmse"]) < 1e-5
+    with pytest.raises(SystemExit):
+        cli_encode.main([str(src), "-o", str(tmp_path / "x.pwt"), "--psnr", "30", "--size", "100"])
+    assert cli_eval.main([str(src), str(tmp_path / "missing.pwt")]) == 2

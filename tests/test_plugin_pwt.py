@@ -1,0 +1,156 @@
+"""The ``pwt`` BSDF: matches the decoder, mip levels, stays finite, samples correctly, loads from XML."""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+from conftest import make_btf
+from encoder.pwt_encode import Target, encode_pwt
+from pwt_mitsuba.formats import open_btf
+
+VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])
+
+
+@pytest.fixture(params=VARIANTS)
+def variant(request):
+    mi.set_variant(request.param)
+    import pwt_mitsuba
+    pwt_mitsuba.register()
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def pwt_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("pwt") / "small.pwt"
+    b = make_btf(width=8, height=8)
+    encode_pwt(b, str(p), target=Target("ratio", 0.5), progress=False)
+    return str(p), b
+
+
+def _si(uv, wi, n=None):
+    si = dr.zeros(mi.SurfaceInteraction3f) if n is None else dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = uv if isinstance(uv, mi.Point2f) else mi.Point2f(*uv)
+    si.wi = wi if isinstance(wi, mi.Vector3f) else mi.Vector3f(*wi)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    return si
+
+
+def _c(v, k):
+    x = v[k]
+    return float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
+def test_matches_decoder_at_measured_directions(variant, pwt_file):
+    path, b = pwt_file
+    dec = open_btf(path)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    ctx = mi.BSDFContext()
+    d = b.view_dirs.xyz()
+    worst = 0.0
+    for vi in (0, 4, 8):
+        rec = dec.view(vi).array
+        for li in range(9):
+            for x, y in ((0, 0), (3, 5), (7, 2)):
+                val = bsdf.eval(ctx, _si(((x + 0.5) / 8, (y + 0.5) / 8), d[vi]),
+                                mi.Vector3f(*d[li]))
+                for c in range(3):
+                    worst = max(worst, abs(_c(val, c) - float(rec[((li * 8 + y) * 8 + x) * 3 + c])))
+    # half-float storage of the coefficient planes: ~1e-3 relative on values ~0.5
+    assert worst < 2e-3
+
+
+def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
+    """Level l = low-pass band of l analysis steps of the file's wavelet (/ 2**l), which for a
+    perfect-reconstruction wavelet is the partial reconstruction of the stored tree."""
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.wavelets import wp_decompose
+    path, b = pwt_file
+    dec = open_btf(path)
+    ctx = mi.BSDFContext()
+    d = b.view_dirs.xyz()
+    full = dec.view(0)                                   # [lights, 8, 8, 3], decoder output
+    for level, footprint in ((1, 2.0), (3, None)):
+        low = wp_decompose(full, dec.wavelet, level)      # [lights, 4**l, 8>>l, 8>>l, 3]
+        n = 8 >> level
+        i, j = (1, 0) if n > 1 else (0, 0)               # a texel centre of that level
+        want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / 2 ** level
+        uv = ((i + 0.5) / n, (j + 0.5) / n)
+        if footprint is None:                             # mip_bias alone picks the level
+            bsdf = mi.load_dict({"type": "pwt", "filename": path, "mip_bias": float(level)})
+            si = _si(uv, d[0])
+        else:                                             # a ray footprint of 2 texels -> level 1
+            bsdf = mi.load_dict({"type": "pwt", "filename": path})
+            si = _si(uv, d[0])
+            si.duv_dx = mi.Vector2f(footprint / 8, 0.0)
+            si.duv_dy = mi.Vector2f(0.0, footprint / 8)
+        got = _c(bsdf.eval(ctx, si, mi.Vector3f(*d[2])), 0)
+        assert abs(got - want) < 2e-3, (level, got, want)
+        # and it is a minification: the level-l value differs from the full-resolution texel
+    fine = _c(mi.load_dict({"type": "pwt", "filename": path}).eval(ctx, _si((0.0625, 0.0625), d[0]),
+                                                                   mi.Vector3f(*d[2])), 0)
+    assert abs(fine - float(full.array[(2 * 64) * 3])) < 2e-3
+    assert C.all_finite(low)
+
+
+def test_finite_and_continuous(variant, pwt_file):
+    path, _ = pwt_file
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "two_sided": True})
+    ctx = mi.BSDFContext()
+    if variant == "llvm_ad_rgb":
+        N = 20000
+        s = mi.PCG32(N)
+        si = _si(mi.Point2f(s.next_float32() * 100 - 50, s.next_float32() * 100 - 50),
+                 mi.warp.square_to_uniform_sphere(mi.Point2f(s.next_float32(), s.next_float32())), N)
+        wo = mi.warp.square_to_uniform_sphere(mi.Point2f(s.next_float32(), s.next_float32()))
+        val = bsdf.eval(ctx, si, wo)
+        for c in range(3):
+            assert dr.all(dr.isfinite(val[c]) & (val[c] >= 0))
+    prev = None
+    for k in range(50, 91):
+        t = math.radians(min(k, 89.999))
+        val = _c(bsdf.eval(ctx, _si((0.3, 0.6), (0, 0, 1)),
+                           mi.Vector3f(math.sin(t) * 0.6, math.sin(t) * 0.8, math.cos(t))), 0)
+        assert math.isfinite(val) and val >= 0
+        if prev is not None:
+            assert abs(val - prev) < 0.05
+        prev = val
+    assert prev < 1e-3
+
+
+def test_chi2_and_gradient(variant, pwt_file):
+    if variant == "scalar_rgb":
+        pytest.skip("vectorised variant only")
+    from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+    path, b = pwt_file
+    sample_func, pdf_func = BSDFAdapter("pwt", {"type": "pwt", "filename": path}, wi=[0.3, 0.2, 0.93])
+    chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func, pdf_func=pdf_func,
+                         sample_dim=3)
+    assert chi2.run(), chi2.messages
+    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    params = mi.traverse(bsdf)
+    dr.enable_grad(params["scale"])
+    params.update()
+    d = b.view_dirs.xyz()
+    val = bsdf.eval(mi.BSDFContext(), _si((0.4, 0.4), d[1]), mi.Vector3f(*d[3]))
+    dr.backward(val[0])
+    g = dr.grad(params["scale"])
+    assert abs(float(g[0]) - float(val[0][0])) < 1e-5 and float(g[0]) > 0
+
+
+def test_xml_and_errors(variant, pwt_file, tmp_path):
+    path, _ = pwt_file
+    xml = tmp_path / "s.xml"
+    xml.write_text(f"""<scene version="3.0.0"><shape type="rectangle">
+      <bsdf type="pwt"><string name="filename" value="{path}"/><string name="uv_scale" value="2, 3"/></bsdf>
+    </shape></scene>""")
+    mi.load_file(str(xml))
+    with pytest.raises(Exception, match="nothere.pwt"):
+        mi.load_dict({"type": "pwt", "filename": str(tmp_path / "nothere.pwt")})
+    bad = tmp_path / "trunc.pwt"
+    bad.write_bytes(open(path, "rb").read()[:100])
+    with pytest.raises(Exception, match="trunc.pwt"):
+        mi.load_dict({"type": "pwt", "filename": str(bad)})

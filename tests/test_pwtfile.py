@@ -1,0 +1,61 @@
+"""The .pwt container: round trip through open_btf, and clear errors on bad files."""
+
+import struct
+
+import pytest
+
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.pwtfile import MAGIC, VERSION, open_pwt
+from encoder.pwt_encode import Target, encode_pwt
+from test_encode import glossy_btf
+
+
+@pytest.fixture(scope="module")
+def pwt_file(tmp_path_factory):
+    p = tmp_path_factory.mktemp("pwt") / "g.pwt"
+    encode_pwt(glossy_btf(size=16, n_views=2), p, target=Target("psnr", 28.0), depth=1,
+               max_degree=4, progress=False)
+    return p
+
+
+def test_open_btf_detects_pwt(pwt_file):
+    b = open_btf(pwt_file)
+    assert b.format == "pwt" and b.kind == "pwt" and b.view(1).shape == (b.n_lights, 16, 16, 3)
+    s = b.summary()
+    assert s["bytes"] == pwt_file.stat().st_size and s["wavelet"] == "cdf97"
+
+
+def _write(tmp_path, data):
+    p = tmp_path / "bad.pwt"
+    p.write_bytes(data)
+    return p
+
+
+def test_truncated_files(tmp_path, pwt_file):
+    data = pwt_file.read_bytes()
+    for n in (4, 12, 40, len(data) // 2, len(data) - 1):
+        with pytest.raises(BTFError, match="truncated"):
+            open_pwt(_write(tmp_path, data[:n])).view(1)
+
+
+def test_corrupt_bytes(tmp_path, pwt_file):
+    data = bytearray(pwt_file.read_bytes())
+    hlen = struct.unpack_from("<I", data, 12)[0]
+    for pos, what in ((20, "header checksum"), (16 + hlen + 10, "view table checksum"),
+                      (len(data) - 5, "view 1 checksum")):
+        bad = bytearray(data)
+        bad[pos] ^= 0x55
+        with pytest.raises(BTFError, match=what):
+            b = open_pwt(_write(tmp_path, bytes(bad)))
+            b.view(1)
+
+
+def test_future_version_and_wrong_magic(tmp_path, pwt_file):
+    data = bytearray(pwt_file.read_bytes())
+    struct.pack_into("<I", data, 8, VERSION + 1)
+    with pytest.raises(BTFError, match="newer than this reader"):
+        open_pwt(_write(tmp_path, bytes(data)))
+    with pytest.raises(BTFError, match="not a .pwt"):
+        open_pwt(_write(tmp_path, b"XXXXXXXX" + bytes(data[8:])))
+    assert MAGIC == bytes(pwt_file.read_bytes()[:8])
