@@ -48,6 +48,14 @@ def check_output_path(path, inputs=()) -> str:
     return path
 
 
+def _default_mode(path, directory: bool):
+    """Give a finished temporary output the mode a plain ``open()`` would (umask applied);
+    ``mkstemp`` / ``mkdtemp`` create them 0600 / 0700."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, (0o777 if directory else 0o666) & ~umask)
+
+
 @contextlib.contextmanager
 def atomic_output(path, inputs=(), directory: bool = False):
     """Context manager yielding a temporary path next to ``path``.
@@ -70,6 +78,7 @@ def atomic_output(path, inputs=(), directory: bool = False):
     ok = False
     try:
         yield tmp
+        _default_mode(tmp, directory)
         if directory:
             if os.path.isdir(path):
                 shutil.rmtree(path)
