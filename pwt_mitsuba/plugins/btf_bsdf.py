@@ -84,10 +84,19 @@ def resolve_filename(props, plugin: str) -> str:
 
 
 def to_variant_tensor16(flat, shape):
-    """Compute-backend flat array -> half tensor of the active variant."""
+    """Compute-backend flat array -> half tensor of the active variant (evaluated).
+
+    Values below half's normal range (|x| < 2^-14) are flushed to zero.  The
+    result is evaluated here: a texture built on an unevaluated cast would
+    redo the cast inside every rendering kernel.
+    """
+    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
     if isinstance(flat, mi.Float) or type(flat).__module__ == mi.Float.__module__:
-        return mi.TensorXf16(mi.TensorXf(flat, shape=shape))
-    return mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
+        t = mi.TensorXf16(mi.TensorXf(flat, shape=shape))
+    else:
+        t = mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
+    dr.eval(t)
+    return t
 
 
 def make_class():

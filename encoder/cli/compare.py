@@ -1,0 +1,51 @@
+"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] --scene SCENE [--spp N] -o REPORT_DIR``
+
+Encodes what is not given (PWT at the default budget, PTM-RGB), renders the
+ground truth (``btf``), PWT and PTM with the same seed and spp, and writes
+renders, error maps, a labelled side-by-side figure, report.md and report.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from encoder.cli.common import run
+from encoder.compare import compare
+from encoder.render import parse_defines
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="pwt-compare", description=__doc__.splitlines()[2].strip())
+    p.add_argument("--btf", required=True, help="ground-truth BTF (any readable format)")
+    p.add_argument("--pwt", action="append", default=[], help="PWT file(s) to compare")
+    p.add_argument("--ptm", help="PTM .pwt file (default: encode PTM-RGB)")
+    p.add_argument("--scene", required=True, help="Mitsuba scene with $btf and $bsdf_type")
+    p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb if available)")
+    p.add_argument("--ratio", type=float, default=0.25,
+                   help="budget of the PWT encoded when --pwt is not given, x PTM-RGB bytes")
+    p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
+                   help="extra scene parameter (e.g. -D width=640)")
+    p.add_argument("-o", "--output", required=True, help="report folder")
+    p.add_argument("-q", "--quiet", action="store_true")
+    return p
+
+
+def _main(argv):
+    a = _parser().parse_args(argv)
+    rep = compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
+                  seed=a.seed, variant=a.variant, params=parse_defines(a.defines),
+                  ratio=a.ratio, quiet=a.quiet)
+    if not a.quiet:
+        print(open(f"{a.output}/report.md").read())
+    return 0
+
+
+def main(argv=None):
+    sys.exit(run(_main, argv))
+
+
+if __name__ == "__main__":
+    main()

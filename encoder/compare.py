@@ -1,0 +1,220 @@
+"""The main job: render a scene with the ground-truth BTF and its compressions, and compare.
+
+:func:`compare` encodes what it is not given (PWT at the default budget,
+PTM-RGB), renders the scene with the ``btf`` BSDF (ground truth) and with the
+``pwt`` BSDF for every compressed file -- same sampler, seed and spp, so the
+renders trace the same paths and their difference is the compression error --
+and writes, into the report folder:
+
+* ``<method>.exr`` / ``<method>.png`` renders, ``<method>-error.png`` (absolute
+  error, false colour, common scale) and ``<method>-flip.png`` (FLIP map);
+* ``figure.png``: GT | PWT | PTM | error maps, labelled;
+* ``report.json`` and ``report.md``: per method image RMSE, PSNR, SSIM and
+  FLIP against GT, BTF-space RMSE / PSNR, file bytes and ratio to PTM-RGB bytes,
+  render time as a ratio to GT's (each method's second render, after a
+  compile-only warm-up render; measured in the same run).
+
+Example
+-------
+>>> method_label("pwt", {"kind": "pwt"})
+'PWT'
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba.atomic import atomic_output
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.formats import open_btf
+
+from . import metrics
+from .figure import Canvas
+from .render import load_scene, render, save_image, tonemap
+
+__all__ = ["compare", "method_label", "write_report"]
+
+
+def method_label(name: str, info: dict) -> str:
+    kind = info.get("kind", name)
+    return {"btf": "GT", "pwt": "PWT", "ptm-rgb": "PTM-RGB", "ptm-lrgb": "PTM-LRGB",
+            "pca": "PCA"}.get(kind, name.upper())
+
+
+def _log(msg, quiet):
+    if not quiet:
+        print(msg, flush=True)
+
+
+def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
+    from .ptm import encode_ptm
+    from .pwt_encode import Target, encode_pwt
+    methods = []
+    if not pwt_files:
+        p = os.path.join(out_dir, "pwt.pwt")
+        _log(f"encoding PWT at {ratio:g} x PTM-RGB bytes -> {p}", quiet)
+        encode_pwt(btf, p, target=Target("ratio", ratio), progress=not quiet)
+        pwt_files = [p]
+    for i, p in enumerate(pwt_files):
+        methods.append((f"pwt{i}" if len(pwt_files) > 1 else "pwt", p))
+    if ptm_file is None:
+        ptm_file = os.path.join(out_dir, "ptm.pwt")
+        _log(f"encoding PTM-RGB -> {ptm_file}", quiet)
+        encode_ptm(btf, ptm_file, kind="ptm-rgb", progress=not quiet)
+    methods.append(("ptm", ptm_file))
+    return methods
+
+
+def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int = 64,
+            seed: int = 0, variant: str | None = None, params: dict | None = None,
+            ratio: float = 0.25, quiet: bool = False) -> dict:
+    """Run the comparison (see module doc); returns the report dict."""
+    from .evaluate import evaluate
+    t_all = time.perf_counter()
+    btf_path = os.fspath(btf_path)
+    if not os.path.isdir(out_dir):
+        try:
+            os.makedirs(out_dir)
+        except OSError as e:
+            raise BTFError(out_dir, f"cannot create the report folder: {e.strerror or e}") \
+                from None
+    ref = open_btf(btf_path)
+    methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet)
+    ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views
+    base = dict(params or {})
+    runs = [("gt", "btf", btf_path)] + [(n, "pwt", p) for n, p in methods]
+    images, info = {}, {}
+    for name, bsdf_type, path in runs:
+        _log(f"rendering {name} ({bsdf_type}: {os.path.basename(path)}) at {spp} spp", quiet)
+        sc = load_scene(scene, dict(base, btf=path, bsdf_type=bsdf_type), variant)
+        render(sc, spp, seed)                         # warm-up: compiles the kernel
+        img, secs = render(sc, spp, seed)
+        img = metrics.as_compute(img)
+        images[name] = img
+        save_image(img, os.path.join(out_dir, f"{name}.exr"))
+        entry = {"file": path, "bsdf": bsdf_type, "render_seconds": secs}
+        if bsdf_type == "pwt":
+            from pwt_mitsuba.pwtfile import open_pwt
+            with open_pwt(path) as f:
+                entry["kind"] = f.kind
+                entry["bytes"] = f.bytes_on_disk
+                _log(f"  BTF-space error of {name}", quiet)
+                ev = evaluate(ref, f)
+            entry["btf_rmse"], entry["btf_psnr"] = ev["rmse"], ev["psnr"]
+            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_rgb_bytes
+        else:
+            entry["kind"] = "btf"
+            entry["bytes"] = _bytes(path)
+        info[name] = entry
+    gt = images["gt"]
+    err_scale = None
+    for name in images:
+        e = info[name]
+        e["label"] = method_label(name, e)
+        e["render_time_vs_gt"] = e["render_seconds"] / info["gt"]["render_seconds"]
+        e["image_rmse"] = metrics.rmse(gt, images[name])
+        e["image_psnr"] = metrics.psnr(gt, images[name])
+        e["ssim"] = metrics.ssim(gt, images[name])
+        e["flip"], fmap = metrics.flip(gt, images[name])
+        if name != "gt":
+            _save_display(fmap, os.path.join(out_dir, f"{name}-flip.png"))
+            emap, err_scale = metrics.abs_error_map(gt, images[name], err_scale)
+            e["error_map_scale"] = err_scale
+            _save_display(emap, os.path.join(out_dir, f"{name}-error.png"))
+    report = {
+        "btf": btf_path, "scene": os.fspath(scene), "spp": spp, "seed": seed,
+        "variant": _variant(), "width": gt.shape[1], "height": gt.shape[0],
+        "btf_size": [ref.width, ref.height], "n_views": ref.n_views, "n_lights": ref.n_lights,
+        "ptm_rgb_bytes": ptm_rgb_bytes, "methods": info,
+        "seconds_total": time.perf_counter() - t_all,
+    }
+    write_figure(images, info, os.path.join(out_dir, "figure.png"), err_scale)
+    write_report(report, out_dir)
+    return report
+
+
+def _bytes(path):
+    from .info import bytes_on_disk
+    return bytes_on_disk(path)
+
+
+def _variant():
+    import mitsuba as mi
+    return mi.variant()
+
+
+def _save_display(img, path):
+    c = Canvas(img.shape[1], img.shape[0])
+    c.paste(img, 0, 0)
+    c.save_png(path)
+
+
+def write_figure(images, info, path, err_scale=None):
+    """GT | methods (top row) and their error maps (bottom row), labelled."""
+    names = list(images)
+    h, w = images["gt"].shape[0], images["gt"].shape[1]
+    pad, label_h = 8, 22
+    n = len(names)
+    c = Canvas(n * w + (n + 1) * pad, 2 * (h + label_h) + 3 * pad, background=(1, 1, 1))
+    for k, name in enumerate(names):
+        x = pad + k * (w + pad)
+        e = info[name]
+        c.paste(C.TensorXf(tonemap(images[name]).array, shape=(h, w, 3)), x, pad + label_h)
+        if name == "gt":
+            title = "GT (BTF)"
+        else:
+            title = f"{e['label']} {100 * e['ratio_to_ptm_rgb']:.0f}% PTM"
+        c.text(x, pad + 4, title, scale=2)
+        y2 = 2 * pad + h + label_h
+        if name == "gt":
+            c.text(x, y2 + 4, "ERROR MAPS:", scale=2)
+            c.text(x, y2 + label_h + 4, f"ABS ERR, RED = {err_scale or 0:.3g}", scale=1)
+            c.text(x, y2 + label_h + 16, "(LINEAR RADIANCE)", scale=1)
+            continue
+        emap, _ = metrics.abs_error_map(images["gt"], images[name], err_scale)
+        c.paste(emap, x, y2 + label_h)
+        c.text(x, y2 + 4, f"RMSE {e['image_rmse']:.4f} FLIP {e['flip']:.3f}", scale=1)
+        c.text(x, y2 + 14, f"SSIM {e['ssim']:.4f}", scale=1)
+    c.save_png(path)
+
+
+def _fmt(x, nd=4):
+    if x is None:
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "inf"
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+def write_report(report: dict, out_dir) -> None:
+    """``report.json`` and ``report.md`` in ``out_dir``."""
+    js = json.dumps(report, indent=2, sort_keys=True, default=float)
+    with atomic_output(os.path.join(out_dir, "report.json")) as tmp:
+        with open(tmp, "w") as f:
+            f.write(js + "\n")
+    lines = [f"# Comparison: {os.path.basename(report['btf'])} in {os.path.basename(report['scene'])}",
+             "",
+             f"{report['width']} x {report['height']} pixels, {report['spp']} spp, seed "
+             f"{report['seed']}, variant `{report['variant']}`; BTF {report['btf_size'][0]} x "
+             f"{report['btf_size'][1]} texels, {report['n_views']} views x {report['n_lights']} "
+             f"lights. Errors are against the ground-truth render (`btf` BSDF) with the same "
+             f"seed; render time is each method's second render (after a warm-up that compiles "
+             f"the kernel), as a ratio to the ground truth's, measured in this run.",
+             "",
+             "| method | bytes | x PTM-RGB | BTF RMSE | BTF PSNR | image RMSE | image PSNR | SSIM | FLIP | render time vs GT |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, e in report["methods"].items():
+        ratio = e.get("ratio_to_ptm_rgb")
+        lines.append(
+            f"| {e['label']} | {e['bytes']} | {_fmt(ratio, 3)} | {_fmt(e.get('btf_rmse'), 5)} | "
+            f"{_fmt(e.get('btf_psnr'), 2)} | {_fmt(e['image_rmse'], 5)} | "
+            f"{_fmt(e['image_psnr'], 2)} | {_fmt(e['ssim'], 4)} | {_fmt(e['flip'], 4)} | "
+            f"{_fmt(e['render_time_vs_gt'], 2)} |")
+    lines += ["", "![side by side](figure.png)", ""]
+    with atomic_output(os.path.join(out_dir, "report.md")) as tmp:
+        with open(tmp, "w") as f:
+            f.write("\n".join(lines))
