@@ -91,6 +91,10 @@ from .mipatlas import MipLayout, build_mip_atlas, max_levels, mip_chain
 __all__ = ["make_class"]
 
 
+#: channels per coefficient texture
+GROUP = 4
+
+
 def _pow2(n: int) -> int:
     p = 1
     while p < n:
@@ -171,12 +175,28 @@ def make_class():
                                 + idx % hw)
                 chains.append(mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)),
                                         self.levels, self.wavelet))
-            self.channels = _pow2(p) if dr.is_jit_v(mi.Float) else p
+            # planes go into textures of GROUP channels each (JIT backends pad a texture's
+            # channel count to a power of two, so one wide texture would waste up to half)
             self.layout = L = MipLayout(self.n_views, self.h, self.w, self.levels)
-            flat = build_mip_atlas(L, chains, self.channels)
-            self.texture = mi.Texture2f16(
-                to_variant_tensor16(flat, (L.atlas_h, L.atlas_w, self.channels)),
-                filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp)
+            jit = dr.is_jit_v(mi.Float)
+            self.groups = []
+            for g0 in range(0, p, GROUP):
+                n = min(GROUP, p - g0)
+                ch = _pow2(n) if jit else n
+                self.groups.append(ch)
+            self.textures = []
+            for gi, g0 in enumerate(range(0, p, GROUP)):
+                n = min(GROUP, p - g0)
+                sub_chains = [[C.TensorXf(dr.gather(C.Float, t.array, g0 * t.shape[1] * t.shape[2]
+                                                    + dr.arange(C.UInt32,
+                                                                n * t.shape[1] * t.shape[2])),
+                                          shape=(n, t.shape[1], t.shape[2])) for t in chain]
+                              for chain in chains]
+                flat = build_mip_atlas(L, sub_chains, self.groups[gi])
+                self.textures.append(mi.Texture2f16(
+                    to_variant_tensor16(flat, (L.atlas_h, L.atlas_w, self.groups[gi])),
+                    filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp))
+            self.channels = sum(self.groups)
             self.lvl_y0 = dyn_float([float(y) for y in L.level_y0])
             self.lvl_h = dyn_float([float(x) for x in L.level_h])
             self.lvl_w = dyn_float([float(x) for x in L.level_w])
@@ -235,7 +255,11 @@ def make_class():
             col = mi.Float(view % L.cols)
             x = (col * (w + 2) + 1 + u * w) / L.atlas_w
             y = (y0 + row * (h + 2) + 1 + v * h) / L.atlas_h
-            return self.texture.eval(mi.Point2f(x, y), active=active)
+            pos = mi.Point2f(x, y)
+            out = []
+            for tex, n in zip(self.textures, self.groups):
+                out.extend(tex.eval(pos, active=active))
+            return out
 
         def _plane(self, c, k):
             s = self.slot.get(k)
@@ -331,7 +355,7 @@ def make_class():
                     f"  name = \"{self.name}\",\n  resolution = {self.w} x {self.h},\n"
                     f"  views = {self.n_views},\n  lights = {self.n_lights},\n"
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
-                    f" (texture channels {self.channels}),\n"
+                    f" (texture channels {self.channels} in {len(self.textures)} textures),\n"
                     f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
                     f"  scale = {self.scale},\n  {self.uvmap},\n"
                     f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"

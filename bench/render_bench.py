@@ -1,0 +1,145 @@
+"""Render-time and render-memory benchmark of the plugins (issue 5 / 7 tables).
+
+    python bench/render_bench.py [--btf FILE] [--ratio 0.25] [--spp 32] [--rounds 5]
+                                 [--variant llvm_ad_rgb] [--out bench/results/render.json]
+
+Renders one scene -- the preview sphere on a ground plane with sky and sun, 320 x 240 --
+with four materials, same spp and seed:
+
+* ``diffuse+bitmap``: Mitsuba's built-in ``diffuse`` with a ``bitmap`` texture of
+  the BTF's top view at normal light (the baseline a BSDF should be compared to);
+* ``btf``: the ground truth, raw BTF data;
+* ``pwt``: the PWT file (encoded here at ``--ratio`` x PTM-RGB bytes unless given);
+* ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
+
+Every material renders once to compile its kernel, then ``--rounds`` times,
+interleaved (round-robin), so machine noise hits all of them alike; the table
+reports the median time of each as a **ratio** to ``diffuse+bitmap`` and to
+``btf`` (never an absolute time), and each plugin's render-time texture memory.
+Writes JSON and Markdown (``--out`` with ``.md`` beside it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def scene_dict(mi, bsdf, width=320, height=240, spp=32):
+    T = mi.ScalarTransform4f
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 4},
+        "sensor": {"type": "perspective", "fov": 32,
+                   "to_world": T().look_at(origin=[0, -5.2, 2.6], target=[0, 0, 0.85],
+                                           up=[0, 0, 1]),
+                   "sampler": {"type": "independent", "sample_count": spp},
+                   "film": {"type": "hdrfilm", "width": width, "height": height}},
+        "sphere": {"type": "sphere", "center": [0, 0, 1], "radius": 1.0, "bsdf": bsdf},
+        "ground": {"type": "rectangle", "to_world": T().scale(6),
+                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.45}}},
+        "sky": {"type": "envmap", "filename": os.path.join(HERE, "..", "scenes", "textures",
+                                                         "sky.exr"), "scale": 0.6},
+        "sun": {"type": "directional", "direction": [-0.45, 0.55, -0.7],
+                "irradiance": {"type": "rgb", "value": 2.5}},
+    }
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--btf", help="ground-truth BTF (default: the demo's built-in one)")
+    p.add_argument("--pwt", help="PWT file (default: encode at --ratio)")
+    p.add_argument("--ratio", type=float, default=0.25)
+    p.add_argument("--spp", type=int, default=32)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--uv-scale", default="6, 3")
+    p.add_argument("--variant", default=None)
+    p.add_argument("--data", default=os.path.join(HERE, "..", "bench-data"))
+    p.add_argument("--out", default=os.path.join(HERE, "results", "render.json"))
+    a = p.parse_args(argv)
+
+    import drjit as dr
+    import mitsuba as mi
+    import pwt_mitsuba
+    from pwt_mitsuba.variants import ensure_variant
+    from encoder.demo import default_btf
+    from encoder.ptm import encode_ptm
+    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.render import render
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.formats import open_btf
+
+    variant = ensure_variant(a.variant)
+    pwt_mitsuba.register()
+    os.makedirs(a.data, exist_ok=True)
+    btf_path = a.btf or default_btf(a.data, quiet=True)
+    ref = open_btf(btf_path)
+    stem = os.path.join(a.data, os.path.splitext(os.path.basename(btf_path))[0])
+    pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}.pwt"
+    if not os.path.exists(pwt_path):
+        encode_pwt(ref, pwt_path, target=Target("ratio", a.ratio), progress=False)
+    ptm_path = f"{stem}-ptm-rgb.pwt"
+    if not os.path.exists(ptm_path):
+        encode_ptm(ref, ptm_path, progress=False)
+    # baseline texture: top view, normal light (index 0 of both tables), times pi -> albedo
+    tex = C.to_numpy(ref.view(0))[0] * 3.14159265
+    ensure_variant(variant)
+    tex_path = f"{stem}-albedo.exr"
+    mi.Bitmap(tex).write(tex_path)
+
+    uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
+    mats = {
+        "diffuse+bitmap": {"type": "diffuse", "reflectance": {
+            "type": "bitmap", "filename": tex_path,
+            "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
+        "btf": {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale},
+        "pwt": {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale},
+        "ptm": {"type": "pwt", "filename": ptm_path, "uv_scale": a.uv_scale},
+    }
+    scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
+    times = {k: [] for k in scenes}
+    for k, sc in scenes.items():
+        render(sc, a.spp, 0)                     # compile
+    for r in range(a.rounds):
+        for k, sc in scenes.items():
+            _, s = render(sc, a.spp, 0)
+            times[k].append(s)
+        print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    mem = {"diffuse+bitmap": tex.size * 4}
+    for k in ("btf", "pwt", "ptm"):
+        mem[k] = next(s.bsdf() for s in scenes[k].shapes()
+                      if hasattr(s.bsdf(), "texture_bytes")).texture_bytes()
+    files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
+             "ptm": os.path.getsize(ptm_path)}
+    res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
+           "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height],
+           "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
+           "median_seconds_do_not_quote": med,
+           "time_vs_diffuse_bitmap": {k: med[k] / med["diffuse+bitmap"] for k in med},
+           "time_vs_btf": {k: med[k] / med["btf"] for k in med},
+           "texture_bytes": mem, "file_bytes": files}
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(res, f, indent=2)
+    md = [f"Render benchmark ({variant}, {a.spp} spp, 320 x 240, preview sphere; BTF "
+          f"{ref.width} x {ref.height} texels, {ref.n_views} x {ref.n_lights} directions; "
+          f"median of {a.rounds} interleaved rounds, ratios measured in one run):", "",
+          "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes | file bytes |",
+          "|---|---|---|---|---|"]
+    for k in mats:
+        md.append(f"| {k} | {res['time_vs_diffuse_bitmap'][k]:.2f} | {res['time_vs_btf'][k]:.2f} "
+                  f"| {mem[k]} | {files.get(k, '-')} |")
+    with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
