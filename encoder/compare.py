@@ -55,9 +55,14 @@ def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
     from .pwt_encode import Target, encode_pwt
     methods = []
     if not pwt_files:
+        from .degree import select_max_degree
         p = os.path.join(out_dir, "pwt.pwt")
+        degree, table = select_max_degree(btf)
+        _log(f"max polynomial degree {degree} (held-out-light RMSE by degree: "
+             + ", ".join(f"{d}: {e:.4f}" for d, e in table.items()) + ")", quiet)
         _log(f"encoding PWT at {ratio:g} x PTM-RGB bytes -> {p}", quiet)
-        encode_pwt(btf, p, target=Target("ratio", ratio), progress=not quiet)
+        encode_pwt(btf, p, target=Target("ratio", ratio), max_degree=degree,
+                   progress=not quiet)
         pwt_files = [p]
     for i, p in enumerate(pwt_files):
         methods.append((f"pwt{i}" if len(pwt_files) > 1 else "pwt", p))

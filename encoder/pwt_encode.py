@@ -19,9 +19,13 @@ Per view, following the paper:
    polynomial degree (``-1`` = subband pruned) minimising
    ``distortion + lambda * bytes`` with ``lambda = (4 ln 2 / 3) delta**2``,
    bytes estimated from the empirical entropy of the quantised integers;
-   ``delta`` is found by bisection so that the stopping criterion holds, then
-   checked against the real file (actual LZMA2 bytes; exact distortion by
-   inverse transform), and corrected until it does.
+   ``delta`` is found by regula falsi on the (memoised) estimates so that the
+   stopping criterion holds, then checked against the real file (actual LZMA2
+   bytes; exact distortion by inverse transform), and corrected until it does.
+   Size budgets first calibrate the rate model on a sample of ~1/16 of the
+   views (real LZMA bytes), so one full entropy-coding pass normally
+   suffices; quality targets check the exact distortion without entropy
+   coding and code the blocks once.  LZMA runs on a thread pool.
 
 Stopping criteria (exactly one): ``psnr`` (dB, peak = max reference value),
 ``rmse``, ``energy`` (fraction of the BTF's energy sum(value**2) kept, i.e.
@@ -48,6 +52,7 @@ Example
 
 from __future__ import annotations
 
+import lzma
 import math
 import os
 import struct
@@ -62,7 +67,7 @@ from pwt_mitsuba import wavelets
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import OPPONENT, header_bytes, pwt_block, pwt_header, write_pwt
+from pwt_mitsuba.pwtfile import LZMA_FILTERS, OPPONENT, header_bytes, pwt_header, write_pwt
 
 from .fit import fit_view, light_basis
 
@@ -160,6 +165,29 @@ def _host(a, dtype="float64") -> list:
 
 
 _CHUNK_ELEMS = 1 << 24
+_POOL = None
+
+#: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
+#: nice length only steer the encoder's search: the stream is plain LZMA2 that
+#: :data:`pwt_mitsuba.pwtfile.LZMA_FILTERS` (same dictionary, same lc/lp/pb)
+#: decodes.  Binary-tree-2 with nice length 16 is ~3x faster than preset 6
+#: on quantised coefficient planes for ~1 % more bytes.
+ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mf=lzma.MF_BT2, nice_len=16, depth=4)]
+
+
+def _block(degrees: bytes, planes: bytes) -> bytes:
+    """One PWT view block (see :func:`pwt_mitsuba.pwtfile.pwt_block`), fast search."""
+    return lzma.compress(degrees + planes, format=lzma.FORMAT_RAW, filters=ENCODE_FILTERS)
+
+
+def _pool():
+    """A shared thread pool for LZMA (which releases the GIL)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)),
+                                   thread_name_prefix="pwt-lzma")
+    return _POOL
 
 
 class PWTEncoder:
@@ -212,6 +240,7 @@ class PWTEncoder:
         self._w = C.Float(self.weights)
         self.timings = {}
         self.header_bytes = self.header_size()
+        self._stats_memo = {}
 
     # -- phase 1: read, fit, transform, statistics --------------------------------
     def analyse(self):
@@ -219,22 +248,16 @@ class PWTEncoder:
         nv, hw_full = btf.n_views, btf.width * btf.height
         Qt, Q = self.basis.qt(), self.basis.q()
         self.store = _Store(nv * self.n_elem * 4, self.spill_bytes)
-        E, pending = [], []
-        self.resid = []        # per view: squared error of the max-degree fit
-        self.maxabs = 0.0      # max over bands of |coefficient| / subband multiplier
-        self.energy = 0.0
-        self.peak = 0.0
+        E, S, ST, pending = [], [], [], []
         self.n_values = nv * btf.n_lights * hw_full * 3
-        imp_var = [0.0] * self.ns
-        imp_sum = [0.0] * self.ns
-        imp_sq = [0.0] * self.ns
         t_read = t_fit = 0.0
         prog = Progress(nv, "pwt-encode: fit", enabled=self.progress)
         mult_b = dr.gather(C.Float, self._mult, dr.arange(C.UInt32, self.n_bands) % self.ns)
+        # No host read-back inside the loop: Dr.Jit runs a view's kernels while
+        # Python decodes the next view; all statistics come back in one transfer.
         for i in range(nv):
             t0 = time.perf_counter()
             y = btf.view(i)
-            dr.eval(y)
             t1 = time.perf_counter()
             t_read += t1 - t0
             c = fit_view(Qt, y)                                        # [nb, hw*3]
@@ -247,21 +270,13 @@ class PWTEncoder:
             e_b = dr.block_sum(cw * cw, self.hw)
             m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
             sums = dr.block_sum(cw, self.hw)
-            stats = [dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array), dr.max(m_b)]
-            dr.eval(cw, e_b, sums, *stats)
+            st = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
+                            dr.max(m_b)])
+            dr.eval(cw, e_b, sums, st)
             pending.append(cw)
             E.append(e_b)
-            st = _host(dr.concat(stats))
-            self.resid.append(max(st[0], 0.0))
-            self.energy += st[1]
-            self.peak = max(self.peak, st[2])
-            self.maxabs = max(self.maxabs, st[3])
-            e_h, s_h = _host(e_b), _host(sums)
-            for s in range(self.ns):
-                imp_var[s] += sum(e_h[b] for b in range(3 * self.ns + s, self.n_bands, self.ns))
-                for ch in range(3):
-                    imp_sum[s] += s_h[ch * self.ns + s]
-                    imp_sq[s] += e_h[ch * self.ns + s]
+            S.append(sums)
+            ST.append(st)
             ci = len(self.store.mem) + len(self.store.index)
             if i + 1 == self.chunks[ci][1]:
                 arr = pending[0] if len(pending) == 1 else dr.concat(pending)
@@ -270,8 +285,26 @@ class PWTEncoder:
                 pending = []
             t_fit += time.perf_counter() - t1
             prog.update()
+        t1 = time.perf_counter()
         self.E = dr.concat(E) if len(E) > 1 else E[0]
-        dr.eval(self.E)
+        S = dr.concat(S) if len(S) > 1 else S[0]
+        dr.eval(self.E, S)            # E is gathered by every rate-control step
+        # importance per subband: light-varying energy (basis functions k >= 1),
+        # mean and mean square of the DC (k = 0) coefficients, summed over views
+        ns = self.ns
+        b = dr.arange(C.UInt32, nv * self.n_bands) % self.n_bands
+        s = b % ns
+        imp = dr.zeros(C.Float, 3 * ns)
+        dr.scatter_add(imp, self.E, s, active=b >= 3 * ns)
+        dr.scatter_add(imp, S, s + ns, active=b < 3 * ns)
+        dr.scatter_add(imp, self.E, s + 2 * ns, active=b < 3 * ns)
+        st = _host(dr.concat([dr.concat(ST), imp]))
+        t_fit += time.perf_counter() - t1
+        self.resid = [max(x, 0.0) for x in st[0:4 * nv:4]]
+        self.energy = sum(st[1:4 * nv:4])
+        self.peak = max(st[2:4 * nv:4])
+        self.maxabs = max(st[3:4 * nv:4])
+        imp_var, imp_sum, imp_sq = (st[4 * nv + j * ns:4 * nv + (j + 1) * ns] for j in range(3))
         self.resid_total = sum(self.resid)
         n_dc = nv * 3 * self.hw
         paths = wavelets.subband_paths(self.depth)
@@ -308,15 +341,26 @@ class PWTEncoder:
         return qerr, bits
 
     def _stats(self, delta):
+        """Per band of every view at step delta (memoised: rate control revisits steps)."""
+        key = float(delta)
+        hit = self._stats_memo.get(key)
+        if hit is not None:
+            return hit
         parts = [self._chunk_stats(ci, delta) for ci in range(len(self.chunks))]
         if len(parts) == 1:
-            return parts[0]
-        return dr.concat([p[0] for p in parts]), dr.concat([p[1] for p in parts])
+            out = parts[0]
+        else:
+            out = dr.concat([p[0] for p in parts]), dr.concat([p[1] for p in parts])
+        if len(self._stats_memo) >= 16:
+            self._stats_memo.pop(next(iter(self._stats_memo)))
+        self._stats_memo[key] = out
+        return out
 
     def _choose(self, delta, qerr, bits, kappa):
         """Degree per (view, subband, channel) minimising D + lambda R, for all views.
 
-        Returns (degrees Int32 array [view][subband][channel], D, bytes).
+        Returns (degrees Int32 array [view][subband][channel], D, bytes, estimated
+        bytes per view as a list).
         """
         lam = dr.opaque(C.Float, _LAMBDA * delta * delta)
         kap = dr.opaque(C.Float, kappa / 8.0)
@@ -355,16 +399,16 @@ class PWTEncoder:
             best_deg = dr.select(better, deg, best_deg)
             best_d = dr.select(better, dist, best_d)
             best_r = dr.select(better, acc_r, best_r)
-        tot = dr.concat([dr.sum(best_d), dr.sum(best_r)])
+        tot = dr.concat([dr.sum(best_d), dr.block_sum(best_r, ns * 3)])
         dr.eval(best_deg, tot)
-        d_tot, r_tot = _host(tot)
-        r_tot += self.btf.n_views * (_VIEW_OVERHEAD + ns * 3 * 0.25)
-        return best_deg, d_tot + self.resid_total, r_tot
+        d_tot, *r_view = _host(tot)
+        r_view = [r + _VIEW_OVERHEAD + ns * 3 * 0.25 for r in r_view]
+        return best_deg, d_tot + self.resid_total, sum(r_view), r_view
 
     def estimate(self, delta, kappa=1.0):
         """(total distortion, total bytes) estimated at step ``delta``."""
         qerr, bits = self._stats(delta)
-        _, d, r = self._choose(delta, qerr, bits, kappa)
+        _, d, r, _ = self._choose(delta, qerr, bits, kappa)
         return d, r + self.header_bytes
 
     def _kept_bands(self, degrees):
@@ -377,41 +421,60 @@ class PWTEncoder:
                     out.append((k * 3 + ch) * ns + s)
         return out
 
-    def encode_all(self, delta, kappa, label=None):
-        """Blocks of every view at ``delta``: (blocks, exact distortion, degrees per view)."""
+    def encode_all(self, delta, kappa, label=None, *, views=None, exact=True, blocks=True):
+        """Encode at step ``delta``: (blocks, exact distortion, degrees per view, estimate).
+
+        ``views`` restricts the work to some views (rate calibration on a
+        sample); ``exact=False`` skips the distortion (returned as ``None``),
+        ``blocks=False`` the entropy coding (blocks returned as ``None``).
+        ``estimate`` is the model's bytes per returned view (for calibration).
+        Blocks are LZMA-compressed on a thread pool (LZMA releases the GIL).
+        """
         import numpy as np
         qerr, bits = self._stats(delta)
-        deg_arr, _, _ = self._choose(delta, qerr, bits, kappa)
+        deg_arr, _, _, r_view = self._choose(delta, qerr, bits, kappa)
         ns3 = self.ns * 3
+        nv = self.btf.n_views
+        want = list(range(nv)) if views is None else sorted(set(int(v) for v in views))
+        wanted = set(want)
         degs_flat = _host(deg_arr, "int32")
-        degs = [degs_flat[v * ns3:(v + 1) * ns3] for v in range(self.btf.n_views)]
+        degs = [degs_flat[v * ns3:(v + 1) * ns3] for v in range(nv)]
         cum = C.Int32(self.cum)
         nbytes = (self.bits + 7) // 8
-        blocks, dist = [], 0.0
-        prog = Progress(self.btf.n_views, label or "pwt-encode: write",
+        futures, dist = [], 0.0
+        prog = Progress(len(want), label or "pwt-encode: write",
                         enabled=self.progress and label is not None)
+        pool = _pool() if blocks else None
         for ci, (v0, v1) in enumerate(self.chunks):
+            if not any(v0 <= v < v1 for v in want):
+                continue
             cw = self.store.get(ci)
             q, step, band = self._quantise(cw, delta)
-            bl = dr.arange(C.UInt32, (v1 - v0) * self.n_bands)
-            vl = bl // self.n_bands
-            b = bl - vl * self.n_bands
-            k = b // (3 * self.ns)
-            ch = (b // self.ns) % 3
-            s = b % self.ns
-            dg = dr.gather(C.Int32, deg_arr, (vl + v0) * ns3 + s * 3 + ch)
-            kept = C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1))
-            mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
-            err = cw - q * step * mask
-            img = wavelets.wp_reconstruct(
-                C.TensorXf(err, shape=((v1 - v0) * self.nb * 3, self.ns, self.h, self.w, 1)),
-                self.wavelet)
-            dv = dr.block_sum(img.array * img.array, self.n_elem)
+            if exact:
+                bl = dr.arange(C.UInt32, (v1 - v0) * self.n_bands)
+                vl = bl // self.n_bands
+                b = bl - vl * self.n_bands
+                k = b // (3 * self.ns)
+                ch = (b // self.ns) % 3
+                s = b % self.ns
+                dg = dr.gather(C.Int32, deg_arr, (vl + v0) * ns3 + s * 3 + ch)
+                kept = C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1))
+                mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
+                err = cw - q * step * mask
+                img = wavelets.wp_reconstruct(
+                    C.TensorXf(err, shape=((v1 - v0) * self.nb * 3, self.ns, self.h, self.w, 1)),
+                    self.wavelet)
+                dv = dr.block_sum(img.array * img.array, self.n_elem)
+                dr.eval(dv)
+                dist += sum(x for j, x in enumerate(_host(dv)) if v0 + j in wanted)
+            if not blocks:
+                continue
             qi = C.Int32(q)
             zz = C.UInt32((qi << 1) ^ (qi >> 31))
-            dr.eval(zz, dv)
-            dist += sum(_host(dv))
+            dr.eval(zz)
             for v in range(v0, v1):
+                if v not in wanted:
+                    continue
                 kept_b = self._kept_bands(degs[v])
                 if kept_b:
                     n = len(kept_b) * self.hw
@@ -425,9 +488,11 @@ class PWTEncoder:
                 else:
                     planes = b""
                 deg_bytes = struct.pack(f"<{ns3}b", *degs[v])
-                blocks.append(pwt_block(deg_bytes, planes))
+                futures.append(pool.submit(_block, deg_bytes, planes))
                 prog.update()
-        return blocks, dist + self.resid_total, degs
+        out = [f.result() for f in futures] if blocks else None
+        return (out, dist + self.resid_total if exact else None, degs,
+                [r_view[v] for v in want])
 
     def header(self, delta):
         btf = self.btf
@@ -445,40 +510,80 @@ class PWTEncoder:
 
 
 # -- driver ---------------------------------------------------------------------------
-def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24):
+def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24, guess=None):
     """Step ``delta`` in [lo, hi] with f(delta) <= goal, as close to ``goal`` as found.
 
-    ``f`` is monotone in ``delta`` (distortion increases, bytes decrease);
+    ``f`` is monotone in ``delta`` (distortion increases, bytes decrease).
     Illinois regula falsi on (log delta, log f), which converges in a few
-    evaluations because rate and log distortion are nearly linear in log delta.
-    Returns the feasible end of the final bracket.
+    evaluations because rate and log distortion are nearly linear in log delta;
+    it aims at the middle of the acceptance window goal * [1 - rtol, 1] so that
+    it lands in the window from either side.  With a ``guess`` (the previous
+    round's step), the bracket is first searched for around it (factors of 1.25
+    either way), which saves most evaluations.  Returns an accepted step, else
+    the feasible end of the final bracket.
     """
-    def g(x):
+    lo_x, hi_x = math.log(lo), math.log(hi)
+
+    def h(x):
         return math.log(max(f(math.exp(x)), 1e-300)) - math.log(goal)
-    fe, ie = (math.log(lo), math.log(hi)) if increasing else (math.log(hi), math.log(lo))
-    gf, gi = g(fe), g(ie)                    # feasible end: g <= 0
-    if gf > 0:
-        return math.exp(fe)
-    if gi <= 0:
-        return math.exp(ie)
+
+    def ok(hv):
+        return -rtol < hv <= 0.0
+
+    def g(x):                                 # root at the window's middle
+        hv = h(x)
+        return hv, hv + 0.5 * rtol
+
+    fe, ie = (lo_x, hi_x) if increasing else (hi_x, lo_x)
+    if guess is not None and lo < guess < hi:
+        x0, step = math.log(guess), math.log(1.25)
+        h0, g0 = g(x0)
+        if ok(h0):
+            return math.exp(x0)
+        sgn = 1.0 if increasing else -1.0      # direction of increasing g
+        d = -sgn if g0 > 0 else sgn            # walk toward g = 0
+        x1, h1, g1 = x0, h0, g0
+        for _ in range(12):
+            x1 = min(max(x1 + d * step, lo_x), hi_x)
+            h1, g1 = g(x1)
+            if ok(h1):
+                return math.exp(x1)
+            if (g1 > 0) != (g0 > 0) or x1 in (lo_x, hi_x):
+                break
+            x0, h0, g0 = x1, h1, g1
+        if (g1 > 0) != (g0 > 0):
+            (fe, gf), (ie, gi) = ((x0, g0), (x1, g1)) if g0 <= 0 else ((x1, g1), (x0, g0))
+        elif x1 in (lo_x, hi_x):               # the answer is an end of [lo, hi]
+            return math.exp(x1)
+        else:
+            guess = None                       # not bracketed nearby: search [lo, hi]
+    if guess is None or not lo < guess < hi:
+        hf, gf = g(fe)
+        _, gi = g(ie)
+        if gf > 0 or ok(hf):                   # even the feasible extreme is (about) at goal
+            return math.exp(fe)
+        if gi <= 0:                            # even the infeasible extreme is feasible
+            return math.exp(ie)
     side = 0
     for _ in range(iters):
         m = fe - gf * (ie - fe) / (gi - gf) if gi != gf else 0.5 * (fe + ie)
         if not min(fe, ie) < m < max(fe, ie):
             m = 0.5 * (fe + ie)
-        gm = g(m)
+        hm, gm = g(m)
+        if ok(hm):
+            return math.exp(m)
         if gm <= 0:
             fe, gf = m, gm
             if side == -1:
                 gi *= 0.5
             side = -1
-            if gm > -rtol:
-                break
         else:
             ie, gi = m, gm
             if side == 1:
                 gf *= 0.5
             side = 1
+        if abs(ie - fe) < 1e-6:
+            break
     return math.exp(fe)
 
 
@@ -511,26 +616,33 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         if target.is_size:
             budget = int(target.value if target.kind == "size" else target.value * ptm)
             report["budget_bytes"] = budget
-            kappa = 1.0
-            best = None
+            # the rate model's scale kappa is calibrated on a sample of views (real LZMA
+            # bytes), then every round encodes all views; the size is the real file's
+            nv = btf.n_views
+            sample = list(range(0, nv, max(2, nv // 16))) if nv >= 16 else None
+            kappa, best, delta = 1.0, None, None
             for _round in range(8):
-                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget, lo, hi,
-                               increasing=False)
-                blocks, dist, degs = enc.encode_all(delta, kappa)
-                size = enc.header_bytes + sum(len(b) + 20 for b in blocks)
+                # (before calibration a rough step is enough: kappa moves it anyway)
+                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
+                               increasing=False, guess=delta,
+                               rtol=0.004 if sample is None else 0.03)
+                if sample is not None:
+                    blks, _, _, est_v = enc.encode_all(delta, kappa, views=sample, exact=False)
+                    kappa *= max(sum(len(b_) + 20 for b_ in blks), 1) / max(sum(est_v), 1)
+                    sample = None
+                    continue
+                blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
+                size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
                 if size <= budget and (best is None or dist < best[1]):
                     best = (delta, dist, blocks, degs, size)
-                _, est = enc.estimate(delta, kappa)
-                payload_est = est - enc.header_bytes
-                payload = size - enc.header_bytes
-                if best is not None and size >= 0.985 * budget:
+                if best is not None and size >= 0.975 * budget:
                     break
-                kappa *= max(payload, 1) / max(payload_est, 1)
+                kappa *= max(size - enc.header_bytes, 1) / max(sum(est_v), 1)
             if best is None:
                 # fall back: coarsen until it fits (all-pruned is the smallest file)
                 delta = hi
-                blocks, dist, degs = enc.encode_all(delta, kappa)
-                size = enc.header_bytes + sum(len(b) + 20 for b in blocks)
+                blocks, dist, degs, _ = enc.encode_all(delta, kappa)
+                size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
                 if size > budget:
                     raise BTFError(path, f"the size budget of {budget} bytes is below the "
                                          f"smallest possible .pwt of this BTF ({size} bytes: "
@@ -549,12 +661,14 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g}: the "
                                          f"degree-{enc.max_degree} polynomial fit alone gives "
                                          f"{got[target.kind]:.6g}; raise --max-degree")
+            # rounds check the exact distortion only; the blocks are coded once at the end
             rho = 1.0
             delta = None
             for _round in range(6):
                 goal = resid + (dmax - resid) * rho
-                delta = _solve(lambda x: enc.estimate(x)[0], goal, lo, hi, increasing=True)
-                blocks, dist, degs = enc.encode_all(delta, 1.0)
+                delta = _solve(lambda x: enc.estimate(x)[0], goal, lo, hi, increasing=True,
+                               guess=delta)
+                _, dist, degs, _ = enc.encode_all(delta, 1.0, blocks=False)
                 if dist <= dmax * (1 + 1e-6):
                     break
                 if delta <= lo * 1.0001:
@@ -568,6 +682,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 got = _quality(dist, n, enc.peak, enc.energy)
                 raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g}: best "
                                          f"reached {got[target.kind]:.6g}")
+            blocks = enc.encode_all(delta, 1.0, exact=False)[0]
         enc.timings["rate_control_s"] = time.perf_counter() - t_rc
         size = write_pwt(path, enc.header(delta), blocks, inputs=[btf.path, *inputs])
         report.update(_quality(dist, n, enc.peak, enc.energy))

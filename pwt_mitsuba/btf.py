@@ -92,8 +92,8 @@ class BTF(abc.ABC):
             raise BTFError(self.path, f"view {i} decodes to shape {tuple(t.shape)}, "
                                       f"expected {self.view_shape}")
         if not C.all_finite(t):
-            raise BTFError(self.path, f"view {i} (theta={self.view_dirs.theta[i]:g}, "
-                                      f"phi={self.view_dirs.phi[i]:g}) holds NaN or Inf values")
+            from .sanitize import describe_nonfinite   # names view, light, texel, channel
+            raise BTFError(self.path, describe_nonfinite(self, i, t))
         return t
 
     def views(self):

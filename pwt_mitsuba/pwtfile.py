@@ -271,21 +271,26 @@ class PWTBTF(BTF):
             views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
             lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
             width, height = int(h["width"]), int(h["height"])
+            name = str(h.get("name", "pwt"))
+            cos_inc = bool(h.get("cosine_included", True))
+            meta = dict(h.get("meta", {}))
         except BTFError as e:
             raise BTFError(path, e.problem) from None
-        except (ValueError, KeyError, TypeError, AttributeError, zlib.error) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, OverflowError, zlib.error) as e:
             raise BTFError(path, f"header is malformed ({e!r})") from None
         if kind not in KINDS:
             raise BTFError(path, f"unknown .pwt kind {kind!r} (known: {', '.join(KINDS)})")
-        super().__init__(path=path, name=str(h.get("name", "pwt")), width=width, height=height,
-                         view_dirs=views, light_dirs=lights,
-                         cosine_included=bool(h.get("cosine_included", True)),
-                         meta=dict(h.get("meta", {})))
+        super().__init__(path=path, name=name, width=width, height=height,
+                         view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
+                         meta=meta)
         self.header = h
         self.kind = kind
+        if self.n_lights * width * height * 3 >= 1 << 32:   # a Dr.Jit array's limit
+            raise BTFError(path, f"a view of {self.n_lights} lights x {width} x {height} texels "
+                                 f"exceeds the 2^32 values one array can hold")
         try:
             self._setup_kind(h)
-        except (ValueError, KeyError, TypeError, IndexError) as e:
+        except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
         nv = self.n_views
         tsize = nv * _ENTRY.size
@@ -316,6 +321,8 @@ class PWTBTF(BTF):
             self.subband_scale = [float(x) for x in h["subband_scale"]]
             self.bits = int(h["bits"])
             self.n_basis = sum(self.shells)
+            if not 0 <= self.depth <= 30:   # before anything computes 4 ** depth or 1 << depth
+                raise ValueError(f"wavelet depth {self.depth} is out of range")
             wavelets.check_shape(self.height, self.width, self.depth)
             ns = 4 ** self.depth
             if len(self.subband_scale) != ns:
@@ -325,6 +332,9 @@ class PWTBTF(BTF):
                 raise ValueError("basis matrix does not match max_degree and shells")
             if len(self.shells) != self.max_degree + 1 or not 1 <= self.bits <= 32:
                 raise ValueError("shells or bits out of range")
+            if self.n_basis * 3 * hw >= 1 << 32:
+                raise ValueError(f"{self.n_basis} x 3 coefficient images of {hw} texels "
+                                 f"exceed the 2^32 values one array can hold")
             self.cum = [0]
             for s in self.shells:
                 self.cum.append(self.cum[-1] + s)
@@ -341,8 +351,11 @@ class PWTBTF(BTF):
     # -- raw blocks -----------------------------------------------------------
     def _block(self, i):
         off, n, crc = self._table[i]
-        self._fh.seek(off)
-        blob = self._fh.read(n)
+        try:
+            self._fh.seek(off)
+            blob = self._fh.read(n)
+        except OSError as e:
+            raise BTFError(self.path, f"view {i} cannot be read ({e.strerror or e})") from None
         if len(blob) != n:
             raise BTFError(self.path, f"view {i} is truncated")
         if zlib.crc32(blob) != crc:

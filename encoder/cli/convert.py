@@ -2,7 +2,9 @@
 
 The output format follows OUTPUT's extension (``.rbtf``, ``.zip``, ``.btf``, a
 folder name without extension) or ``--format``.  Format options are passed
-only when given; a format that does not take an option says so.
+only when given; a format that does not take an option says so.  An input
+holding NaN or Inf is refused (the error names view, light and texel) unless
+``--sanitize`` replaces those values by 0 and reports their count.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import sys
 from encoder.cli.common import run
 from pwt_mitsuba.formats import open_btf, registry, write_btf
 from pwt_mitsuba.progress import Progress
+from pwt_mitsuba.sanitize import SanitizedBTF
 
 
 def _parser():
@@ -30,6 +33,9 @@ def _parser():
     p.add_argument("--image-format", choices=("jpg", "png", "exr", "hdr"),
                    help="zip/folder: image type of the members")
     p.add_argument("--quality", type=int, help="zip: JPEG quality (1-100)")
+    p.add_argument("--sanitize", action="store_true",
+                   help="replace NaN / Inf values by 0 and report how many, instead of "
+                        "refusing the input")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     return p
 
@@ -44,7 +50,10 @@ def _main(argv):
     with open_btf(a.input) as btf:
         fmt = registry.for_output(a.output, a.format)
         prog = Progress(btf.n_views, f"{fmt.name}: views", enabled=not a.quiet)
-        write_btf(btf, a.output, format=a.format, progress=prog.update, **opts)
+        src = SanitizedBTF(btf) if a.sanitize else btf
+        write_btf(src, a.output, format=a.format, progress=prog.update, **opts)
+    if a.sanitize:
+        print(src.report(), file=sys.stderr)
     if not a.quiet:
         print(f"wrote {a.output} ({fmt.name})")
     return 0

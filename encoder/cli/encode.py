@@ -5,6 +5,7 @@ Example
 ``pwt-encode leather.rbtf -o leather.pwt --wavelet cdf97 --ratio 0.25``
 ``pwt-encode leather.rbtf -o leather-ptm.pwt --kind ptm-rgb``
 ``pwt-encode leather.rbtf --export-ptm 0 -o view0.ptm``
+``pwt-encode scan.btf -o scan.pwt --sanitize``  (NaN / Inf values become 0, counted)
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import sys
 
 from encoder.cli.common import fail, run
 from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.sanitize import SanitizedBTF
 from pwt_mitsuba.wavelets import WAVELETS
 
 
@@ -42,6 +44,9 @@ def _parser():
                    help="size budget as a fraction of PTM-RGB bytes (default 0.25)")
     p.add_argument("--export-ptm", type=int, metavar="VIEW",
                    help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
+    p.add_argument("--sanitize", action="store_true",
+                   help="replace NaN / Inf values by 0 and report how many, instead of "
+                        "refusing the input")
     p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
@@ -53,6 +58,8 @@ def _main(argv):
     from encoder.pwt_encode import Target, encode_pwt
     a = _parser().parse_args(argv)
     btf = open_btf(a.input)
+    if a.sanitize:
+        btf = SanitizedBTF(btf)
     progress = not a.quiet and sys.stderr.isatty()
     crit = [(k, getattr(a, k)) for k in ("psnr", "rmse", "energy", "size", "ratio")
             if getattr(a, k) is not None]
@@ -60,6 +67,8 @@ def _main(argv):
         kind = a.kind if a.kind in ("ptm-rgb", "ptm-lrgb") else "ptm-rgb"
         export_hp_ptm(btf, a.export_ptm, a.output, kind=kind)
         print(f"wrote {a.output} (HP PTM 1.2, {kind}, view {a.export_ptm})")
+        if a.sanitize:
+            print(btf.report(), file=sys.stderr)
         return 0
     if a.kind == "pwt":
         target = Target(*crit[0]) if crit else Target("ratio", 0.25)
@@ -72,6 +81,9 @@ def _main(argv):
             rep = encode_pca(btf, a.output, components=a.components, progress=progress)
         else:
             rep = encode_ptm(btf, a.output, kind=a.kind, progress=progress)
+    if a.sanitize:
+        rep["sanitized_values"] = btf.total_replaced
+        print(btf.report(), file=sys.stderr)
     if a.json:
         print(json.dumps(rep, indent=2, sort_keys=True))
     else:

@@ -225,7 +225,32 @@ def _check_complete(data: bytes, kind: str):
     elif kind == "png":
         if data.rfind(b"IEND") < 0:
             return "PNG data is truncated (no IEND chunk)"
+    elif kind == "exr":
+        return _exr_header_problem(data)
     return None
+
+
+def _exr_header_problem(b: bytes):
+    """Walk every OpenEXR header attribute: each must fit the data, the list must end.
+
+    OpenEXR allocates an attribute's declared size before reading it, so one
+    corrupt size field could ask for gigabytes; this check runs first.
+    """
+    i, n = 8, len(b)
+    while True:
+        j = b.find(b"\0", i, i + 256)
+        if j < 0:
+            return "EXR header is truncated or corrupt (attribute name)"
+        if j == i:
+            return None                      # the empty name ends the header
+        k = b.find(b"\0", j + 1, j + 257)
+        if k < 0 or k + 5 > n:
+            return "EXR header is truncated or corrupt (attribute type)"
+        (size,) = struct.unpack("<i", b[k + 1:k + 5])
+        if size < 0 or k + 5 + size > n:
+            return (f"EXR header is corrupt: attribute {b[i:j]!r} claims {size} bytes, "
+                    f"the image holds {n}")
+        i = k + 5 + size
 
 
 def decode_image(data: bytes, *, file=None, path=None, member=None):

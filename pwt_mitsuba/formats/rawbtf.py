@@ -118,7 +118,7 @@ class RawBTF(BTF):
             shuffle = bool(h.get("shuffle", True))
         except BTFError as e:
             raise BTFError(path, e.problem) from None
-        except (ValueError, KeyError, TypeError, AttributeError) as e:
+        except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
             raise BTFError(path, f"header is malformed ({e!r})") from None
         if dtype not in _DTYPES:
             raise BTFError(path, f"unsupported sample type {dtype!r}")
@@ -149,8 +149,11 @@ class RawBTF(BTF):
     def _read_view(self, i):
         import numpy as np
         off, n, crc = self._table[i]
-        self._fh.seek(off)
-        blob = self._fh.read(n)
+        try:
+            self._fh.seek(off)
+            blob = self._fh.read(n)
+        except OSError as e:
+            raise BTFError(self.path, f"view {i} cannot be read ({e.strerror or e})") from None
         if len(blob) != n:
             raise BTFError(self.path, f"view {i} is truncated")
         if zlib.crc32(blob) != crc:

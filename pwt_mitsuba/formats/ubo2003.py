@@ -190,10 +190,12 @@ class UBO2003Zip(UBOImageSet):
             raise BTFError(path, "no such file") from None
         except OSError as e:
             raise BTFError(path, f"cannot open: {e.strerror or e}") from None
-        except (zipfile.BadZipFile, ValueError, EOFError) as e:
+        except (zipfile.BadZipFile, ValueError, EOFError, NotImplementedError) as e:
             raise BTFError(path, f"not a readable zip archive ({e})") from None
         try:
-            members = [z.filename for z in self._zip.infolist() if not z.is_dir()]
+            members = [z.filename for z in self._zip.infolist()
+                       if z.filename and not z.is_dir()]   # a corrupt entry can have no name
+            _check_member_sizes(path, self._zip.infolist())
             name = os.path.splitext(os.path.basename(path))[0]
             super().__init__(path, members, name=name, kind_word="zip archive")
         except BaseException:
@@ -243,6 +245,25 @@ class ImageFolder(UBOImageSet):
         except OSError as e:
             raise BTFError(self.path, f"member {member!r} cannot be read: "
                                       f"{e.strerror or e}") from None
+
+
+#: the largest expansion deflate can give (about 1032:1), with some slack
+_DEFLATE_MAX_RATIO = 1100
+
+
+def _check_member_sizes(path, infos):
+    """Sizes in the zip directory must fit the archive: zipfile would otherwise allocate
+    what a corrupt size field claims before finding out."""
+    size = os.path.getsize(path)
+    for z in infos:
+        if z.header_offset + z.compress_size > size:
+            raise BTFError(path, f"member {z.filename!r} claims {z.compress_size} bytes at "
+                                 f"offset {z.header_offset}, beyond the archive's {size} bytes")
+        stored = z.compress_type == zipfile.ZIP_STORED
+        if (stored and z.file_size != z.compress_size) or \
+                z.file_size > _DEFLATE_MAX_RATIO * z.compress_size + 1024:
+            raise BTFError(path, f"member {z.filename!r} claims {z.file_size} bytes from "
+                                 f"{z.compress_size} stored bytes (corrupt zip directory)")
 
 
 def open_ubo2003_zip(path) -> UBO2003Zip:
@@ -405,7 +426,7 @@ def _sniff_zip(path, head) -> bool:
         with zipfile.ZipFile(path) as zf:
             if any(parse_ubo_name(n) is not None for n in zf.namelist()):
                 return True
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError):
         pass
     return not any(f.name != "ubo2003-zip" and not f.is_dir and f.sniff(path, head)
                    for f in registry.formats())

@@ -379,8 +379,11 @@ class UBO2014BTF(BTF):
 
     # -- data ---------------------------------------------------------------
     def _read_block(self, off, count, ss, shape, what):
-        self._fh.seek(off)
-        raw = self._fh.read(count * ss)
+        try:
+            self._fh.seek(off)
+            raw = self._fh.read(count * ss)
+        except OSError as e:
+            raise BTFError(self.path, f"{what} cannot be read ({e.strerror or e})") from None
         if len(raw) != count * ss:
             raise BTFError(self.path, f"file is truncated (in {what})")
         t = _to_tensor(raw, ss, shape)

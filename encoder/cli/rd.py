@@ -1,0 +1,86 @@
+"""``pwt-rd INPUT -o plot.png``: rate-distortion curves of PWT vs PTM and PCA.
+
+Encodes INPUT with PWT (each wavelet, at several budgets), PTM-RGB, PTM-LRGB
+and per-view PCA (several K), scores every file like ``pwt-eval`` and draws
+PSNR against bytes / PTM-RGB bytes (see :mod:`encoder.rd`).
+
+Examples::
+
+    pwt-rd pebbles.rbtf -o pebbles-rd.png --json pebbles-rd.json --md pebbles-rd.md
+    pwt-rd leather.rbtf -o rd.png --ratios 0.1 0.25 0.5 --wavelets cdf97 --components 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from encoder.cli.common import run
+from pwt_mitsuba.atomic import atomic_output, check_output_path
+from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.wavelets import WAVELETS
+
+
+def _parser():
+    from encoder.rd import DEFAULT_COMPONENTS, DEFAULT_RATIOS, DEFAULT_WAVELETS
+    p = argparse.ArgumentParser(
+        prog="pwt-rd",
+        description="Rate-distortion curves: PWT (each wavelet) vs PTM-RGB, PTM-LRGB and "
+                    "per-view PCA; x = bytes / PTM-RGB bytes, y = PSNR over all views x lights "
+                    "x texels x channels.")
+    p.add_argument("input", help="any BTF pwt-info reads")
+    p.add_argument("-o", "--output", required=True, help="the plot (.png)")
+    p.add_argument("--json", metavar="FILE", help="also write the points as JSON")
+    p.add_argument("--md", metavar="FILE", help="also write the points as a Markdown table")
+    p.add_argument("--ratios", type=float, nargs="+", default=list(DEFAULT_RATIOS),
+                   help="PWT budgets as fractions of PTM-RGB bytes "
+                        f"(default {' '.join(map(str, DEFAULT_RATIOS))})")
+    p.add_argument("--wavelets", nargs="+", default=list(DEFAULT_WAVELETS), choices=WAVELETS,
+                   help="PWT wavelets, one curve each (default: all)")
+    p.add_argument("--components", type=int, nargs="*", default=list(DEFAULT_COMPONENTS),
+                   help="PCA components per view, one point each "
+                        f"(default {' '.join(map(str, DEFAULT_COMPONENTS))})")
+    p.add_argument("--depth", type=int, help="PWT wavelet packet levels (default: automatic)")
+    p.add_argument("--max-degree", type=int, default=6, help="PWT highest polynomial degree")
+    p.add_argument("--keep", metavar="DIR", help="keep the encoded files in DIR")
+    p.add_argument("--title", help="plot title")
+    p.add_argument("-q", "--quiet", action="store_true", help="no per-point lines")
+    return p
+
+
+def _main(argv):
+    from encoder.rd import plot_rd, rate_distortion, rd_markdown
+    a = _parser().parse_args(argv)
+    for out in (a.output, a.json, a.md):
+        if out:
+            check_output_path(out)
+    btf = open_btf(a.input)
+    log = None if a.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
+    opts = {"max_degree": a.max_degree}
+    if a.depth is not None:
+        opts["depth"] = a.depth
+    rd = rate_distortion(btf, ratios=a.ratios, wavelets=a.wavelets, components=a.components,
+                         workdir=a.keep, log=log, **opts)
+    plot_rd(rd, a.output, title=a.title, inputs=[a.input])
+    if a.json:
+        with atomic_output(a.json, inputs=[a.input]) as tmp:
+            with open(tmp, "w") as f:
+                json.dump(rd, f, indent=2, sort_keys=True)
+                f.write("\n")
+    md = rd_markdown(rd)
+    if a.md:
+        with atomic_output(a.md, inputs=[a.input]) as tmp:
+            with open(tmp, "w") as f:
+                f.write(md)
+    print(md, end="")
+    print(f"wrote {a.output}")
+    return 0
+
+
+def main(argv=None) -> int:
+    return run(_main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
