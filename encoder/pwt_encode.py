@@ -596,12 +596,22 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     (exact, computed from the written coefficients), ``delta``, the degree
     histogram, per-subband ``importance`` and ``timings``.
 
+    ``max_degree="auto"`` chooses the highest polynomial degree by held-out
+    lights (:func:`encoder.degree.select_max_degree`): the degree whose fit
+    predicts unmeasured lights best, which is what rendering needs (a high
+    degree lowers the error at the measured lights but oscillates between
+    them); the report then holds ``degree_selection``.
+
     Raises :class:`BTFError` with a clear message when a quality target cannot
     be met (e.g. the max-degree fit alone is too coarse) or a size budget is
     smaller than the smallest possible file.
     """
     target = target or Target("ratio", 0.25)
     t_start = time.perf_counter()
+    degree_selection = None
+    if max_degree == "auto":
+        from .degree import select_max_degree
+        max_degree, degree_selection = select_max_degree(btf)
     enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,
                      spill_bytes=spill_bytes, progress=progress)
     try:
@@ -697,6 +707,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
             "degree_histogram": {str(k): v for k, v in sorted(hist.items())},
             "fit_residual_mse": resid / n, "peak": enc.peak,
             "importance": enc.importance,
+            "degree_selection": degree_selection,
         })
         enc.timings["total_s"] = time.perf_counter() - t_start
         report["timings"] = dict(enc.timings)

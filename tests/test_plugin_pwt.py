@@ -44,6 +44,43 @@ def _c(v, k):
     return float(x[0]) if hasattr(x, "__len__") else float(x)
 
 
+@pytest.fixture(scope="module")
+def baseline_files(tmp_path_factory):
+    from encoder.pca import encode_pca
+    from encoder.ptm import encode_ptm
+    d = tmp_path_factory.mktemp("baselines")
+    b = make_btf(width=8, height=8)
+    out = {}
+    for kind in ("ptm-rgb", "ptm-lrgb"):
+        out[kind] = str(d / f"{kind}.pwt")
+        encode_ptm(b, out[kind], kind=kind, progress=False)
+    out["pca"] = str(d / "pca.pwt")
+    encode_pca(b, out["pca"], components=3, progress=False)
+    return out, b
+
+
+@pytest.mark.parametrize("kind", ["ptm-rgb", "ptm-lrgb", "pca"])
+def test_baselines_match_decoder(variant, baseline_files, kind):
+    files, b = baseline_files
+    path = files[kind]
+    dec = open_btf(path)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    ctx = mi.BSDFContext()
+    d = b.view_dirs.xyz()
+    worst, peak = 0.0, 0.0
+    for vi in (0, 5):
+        rec = dec.view(vi).array
+        for li in range(9):
+            for x, y in ((1, 1), (6, 3)):
+                val = bsdf.eval(ctx, _si(((x + 0.5) / 8, (y + 0.5) / 8), d[vi]),
+                                mi.Vector3f(*d[li]))
+                for c in range(3):
+                    want = float(rec[((li * 8 + y) * 8 + x) * 3 + c])
+                    worst = max(worst, abs(_c(val, c) - want))
+                    peak = max(peak, abs(want))
+    assert peak > 0.1 and worst < 2e-3 * max(1.0, peak), (kind, worst)
+
+
 def test_matches_decoder_at_measured_directions(variant, pwt_file):
     path, b = pwt_file
     dec = open_btf(path)

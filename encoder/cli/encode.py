@@ -31,7 +31,9 @@ def _parser():
     p.add_argument("--wavelet", default="cdf97", choices=WAVELETS)
     p.add_argument("--depth", type=int, default=None,
                    help="wavelet packet levels (default: subbands of >= 16 x 16, at most 3)")
-    p.add_argument("--max-degree", type=int, default=6, help="highest polynomial degree")
+    p.add_argument("--max-degree", default="auto",
+                   help="highest polynomial degree, or 'auto' (default): the degree that best "
+                        "predicts held-out lights")
     p.add_argument("--bits", type=int, default=16,
                    help="integer width of quantised coefficients (limits the finest step)")
     p.add_argument("--components", type=int, default=4, help="PCA components per view")
@@ -50,6 +52,15 @@ def _parser():
     p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     return p
+
+
+def _degree(value):
+    if value == "auto":
+        return "auto"
+    try:
+        return int(value)
+    except ValueError:
+        fail(f"--max-degree must be an integer or 'auto', got {value!r}")
 
 
 def _main(argv):
@@ -73,7 +84,7 @@ def _main(argv):
     if a.kind == "pwt":
         target = Target(*crit[0]) if crit else Target("ratio", 0.25)
         rep = encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
-                         max_degree=a.max_degree, bits=a.bits, progress=progress)
+                         max_degree=_degree(a.max_degree), bits=a.bits, progress=progress)
     else:
         if crit:
             fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
