@@ -11,7 +11,7 @@ degree by held-out lights (:mod:`encoder.degree`), encodes PWT at
 on each scene of ``scenes/`` (same seed and spp for all methods).  The full
 reports go to ``<data>/compare/``; the figures and reports are copied to
 ``bench/results/compare/`` and the summary table to
-``bench/results/compare_all.md`` / ``.json``.
+``bench/results/compare_all-r<ratio>.md`` / ``.json``.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def main(argv=None):
         if not os.path.exists(ptm):
             encode_ptm(ref, ptm, progress=not a.quiet)
         for s in a.scenes:
-            name = f"{m}-{s}"
+            name = f"{m}-{s}-r{a.ratio:g}"
             out = os.path.join(a.data, "compare", name)
             if not a.quiet:
                 print(f"== {name}", flush=True)
@@ -99,7 +99,8 @@ def main(argv=None):
                                                           "render_time_vs_gt")}})
     res = {"spp": a.spp, "film": [a.width, a.height], "ratio": a.ratio, "synth": SYNTH,
            "rows": rows, "seconds": time.perf_counter() - t0}
-    with open(os.path.join(a.out, "compare_all.json"), "w") as f:
+    tag = f"compare_all-r{a.ratio:g}"
+    with open(os.path.join(a.out, f"{tag}.json"), "w") as f:
         json.dump(res, f, indent=2)
     md = [f"Measured by `bench/compare_all.py`: built-in materials (64 x 64 texels, 81 x 81 UBO "
           f"directions), each scene at {a.width} x {a.height}, {a.spp} spp, one seed for all "
@@ -116,7 +117,7 @@ def main(argv=None):
                   f"{w['image_rmse']:.5f} | {t['image_rmse']:.5f} | {w['flip']:.4f} | "
                   f"{t['flip']:.4f} | {w['ssim']:.4f} | {t['ssim']:.4f} | "
                   f"{w['render_time_vs_gt']:.2f} | {t['render_time_vs_gt']:.2f} | {better} |")
-    with open(os.path.join(a.out, "compare_all.md"), "w") as f:
+    with open(os.path.join(a.out, f"{tag}.md"), "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))
 

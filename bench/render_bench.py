@@ -9,7 +9,8 @@ with four materials, same spp and seed:
 * ``diffuse+bitmap``: Mitsuba's built-in ``diffuse`` with a ``bitmap`` texture of
   the BTF's top view at normal light (the baseline a BSDF should be compared to);
 * ``btf``: the ground truth, raw BTF data;
-* ``pwt``: the PWT file (encoded here at ``--ratio`` x PTM-RGB bytes unless given);
+* ``pwt``: the PWT file (encoded here at ``--ratio`` x PTM-RGB bytes, degree chosen by
+  held-out lights as ``pwt-encode`` does, unless given);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
 Every material renders once to compile its kernel, then ``--rounds`` times,
@@ -81,9 +82,10 @@ def main(argv=None):
     btf_path = a.btf or default_btf(a.data, quiet=True)
     ref = open_btf(btf_path)
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(btf_path))[0])
-    pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}.pwt"
+    pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-auto.pwt"
     if not os.path.exists(pwt_path):
-        encode_pwt(ref, pwt_path, target=Target("ratio", a.ratio), progress=False)
+        encode_pwt(ref, pwt_path, target=Target("ratio", a.ratio), max_degree="auto",
+                   progress=False)
     ptm_path = f"{stem}-ptm-rgb.pwt"
     if not os.path.exists(ptm_path):
         encode_ptm(ref, ptm_path, progress=False)
