@@ -65,7 +65,6 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(HERE, "results", "render.json"))
     a = p.parse_args(argv)
 
-    import drjit as dr
     import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant

@@ -55,7 +55,7 @@ import drjit as dr
 from . import compute as C
 from .atomic import atomic_output
 from .btf import BTF
-from .directions import Directions, paraboloid
+from .directions import Directions
 from .errors import BTFError
 from .formats.registry import Format, register
 

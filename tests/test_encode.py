@@ -1,6 +1,5 @@
 """The PWT encoder: exactness, quantisation bound, stopping criteria, CLI."""
 
-import math
 
 import drjit as dr
 import numpy as np

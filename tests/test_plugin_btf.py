@@ -10,7 +10,6 @@ import mitsuba as mi
 import pytest
 
 from conftest import make_btf
-from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import write_btf
 
 VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])

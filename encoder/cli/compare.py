@@ -35,7 +35,7 @@ def _parser():
 
 def _main(argv):
     a = _parser().parse_args(argv)
-    rep = compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
+    compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
                   seed=a.seed, variant=a.variant, params=parse_defines(a.defines),
                   ratio=a.ratio, quiet=a.quiet)
     if not a.quiet:

@@ -56,62 +56,27 @@ bytes on LLVM (3 channels pad to 4).
 
 from __future__ import annotations
 
-import os
-
 import drjit as dr
 import mitsuba as mi
 
-from .. import compute as C
 from ..dirmap import DirectionMap
-from ..errors import BTFError
 from ..formats import open_btf
 from .atlas import build_atlas, tile_coords
-from .common import (DirectionTables, UVMap, cosine_pdf, cosine_sample, light_paraboloid_clamped,
-                     local_directions)
+from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
+                     measured_bsdf_base, to_variant_tensor16)
 
 __all__ = ["make_class"]
-
-
-def resolve_filename(props, plugin: str) -> str:
-    if "filename" not in props:
-        raise BTFError(None, f"{plugin}: the 'filename' parameter is required")
-    name = str(props.get("filename"))
-    fr = mi.file_resolver()
-    path = str(fr.resolve(name))
-    if not os.path.exists(path):
-        raise BTFError(path, f"{plugin}: file not found")
-    return path
-
-
-def to_variant_tensor16(flat, shape):
-    """Compute-backend flat array -> half tensor of the active variant (evaluated).
-
-    Values below half's normal range (|x| < 2^-14) are flushed to zero.  The
-    result is evaluated here: a texture built on an unevaluated cast would
-    redo the cast inside every rendering kernel.
-    """
-    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
-    if isinstance(flat, mi.Float) or type(flat).__module__ == mi.Float.__module__:
-        t = mi.TensorXf16(mi.TensorXf(flat, shape=shape))
-    else:
-        t = mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
-    dr.eval(t)
-    return t
 
 
 def make_class():
     """Build the ``btf`` BSDF class for the active variant."""
 
-    class BTFBSDF(mi.BSDF):
+    class BTFBSDF(measured_bsdf_base()):
         __doc__ = __doc__
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            self.filename = resolve_filename(props, "btf")
-            self.scale = mi.Float(float(props.get("scale", 1.0)))
-            dr.make_opaque(self.scale)
-            self.two_sided = bool(props.get("two_sided", False))
-            self.uvmap = UVMap(props, "btf")
+            self._init_common(props, "btf")
             with open_btf(self.filename) as btf:
                 self.name = btf.name
                 self.w, self.h = btf.width, btf.height
@@ -124,12 +89,7 @@ def make_class():
             self.texture = mi.Texture2f16(to_variant_tensor16(flat, (ah, aw, 3)),
                                           filter_mode=dr.FilterMode.Linear,
                                           wrap_mode=dr.WrapMode.Clamp)
-            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
-                     | mi.BSDFFlags.SpatiallyVarying)
-            if self.two_sided:
-                flags = flags | mi.BSDFFlags.BackSide
-            self.m_flags = flags
-            self.m_components = [flags]
+            self._set_flags()
 
         # -- the BTF value ---------------------------------------------------------
         def _value(self, si, wo, active):
@@ -150,35 +110,6 @@ def make_class():
                     result += (wv * wl) * mi.Color3f(c[0], c[1], c[2])
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
-
-        def eval(self, ctx, si, wo, active=True):
-            value, _ = self._value(si, wo, active)
-            return value
-
-        def pdf(self, ctx, si, wo, active=True):
-            return cosine_pdf(si, wo, self.two_sided, active)
-
-        def eval_pdf(self, ctx, si, wo, active=True):
-            value, _ = self._value(si, wo, active)
-            return value, cosine_pdf(si, wo, self.two_sided, active)
-
-        def sample(self, ctx, si, sample1, sample2, active=True):
-            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
-            value, ok2 = self._value(si, bs.wo, ok)
-            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
-            return bs, weight
-
-        def eval_diffuse_reflectance(self, si, active=True):
-            # the BTF value at normal light, divided by cos = 1, times pi -> albedo-like
-            wo = mi.Vector3f(0.0, 0.0, 1.0)
-            value, _ = self._value(si, wo, active)
-            return value * dr.pi
-
-        def traverse(self, callback):
-            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
-
-        def parameters_changed(self, keys):
-            dr.make_opaque(self.scale)
 
         def texture_bytes(self) -> int:
             """Render-time memory of the data: the half-float atlas (3 channels padded to 4)."""

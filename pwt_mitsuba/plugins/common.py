@@ -10,7 +10,11 @@
 * :class:`DirectionTables` -- :class:`~pwt_mitsuba.dirmap.DirectionMap` as
   gatherable arrays, and the per-lane barycentric weights of a direction;
 * :class:`UVMap` -- ``to_uv`` / ``uv_scale`` handling;
-* :func:`dyn_float` / :func:`dyn_uint` -- gatherable arrays in any variant.
+* :func:`dyn_float` / :func:`dyn_uint` -- gatherable arrays in any variant;
+* :func:`measured_bsdf_base` -- the base class both BSDFs derive from: the
+  common parameters (``filename``, ``scale``, ``two_sided``, ``uv_scale`` /
+  ``to_uv``), flags, and ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` /
+  ``traverse`` written once over the subclass's ``_value(si, wo, active)``.
 
 Everything here must be called after ``mi.set_variant``.
 """
@@ -18,13 +22,15 @@ Everything here must be called after ``mi.set_variant``.
 from __future__ import annotations
 
 import math
+import os
 
 import drjit as dr
 import mitsuba as mi
 
+from .. import compute as C
 from ..errors import BTFError
 
-__all__ = ["cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
+__all__ = ["measured_bsdf_base", "resolve_filename", "to_variant_tensor16", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped"]
 
 
@@ -237,3 +243,94 @@ class UVMap:
         if self.m is not None:
             return f"to_uv={self.m}"
         return f"uv_scale=({self.su:g}, {self.sv:g})"
+
+
+def resolve_filename(props, plugin: str) -> str:
+    if "filename" not in props:
+        raise BTFError(None, f"{plugin}: the 'filename' parameter is required")
+    name = str(props.get("filename"))
+    fr = mi.file_resolver()
+    path = str(fr.resolve(name))
+    if not os.path.exists(path):
+        raise BTFError(path, f"{plugin}: file not found")
+    return path
+
+
+def to_variant_tensor16(flat, shape):
+    """Compute-backend flat array -> half tensor of the active variant (evaluated).
+
+    Values below half's normal range (|x| < 2^-14) are flushed to zero.  The
+    result is evaluated here: a texture built on an unevaluated cast would
+    redo the cast inside every rendering kernel.
+    """
+    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
+    if isinstance(flat, mi.Float) or type(flat).__module__ == mi.Float.__module__:
+        t = mi.TensorXf16(mi.TensorXf(flat, shape=shape))
+    else:
+        t = mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
+    dr.eval(t)
+    return t
+
+
+_BASES = {}
+
+
+def measured_bsdf_base():
+    """The shared base class of the ``btf`` and ``pwt`` BSDFs for the active variant.
+
+    Subclasses call ``_init_common(props, plugin)`` first, implement
+    ``_value(si, wo, active) -> (value, valid)`` (the BTF value, cosine
+    included) and finish with ``_set_flags()``.  (nanobind classes take one
+    base only, so this is a per-variant base class rather than a mixin.)
+    """
+    variant = mi.variant()
+    base = _BASES.get(variant)
+    if base is not None:
+        return base
+
+    class MeasuredBSDF(mi.BSDF):
+        def _init_common(self, props, plugin: str):
+            self.filename = resolve_filename(props, plugin)
+            self.scale = mi.Float(float(props.get("scale", 1.0)))
+            dr.make_opaque(self.scale)
+            self.two_sided = bool(props.get("two_sided", False))
+            self.uvmap = UVMap(props, plugin)
+
+        def _set_flags(self):
+            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+                     | mi.BSDFFlags.SpatiallyVarying)
+            if self.two_sided:
+                flags = flags | mi.BSDFFlags.BackSide
+            self.m_flags = flags
+            self.m_components = [flags]
+
+        def eval(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value
+
+        def pdf(self, ctx, si, wo, active=True):
+            return cosine_pdf(si, wo, self.two_sided, active)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return value, cosine_pdf(si, wo, self.two_sided, active)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
+            value, ok2 = self._value(si, bs.wo, ok)
+            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
+            return bs, weight
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            # the value at normal light (cos = 1) times pi: an albedo-like colour
+            value, _ = self._value(si, mi.Vector3f(0.0, 0.0, 1.0), active)
+            return value * dr.pi
+
+        def traverse(self, callback):
+            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys):
+            dr.make_opaque(self.scale)
+
+    _BASES[variant] = MeasuredBSDF
+    return MeasuredBSDF

@@ -73,19 +73,16 @@ cosine-weighted routine shared with the ``btf`` BSDF.
 
 from __future__ import annotations
 
-import math
 
 import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
 from ..dirmap import DirectionMap
-from ..errors import BTFError
 from ..planes import pca_weights, plane_layout, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
-from .btf_bsdf import resolve_filename, to_variant_tensor16
-from .common import (DirectionTables, UVMap, cosine_pdf, cosine_sample, dyn_float, gather_f,
-                     gather_u, light_paraboloid_clamped, local_directions)
+from .common import (DirectionTables, dyn_float, gather_f, light_paraboloid_clamped,
+                     local_directions, measured_bsdf_base, to_variant_tensor16)
 from .mipatlas import MipLayout, build_mip_atlas, max_levels, mip_chain
 
 __all__ = ["make_class"]
@@ -105,26 +102,17 @@ def _pow2(n: int) -> int:
 def make_class():
     """Build the ``pwt`` BSDF class for the active variant."""
 
-    class PWTBSDF(mi.BSDF):
+    class PWTBSDF(measured_bsdf_base()):
         __doc__ = __doc__
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
-            self.filename = resolve_filename(props, "pwt")
-            self.scale = mi.Float(float(props.get("scale", 1.0)))
-            dr.make_opaque(self.scale)
-            self.two_sided = bool(props.get("two_sided", False))
+            self._init_common(props, "pwt")
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
-            self.uvmap = UVMap(props, "pwt")
             with open_pwt(self.filename) as f:
                 self._load(f)
-            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
-                     | mi.BSDFFlags.SpatiallyVarying)
-            if self.two_sided:
-                flags = flags | mi.BSDFFlags.BackSide
-            self.m_flags = flags
-            self.m_components = [flags]
+            self._set_flags()
 
         # -- loading -----------------------------------------------------------------
         def _load(self, f):
@@ -318,33 +306,6 @@ def make_class():
                 result += wv * self._combine(c, b, vi, wo_l)
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
-
-        def eval(self, ctx, si, wo, active=True):
-            value, _ = self._value(si, wo, active)
-            return value
-
-        def pdf(self, ctx, si, wo, active=True):
-            return cosine_pdf(si, wo, self.two_sided, active)
-
-        def eval_pdf(self, ctx, si, wo, active=True):
-            value, _ = self._value(si, wo, active)
-            return value, cosine_pdf(si, wo, self.two_sided, active)
-
-        def sample(self, ctx, si, sample1, sample2, active=True):
-            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
-            value, ok2 = self._value(si, bs.wo, ok)
-            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
-            return bs, weight
-
-        def eval_diffuse_reflectance(self, si, active=True):
-            value, _ = self._value(si, mi.Vector3f(0.0, 0.0, 1.0), active)
-            return value * dr.pi
-
-        def traverse(self, callback):
-            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
-
-        def parameters_changed(self, keys):
-            dr.make_opaque(self.scale)
 
         def texture_bytes(self) -> int:
             """Render-time memory of the coefficient atlas (half floats, all mip levels)."""
