@@ -53,8 +53,8 @@ import zlib
 import drjit as dr
 
 from . import compute as C
-from .atomic import atomic_output
 from .btf import BTF
+from .container import ContainerReader, write_container
 from .directions import Directions
 from .errors import BTFError
 from .formats.registry import Format, register
@@ -67,7 +67,6 @@ __all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "head
 MAGIC = b"PWTFILE\x00"
 VERSION = 1
 KINDS = ("pwt", "ptm-rgb", "ptm-lrgb", "pca")
-_ENTRY = struct.Struct("<QQI")
 
 #: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
 OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
@@ -186,25 +185,8 @@ def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
     if header.get("kind") not in KINDS:
         raise BTFError(path, f"unknown .pwt kind {header.get('kind')!r}")
     hbytes = header_bytes(header)
-    nv = len(header["view_dirs"]["theta"])
-    with atomic_output(path, inputs=inputs) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(MAGIC)
-            f.write(struct.pack("<II", VERSION, len(hbytes)))
-            f.write(hbytes)
-            f.write(struct.pack("<I", zlib.crc32(hbytes)))
-            table_pos = f.tell()
-            f.write(b"\0" * (nv * _ENTRY.size + 4))
-            entries = []
-            for blk in blocks:
-                entries.append((f.tell(), len(blk), zlib.crc32(blk)))
-                f.write(blk)
-            if len(entries) != nv:
-                raise BTFError(path, f"{len(entries)} view blocks for {nv} views")
-            table = b"".join(_ENTRY.pack(*e) for e in entries)
-            f.seek(table_pos)
-            f.write(table)
-            f.write(struct.pack("<I", zlib.crc32(table)))
+    write_container(path, MAGIC, VERSION, hbytes, blocks, len(header["view_dirs"]["theta"]),
+                    inputs=inputs)
     return os.path.getsize(path)
 
 
@@ -230,41 +212,15 @@ class PWTBTF(BTF):
     format = "pwt"
 
     def __init__(self, path):
-        path = os.fspath(path)
+        self._c = ContainerReader(path, MAGIC, VERSION, ".pwt file")
+        self.bytes_on_disk = self._c.size
         try:
-            size = os.path.getsize(path)
-            self._fh = open(path, "rb")
-        except OSError as e:
-            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
-        self.bytes_on_disk = size
-        try:
-            self._parse(path, size)
+            self._parse(self._c.path, self._c.header_bytes)
         except BaseException:
-            self._fh.close()
+            self._c.close()
             raise
 
-    def _read(self, path, n, what):
-        b = self._fh.read(n)
-        if len(b) != n:
-            raise BTFError(path, f"file is truncated (in the {what})")
-        return b
-
-    def _parse(self, path, size):
-        magic = self._read(path, 8, "signature")
-        if magic != MAGIC:
-            raise BTFError(path, f"not a .pwt file (signature {magic!r})")
-        version, hlen = struct.unpack("<II", self._read(path, 8, "version field"))
-        if version > VERSION:
-            raise BTFError(path, f".pwt format version {version} is newer than this reader "
-                                 f"(version {VERSION}); upgrade pwt-mitsuba")
-        if version < 1:
-            raise BTFError(path, f"invalid .pwt format version {version}")
-        if hlen > size - 20:
-            raise BTFError(path, f"file is truncated (header length {hlen}, file size {size})")
-        hbytes = self._read(path, hlen, "header")
-        (hcrc,) = struct.unpack("<I", self._read(path, 4, "header checksum"))
-        if zlib.crc32(hbytes) != hcrc:
-            raise BTFError(path, "header checksum mismatch (file is corrupt)")
+    def _parse(self, path, hbytes):
         try:
             h = json.loads(zlib.decompress(hbytes).decode("utf-8"))
             kind = h["kind"]
@@ -292,21 +248,7 @@ class PWTBTF(BTF):
             self._setup_kind(h)
         except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
-        nv = self.n_views
-        tsize = nv * _ENTRY.size
-        if self._fh.tell() + tsize + 4 > size:
-            raise BTFError(path, "file is truncated (in the view table)")
-        table = self._read(path, tsize, "view table")
-        (tcrc,) = struct.unpack("<I", self._read(path, 4, "view table checksum"))
-        if zlib.crc32(table) != tcrc:
-            raise BTFError(path, "view table checksum mismatch (file is corrupt)")
-        start = self._fh.tell()
-        self._table = []
-        for i in range(nv):
-            off, n, crc = _ENTRY.unpack_from(table, i * _ENTRY.size)
-            if off < start or off + n > size:
-                raise BTFError(path, f"view {i} lies outside the file (file is truncated)")
-            self._table.append((off, n, crc))
+        self._c.read_table(self.n_views)
 
     def _setup_kind(self, h):
         from . import wavelets
@@ -350,16 +292,7 @@ class PWTBTF(BTF):
 
     # -- raw blocks -----------------------------------------------------------
     def _block(self, i):
-        off, n, crc = self._table[i]
-        try:
-            self._fh.seek(off)
-            blob = self._fh.read(n)
-        except OSError as e:
-            raise BTFError(self.path, f"view {i} cannot be read ({e.strerror or e})") from None
-        if len(blob) != n:
-            raise BTFError(self.path, f"view {i} is truncated")
-        if zlib.crc32(blob) != crc:
-            raise BTFError(self.path, f"view {i} checksum mismatch (file is corrupt)")
+        blob = self._c.block(i)
         if self.kind == "pwt":
             try:
                 blob = lzma.decompress(blob, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
@@ -570,8 +503,7 @@ class PWTBTF(BTF):
         return s
 
     def close(self):
-        if not self._fh.closed:
-            self._fh.close()
+        self._c.close()
 
     def __del__(self):
         try:

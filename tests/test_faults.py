@@ -151,7 +151,7 @@ def test_read_error_at_view_k_names_the_input_and_never_touches_it(tmp_path, k):
     st = state(src)
     for out in ("o.zip", "o.btf", "o.pwt"):
         r = open_btf(src)
-        r._fh = _FlakyDisk(r._fh, r._table[k][0] + 10)
+        r._c.fh = _FlakyDisk(r._c.fh, r._c.table[k][0] + 10)   # the container reader's file
         with pytest.raises(BTFError) as e:
             if out.endswith(".pwt"):
                 _encode("ptm-rgb")(r, str(tmp_path / out))

@@ -34,12 +34,11 @@ from __future__ import annotations
 
 import json
 import os
-import struct
 import zlib
 
 from .. import compute as C
-from ..atomic import atomic_output
 from ..btf import BTF
+from ..container import ContainerReader, write_container
 from ..directions import Directions
 from ..errors import BTFError
 from .registry import Format, register
@@ -48,7 +47,6 @@ __all__ = ["open_rawbtf", "write_rawbtf", "RawBTF", "MAGIC", "VERSION"]
 
 MAGIC = b"PWTRBTF\x00"
 VERSION = 1
-_ENTRY = struct.Struct("<QQI")
 _DTYPES = {"float16": 2, "float32": 4}
 HALF_MAX = 65504.0
 
@@ -71,41 +69,14 @@ class RawBTF(BTF):
     format = "rawbtf"
 
     def __init__(self, path):
-        path = os.fspath(path)
+        self._c = ContainerReader(path, MAGIC, VERSION, "raw-BTF container")
         try:
-            size = os.path.getsize(path)
-            self._fh = open(path, "rb")
-        except OSError as e:
-            raise BTFError(path, f"cannot open: {e.strerror or e}") from None
-        try:
-            self._parse_header(path, size)
+            self._parse_header(self._c.path, self._c.header_bytes)
         except BaseException:
-            self._fh.close()
+            self._c.close()
             raise
 
-    def _read_exact(self, path, n, what):
-        b = self._fh.read(n)
-        if len(b) != n:
-            raise BTFError(path, f"file is truncated (in {what})")
-        return b
-
-    def _parse_header(self, path, size):
-        fh = self._fh
-        magic = self._read_exact(path, 8, "signature")
-        if magic != MAGIC:
-            raise BTFError(path, f"not a raw-BTF container (signature {magic!r})")
-        version, hlen = struct.unpack("<II", self._read_exact(path, 8, "version"))
-        if version > VERSION:
-            raise BTFError(path, f"raw-BTF format version {version} is newer than this "
-                                 f"reader (version {VERSION}); upgrade pwt-mitsuba")
-        if version < 1:
-            raise BTFError(path, f"invalid raw-BTF format version {version}")
-        if hlen > size - 20:
-            raise BTFError(path, f"header length {hlen} exceeds the file size {size}")
-        hbytes = self._read_exact(path, hlen, "header")
-        (hcrc,) = struct.unpack("<I", self._read_exact(path, 4, "header checksum"))
-        if zlib.crc32(hbytes) != hcrc:
-            raise BTFError(path, "header checksum mismatch (file is corrupt)")
+    def _parse_header(self, path, hbytes):
         try:
             h = json.loads(hbytes.decode("utf-8"))
             width, height = int(h["width"]), int(h["height"])
@@ -129,35 +100,12 @@ class RawBTF(BTF):
                          meta=meta)
         self.dtype = dtype
         self._shuffle = shuffle
-        nv = self.n_views
-        tsize = nv * _ENTRY.size
-        if fh.tell() + tsize + 4 > size:
-            raise BTFError(path, "file is truncated (in the view table)")
-        table = self._read_exact(path, tsize, "view table")
-        (tcrc,) = struct.unpack("<I", self._read_exact(path, 4, "view table checksum"))
-        if zlib.crc32(table) != tcrc:
-            raise BTFError(path, "view table checksum mismatch (file is corrupt)")
-        data_start = fh.tell()
-        self._table = []
-        for i in range(nv):
-            off, n, crc = _ENTRY.unpack_from(table, i * _ENTRY.size)
-            if off < data_start or off + n > size:
-                raise BTFError(path, f"view {i} lies outside the file (truncated?)")
-            self._table.append((off, n, crc))
+        self._c.read_table(self.n_views)
         self.raw_view_bytes = self.n_lights * height * width * 3 * _DTYPES[dtype]
 
     def _read_view(self, i):
         import numpy as np
-        off, n, crc = self._table[i]
-        try:
-            self._fh.seek(off)
-            blob = self._fh.read(n)
-        except OSError as e:
-            raise BTFError(self.path, f"view {i} cannot be read ({e.strerror or e})") from None
-        if len(blob) != n:
-            raise BTFError(self.path, f"view {i} is truncated")
-        if zlib.crc32(blob) != crc:
-            raise BTFError(self.path, f"view {i} checksum mismatch (file is corrupt)")
+        blob = self._c.block(i)
         want = self.raw_view_bytes
         try:
             d = zlib.decompressobj()
@@ -174,8 +122,7 @@ class RawBTF(BTF):
         return C.from_numpy(a.reshape(self.view_shape))
 
     def close(self):
-        if not self._fh.closed:
-            self._fh.close()
+        self._c.close()
 
     def __del__(self):
         try:
@@ -221,32 +168,21 @@ def write_rawbtf(btf: BTF, path, *, dtype: str = "float16", level: int = 6,
     nv = btf.n_views
     np_dtype = np.float16 if dtype == "float16" else np.float32
     src = [btf.path] + list(inputs)
-    with atomic_output(path, inputs=src) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(MAGIC)
-            f.write(struct.pack("<II", VERSION, len(hbytes)))
-            f.write(hbytes)
-            f.write(struct.pack("<I", zlib.crc32(hbytes)))
-            table_pos = f.tell()
-            f.write(b"\0" * (nv * _ENTRY.size + 4))
-            entries = []
-            for i in range(nv):
-                a = C.to_numpy(btf.view(i))
-                if dtype == "float16":
-                    m = float(np.max(np.abs(a))) if a.size else 0.0
-                    if m > HALF_MAX:
-                        raise BTFError(path, f"view {i} has values up to {m:g}, beyond "
-                                             f"float16 range; write with dtype='float32'")
-                raw = _shuffle(a.astype(np_dtype).tobytes(), _DTYPES[dtype])
-                blob = zlib.compress(raw, level)
-                entries.append((f.tell(), len(blob), zlib.crc32(blob)))
-                f.write(blob)
-                if progress is not None:
-                    progress()
-            table = b"".join(_ENTRY.pack(*e) for e in entries)
-            f.seek(table_pos)
-            f.write(table)
-            f.write(struct.pack("<I", zlib.crc32(table)))
+
+    def blocks():
+        for i in range(nv):
+            a = C.to_numpy(btf.view(i))
+            if dtype == "float16":
+                m = float(np.max(np.abs(a))) if a.size else 0.0
+                if m > HALF_MAX:
+                    raise BTFError(path, f"view {i} has values up to {m:g}, beyond "
+                                         f"float16 range; write with dtype='float32'")
+            raw = _shuffle(a.astype(np_dtype).tobytes(), _DTYPES[dtype])
+            yield zlib.compress(raw, level)
+            if progress is not None:
+                progress()
+
+    write_container(path, MAGIC, VERSION, hbytes, blocks(), nv, inputs=src)
 
 
 register(Format(
