@@ -240,3 +240,26 @@ def test_info_and_convert_cli(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert "bad.rbtf" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("ext,opts", [(".rbtf", {}), (".zip", {"image_format": "png"}),
+                                      ("", {}), (".btf", {"components": 4}), (".pwt", None)])
+def test_info_on_every_format(tmp_path, capsys, ext, opts):
+    """``pwt-info --json`` on each format reports the same sizes and its own format name."""
+    from encoder.cli import info
+    b = make_btf(width=4, height=4)
+    path = str(tmp_path / f"x{ext}" if ext else tmp_path / "folder")
+    if opts is None:
+        from encoder.ptm import encode_ptm
+        encode_ptm(b, path, progress=False)
+    else:
+        write_btf(b, path, **opts)
+    with pytest.raises(SystemExit) as e:
+        info.main([path, "--json"])
+    assert e.value.code == 0
+    s = json.loads(capsys.readouterr().out)
+    want = {".rbtf": "rawbtf", ".zip": "ubo2003-zip", "": "image-folder", ".btf": "ubo2014-dfmf",
+            ".pwt": "pwt"}[ext]
+    assert s["format"] == want
+    assert (s["width"], s["height"], s["n_views"], s["n_lights"]) == (4, 4, 9, 9)
+    assert s["bytes"] > 0 and s["value_range"][1] > s["value_range"][0] >= -0.05
