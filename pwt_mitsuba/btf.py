@@ -122,7 +122,15 @@ class BTF(abc.ABC):
         }
 
     def close(self):
-        """Release file handles (no-op by default)."""
+        """Release file handles (no-op by default; readers override it, idempotently)."""
+
+    def __del__(self):
+        # readers own open files: release them when the object goes away (a reader whose
+        # constructor failed may lack its attributes, hence the guard)
+        try:
+            self.close()
+        except Exception:
+            pass
 
     def __enter__(self):
         return self

@@ -505,12 +505,6 @@ class PWTBTF(BTF):
     def close(self):
         self._c.close()
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
 
 def open_pwt(path) -> PWTBTF:
     """Open a ``.pwt`` file (any kind) as a BTF."""

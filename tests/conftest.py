@@ -1,4 +1,4 @@
-"""Shared fixtures: small analytic BTFs for format and tool tests."""
+"""Shared fixtures: small analytic BTFs for format and tool tests, and plugin test helpers."""
 
 from __future__ import annotations
 
@@ -43,3 +43,35 @@ def make_btf(width=6, height=4, rings=SMALL_RINGS, name="analytic"):
 @pytest.fixture
 def small_btf():
     return make_btf()
+
+
+#: Mitsuba variants the plugin tests run in
+PLUGIN_VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])
+
+
+@pytest.fixture(params=PLUGIN_VARIANTS)
+def variant(request):
+    """Each plugin variant in turn, with the project's BSDFs registered for it."""
+    import mitsuba as mi
+    import pwt_mitsuba
+    mi.set_variant(request.param)
+    pwt_mitsuba.register()
+    return request.param
+
+
+def make_si(uv, wi, n=None):
+    """A surface interaction at ``uv`` seen from ``wi`` with the identity shading frame
+    (``n`` lanes when given; ``uv`` / ``wi`` may be tuples or arrays)."""
+    import mitsuba as mi
+    si = dr.zeros(mi.SurfaceInteraction3f) if n is None else dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = uv if isinstance(uv, mi.Point2f) else mi.Point2f(*uv)
+    si.wi = wi if isinstance(wi, mi.Vector3f) else mi.Vector3f(*wi)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    si.n = mi.Normal3f(0, 0, 1)
+    return si
+
+
+def channel(v, k) -> float:
+    """Channel ``k`` of a colour from a one-lane evaluation, as a Python float."""
+    x = v[k]
+    return float(x[0]) if hasattr(x, "__len__") else float(x)

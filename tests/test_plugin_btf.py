@@ -9,19 +9,8 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-from conftest import make_btf
+from conftest import channel as _c, make_btf, make_si as _si
 from pwt_mitsuba.formats import write_btf
-
-VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])
-
-
-@pytest.fixture(params=VARIANTS)
-def variant(request):
-    mi.set_variant(request.param)
-    import pwt_mitsuba.plugins as P
-    P.register()
-    return request.param
-
 
 @pytest.fixture(scope="module")
 def btf_file(tmp_path_factory):
@@ -29,20 +18,6 @@ def btf_file(tmp_path_factory):
     b = make_btf(width=6, height=4)
     write_btf(b, str(p), dtype="float32")
     return str(p), b
-
-
-def _si(uv, wi):
-    si = dr.zeros(mi.SurfaceInteraction3f)
-    si.uv = mi.Point2f(*uv)
-    si.wi = mi.Vector3f(*wi)
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-    si.n = mi.Normal3f(0, 0, 1)
-    return si
-
-
-def _c(v, k):
-    x = v[k]
-    return float(x[0]) if hasattr(x, "__len__") else float(x)
 
 
 def test_reproduces_stored_samples(variant, btf_file):

@@ -8,20 +8,9 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-from conftest import make_btf
+from conftest import channel as _c, make_btf, make_si as _si
 from encoder.pwt_encode import Target, encode_pwt
 from pwt_mitsuba.formats import open_btf
-
-VARIANTS = ["scalar_rgb"] + (["llvm_ad_rgb"] if dr.has_backend(dr.JitBackend.LLVM) else [])
-
-
-@pytest.fixture(params=VARIANTS)
-def variant(request):
-    mi.set_variant(request.param)
-    import pwt_mitsuba
-    pwt_mitsuba.register()
-    return request.param
-
 
 @pytest.fixture(scope="module")
 def pwt_file(tmp_path_factory):
@@ -29,19 +18,6 @@ def pwt_file(tmp_path_factory):
     b = make_btf(width=8, height=8)
     encode_pwt(b, str(p), target=Target("ratio", 0.5), progress=False)
     return str(p), b
-
-
-def _si(uv, wi, n=None):
-    si = dr.zeros(mi.SurfaceInteraction3f) if n is None else dr.zeros(mi.SurfaceInteraction3f, n)
-    si.uv = uv if isinstance(uv, mi.Point2f) else mi.Point2f(*uv)
-    si.wi = wi if isinstance(wi, mi.Vector3f) else mi.Vector3f(*wi)
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-    return si
-
-
-def _c(v, k):
-    x = v[k]
-    return float(x[0]) if hasattr(x, "__len__") else float(x)
 
 
 @pytest.fixture(scope="module")

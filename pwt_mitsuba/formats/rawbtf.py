@@ -124,12 +124,6 @@ class RawBTF(BTF):
     def close(self):
         self._c.close()
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
 
 def open_rawbtf(path) -> RawBTF:
     """Open a ``.rbtf`` container."""

@@ -428,12 +428,6 @@ class UBO2014BTF(BTF):
         if not self._fh.closed:
             self._fh.close()
 
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
-
 
 def _decode_colors(model, c0, c1, c2):
     """Decorrelated channels (tensors) -> (R, G, B) tensors, never clamped."""
