@@ -37,7 +37,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import pca_block, pca_header, write_pwt
 
-__all__ = ["encode_pca", "pca_view_block", "pca_bytes"]
+__all__ = ["encode_pca", "pca_view_block", "pca_bytes", "top_eigvecs"]
 
 
 def pca_bytes(btf: BTF, components: int) -> int:
@@ -47,28 +47,42 @@ def pca_bytes(btf: BTF, components: int) -> int:
     return btf.n_views * (20 + 4 + 8 * (k + 1) + 4 * btf.n_lights * k + (k + 1) * hw3)
 
 
-def _top_eigvecs(G, n, k, iters=12):
-    """Top-k eigenvectors (columns, list of rows n x k) of the symmetric n x n Gram G."""
+def top_eigvecs(G, n, k, iters=12, start=None):
+    """Top-``k`` eigenvectors of the symmetric ``n x n`` tensor ``G`` (a light Gram matrix).
+
+    Subspace iteration with a block of ``k + 4`` vectors: the products run as
+    ``dr.matmul`` on the compute backend, the orthonormalisation and the final
+    Rayleigh-Ritz step (:func:`pwt_mitsuba.linalg.eigh`) on the host in double
+    precision.  ``start`` (a previous result's columns, e.g. of a neighbouring
+    view) seeds the block.  Returns ``(vectors, values)``: ``vectors`` is a list
+    of ``n`` rows of ``k`` entries (orthonormal columns, by decreasing
+    eigenvalue), ``values`` the ``k`` Ritz values.
+    """
     m = min(n, k + 4)
-    # deterministic start: smooth functions of the light index
-    V = [[math.cos(math.pi * (i + 0.5) * j / n) for j in range(m)] for i in range(n)]
-    Gt = G
+    # deterministic start: smooth functions of the light index (after any given columns)
+    cols = [list(c) for c in (start or ())][:m]
+    j = 0
+    while len(cols) < m:
+        cols.append([math.cos(math.pi * (i + 0.5) * j / n) for i in range(n)])
+        j += 1
+    cols = linalg.orthonormalize(cols)
+
+    def product(cs):
+        Vt = C.tensor([x for c in cs for x in c], (len(cs), n))
+        Y = dr.matmul(Vt, G)                         # rows: (G v)^T, G symmetric
+        h = C.to_numpy(Y.array, "float64").tolist()
+        return [h[r * n:(r + 1) * n] for r in range(len(cs))]
+
     for _ in range(iters):
-        Vt = C.tensor([x for r in V for x in r], (n, m))
-        Y = dr.matmul(Gt, Vt)
-        dr.eval(Y)
-        Yh = C.to_numpy(Y.array, "float64").tolist()
-        Yr = [Yh[i * m:(i + 1) * m] for i in range(n)]
-        U, s, _ = linalg.svd(Yr)                   # orthonormal basis of the subspace
-        V = [row[:m] for row in U]
-    # Rayleigh-Ritz
-    Vt = C.tensor([x for r in V for x in r], (n, m))
-    GV = C.to_numpy(dr.matmul(Gt, Vt).array, "float64").tolist()
-    GVr = [GV[i * m:(i + 1) * m] for i in range(n)]
-    Bm = linalg.matmul(linalg.transpose(V), GVr)
-    w, Z = linalg.eigh(Bm)
-    X = linalg.matmul(V, Z)
-    return [r[:k] for r in X]
+        cols = linalg.orthonormalize(product(cols))
+    cols = [c for c in cols if any(c)]
+    GV = product(cols)
+    Bm = [[math.fsum(a * b for a, b in zip(ci, gj)) for gj in GV] for ci in cols]
+    w, Z = linalg.eigh(Bm)                           # descending
+    X = [[math.fsum(cols[r][i] * Z[r][c] for r in range(len(cols))) for c in range(len(cols))]
+         for i in range(n)]
+    kk = min(k, len(cols))
+    return [r[:kk] for r in X], list(w[:kk])
 
 
 def pca_view_block(view, components: int) -> bytes:
@@ -87,7 +101,7 @@ def pca_view_block(view, components: int) -> bytes:
     if k:
         G = dr.matmul(Yc, Yc, Bt=True)                                 # [L, L]
         dr.eval(G)
-        V = _top_eigvecs(G, L, k)                                      # L x k
+        V, _ = top_eigvecs(G, L, k)                                    # L x k
         Vt = C.tensor([x for r in linalg.transpose(V) for x in r], (k, L))
         E = dr.matmul(Vt, Yc)                                          # [k, n] eigen-images
         images.append(E.array)

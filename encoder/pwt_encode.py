@@ -63,17 +63,21 @@ from dataclasses import dataclass
 import drjit as dr
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba import wavelets
+from pwt_mitsuba import linalg, wavelets
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import LZMA_FILTERS, OPPONENT, header_bytes, pwt_header, write_pwt
+from pwt_mitsuba.pwtfile import (LZMA_FILTERS, OPPONENT, header_bytes, pwt_header, pwt_payload,
+                                 quantise_functions, tabulated_basis, write_pwt)
 
 from .fit import fit_view, light_basis
 
-__all__ = ["Target", "TARGETS", "encode_pwt", "ptm_rgb_bytes", "default_depth", "PWTEncoder"]
+__all__ = ["Target", "TARGETS", "BASES", "encode_pwt", "ptm_rgb_bytes", "default_depth", "PWTEncoder"]
 
 TARGETS = ("psnr", "rmse", "energy", "size", "ratio")
+#: light bases a subband may use: polynomials only, tabulated principal functions only, or both
+BASES = ("poly", "pca", "auto")
+_BASIS_VALUE_BYTES = 1.6                 # estimated LZMA bytes per stored int16 function value
 _LAMBDA = 4.0 * math.log(2.0) / 3.0       # distortion per byte, in units of delta**2
 _BAND_OVERHEAD = 0.25                    # bytes charged per stored band (LZMA bookkeeping)
 _VIEW_OVERHEAD = 20 + 16                 # view-table entry + LZMA stream end, per view
@@ -175,9 +179,9 @@ _POOL = None
 ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mf=lzma.MF_BT2, nice_len=16, depth=4)]
 
 
-def _block(degrees: bytes, planes: bytes) -> bytes:
+def _block(payload: bytes) -> bytes:
     """One PWT view block (see :func:`pwt_mitsuba.pwtfile.pwt_block`), fast search."""
-    return lzma.compress(degrees + planes, format=lzma.FORMAT_RAW, filters=ENCODE_FILTERS)
+    return lzma.compress(payload, format=lzma.FORMAT_RAW, filters=ENCODE_FILTERS)
 
 
 def _pool():
@@ -201,8 +205,16 @@ class PWTEncoder:
     """
 
     def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, max_degree=6, bits=16,
-                 spill_bytes=1 << 30, progress=True):
+                 basis="auto", pca_components=8, spill_bytes=1 << 30, progress=True):
         wavelets._steps(wavelet)
+        if basis not in BASES:
+            raise BTFError(btf.path, f"unknown --basis {basis!r}; use one of {', '.join(BASES)}")
+        k_max = min(64, btf.n_lights - 1)
+        if basis != "poly" and not 1 <= int(pca_components) <= k_max:
+            raise BTFError(btf.path, f"--pca-components {pca_components} is out of range "
+                                     f"[1, {k_max}]")
+        if basis == "pca":
+            max_degree = 0          # the constant is fitted (residual bookkeeping), never stored
         if depth is None:
             depth = default_depth(btf.width, btf.height)
         try:
@@ -227,10 +239,16 @@ class PWTEncoder:
                                      f"lower --max-degree")
         self.nb = self.basis.n_basis
         self.cum = self.basis.cum
+        self.basis_mode = basis
+        self.K = 0 if basis == "poly" else int(pca_components)
+        # coefficient functions per view: nb polynomials, K directions completing the
+        # span of the view's principal light functions (never stored), K principal ones
+        self.n_a = self.nb + self.K
+        self.n_funcs = self.nb + 2 * self.K
         self.ns = 4 ** self.depth
         self.h, self.w = btf.height >> self.depth, btf.width >> self.depth
         self.hw = self.h * self.w
-        self.n_bands = self.nb * 3 * self.ns
+        self.n_bands = self.n_funcs * 3 * self.ns
         self.n_elem = self.n_bands * self.hw
         self.cv = max(1, min(btf.n_views, _CHUNK_ELEMS // self.n_elem))
         self.chunks = [(v, min(v + self.cv, btf.n_views)) for v in range(0, btf.n_views, self.cv)]
@@ -255,16 +273,26 @@ class PWTEncoder:
         mult_b = dr.gather(C.Float, self._mult, dr.arange(C.UInt32, self.n_bands) % self.ns)
         # No host read-back inside the loop: Dr.Jit runs a view's kernels while
         # Python decodes the next view; all statistics come back in one transfer.
+        self.functions, M_all, start = [], [], None
         for i in range(nv):
             t0 = time.perf_counter()
             y = btf.view(i)
             t1 = time.perf_counter()
             t_read += t1 - t0
-            c = fit_view(Qt, y)                                        # [nb, hw*3]
-            yhat = dr.matmul(Q, c)
+            if self.K:
+                F, U, funcs, M, start = self._view_basis(y, start)
+                self.functions.append(funcs)
+                M_all.extend(M)
+                c = fit_view(F, y)                                     # [n_funcs, hw*3]
+                ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
+                    C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
+                yhat = dr.matmul(U, ca)
+            else:
+                c = fit_view(Qt, y)                                    # [nb, hw*3]
+                yhat = dr.matmul(Q, c)
             r = y.array - yhat.array
-            planes = _to_opponent_planes(c, self.nb, hw_full)
-            cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.nb * 3, btf.height,
+            planes = _to_opponent_planes(c, self.n_funcs, hw_full)
+            cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.n_funcs * 3, btf.height,
                                                                  btf.width, 1)),
                                        self.wavelet, self.depth).array
             e_b = dr.block_sum(cw * cw, self.hw)
@@ -286,6 +314,7 @@ class PWTEncoder:
             t_fit += time.perf_counter() - t1
             prog.update()
         t1 = time.perf_counter()
+        self.M = C.Float(M_all) if M_all else None
         self.E = dr.concat(E) if len(E) > 1 else E[0]
         S = dr.concat(S) if len(S) > 1 else S[0]
         dr.eval(self.E, S)            # E is gathered by every rate-control step
@@ -295,7 +324,7 @@ class PWTEncoder:
         b = dr.arange(C.UInt32, nv * self.n_bands) % self.n_bands
         s = b % ns
         imp = dr.zeros(C.Float, 3 * ns)
-        dr.scatter_add(imp, self.E, s, active=b >= 3 * ns)
+        dr.scatter_add(imp, self.E, s, active=(b >= 3 * ns) & (b < self.nb * 3 * ns))
         dr.scatter_add(imp, S, s + ns, active=b < 3 * ns)
         dr.scatter_add(imp, self.E, s + 2 * ns, active=b < 3 * ns)
         st = _host(dr.concat([dr.concat(ST), imp]))
@@ -314,6 +343,40 @@ class PWTEncoder:
             for s, p in enumerate(paths)}
         self.timings["read_s"] = t_read
         self.timings["fit_s"] = t_fit
+
+    def _view_basis(self, y, start):
+        """The light functions of one view ``y`` ``[L, H, W, 3]`` (``K > 0``).
+
+        Returns ``(F, U, functions, M, start)``: the fit operator
+        ``F = [Q^T; W^T; V^T]`` (``[n_funcs, L]``), the orthonormal basis
+        ``U = [Q | W]`` of the span of the polynomials and the view's principal
+        light functions ``V`` (``[L, n_a]``; ``W`` completes it, zero columns where
+        ``V`` adds nothing), the ``K`` functions as stored (int16 lists of L
+        values), ``M = U^T V`` flat ``[n_a][K]`` and the eigenvectors to seed the
+        next view.  ``V`` are the top-K eigenvectors of the light Gram matrix
+        ``Y Y^T`` of the view (all texels and channels), quantised as stored and
+        made orthonormal exactly as the decoder does
+        (:func:`pwt_mitsuba.pwtfile.tabulated_basis`).
+        """
+        from .pca import top_eigvecs
+        L, K = self.btf.n_lights, self.K
+        Y = C.TensorXf(y.array, shape=(L, dr.width(y.array) // L))
+        G = dr.matmul(Y, Y, Bt=True)
+        dr.eval(G)
+        vecs, _ = top_eigvecs(G, L, K, iters=12 if start is None else 5, start=start)
+        cols = [[r[c] for r in vecs] for c in range(len(vecs[0]))]
+        while len(cols) < K:
+            cols.append([0.0] * L)
+        stored = quantise_functions(cols)
+        funcs = tabulated_basis(stored)                                 # orthonormal, K x L
+        Qc = [[row[k] for row in self.basis.Q] for k in range(self.nb)]
+        Wc = linalg.orthonormalize(funcs, against=Qc, tol=1e-6)
+        Uc = Qc + Wc
+        M = [math.fsum(u[l] * f[l] for l in range(L)) for u in Uc for f in funcs]
+        rows = [list(c) for c in Uc] + [list(f) for f in funcs]
+        F = C.tensor([x for r in rows for x in r], (self.n_funcs, L))
+        U = C.tensor([Uc[k][l] for l in range(L) for k in range(self.n_a)], (L, self.n_a))
+        return F, U, stored, M, cols
 
     # -- phase 2: rate-distortion ---------------------------------------------------
     def _quantise(self, cw, delta):
@@ -357,15 +420,26 @@ class PWTEncoder:
         return out
 
     def _choose(self, delta, qerr, bits, kappa):
-        """Degree per (view, subband, channel) minimising D + lambda R, for all views.
+        """Light basis per (view, subband, channel) minimising D + lambda R, for all views.
 
-        Returns (degrees Int32 array [view][subband][channel], D, bytes, estimated
-        bytes per view as a list).
+        The options of a band group are: pruned, the polynomials up to degree d
+        (nested), and (``K > 0``) the view's first t principal light functions
+        (nested).  Distortions are over the measured lights: the group's energy
+        in the span ``U`` of all light functions of the view, minus what the kept
+        coefficients represent, plus their quantisation error (both bases are
+        orthonormal over the measured lights).  A view's principal functions cost
+        their own bytes, so the number a view stores (``K_v``, the most any of its
+        groups uses) is chosen per view by the same Lagrangian.
+
+        Returns (degrees Int32 [view][subband][channel] (-1: not polynomial), pca
+        counts Int32 (same layout), K_v per view (list), D, bytes, estimated bytes
+        per view (list)).
         """
         lam = dr.opaque(C.Float, _LAMBDA * delta * delta)
         kap = dr.opaque(C.Float, kappa / 8.0)
-        ns, nb = self.ns, self.nb
-        ng = self.btf.n_views * ns * 3
+        ns, nb, K = self.ns, self.nb, self.K
+        nv = self.btf.n_views
+        ng = nv * ns * 3
         g = dr.arange(C.UInt32, ng)
         v = g // (ns * 3)
         r = g - v * (ns * 3)
@@ -373,78 +447,127 @@ class PWTEncoder:
         ch = r - s * 3
         ws = dr.gather(C.Float, self._w, s)
         base = v * self.n_bands + ch * ns + s
-        tail = dr.zeros(C.Float, ng)
-        for k in range(nb):
-            tail += dr.gather(C.Float, self.E, base + k * 3 * ns)
-        tail = tail * ws
-        best_j, best_deg = C.Float(tail), dr.full(C.Int32, -1, ng)
-        best_d, best_r = C.Float(tail), dr.zeros(C.Float, ng)
-        acc_d = dr.zeros(C.Float, ng)
-        acc_r = dr.zeros(C.Float, ng)
-        k = 0
-        for deg in range(self.max_degree + 1):
-            n_sh = self.cum[deg + 1] - self.cum[deg]
-            for _ in range(n_sh):
-                b = base + k * 3 * ns
+        etot = dr.zeros(C.Float, ng)
+        for k in range(self.n_a):
+            etot += dr.gather(C.Float, self.E, base + k * 3 * ns)
+        etot = etot * ws
+        best_j, best_deg = C.Float(etot), dr.full(C.Int32, -1, ng)
+        best_d, best_r = C.Float(etot), dr.zeros(C.Float, ng)
+        if self.basis_mode != "pca":
+            tail = C.Float(etot)
+            acc_d = dr.zeros(C.Float, ng)
+            acc_r = dr.zeros(C.Float, ng)
+            k = 0
+            for deg in range(self.max_degree + 1):
+                n_sh = self.cum[deg + 1] - self.cum[deg]
+                for _ in range(n_sh):
+                    b = base + k * 3 * ns
+                    acc_d += ws * dr.gather(C.Float, qerr, b)
+                    acc_r += kap * dr.gather(C.Float, bits, b) + _BAND_OVERHEAD
+                    tail -= ws * dr.gather(C.Float, self.E, b)
+                    k += 1
+                if n_sh == 0:
+                    continue
+                dist = acc_d + dr.maximum(tail, 0.0)
+                j = dist + lam * acc_r
+                better = j < best_j
+                best_j = dr.select(better, j, best_j)
+                best_deg = dr.select(better, deg, best_deg)
+                best_d = dr.select(better, dist, best_d)
+                best_r = dr.select(better, acc_r, best_r)
+        best_pca = dr.zeros(C.Int32, ng)
+        kv = [0] * nv
+        if K:
+            # running best over the options allowed when the view stores kk functions
+            run = [(best_j, best_deg, best_pca, best_d, best_r)]
+            tail = C.Float(etot)
+            acc_d = dr.zeros(C.Float, ng)
+            acc_r = dr.zeros(C.Float, ng)
+            for t in range(K):
+                b = base + (self.n_a + t) * 3 * ns
                 acc_d += ws * dr.gather(C.Float, qerr, b)
                 acc_r += kap * dr.gather(C.Float, bits, b) + _BAND_OVERHEAD
                 tail -= ws * dr.gather(C.Float, self.E, b)
-                k += 1
-            if n_sh == 0:
-                continue
-            dist = acc_d + dr.maximum(tail, 0.0)
-            j = dist + lam * acc_r
-            better = j < best_j
-            best_j = dr.select(better, j, best_j)
-            best_deg = dr.select(better, deg, best_deg)
-            best_d = dr.select(better, dist, best_d)
-            best_r = dr.select(better, acc_r, best_r)
+                dist = acc_d + dr.maximum(tail, 0.0)
+                j = dist + lam * acc_r
+                bj, bdeg, bp, bd, br = run[-1]
+                better = j < bj
+                run.append((dr.select(better, j, bj), dr.select(better, -1, bdeg),
+                            dr.select(better, t + 1, bp), dr.select(better, dist, bd),
+                            dr.select(better, acc_r, br)))
+            per_fn = kap * 8.0 * _BASIS_VALUE_BYTES * self.btf.n_lights
+            jv = dr.concat([dr.block_sum(x[0], ns * 3) for x in run])
+            dr.eval(jv)
+            jh = _host(jv)
+            lam_h, per_fn_h = _LAMBDA * delta * delta, kappa * _BASIS_VALUE_BYTES * self.btf.n_lights
+            for vi in range(nv):
+                kv[vi] = min(range(K + 1), key=lambda kk: jh[kk * nv + vi] + lam_h * per_fn_h * kk)
+            kvv = dr.gather(C.UInt32, C.UInt32(kv), v)
+            best_deg, best_pca, best_d, best_r = run[0][1], run[0][2], run[0][3], run[0][4]
+            for kk in range(1, K + 1):
+                m = kvv == kk
+                best_deg = dr.select(m, run[kk][1], best_deg)
+                best_pca = dr.select(m, run[kk][2], best_pca)
+                best_d = dr.select(m, run[kk][3], best_d)
+                best_r = dr.select(m, run[kk][4], best_r)
+            best_r = best_r + dr.gather(C.Float, C.Float(kv), v) * (per_fn / (ns * 3))
         tot = dr.concat([dr.sum(best_d), dr.block_sum(best_r, ns * 3)])
-        dr.eval(best_deg, tot)
+        dr.eval(best_deg, best_pca, tot)
         d_tot, *r_view = _host(tot)
-        r_view = [r + _VIEW_OVERHEAD + ns * 3 * 0.25 for r in r_view]
-        return best_deg, d_tot + self.resid_total, sum(r_view), r_view
+        r_view = [r + _VIEW_OVERHEAD + ns * 3 * (0.35 if K else 0.25) for r in r_view]
+        return best_deg, best_pca, kv, d_tot + self.resid_total, sum(r_view), r_view
 
     def estimate(self, delta, kappa=1.0):
         """(total distortion, total bytes) estimated at step ``delta``."""
         qerr, bits = self._stats(delta)
-        _, d, r, _ = self._choose(delta, qerr, bits, kappa)
+        _, _, _, d, r, _ = self._choose(delta, qerr, bits, kappa)
         return d, r + self.header_bytes
 
-    def _kept_bands(self, degrees):
+    def _kept_bands(self, degrees, pca):
+        """Stored bands of a view in file order ([subband][channel][function])."""
         ns = self.ns
         out = []
         for s in range(ns):
             for ch in range(3):
-                d = degrees[s * 3 + ch]
-                for k in range(self.cum[d + 1] if d >= 0 else 0):
+                d, t = degrees[s * 3 + ch], pca[s * 3 + ch]
+                ks = (range(self.n_a, self.n_a + t) if t else
+                      range(self.cum[d + 1] if d >= 0 else 0))
+                for k in ks:
                     out.append((k * 3 + ch) * ns + s)
         return out
 
     def encode_all(self, delta, kappa, label=None, *, views=None, exact=True, blocks=True):
-        """Encode at step ``delta``: (blocks, exact distortion, degrees per view, estimate).
+        """Encode at step ``delta``: (blocks, exact distortion, choices per view, estimate).
 
         ``views`` restricts the work to some views (rate calibration on a
         sample); ``exact=False`` skips the distortion (returned as ``None``),
         ``blocks=False`` the entropy coding (blocks returned as ``None``).
+        ``choices[v]`` is ``(degrees, pca counts)`` per (subband, channel);
         ``estimate`` is the model's bytes per returned view (for calibration).
-        Blocks are LZMA-compressed on a thread pool (LZMA releases the GIL).
+        The exact distortion reconstructs the error of every light function's
+        coefficient image (the polynomials and the completion ``W``; a band
+        coded with principal functions contributes ``M`` times their
+        dequantised coefficients).  Blocks are LZMA-compressed on a thread pool
+        (LZMA releases the GIL).
         """
         import numpy as np
         qerr, bits = self._stats(delta)
-        deg_arr, _, _, r_view = self._choose(delta, qerr, bits, kappa)
+        deg_arr, pca_arr, kv, _, _, r_view = self._choose(delta, qerr, bits, kappa)
         ns3 = self.ns * 3
         nv = self.btf.n_views
         want = list(range(nv)) if views is None else sorted(set(int(v) for v in views))
         wanted = set(want)
         degs_flat = _host(deg_arr, "int32")
+        pcas_flat = _host(pca_arr, "int32")
         degs = [degs_flat[v * ns3:(v + 1) * ns3] for v in range(nv)]
+        pcas = [pcas_flat[v * ns3:(v + 1) * ns3] for v in range(nv)]
         cum = C.Int32(self.cum)
         nbytes = (self.bits + 7) // 8
         futures, dist = [], 0.0
         prog = Progress(len(want), label or "pwt-encode: write",
                         enabled=self.progress and label is not None)
         pool = _pool() if blocks else None
+        na, K = self.n_a, self.K
         for ci, (v0, v1) in enumerate(self.chunks):
             if not any(v0 <= v < v1 for v in want):
                 continue
@@ -457,14 +580,33 @@ class PWTEncoder:
                 k = b // (3 * self.ns)
                 ch = (b // self.ns) % 3
                 s = b % self.ns
-                dg = dr.gather(C.Int32, deg_arr, (vl + v0) * ns3 + s * 3 + ch)
-                kept = C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1))
+                g = (vl + v0) * ns3 + s * 3 + ch
+                dg = dr.gather(C.Int32, deg_arr, g)
+                pc = dr.gather(C.Int32, pca_arr, g)
+                kept = (pc == 0) & (C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1)))
+                kept |= (pc > 0) & (k >= na) & (C.Int32(k) - na < pc)
                 mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
-                err = cw - q * step * mask
+                deq = q * step * mask
+                # error of the a-functions (first n_a) of every band of the chunk
+                n_ae = (v1 - v0) * na * 3 * self.ns * self.hw
+                e = dr.arange(C.UInt32, n_ae)
+                per_v = na * 3 * self.ns * self.hw
+                ve = e // per_v
+                off = e - ve * per_v                      # within the view's a-part
+                src = ve * self.n_elem + off
+                err = dr.gather(C.Float, cw, src) - dr.gather(C.Float, deq, src)
+                if K:
+                    ka = off // (3 * self.ns * self.hw)
+                    rest = off - ka * (3 * self.ns * self.hw)   # (ch, s, texel) offset
+                    for t in range(K):
+                        m = dr.gather(C.Float, self.M, ((ve + v0) * na + ka) * K + t)
+                        dq = dr.gather(C.Float, deq, ve * self.n_elem
+                                       + (na + t) * 3 * self.ns * self.hw + rest)
+                        err -= m * dq
                 img = wavelets.wp_reconstruct(
-                    C.TensorXf(err, shape=((v1 - v0) * self.nb * 3, self.ns, self.h, self.w, 1)),
+                    C.TensorXf(err, shape=((v1 - v0) * na * 3, self.ns, self.h, self.w, 1)),
                     self.wavelet)
-                dv = dr.block_sum(img.array * img.array, self.n_elem)
+                dv = dr.block_sum(img.array * img.array, per_v)
                 dr.eval(dv)
                 dist += sum(x for j, x in enumerate(_host(dv)) if v0 + j in wanted)
             if not blocks:
@@ -475,7 +617,7 @@ class PWTEncoder:
             for v in range(v0, v1):
                 if v not in wanted:
                     continue
-                kept_b = self._kept_bands(degs[v])
+                kept_b = self._kept_bands(degs[v], pcas[v])
                 if kept_b:
                     n = len(kept_b) * self.hw
                     p = dr.arange(C.UInt32, n)
@@ -487,12 +629,13 @@ class PWTEncoder:
                                       .astype(np.uint8).tobytes() for i in range(nbytes))
                 else:
                     planes = b""
-                deg_bytes = struct.pack(f"<{ns3}b", *degs[v])
-                futures.append(pool.submit(_block, deg_bytes, planes))
+                funcs = self.functions[v][:kv[v]] if K else ()
+                payload = pwt_payload(degs[v], planes, pcas[v], funcs)
+                futures.append(pool.submit(_block, payload))
                 prog.update()
         out = [f.result() for f in futures] if blocks else None
-        return (out, dist + self.resid_total if exact else None, degs,
-                [r_view[v] for v in want])
+        return (out, dist + self.resid_total if exact else None,
+                [(degs[v], pcas[v]) for v in range(nv)], [r_view[v] for v in want])
 
     def header(self, delta):
         btf = self.btf
@@ -501,7 +644,7 @@ class PWTEncoder:
                           view_dirs=btf.view_dirs, light_dirs=btf.light_dirs,
                           wavelet=self.wavelet, depth=self.depth, max_degree=self.max_degree,
                           basis=T, shells=self.basis.shells, step=delta,
-                          subband_scale=self.mult, bits=self.bits,
+                          subband_scale=self.mult, bits=self.bits, pca_max=self.K,
                           cosine_included=btf.cosine_included,
                           meta=dict(btf.meta, encoder="pwt-encode"))
 
@@ -588,7 +731,8 @@ def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24, guess=None):
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
-               max_degree=6, bits=16, progress=True, inputs=(), spill_bytes=1 << 30) -> dict:
+               max_degree=6, bits=16, basis="auto", pca_components=8, progress=True, inputs=(),
+               spill_bytes=1 << 30) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
     The report holds ``bytes`` (file size), ``budget_bytes`` (size targets),
@@ -609,11 +753,14 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     target = target or Target("ratio", 0.25)
     t_start = time.perf_counter()
     degree_selection = None
-    if max_degree == "auto":
+    if basis == "pca":
+        max_degree = 0
+    elif max_degree == "auto":
         from .degree import select_max_degree
         max_degree, degree_selection = select_max_degree(btf)
     enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,
-                     spill_bytes=spill_bytes, progress=progress)
+                     basis=basis, pca_components=pca_components, spill_bytes=spill_bytes,
+                     progress=progress)
     try:
         enc.analyse()
         ptm = ptm_rgb_bytes(btf)
@@ -696,15 +843,18 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         enc.timings["rate_control_s"] = time.perf_counter() - t_rc
         size = write_pwt(path, enc.header(delta), blocks, inputs=[btf.path, *inputs])
         report.update(_quality(dist, n, enc.peak, enc.energy))
-        hist = {}
-        for dg in degs:
-            for d in dg:
-                hist[d] = hist.get(d, 0) + 1
+        hist, uses = {}, {"poly": 0, "pca": 0, "pruned": 0}
+        for dg, pc in degs:
+            for d, t in zip(dg, pc):
+                key = f"pca{t}" if t else str(d)
+                hist[key] = hist.get(key, 0) + 1
+                uses["pca" if t else ("poly" if d >= 0 else "pruned")] += 1
         report.update({
             "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm,
             "ratio_vs_ptm_rgb": size / ptm, "delta": delta, "wavelet": enc.wavelet,
             "depth": enc.depth, "max_degree": enc.max_degree, "bits": enc.bits,
-            "degree_histogram": {str(k): v for k, v in sorted(hist.items())},
+            "degree_histogram": dict(sorted(hist.items())), "basis": enc.basis_mode,
+            "pca_components": enc.K, "basis_use": uses,
             "fit_residual_mse": resid / n, "peak": enc.peak,
             "importance": enc.importance,
             "degree_selection": degree_selection,

@@ -115,6 +115,60 @@ class DirectionMap:
         dr.eval(best_id)
         return [int(x) for x in best_id]
 
+    def clamp(self, u: float, v: float) -> tuple:
+        """Host version of the kernels' hull clamp: ``(u', v', outside)``."""
+        du, dv = u - self.centroid[0], v - self.centroid[1]
+        r = math.hypot(du, dv)
+        ang = math.atan2(dv, du)
+        if ang < 0:
+            ang += 2 * math.pi
+        s = ang * (self.n_angles / (2 * math.pi))
+        k = min(max(int(math.floor(s)), 0), self.n_angles - 1)
+        f = min(max(s - k, 0.0), 1.0)
+        hr = self.hull_radius
+        rh = (hr[k] + (hr[(k + 1) % self.n_angles] - hr[k]) * f) * (1.0 - 1e-5)
+        if r > rh:
+            sc = rh / max(r, 1e-12)
+            return self.centroid[0] + du * sc, self.centroid[1] + dv * sc, True
+        return u, v, False
+
+    def weights(self, points) -> list:
+        """Barycentric interpolation of paraboloid points, computed on the host.
+
+        The same computation as the plugins' per-lane
+        :meth:`pwt_mitsuba.plugins.common.DirectionTables.weights` (hull clamp,
+        triangle from the map, exact weights clamped to >= 0 and renormalised),
+        so a decoder and a BSDF built on one map agree.  Returns one
+        ``((i0, i1, i2), (w0, w1, w2))`` per point.
+
+        >>> from pwt_mitsuba.directions import Directions
+        >>> m = DirectionMap(Directions.ubo81(), res=64)
+        >>> (idx, w), = m.weights([m.points[5]])
+        >>> round(sum(wi for i, wi in zip(idx, w) if i == 5), 6)
+        1.0
+        """
+        out = []
+        if self.degenerate:
+            i1 = self.triangles[0][1]
+            half = (0.5, 0.5, 0.0) if len(self.points) > 1 else (0.5, 0.0, 0.5)
+            return [((0, i1, i1), half) for _ in points]
+        r = self.res
+        P = self.points
+        for u, v in points:
+            u, v, _ = self.clamp(float(u), float(v))
+            ix = min(max(int(math.floor((u + 1.0) * 0.5 * r)), 0), r - 1)
+            iy = min(max(int(math.floor((v + 1.0) * 0.5 * r)), 0), r - 1)
+            a, b, c = self.triangles[self.tri_of_texel[iy * r + ix]]
+            (ax, ay), (bx, by), (cx, cy) = P[a], P[b], P[c]
+            d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+            w0 = ((bx - u) * (cy - v) - (by - v) * (cx - u)) / d
+            w1 = ((u - ax) * (cy - ay) - (v - ay) * (cx - ax)) / d
+            w2 = 1.0 - w0 - w1
+            w0, w1, w2 = max(w0, 0.0), max(w1, 0.0), max(w2, 0.0)
+            t = max(w0 + w1 + w2, 1e-12)
+            out.append(((a, b, c), (w0 / t, w1 / t, w2 / t)))
+        return out
+
     def tables(self) -> dict:
         """Flat Python lists of every table (for conversion to a variant's types)."""
         return {

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["eigh", "svd", "pinv", "matmul", "transpose", "identity"]
+__all__ = ["eigh", "svd", "pinv", "matmul", "transpose", "identity", "orthonormalize"]
 
 
 def transpose(A):
@@ -42,6 +42,37 @@ def matmul(A, B):
     """Product of two list-of-rows matrices."""
     Bt = transpose(B)
     return [[math.fsum(a * b for a, b in zip(row, col)) for col in Bt] for row in A]
+
+
+def orthonormalize(cols, against=(), tol: float = 1e-9):
+    """Orthonormal columns spanning ``cols`` minus the span of ``against``.
+
+    ``cols`` and ``against`` are lists of column vectors (``against`` must be
+    orthonormal).  Modified Gram-Schmidt, run twice per column; a column whose
+    remaining norm is below ``tol`` times its original norm is replaced by
+    zeros (so the output has as many columns as ``cols``).
+
+    >>> q = orthonormalize([[1.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    >>> [round(x, 9) for x in q[1]]
+    [0.707106781, -0.707106781, 0.0]
+    """
+    basis = [list(c) for c in against]
+    out = []
+    for c in cols:
+        v = [float(x) for x in c]
+        n0 = math.sqrt(math.fsum(x * x for x in v))
+        for _ in range(2):
+            for b in basis:
+                g = math.fsum(x * y for x, y in zip(b, v))
+                v = [x - g * y for x, y in zip(v, b)]
+        n1 = math.sqrt(math.fsum(x * x for x in v))
+        if n0 == 0.0 or n1 <= tol * n0:
+            out.append([0.0] * len(v))
+            continue
+        v = [x / n1 for x in v]
+        basis.append(v)
+        out.append(v)
+    return out
 
 
 def _check(A, name):

@@ -33,7 +33,7 @@ import drjit as dr
 from . import compute as C
 from .errors import BTFError
 
-__all__ = ["view_planes", "plane_layout"]
+__all__ = ["view_planes", "plane_layout", "tabulated_functions", "pca_weights"]
 
 
 def plane_layout(f) -> dict:
@@ -42,10 +42,11 @@ def plane_layout(f) -> dict:
     Returns a dict with ``kind``, ``n_basis`` (light basis functions),
     ``n_colour`` (colour channels per basis function) and ``n_planes``.
     For ``ptm-lrgb`` the last 3 planes are the RGB planes; for ``pca`` basis
-    function 0 is the mean (b_0 = 1).
+    function 0 is the mean (b_0 = 1); for ``pwt`` the ``n_basis`` polynomials
+    come first, then the file's ``pca_max`` tabulated functions (per view).
     """
     if f.kind == "pwt":
-        return {"kind": "pwt", "n_basis": f.n_basis, "n_colour": 3, "n_planes": 3 * f.n_basis}
+        return {"kind": "pwt", "n_basis": f.n_funcs, "n_colour": 3, "n_planes": 3 * f.n_funcs}
     if f.kind == "ptm-rgb":
         return {"kind": "ptm-rgb", "n_basis": 6, "n_colour": 3, "n_planes": 18}
     if f.kind == "ptm-lrgb":
@@ -120,6 +121,22 @@ def view_planes(f, i: int):
         return C.TensorXf(out, shape=(3 * (k + 1), f.height, f.width))
     except (struct.error, ValueError) as e:
         raise BTFError(f.path, f"view {i} block is malformed ({e})") from None
+
+
+def tabulated_functions(f, i: int) -> tuple:
+    """The tabulated light functions of view ``i``: ``(K, values flat [light][K])``.
+
+    ``pca`` files: the per-light weights of the eigen-images; ``pwt`` files:
+    the view's principal light functions, padded with zeros to the file's
+    ``pca_max``; other kinds: ``(0, [])``.
+    """
+    if f.kind == "pca":
+        return f.components, pca_weights(f, i)
+    if f.kind == "pwt" and f.pca_max:
+        k, funcs = f.pca_functions(i)
+        K, L = f.pca_max, f.n_lights
+        return K, [funcs[t * L + l] if t < k else 0.0 for l in range(L) for t in range(K)]
+    return 0, []
 
 
 def pca_weights(f, i: int) -> list:

@@ -17,8 +17,10 @@ documented in ``docs/format.md``; in short (little-endian)::
 Kinds:
 
 * ``pwt``      -- per view: wavelet packet tree of the light-basis coefficient
-  images; per (subband, colour channel) a polynomial degree; coefficients
-  quantised with a per-subband step, zig-zag integers in byte planes, LZMA2;
+  images; per (subband, colour channel) a light basis -- a polynomial degree,
+  or (format version 2) the first k of the view's tabulated principal light
+  functions; coefficients quantised with a per-subband step, zig-zag integers
+  in byte planes, LZMA2;
 * ``ptm-rgb``  -- Malzbender PTM, 6 bytes per texel and channel (18 B/texel);
 * ``ptm-lrgb`` -- luminance PTM + RGB (9 B/texel);
 * ``pca``      -- per-view PCA: mean + K eigen-images (8 bit) and K weights per light.
@@ -61,11 +63,14 @@ from .formats.registry import Format, register
 
 __all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "header_bytes", "pwt_header",
            "ptm_header", "pca_header", "ptm_block", "pca_block", "pwt_block",
-           "n_monomials", "monomial_exponents", "monomial_rows", "ptm_rows",
-           "OPPONENT", "LZMA_FILTERS"]
+           "pwt_payload", "quantise_functions", "tabulated_basis", "n_monomials", "monomial_exponents", "monomial_rows", "ptm_rows",
+           "OPPONENT", "LZMA_FILTERS", "PCA_SCALE"]
 
 MAGIC = b"PWTFILE\x00"
-VERSION = 1
+#: newest format version; version 1 ``pwt`` blocks have no tabulated light bases
+VERSION = 2
+#: tabulated light functions are stored as int16 = round(value * PCA_SCALE)
+PCA_SCALE = 32767.0
 KINDS = ("pwt", "ptm-rgb", "ptm-lrgb", "pca")
 
 #: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
@@ -107,13 +112,15 @@ def _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_includ
 
 
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
-               basis, shells, step, subband_scale, bits, cosine_included=True, meta=None):
+               basis, shells, step, subband_scale, bits, pca_max=0, cosine_included=True,
+               meta=None):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
     such that the light basis functions are ``monomial_rows(dirs) @ T``;
     ``shells[d]`` is the number of basis functions of degree d;
-    coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``.
+    coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``;
+    ``pca_max`` is the most tabulated (principal) light functions a view stores.
     """
     h = _base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta)
     h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
@@ -121,8 +128,17 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
               "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],
               "step": float(step), "subband_scale": [float(x) for x in subband_scale],
               "bits": int(bits), "codec": "lzma2-raw",
-              "layout": "block = degrees int8[subband][channel], then zig-zag integers "
-                        "as bits/8 byte planes in [subband][channel][basis][row][column] order"})
+              "light_bases": ["poly", "pca"] if pca_max else ["poly"],
+              "pca_max": int(pca_max), "pca_scale": PCA_SCALE,
+              "pca_functions": "int16 / pca_scale, then modified Gram-Schmidt (twice, "
+                               "float64) over the measured lights",
+              "pca_interp": "barycentric over the Delaunay triangulation of the measured "
+                            "lights in paraboloid coordinates, clamped onto its hull",
+              "layout": "block = degrees int8[subband][channel] (-1: not polynomial), "
+                        "pca u8[subband][channel] (k > 0: the view's first k tabulated "
+                        "functions), u8 K, int16 functions[K][light], then zig-zag integers "
+                        "as bits/8 byte planes in [subband][channel][basis][row][column] "
+                        "order"})
     return h
 
 
@@ -165,9 +181,50 @@ def pca_block(scales, biases, weights, image_bytes: bytes) -> bytes:
             + bytes(image_bytes))
 
 
-def pwt_block(degrees: bytes, planes: bytes) -> bytes:
-    """One PWT view block: LZMA2 raw stream of the degree table and the byte planes."""
-    return lzma.compress(bytes(degrees) + bytes(planes), format=lzma.FORMAT_RAW,
+def quantise_functions(functions) -> list:
+    """Tabulated light functions as stored: int16 values (lists of ints)."""
+    return [[max(-32767, min(32767, int(round(x * PCA_SCALE)))) for x in f] for f in functions]
+
+
+def tabulated_basis(stored, scale: float = PCA_SCALE) -> list:
+    """The light functions a file's int16 values define: dequantised, then made
+    orthonormal over the measured lights by modified Gram-Schmidt (run twice,
+    in double precision; a function dependent on the previous ones becomes 0).
+
+    Encoder and decoder both call this on the same stored integers, so they use
+    bit-identical functions; Gram-Schmidt keeps nesting (the first t functions
+    span what the first t stored ones span), which the per-subband prefixes
+    rely on.
+
+    >>> b = tabulated_basis([[32767, 0, 0], [16384, 16384, 0]])
+    >>> [[round(x, 6) for x in f] for f in b]
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    """
+    from .linalg import orthonormalize
+    return orthonormalize([[v / scale for v in f] for f in stored], tol=1e-6)
+
+
+def pwt_payload(degrees, planes: bytes, pca=None, functions=()) -> bytes:
+    """The uncompressed payload of a version-2 PWT view block.
+
+    ``degrees`` and ``pca`` are per (subband, channel) lists (``pca[g] > 0``
+    needs ``degrees[g] == -1``), ``functions`` the view's K tabulated light
+    functions as K lists of n_lights int16 values (:func:`quantise_functions`;
+    they decode through :func:`tabulated_basis`).
+    """
+    degrees = list(degrees)
+    pca = [0] * len(degrees) if pca is None else list(pca)
+    k = len(functions)
+    if k > 255:
+        raise BTFError(None, f"{k} tabulated light functions (at most 255)")
+    vals = [int(x) for f in functions for x in f]
+    return (struct.pack(f"<{len(degrees)}b", *degrees) + struct.pack(f"<{len(pca)}B", *pca)
+            + struct.pack("<B", k) + struct.pack(f"<{len(vals)}h", *vals) + bytes(planes))
+
+
+def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
+    """One PWT view block: LZMA2 raw stream of :func:`pwt_payload`."""
+    return lzma.compress(pwt_payload(degrees, planes, pca, functions), format=lzma.FORMAT_RAW,
                          filters=LZMA_FILTERS)
 
 
@@ -263,6 +320,14 @@ class PWTBTF(BTF):
             self.subband_scale = [float(x) for x in h["subband_scale"]]
             self.bits = int(h["bits"])
             self.n_basis = sum(self.shells)
+            self.pca_max = int(h.get("pca_max", 0)) if self._c.version >= 2 else 0
+            if not 0 <= self.pca_max <= min(255, self.n_lights):
+                raise ValueError(f"pca_max {self.pca_max} is out of range [0, "
+                                 f"{min(255, self.n_lights)}]")
+            self.pca_scale = float(h.get("pca_scale", PCA_SCALE))
+            if not (math.isfinite(self.pca_scale) and self.pca_scale > 0):
+                raise ValueError(f"pca_scale {self.pca_scale} is not positive")
+            self.n_funcs = self.n_basis + self.pca_max
             if not 0 <= self.depth <= 30:   # before anything computes 4 ** depth or 1 << depth
                 raise ValueError(f"wavelet depth {self.depth} is out of range")
             wavelets.check_shape(self.height, self.width, self.depth)
@@ -274,8 +339,8 @@ class PWTBTF(BTF):
                 raise ValueError("basis matrix does not match max_degree and shells")
             if len(self.shells) != self.max_degree + 1 or not 1 <= self.bits <= 32:
                 raise ValueError("shells or bits out of range")
-            if self.n_basis * 3 * hw >= 1 << 32:
-                raise ValueError(f"{self.n_basis} x 3 coefficient images of {hw} texels "
+            if self.n_funcs * 3 * hw >= 1 << 32:
+                raise ValueError(f"{self.n_funcs} x 3 coefficient images of {hw} texels "
                                  f"exceed the 2^32 values one array can hold")
             self.cum = [0]
             for s in self.shells:
@@ -289,6 +354,21 @@ class PWTBTF(BTF):
             self.components = k
             self.fixed_size = 4 + 8 * (k + 1) + 4 * self.n_lights * k + (k + 1) * hw * 3
         self._basis_cache = {}
+        self._tab_cache = {}
+        self._dmap = None
+
+    def light_map(self):
+        """The :class:`~pwt_mitsuba.dirmap.DirectionMap` of the measured lights (cached)."""
+        if self._dmap is None:
+            from .dirmap import DirectionMap
+            self._dmap = DirectionMap(self.light_dirs)
+        return self._dmap
+
+    def _interp_rows(self, lights: Directions):
+        """Barycentric weights of ``lights`` over the measured ones: list of (idx, w)."""
+        if lights.same_as(self.light_dirs):
+            return [((j, j, j), (1.0, 0.0, 0.0)) for j in range(self.n_lights)]
+        return self.light_map().weights(lights.paraboloid())
 
     # -- raw blocks -----------------------------------------------------------
     def _block(self, i):
@@ -304,11 +384,11 @@ class PWTBTF(BTF):
         return blob
 
     # -- light basis ------------------------------------------------------------
-    def light_matrix(self, dirs: Directions):
-        """[n_dirs, n_basis] tensor: the stored light basis evaluated at ``dirs``."""
+    def _poly_rows(self, dirs: Directions) -> list:
+        """The file's polynomial (or PTM) basis at ``dirs``: host rows (cached)."""
         key = (dirs.theta, dirs.phi)
-        m = self._basis_cache.get(key)
-        if m is None:
+        rows = self._basis_cache.get(key)
+        if rows is None:
             if self.kind == "pwt":
                 A = monomial_rows(dirs, self.max_degree)
                 T = self.basis
@@ -316,9 +396,31 @@ class PWTBTF(BTF):
                          for k in range(self.n_basis)] for a in A]
             else:
                 rows = ptm_rows(dirs)
-            m = C.tensor([x for r in rows for x in r], (len(dirs), len(rows[0])))
-            self._basis_cache[key] = m
-        return m
+            if len(self._basis_cache) > 8:
+                self._basis_cache.clear()
+            self._basis_cache[key] = rows
+        return rows
+
+    def _table_rows(self, dirs: Directions, k: int, funcs, width: int) -> list:
+        """Tabulated functions (flat [k][light]) interpolated at ``dirs``, padded to ``width``."""
+        L = self.n_lights
+        return [[math.fsum(wj * funcs[t * L + j] for j, wj in zip(idx, w)) if t < k else 0.0
+                 for t in range(width)] for idx, w in self._interp_rows(dirs)]
+
+    def light_matrix(self, dirs: Directions, view: int | None = None, _tables=None):
+        """[n_dirs, n_basis] tensor: the stored light basis evaluated at ``dirs``.
+
+        For a ``pwt`` file with tabulated light functions and a ``view``, the
+        matrix is ``[n_dirs, n_funcs]``: the polynomials, then the view's
+        ``pca_max`` tabulated functions interpolated barycentrically (zero
+        columns past the view's own count).
+        """
+        rows = self._poly_rows(dirs)
+        if view is not None and self.kind == "pwt" and self.pca_max:
+            k, funcs = _tables if _tables is not None else self.pca_functions(view)
+            extra = self._table_rows(dirs, k, funcs, self.pca_max)
+            rows = [a + b for a, b in zip(rows, extra)]
+        return C.tensor([x for r in rows for x in r], (len(dirs), len(rows[0])))
 
     # -- decoding ---------------------------------------------------------------
     def _read_view(self, i):
@@ -327,9 +429,10 @@ class PWTBTF(BTF):
     def eval_view(self, i: int, lights: Directions):
         """View ``i`` evaluated at any light directions: tensor [len(lights), H, W, 3].
 
-        PWT and PTM evaluate their polynomials; PCA interpolates its per-light
-        weights (inverse-distance weighting of the 3 nearest measured lights in
-        the paraboloid plane).
+        PWT and PTM evaluate their polynomials; tabulated light functions (per-view
+        PCA weights, and PWT's principal light functions) are interpolated
+        barycentrically over the Delaunay triangulation of the measured lights in
+        paraboloid space, clamped onto its hull (as the ``pwt`` plugin does).
         """
         i = int(i)
         if not 0 <= i < self.n_views:
@@ -347,17 +450,70 @@ class PWTBTF(BTF):
     def coefficients(self, i: int):
         """PWT only: dequantised coefficient images of view ``i``.
 
-        Returns a tensor ``[n_basis, 3, H, W]`` in the opponent colour space
-        (``OPPONENT``), one image per light basis function.
+        Returns a tensor ``[n_funcs, 3, H, W]`` in the opponent colour space
+        (``OPPONENT``), one image per light basis function: the ``n_basis``
+        polynomials, then the ``pca_max`` tabulated functions of the view.
         """
         if self.kind != "pwt":
             raise BTFError(self.path, f"coefficients() needs a pwt file, this is {self.kind}")
         return self._pwt_coefficients(i, self._block(i))
 
-    def degrees(self, i: int) -> list:
-        """PWT only: degree per (subband, channel) of view ``i`` (-1 = pruned)."""
+    def _pwt_tables(self, i, blob):
+        """Parse a ``pwt`` block's tables: (degrees, pca counts, K, functions, body)."""
         ns = 4 ** self.depth
-        return [int(b) for b in struct.unpack(f"<{ns * 3}b", self._block(i)[:ns * 3])]
+        n3 = ns * 3
+        if len(blob) < n3:
+            raise BTFError(self.path, f"view {i} block is too short for its degree table")
+        degs = struct.unpack(f"<{n3}b", blob[:n3])
+        if self._c.version < 2:
+            return degs, (0,) * n3, 0, (), blob[n3:]
+        if len(blob) < 2 * n3 + 1:
+            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
+        pca = struct.unpack(f"<{n3}B", blob[n3:2 * n3])
+        (k,) = struct.unpack_from("<B", blob, 2 * n3)
+        off = 2 * n3 + 1
+        L = self.n_lights
+        if k > self.pca_max:
+            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
+                                      f"header allows {self.pca_max}")
+        if len(blob) < off + 2 * k * L:
+            raise BTFError(self.path, f"view {i} block is too short for its {k} tabulated "
+                                      f"light functions")
+        key = (i, blob[off:off + 2 * k * L])
+        funcs = self._tab_cache.get(key)
+        if funcs is None:
+            raw = struct.unpack_from(f"<{k * L}h", blob, off)
+            basis = tabulated_basis([raw[t * L:(t + 1) * L] for t in range(k)], self.pca_scale)
+            funcs = tuple(x for f in basis for x in f)
+            if len(self._tab_cache) > 256:
+                self._tab_cache.clear()
+            self._tab_cache[key] = funcs
+        for g in range(n3):
+            if pca[g] and (pca[g] > k or degs[g] != -1):
+                raise BTFError(self.path, f"view {i} subband {g // 3} channel {g % 3} uses "
+                                          f"{pca[g]} tabulated functions (view has {k}) with "
+                                          f"degree {degs[g]}")
+        return degs, pca, k, funcs, blob[off + 2 * k * L:]
+
+    def degrees(self, i: int) -> list:
+        """PWT only: degree per (subband, channel) of view ``i`` (-1 = not polynomial)."""
+        return [int(d) for d in self._pwt_tables(i, self._block(i))[0]]
+
+    def bases(self, i: int) -> list:
+        """PWT only: the light basis of each (subband, channel) of view ``i``.
+
+        A list in [subband][channel] order of ``"poly<d>"`` (polynomials up to
+        degree d), ``"pca<k>"`` (the view's first k tabulated functions) or
+        ``"pruned"``.
+        """
+        degs, pca, _, _, _ = self._pwt_tables(i, self._block(i))
+        return [f"pca{p}" if p else (f"poly{d}" if d >= 0 else "pruned")
+                for d, p in zip(degs, pca)]
+
+    def pca_functions(self, i: int):
+        """PWT only: ``(k, values)``: view ``i``'s tabulated light functions, flat [k][light]."""
+        _, _, k, funcs, _ = self._pwt_tables(i, self._block(i))
+        return k, funcs
 
     def _pwt_coefficients(self, i, blob):
         import numpy as np
@@ -365,9 +521,7 @@ class PWTBTF(BTF):
         ns = 4 ** self.depth
         h, w = self.height >> self.depth, self.width >> self.depth
         hw = h * w
-        if len(blob) < ns * 3:
-            raise BTFError(self.path, f"view {i} block is too short for its degree table")
-        degs = struct.unpack(f"<{ns * 3}b", blob[:ns * 3])
+        degs, pca, _, _, body = self._pwt_tables(i, blob)
         band_ids = []          # band id = (k * 3 + ch) * ns + s, in storage order
         for s in range(ns):
             for ch in range(3):
@@ -375,15 +529,18 @@ class PWTBTF(BTF):
                 if not -1 <= d <= self.max_degree:
                     raise BTFError(self.path, f"view {i} has degree {d} outside "
                                               f"[-1, {self.max_degree}]")
-                for k in range(self.cum[d + 1] if d >= 0 else 0):
+                if pca[s * 3 + ch]:
+                    ks = range(self.n_basis, self.n_basis + pca[s * 3 + ch])
+                else:
+                    ks = range(self.cum[d + 1] if d >= 0 else 0)
+                for k in ks:
                     band_ids.append((k * 3 + ch) * ns + s)
         nb = (self.bits + 7) // 8
         n = len(band_ids) * hw
-        body = blob[ns * 3:]
         if len(body) != n * nb:
             raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
                                       f"expected {n * nb}")
-        total = self.n_basis * 3 * ns * hw
+        total = self.n_funcs * 3 * ns * hw
         if n == 0:
             flat = dr.zeros(C.Float, total)
         else:
@@ -401,15 +558,16 @@ class PWTBTF(BTF):
             val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
             flat = dr.zeros(C.Float, total)
             dr.scatter(flat, val, b_of * hw + (p - j * hw))
-        coeffs = C.TensorXf(flat, shape=(self.n_basis * 3, ns, h, w, 1))
+        coeffs = C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
         img = wavelets.wp_reconstruct(coeffs, self.wavelet)
-        return C.TensorXf(img.array, shape=(self.n_basis, 3, self.height, self.width))
+        return C.TensorXf(img.array, shape=(self.n_funcs, 3, self.height, self.width))
 
     def _eval_pwt(self, i, blob, lights):
         c = self._pwt_coefficients(i, blob)
         hw = self.height * self.width
-        Q = self.light_matrix(lights)                                   # [n, nb]
-        flat = C.TensorXf(c.array, shape=(self.n_basis, 3 * hw))
+        _, _, k, funcs, _ = self._pwt_tables(i, blob)
+        Q = self.light_matrix(lights, i, _tables=(k, funcs))            # [n, n_funcs]
+        flat = C.TensorXf(c.array, shape=(self.n_funcs, 3 * hw))
         y = dr.matmul(Q, flat)                                          # [n, 3*hw] opponent
         rgb = _colour_to_rgb(y.array, len(lights), hw)
         return C.TensorXf(rgb, shape=(len(lights), self.height, self.width, 3))
@@ -455,20 +613,12 @@ class PWTBTF(BTF):
         return C.TensorXf(out, shape=(n, self.height, self.width, 3))
 
     def _pca_weights(self, W, lights):
-        """Weights [n, K] at ``lights``: exact at measured lights, else 3-nearest IDW."""
+        """Weights [n, K] at ``lights``: exact at measured lights, else interpolated
+        barycentrically over the Delaunay triangulation of the measured lights (the
+        interpolation the ``pwt`` plugin uses)."""
         k = self.components
-        if lights.same_as(self.light_dirs):
-            return C.tensor(W, (len(lights), k))
-        meas = self.light_dirs.paraboloid()
-        rows = []
-        for u, v in lights.paraboloid():
-            d = sorted(((u - a) ** 2 + (v - b) ** 2, j) for j, (a, b) in enumerate(meas))[:3]
-            if d[0][0] < 1e-12:
-                wts = [(1.0, d[0][1])]
-            else:
-                wts = [(1.0 / dd, j) for dd, j in d]
-            tot = sum(w for w, _ in wts)
-            rows.append([sum(w * W[j * k + c] for w, j in wts) / tot for c in range(k)])
+        rows = self._table_rows(lights, k, [W[j * k + c] for c in range(k)
+                                            for j in range(self.n_lights)], k)
         return C.tensor([x for r in rows for x in r], (len(lights), k))
 
     def _eval_pca(self, blob, lights):
@@ -499,7 +649,8 @@ class PWTBTF(BTF):
         s.update({"kind": self.kind, "bytes": self.bytes_on_disk})
         if self.kind == "pwt":
             s.update({"wavelet": self.wavelet, "depth": self.depth,
-                      "max_degree": self.max_degree, "bits": self.bits})
+                      "max_degree": self.max_degree, "bits": self.bits,
+                      "pca_max": self.pca_max, "format_version": self._c.version})
         return s
 
     def close(self):

@@ -96,11 +96,11 @@ def test_quantisation_error_within_bound(tmp_path):
     b = glossy_btf(size=16, n_views=2)
     out = tmp_path / "q.pwt"
     rep = encode_pwt(b, out, target=Target("psnr", 28.0), wavelet="haar", depth=2,
-                     max_degree=4, progress=False)
+                     max_degree=4, basis="poly", progress=False)
     f = open_pwt(out)
     # exact coefficients of view 0, from the encoder's own fit, in the wavelet domain
     from encoder.pwt_encode import PWTEncoder
-    enc = PWTEncoder(b, wavelet="haar", depth=2, max_degree=4, progress=False)
+    enc = PWTEncoder(b, wavelet="haar", depth=2, max_degree=4, basis="poly", progress=False)
     enc.analyse()
     cw = C.to_numpy(enc.store.get(0))[:enc.n_elem].reshape(enc.nb * 3, enc.ns, -1)
     from pwt_mitsuba import wavelets as W

@@ -20,6 +20,9 @@ Built-in materials (:data:`MATERIALS`), each stressing something different:
     highlight, shadowed grooves.
 ``pebbles``
     a mosaic of domed pebbles of varied colour in mortar: deep shadows.
+``glazed_tiles``
+    glossy glazed ceramic tiles of varied colour with bevelled edges in matt
+    grout: a sharp, moving highlight (glossy, like ``brushed_metal``).
 ``flat``
     a flat grey Lambertian tile (the reference of the physics tests).
 
@@ -428,6 +431,38 @@ def _pebble_albedo(u, v, p):
             dr.select(mortar, 0.63, b * shade))
 
 
+def _tile_coords(u, v, p):
+    n = p["tiles"]
+    gx, gy = _frac(u * n), _frac(v * n)
+    edge = dr.minimum(dr.minimum(gx, 1.0 - gx), dr.minimum(gy, 1.0 - gy)) / n
+    cid = C.UInt32(dr.floor(v * n) * n + dr.floor(u * n))
+    return edge, cid
+
+
+def _tiles_height(u, v, p):
+    edge, cid = _tile_coords(u, v, p)
+    inside = dr.maximum(edge - p["grout"], 0.0)
+    bevel = dr.minimum(inside / p["bevel"], 1.0)
+    # a slightly domed glaze with a rounded bevel; per-tile height jitter
+    dome = dr.sqrt(1.0 - (1.0 - bevel) ** 2)
+    wobble = p["ripple"] * _waves(u + 0.5 * v, 5, 6, 18, p["seed"])
+    tilt = 1.0 + 0.3 * (_rand(p["seed"], cid, 3) - 0.5)
+    return dr.select(edge < p["grout"], 0.0, p["depth"] * tilt * dome + wobble * bevel)
+
+
+def _tiles_albedo(u, v, p):
+    edge, cid = _tile_coords(u, v, p)
+    k = _rand(p["seed"], cid, 11)
+    j = 0.85 + 0.3 * _rand(p["seed"], cid, 12)
+    # palette: cobalt, teal, ivory, oxblood
+    r = dr.select(k < 0.25, 0.08, dr.select(k < 0.5, 0.10, dr.select(k < 0.75, 0.80, 0.45)))
+    g = dr.select(k < 0.25, 0.16, dr.select(k < 0.5, 0.42, dr.select(k < 0.75, 0.74, 0.08)))
+    b = dr.select(k < 0.25, 0.55, dr.select(k < 0.5, 0.40, dr.select(k < 0.75, 0.60, 0.10)))
+    grout = edge < p["grout"]
+    return (dr.select(grout, 0.55, r * j), dr.select(grout, 0.53, g * j),
+            dr.select(grout, 0.50, b * j))
+
+
 def _flat_height(u, v, p):
     return dr.zeros(C.Float, dr.width(u))
 
@@ -458,6 +493,12 @@ _BUILTIN = {
         layer=Layer("roughplastic", alpha=0.25, int_ior=1.5),
         params={"cells": 5, "depth": 0.1, "mortar": 0.012, "jitter": 0.7, "seed": 4},
         description="pebble mosaic: domed stones of varied colour in mortar (deep shadows)"),
+    "glazed_tiles": dict(
+        height=_tiles_height, albedo=_tiles_albedo,
+        layer=Layer("roughplastic", alpha=0.07, int_ior=1.55),
+        params={"tiles": 4, "depth": 0.02, "grout": 0.012, "bevel": 0.02, "ripple": 0.002,
+                "seed": 5},
+        description="glossy glazed ceramic tiles with bevelled edges in grout (sharp highlight)"),
     "flat": dict(
         height=_flat_height, albedo=_flat_albedo, layer=Layer("diffuse"),
         params={"albedo": 0.5},

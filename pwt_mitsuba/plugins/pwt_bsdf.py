@@ -44,9 +44,12 @@ partial reconstructions of the wavelet tree, in one half-float texture atlas
   the Delaunay triangulation of the measured views to 3 views and their
   barycentric weights;
 * the light direction ``wo`` goes through the paraboloid map into the
-  polynomials (PTM: the light's (x, y)); lights beyond the measured range are
-  clamped onto it and scaled by the cosine ratio, so values stay finite,
-  non-negative and continuous down to the horizon;
+  polynomials (PTM: the light's (x, y)); tabulated light functions (a PWT
+  subband's principal light functions, a per-view PCA's weights) are
+  interpolated barycentrically over the Delaunay triangulation of the measured
+  lights (one triangle lookup per lane, shared by the 3 views); lights beyond
+  the measured range are clamped onto it and scaled by the cosine ratio, so
+  values stay finite, non-negative and continuous down to the horizon;
 * one bilinear (periodic) texture lookup per view returns all planes, at the
   mip level nearest to log2(footprint in texels) + ``mip_bias``.  Mitsuba
   3.9's ``path`` integrator passes no uv footprint to BSDFs, so there the
@@ -79,7 +82,7 @@ import mitsuba as mi
 
 from .. import compute as C
 from ..dirmap import DirectionMap
-from ..planes import pca_weights, plane_layout, view_planes
+from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, dyn_float, gather_f, light_paraboloid_clamped,
                      local_directions, measured_bsdf_base, to_variant_tensor16)
@@ -130,14 +133,16 @@ def make_class():
                 self.wavelet = f.wavelet
                 self.exponents = monomial_exponents(f.max_degree)
                 self.T = f.basis
+                self.n_poly = f.n_basis
             else:
                 self.wavelet = "haar"
-            if self.kind == "pca":
-                self.K = f.components
-                w = []
-                for i in range(self.n_views):
-                    w.extend(pca_weights(f, i))
-                self.pca_w = dyn_float(w)            # [view][light][K]
+            # tabulated light functions (pca eigen-image weights, pwt principal functions)
+            self.K = 0
+            w = []
+            for i in range(self.n_views):
+                self.K, wi = tabulated_functions(f, i)
+                w.extend(wi)
+            self.table = dyn_float(w) if self.K else None      # [view][light][K]
             planes = [view_planes(f, i) for i in range(self.n_views)]
             # keep only planes that are non-zero in some view
             n_planes = lay["n_planes"]
@@ -190,11 +195,9 @@ def make_class():
             self.lvl_w = dyn_float([float(x) for x in L.level_w])
 
         # -- light basis -------------------------------------------------------------
-        def _basis(self, wo_l, view_index=None):
-            """Light basis values b_k for one view's lanes (list of n_basis floats)."""
+        def _basis(self, u, v):
+            """Polynomial light basis values at clamped paraboloid light coordinates."""
             if self.kind == "pwt":
-                u, v, fac = light_paraboloid_clamped(self.lights, wo_l,
-                                                     self.cosine_included)
                 powu, powv = [mi.Float(1.0)], [mi.Float(1.0)]
                 dmax = max(i + j for i, j in self.exponents)
                 for _ in range(dmax):
@@ -202,22 +205,32 @@ def make_class():
                     powv.append(powv[-1] * v)
                 mono = [powu[i] * powv[j] for i, j in self.exponents]
                 out = []
-                for k in range(self.n_basis):
+                for k in range(self.n_poly):
                     acc = mi.Float(0.0)
                     for t, m in enumerate(mono):
                         c = self.T[t][k]
                         if c != 0.0:
                             acc = dr.fma(m, c, acc)
                     out.append(acc)
-                return out, fac
+                return out
             if self.kind in ("ptm-rgb", "ptm-lrgb"):
-                u, v, fac = light_paraboloid_clamped(self.lights, wo_l,
-                                                     self.cosine_included)
                 # back to the unit vector's (x, y) for Malzbender's basis
                 r2 = u * u + v * v
                 x, y = 2 * u / (1 + r2), 2 * v / (1 + r2)
-                return [x * x, y * y, x * y, x, y, mi.Float(1.0)], fac
-            raise AssertionError
+                return [x * x, y * y, x * y, x, y, mi.Float(1.0)]
+            return [mi.Float(1.0)]                   # pca: the mean image
+
+        def _tabulated(self, view, lw):
+            """The view's K tabulated functions at the light (barycentric weights ``lw``)."""
+            (l0, l1, l2), (w0, w1, w2) = lw
+            base = view * (self.n_lights * self.K)
+            out = []
+            for k in range(self.K):
+                acc = mi.Float(0.0)
+                for li, wl in ((l0, w0), (l1, w1), (l2, w2)):
+                    acc = dr.fma(wl, gather_f(self.table, base + li * self.K + k), acc)
+                out.append(acc)
+            return out
 
         # -- the BTF value ---------------------------------------------------------
         def _level(self, si):
@@ -276,18 +289,6 @@ def make_class():
                 return mi.Color3f(*rgb)
             return mi.Color3f(acc[0], acc[1], acc[2])
 
-        def _pca_basis(self, view, wo_l):
-            u, v, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
-            (l0, l1, l2), (w0, w1, w2) = self.lights.weights(u, v)
-            out = [mi.Float(1.0)]
-            base = view * (self.n_lights * self.K)
-            for k in range(self.K):
-                acc = mi.Float(0.0)
-                for li, wl in ((l0, w0), (l1, w1), (l2, w2)):
-                    acc = dr.fma(wl, gather_f(self.pca_w, base + li * self.K + k), acc)
-                out.append(acc)
-            return out, fac
-
         def _value(self, si, wo, active):
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
             d = 1.0 + dr.maximum(wi.z, 0.0)
@@ -296,14 +297,14 @@ def make_class():
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
             level = self._level(si) if self.mipmap else mi.Float(0.0)
-            if self.kind != "pca":
-                b, fac = self._basis(wo_l)
+            lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
+            b = self._basis(lu, lv)
+            lw = self.lights.weights(lu, lv) if self.K else None
             result = mi.Color3f(0.0)
             for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
                 c = self._fetch(vi, level, u, v, ok)
-                if self.kind == "pca":
-                    b, fac = self._pca_basis(vi, wo_l)
-                result += wv * self._combine(c, b, vi, wo_l)
+                bv = b + self._tabulated(vi, lw) if self.K else b
+                result += wv * self._combine(c, bv, vi, wo_l)
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
@@ -315,6 +316,7 @@ def make_class():
             return (f"PWTBSDF[\n  filename = \"{self.filename}\",\n  kind = {self.kind},\n"
                     f"  name = \"{self.name}\",\n  resolution = {self.w} x {self.h},\n"
                     f"  views = {self.n_views},\n  lights = {self.n_lights},\n"
+                    f"  tabulated_functions = {self.K},\n"
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
                     f" (texture channels {self.channels} in {len(self.textures)} textures),\n"
                     f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
