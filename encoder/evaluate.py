@@ -146,9 +146,12 @@ def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=Fals
     with tempfile.TemporaryDirectory(prefix="pwt-holdout-") as d:
         out = os.path.join(d, "holdout.pwt")
         if template.kind == "pwt":
+            k = int(h.get("pca_max", 0))
+            basis = h.get("basis_mode") or ("auto" if k else "poly")
             encode_pwt(sub, out, target=Target("size", template.bytes_on_disk),
                        wavelet=h["wavelet"], depth=h["depth"], max_degree=h["max_degree"],
-                       bits=h["bits"], progress=progress)
+                       bits=h["bits"], basis=basis, pca_components=max(k, 1),
+                       progress=progress)
         elif template.kind in ("ptm-rgb", "ptm-lrgb"):
             encode_ptm(sub, out, kind=template.kind, progress=progress)
         else:

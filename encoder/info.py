@@ -24,7 +24,7 @@ import drjit as dr
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.progress import Progress
 
-__all__ = ["describe", "bytes_on_disk", "value_range"]
+__all__ = ["describe", "bytes_on_disk", "value_range", "subband_bases"]
 
 
 def bytes_on_disk(path) -> int:
@@ -52,10 +52,40 @@ def value_range(btf, progress: bool = False) -> list:
     return [lo, hi]
 
 
-def describe(path, *, with_range: bool = True, progress: bool = False) -> dict:
-    """Everything ``pwt-info`` reports, as a JSON-ready dict."""
+def subband_bases(btf) -> list:
+    """Per view of a ``pwt`` file: which light basis each (subband, channel) uses.
+
+    Returns one dict per view: ``view``, ``functions`` (tabulated principal
+    functions stored), ``counts`` (``poly``/``pca``/``pruned``) and ``bases``,
+    a dict from subband path (e.g. ``"ad"``) to the bases of its 3 opponent
+    channels (``"poly<d>"``, ``"pca<k>"`` or ``"pruned"``).
+    """
+    from pwt_mitsuba.wavelets import subband_paths
+    paths = subband_paths(btf.depth)
+    out = []
+    for i in range(btf.n_views):
+        b = btf.bases(i)
+        k, _ = btf.pca_functions(i)
+        counts = {"poly": 0, "pca": 0, "pruned": 0}
+        for x in b:
+            counts["pca" if x.startswith("pca") else ("poly" if x.startswith("poly")
+                                                      else "pruned")] += 1
+        out.append({"view": i, "functions": k, "counts": counts,
+                    "bases": {p or "root": b[3 * s:3 * s + 3] for s, p in enumerate(paths)}})
+    return out
+
+
+def describe(path, *, with_range: bool = True, progress: bool = False,
+             with_bases: bool = True) -> dict:
+    """Everything ``pwt-info`` reports, as a JSON-ready dict.
+
+    For ``pwt`` files ``subband_bases`` lists, per view, the light basis of
+    every subband (:func:`subband_bases`) unless ``with_bases`` is false.
+    """
     with open_btf(path) as btf:
         s = btf.summary()
+        if with_bases and getattr(btf, "kind", None) == "pwt":
+            s["subband_bases"] = subband_bases(btf)
         s["bytes"] = bytes_on_disk(path)
         s["path"] = os.fspath(path)
         s["value_range"] = value_range(btf, progress) if with_range else None

@@ -645,6 +645,7 @@ class PWTEncoder:
                           wavelet=self.wavelet, depth=self.depth, max_degree=self.max_degree,
                           basis=T, shells=self.basis.shells, step=delta,
                           subband_scale=self.mult, bits=self.bits, pca_max=self.K,
+                          basis_mode=self.basis_mode,
                           cosine_included=btf.cosine_included,
                           meta=dict(btf.meta, encoder="pwt-encode"))
 
@@ -815,9 +816,13 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 dmax = (1.0 - target.value) * enc.energy
             if resid > dmax:
                 got = _quality(resid, n, enc.peak, enc.energy)
+                what = (f"degree-{enc.max_degree} polynomial fit" if not enc.K else
+                        f"fit by degree-{enc.max_degree} polynomials and {enc.K} principal "
+                        f"light functions")
                 raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g}: the "
-                                         f"degree-{enc.max_degree} polynomial fit alone gives "
-                                         f"{got[target.kind]:.6g}; raise --max-degree")
+                                         f"{what} alone gives {got[target.kind]:.6g}; raise "
+                                         f"--max-degree" + (" or --pca-components" if enc.K
+                                                            else ""))
             # rounds check the exact distortion only; the blocks are coded once at the end
             rho = 1.0
             delta = None
@@ -830,9 +835,12 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                     break
                 if delta <= lo * 1.0001:
                     got = _quality(dist, n, enc.peak, enc.energy)
+                    hint = ("raise --bits" if not enc.K else
+                            "each subband uses one light basis (polynomials or principal "
+                            "functions); raise --max-degree or --pca-components, or --bits")
                     raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g} "
                                              f"with --bits {enc.bits}: best is "
-                                             f"{got[target.kind]:.6g}; raise --bits")
+                                             f"{got[target.kind]:.6g}; {hint}")
                 est_d = enc.estimate(delta)[0]
                 rho *= max(min((est_d - resid) / max(dist - resid, 1e-300), 1.0), 0.05) * 0.98
             else:

@@ -112,15 +112,16 @@ def _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_includ
 
 
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
-               basis, shells, step, subband_scale, bits, pca_max=0, cosine_included=True,
-               meta=None):
+               basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
+               cosine_included=True, meta=None):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
     such that the light basis functions are ``monomial_rows(dirs) @ T``;
     ``shells[d]`` is the number of basis functions of degree d;
     coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``;
-    ``pca_max`` is the most tabulated (principal) light functions a view stores.
+    ``pca_max`` is the most tabulated (principal) light functions a view stores;
+    ``basis_mode`` records the encoder's ``--basis`` (informative).
     """
     h = _base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta)
     h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
@@ -130,6 +131,7 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
               "bits": int(bits), "codec": "lzma2-raw",
               "light_bases": ["poly", "pca"] if pca_max else ["poly"],
               "pca_max": int(pca_max), "pca_scale": PCA_SCALE,
+              "basis_mode": basis_mode or ("auto" if pca_max else "poly"),
               "pca_functions": "int16 / pca_scale, then modified Gram-Schmidt (twice, "
                                "float64) over the measured lights",
               "pca_interp": "barycentric over the Delaunay triangulation of the measured "

@@ -3,6 +3,7 @@
 Example
 -------
 ``pwt-encode leather.rbtf -o leather.pwt --wavelet cdf97 --ratio 0.25``
+``pwt-encode metal.rbtf -o metal.pwt --basis auto --pca-components 8``
 ``pwt-encode leather.rbtf -o leather-ptm.pwt --kind ptm-rgb``
 ``pwt-encode leather.rbtf --export-ptm 0 -o view0.ptm``
 ``pwt-encode scan.btf -o scan.pwt --sanitize``  (NaN / Inf values become 0, counted)
@@ -36,7 +37,15 @@ def _parser():
                         "predicts held-out lights")
     p.add_argument("--bits", type=int, default=16,
                    help="integer width of quantised coefficients (limits the finest step)")
-    p.add_argument("--components", type=int, default=4, help="PCA components per view")
+    p.add_argument("--basis", default="auto", choices=("poly", "pca", "auto"),
+                   help="light basis of each subband: polynomials, the view's tabulated "
+                        "principal light functions, or the cheaper of the two by "
+                        "rate-distortion (default auto)")
+    p.add_argument("--pca-components", type=int, default=8,
+                   help="most principal light functions a view stores (--basis pca/auto; "
+                        "default 8)")
+    p.add_argument("--components", type=int, default=4,
+                   help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--psnr", type=float, help="quality target: PSNR in dB (peak = max value)")
     g.add_argument("--rmse", type=float, help="quality target: RMSE in linear units")
@@ -84,7 +93,8 @@ def _main(argv):
     if a.kind == "pwt":
         target = Target(*crit[0]) if crit else Target("ratio", 0.25)
         rep = encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
-                         max_degree=_degree(a.max_degree), bits=a.bits, progress=progress)
+                         max_degree=_degree(a.max_degree), bits=a.bits, basis=a.basis,
+                         pca_components=a.pca_components, progress=progress)
     else:
         if crit:
             fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
@@ -101,6 +111,10 @@ def _main(argv):
         line = f"wrote {a.output}: {rep['bytes']} bytes ({rep['bytes'] / rep['ptm_rgb_bytes']:.3f} x PTM-RGB)"
         if "psnr" in rep:
             line += f", RMSE {rep['rmse']:.6g}, PSNR {rep['psnr']:.2f} dB"
+        if "basis_use" in rep:
+            u = rep["basis_use"]
+            line += (f"; subbands: {u['poly']} polynomial, {u['pca']} principal functions, "
+                     f"{u['pruned']} pruned")
         print(line)
     return 0
 

@@ -1,4 +1,9 @@
-"""``pwt-info FILE [--json] [--no-range] [--directions]``: describe a BTF file."""
+"""``pwt-info FILE [--json] [--no-range] [--directions] [--bases]``: describe a BTF file.
+
+For ``.pwt`` files of kind ``pwt`` it prints, per view, how many subbands use
+polynomials, principal light functions or were pruned; ``--bases`` lists the
+basis of every subband and colour channel.
+"""
 
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ def _parser():
                    help="skip the value range (it decodes every view)")
     p.add_argument("--directions", action="store_true",
                    help="list the view and light direction tables")
+    p.add_argument("--bases", action="store_true",
+                   help="PWT files: list the light basis of every subband and channel per view")
     return p
 
 
@@ -42,6 +49,19 @@ def _main(argv):
     for k, v in sorted(s.get("meta", {}).items()):
         if isinstance(v, (str, int, float, bool)):
             print(f"meta.{k:<7} {v}")
+    if s.get("subband_bases"):
+        print(f"pwt         {s['wavelet']} depth {s['depth']}, max degree {s['max_degree']}, "
+              f"up to {s.get('pca_max', 0)} principal light functions per view "
+              f"(format version {s.get('format_version', 1)})")
+        print("light basis per view (subband x channel groups): polynomial / principal "
+              "functions / pruned; functions stored")
+        for vb in s["subband_bases"]:
+            c = vb["counts"]
+            print(f"  view {vb['view']:4d}  {c['poly']:4d} / {c['pca']:4d} / {c['pruned']:4d}"
+                  f"   {vb['functions']:3d}")
+            if a.bases:
+                for path, b in vb["bases"].items():
+                    print(f"      {path:<8} {' '.join(f'{x:<7}' for x in b)}")
     if a.directions:
         for label, key in (("view", "view_dirs"), ("light", "light_dirs")):
             d = s[key]
