@@ -7,8 +7,10 @@ For each built-in material (64 x 64 texels, 81 x 81 UBO directions; measured
 once into ``--data`` by ``pwt-synth`` with the settings of
 ``bench/encoder_goals.py`` and reused) the script chooses the polynomial
 degree by held-out lights (:mod:`encoder.degree`), encodes PWT at
-``--ratio`` x PTM-RGB bytes and PTM-RGB, then runs :func:`encoder.compare.compare`
-on each scene of ``scenes/`` (same seed and spp for all methods).  The full
+``--ratio`` x PTM-RGB bytes twice -- ``--basis auto`` (the default: polynomials
+or principal light functions per subband) and ``--basis poly`` (polynomials
+only) -- and PTM-RGB, then runs :func:`encoder.compare.compare` on each scene
+of ``scenes/`` (same seed and spp for all methods).  The full
 reports go to ``<data>/compare/``; the figures and reports are copied to
 ``bench/results/compare/`` and the summary table to
 ``bench/results/compare_all-r<ratio>.md`` / ``.json``.
@@ -27,7 +29,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles")
+MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles", "glazed_tiles")
 SCENES = ("preview", "cloth", "grazing")
 SYNTH = {"size": 64, "directions": "ubo81", "spp": 4, "depth": 3, "seed": 0}
 
@@ -69,11 +71,13 @@ def main(argv=None):
         btf_path = material_btf(a.data, m, a.quiet)
         ref = open_btf(btf_path)
         degree, table = select_max_degree(ref)
-        pwt = os.path.join(a.data, f"{m}-64-pwt{a.ratio:g}-auto.pwt")
+        pwt = {b: os.path.join(a.data, f"{m}-64-pwt{a.ratio:g}-basis-{b}.pwt")
+               for b in ("auto", "poly")}
         ptm = os.path.join(a.data, f"{m}-64-ptm-rgb.pwt")
-        if not os.path.exists(pwt):
-            encode_pwt(ref, pwt, target=Target("ratio", a.ratio), max_degree=degree,
-                       progress=not a.quiet)
+        for b, f in pwt.items():
+            if not os.path.exists(f):
+                encode_pwt(ref, f, target=Target("ratio", a.ratio), max_degree=degree, basis=b,
+                           progress=not a.quiet)
         if not os.path.exists(ptm):
             encode_ptm(ref, ptm, progress=not a.quiet)
         for s in a.scenes:
@@ -82,21 +86,21 @@ def main(argv=None):
             if not a.quiet:
                 print(f"== {name}", flush=True)
             rep = compare(btf_path, os.path.join(ROOT, "scenes", f"{s}.xml"), out,
-                          pwt_files=[pwt], ptm_file=ptm, spp=a.spp,
+                          pwt_files=[("pwt-auto", pwt["auto"]), ("pwt-poly", pwt["poly"])],
+                          ptm_file=ptm, spp=a.spp,
                           params={"width": a.width, "height": a.height}, quiet=True)
             keep = os.path.join(a.out, "compare", name)
             os.makedirs(keep, exist_ok=True)
             for f in ("figure.png", "report.md", "report.json"):
                 shutil.copyfile(os.path.join(out, f), os.path.join(keep, f))
             M = rep["methods"]
+            keys = ("bytes", "ratio_to_ptm_rgb", "btf_rmse", "image_rmse", "flip", "ssim",
+                    "render_time_vs_gt")
             rows.append({"material": m, "scene": s, "degree": degree,
                          "holdout_rmse_by_degree": table,
-                         "pwt": {k: M["pwt"][k] for k in ("bytes", "ratio_to_ptm_rgb", "btf_rmse",
-                                                          "image_rmse", "flip", "ssim",
-                                                          "render_time_vs_gt")},
-                         "ptm": {k: M["ptm"][k] for k in ("bytes", "ratio_to_ptm_rgb", "btf_rmse",
-                                                          "image_rmse", "flip", "ssim",
-                                                          "render_time_vs_gt")}})
+                         "pwt": {k: M["pwt-auto"][k] for k in keys},
+                         "pwt_poly": {k: M["pwt-poly"][k] for k in keys},
+                         "ptm": {k: M["ptm"][k] for k in keys}})
     res = {"spp": a.spp, "film": [a.width, a.height], "ratio": a.ratio, "synth": SYNTH,
            "rows": rows, "seconds": time.perf_counter() - t0}
     tag = f"compare_all-r{a.ratio:g}"
@@ -104,19 +108,24 @@ def main(argv=None):
         json.dump(res, f, indent=2)
     md = [f"Measured by `bench/compare_all.py`: built-in materials (64 x 64 texels, 81 x 81 UBO "
           f"directions), each scene at {a.width} x {a.height}, {a.spp} spp, one seed for all "
-          f"methods; errors against the ground-truth `btf` render; PWT at <= {a.ratio:g} x "
-          f"PTM-RGB bytes with the polynomial degree chosen by held-out lights; render time is a "
-          f"ratio to GT measured in the same run.", "",
-          "| material | scene | PWT degree | PWT x PTM bytes | PWT image RMSE | PTM image RMSE | "
-          "PWT FLIP | PTM FLIP | PWT SSIM | PTM SSIM | PWT time / GT | PTM time / GT | PWT better (RMSE and FLIP) |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          f"methods; errors against the ground-truth `btf` render.  PWT at <= {a.ratio:g} x "
+          f"PTM-RGB bytes with the polynomial degree chosen by held-out lights: *auto* = "
+          f"`--basis auto` (the default; polynomials or up to 8 principal light functions per "
+          f"subband), *poly* = `--basis poly`.  Render time is a ratio to GT measured in the "
+          f"same run.", "",
+          "| material | scene | degree | auto x PTM bytes | image RMSE auto / poly / PTM | "
+          "FLIP auto / poly / PTM | SSIM auto / poly / PTM | time / GT auto / poly / PTM "
+          "| auto beats PTM (RMSE and FLIP) |",
+          "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        w, t = r["pwt"], r["ptm"]
+        w, q, t = r["pwt"], r["pwt_poly"], r["ptm"]
         better = "yes" if (w["image_rmse"] < t["image_rmse"] and w["flip"] < t["flip"]) else "**no**"
-        md.append(f"| {r['material']} | {r['scene']} | {r['degree']} | {w['ratio_to_ptm_rgb']:.3f} | "
-                  f"{w['image_rmse']:.5f} | {t['image_rmse']:.5f} | {w['flip']:.4f} | "
-                  f"{t['flip']:.4f} | {w['ssim']:.4f} | {t['ssim']:.4f} | "
-                  f"{w['render_time_vs_gt']:.2f} | {t['render_time_vs_gt']:.2f} | {better} |")
+        md.append(f"| {r['material']} | {r['scene']} | {r['degree']} | "
+                  f"{w['ratio_to_ptm_rgb']:.3f} | {w['image_rmse']:.5f} / {q['image_rmse']:.5f} / "
+                  f"{t['image_rmse']:.5f} | {w['flip']:.4f} / {q['flip']:.4f} / {t['flip']:.4f} | "
+                  f"{w['ssim']:.4f} / {q['ssim']:.4f} / {t['ssim']:.4f} | "
+                  f"{w['render_time_vs_gt']:.2f} / {q['render_time_vs_gt']:.2f} / "
+                  f"{t['render_time_vs_gt']:.2f} | {better} |")
     with open(os.path.join(a.out, f"{tag}.md"), "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))

@@ -47,7 +47,7 @@ from pwt_mitsuba.atomic import atomic_output  # noqa: E402
 from pwt_mitsuba.errors import BTFError  # noqa: E402
 from pwt_mitsuba.formats import open_btf, write_btf  # noqa: E402
 
-MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles")
+MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles", "glazed_tiles")
 SIZE, DIRECTIONS, SPP, DEPTH, SEED = 64, "ubo81", 4, 3, 0
 PCA_K = (1, 2)
 

@@ -9,8 +9,10 @@ with four materials, same spp and seed:
 * ``diffuse+bitmap``: Mitsuba's built-in ``diffuse`` with a ``bitmap`` texture of
   the BTF's top view at normal light (the baseline a BSDF should be compared to);
 * ``btf``: the ground truth, raw BTF data;
-* ``pwt``: the PWT file (encoded here at ``--ratio`` x PTM-RGB bytes, degree chosen by
-  held-out lights as ``pwt-encode`` does, unless given);
+* ``pwt``: the PWT file (encoded here at ``--ratio`` x PTM-RGB bytes with
+  ``pwt-encode``'s defaults -- ``--basis auto``, degree chosen by held-out
+  lights -- unless given);
+* ``pwt-poly``: the same budget with ``--basis poly`` (polynomials only);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
 Every material renders once to compile its kernel, then ``--rounds`` times,
@@ -81,10 +83,12 @@ def main(argv=None):
     btf_path = a.btf or default_btf(a.data, quiet=True)
     ref = open_btf(btf_path)
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(btf_path))[0])
-    pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-auto.pwt"
-    if not os.path.exists(pwt_path):
-        encode_pwt(ref, pwt_path, target=Target("ratio", a.ratio), max_degree="auto",
-                   progress=False)
+    pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-basis-auto.pwt"
+    poly_path = f"{stem}-pwt{a.ratio:g}-basis-poly.pwt"
+    for path, basis in ((pwt_path, "auto"), (poly_path, "poly")):
+        if not os.path.exists(path):
+            encode_pwt(ref, path, target=Target("ratio", a.ratio), max_degree="auto",
+                       basis=basis, progress=False)
     ptm_path = f"{stem}-ptm-rgb.pwt"
     if not os.path.exists(ptm_path):
         encode_ptm(ref, ptm_path, progress=False)
@@ -101,6 +105,7 @@ def main(argv=None):
             "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
         "btf": {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale},
         "pwt": {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale},
+        "pwt-poly": {"type": "pwt", "filename": poly_path, "uv_scale": a.uv_scale},
         "ptm": {"type": "pwt", "filename": ptm_path, "uv_scale": a.uv_scale},
     }
     scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
@@ -114,14 +119,15 @@ def main(argv=None):
         print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
     mem = {"diffuse+bitmap": tex.size * 4}
-    for k in ("btf", "pwt", "ptm"):
+    for k in ("btf", "pwt", "pwt-poly", "ptm"):
         mem[k] = next(s.bsdf() for s in scenes[k].shapes()
                       if hasattr(s.bsdf(), "texture_bytes")).texture_bytes()
     files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
-             "ptm": os.path.getsize(ptm_path)}
+             "pwt-poly": os.path.getsize(poly_path), "ptm": os.path.getsize(ptm_path)}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
            "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height],
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
+           "load_average_1min": os.getloadavg()[0],
            "median_seconds_do_not_quote": med,
            "time_vs_diffuse_bitmap": {k: med[k] / med["diffuse+bitmap"] for k in med},
            "time_vs_btf": {k: med[k] / med["btf"] for k in med},
@@ -131,7 +137,8 @@ def main(argv=None):
         json.dump(res, f, indent=2)
     md = [f"Render benchmark ({variant}, {a.spp} spp, 320 x 240, preview sphere; BTF "
           f"{ref.width} x {ref.height} texels, {ref.n_views} x {ref.n_lights} directions; "
-          f"median of {a.rounds} interleaved rounds, ratios measured in one run):", "",
+          f"median of {a.rounds} interleaved rounds, ratios measured in one run; 1-minute load "
+          f"average {res['load_average_1min']:.1f}):", "",
           "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes | file bytes |",
           "|---|---|---|---|---|"]
     for k in mats:

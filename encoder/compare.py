@@ -41,6 +41,8 @@ __all__ = ["compare", "method_label", "write_report"]
 
 def method_label(name: str, info: dict) -> str:
     kind = info.get("kind", name)
+    if kind == "pwt" and name.startswith("pwt-"):
+        return "PWT " + name[4:]                     # a named PWT variant, e.g. "pwt-poly"
     return {"btf": "GT", "pwt": "PWT", "ptm-rgb": "PTM-RGB", "ptm-lrgb": "PTM-LRGB",
             "pca": "PCA"}.get(kind, name.upper())
 
@@ -65,7 +67,10 @@ def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
                    progress=not quiet)
         pwt_files = [p]
     for i, p in enumerate(pwt_files):
-        methods.append((f"pwt{i}" if len(pwt_files) > 1 else "pwt", p))
+        if isinstance(p, (tuple, list)):            # (name, path): a named method
+            methods.append((str(p[0]), p[1]))
+        else:
+            methods.append((f"pwt{i}" if len(pwt_files) > 1 else "pwt", p))
     if ptm_file is None:
         ptm_file = os.path.join(out_dir, "ptm.pwt")
         _log(f"encoding PTM-RGB -> {ptm_file}", quiet)

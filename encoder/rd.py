@@ -1,6 +1,8 @@
-"""Rate-distortion curves: PWT (each wavelet) vs PTM-RGB, PTM-LRGB and per-view PCA.
+"""Rate-distortion curves: PWT (each wavelet and light basis) vs PTM-RGB, PTM-LRGB and PCA.
 
 :func:`rate_distortion` encodes one BTF many times -- PWT with every wavelet
+and every ``--basis`` mode (``pwt-<wavelet>``: polynomials only,
+``pwt-<wavelet>-auto``: polynomials or principal light functions per subband)
 at several size budgets (fractions of the PTM-RGB size, 18 bytes x texels x
 views), the two fixed-size PTM baselines, and per-view PCA with several
 component counts -- and scores every file with :func:`encoder.evaluate.evaluate`
@@ -25,7 +27,7 @@ Example
 >>> b = FunctionBTF(view, d, d, 16, 16, name="demo")
 >>> rd = rate_distortion(b, ratios=(0.5,), wavelets=("haar",), components=(1,), max_degree=2)
 >>> [p["method"] for p in rd["points"]]
-['pwt-haar', 'ptm-rgb', 'ptm-lrgb', 'pca']
+['pwt-haar', 'pwt-haar-auto', 'ptm-rgb', 'ptm-lrgb', 'pca']
 >>> all(p["bytes"] > 0 and p["psnr"] > 10 for p in rd["points"])
 True
 >>> "| pwt-haar |" in rd_markdown(rd)
@@ -49,17 +51,21 @@ from .ptm import encode_ptm
 from .pwt_encode import Target, encode_pwt, ptm_rgb_bytes
 
 __all__ = ["rate_distortion", "plot_rd", "rd_markdown", "DEFAULT_RATIOS", "DEFAULT_COMPONENTS",
-           "DEFAULT_WAVELETS", "COLOURS"]
+           "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
 
 DEFAULT_RATIOS = (0.05, 0.1, 0.25, 0.5, 1.0)
 DEFAULT_WAVELETS = ("haar", "cdf53", "cdf97")
 DEFAULT_COMPONENTS = (1, 2, 4, 8)
+DEFAULT_BASES = ("poly", "auto")
 
 #: Plot colour per method (RGB in [0, 1]).
 COLOURS = {
     "pwt-haar": (0.85, 0.45, 0.05),
     "pwt-cdf53": (0.10, 0.60, 0.20),
     "pwt-cdf97": (0.80, 0.10, 0.10),
+    "pwt-haar-auto": (0.55, 0.28, 0.0),
+    "pwt-cdf53-auto": (0.0, 0.38, 0.10),
+    "pwt-cdf97-auto": (0.45, 0.0, 0.0),
     "ptm-rgb": (0.10, 0.25, 0.85),
     "ptm-lrgb": (0.45, 0.65, 0.95),
     "pca": (0.55, 0.20, 0.65),
@@ -80,8 +86,8 @@ def _score(btf, path, method, setting, extra=None):
 
 
 def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELETS,
-                    components=DEFAULT_COMPONENTS, workdir=None, progress=False,
-                    log=None, **pwt_options) -> dict:
+                    components=DEFAULT_COMPONENTS, bases=DEFAULT_BASES, workdir=None,
+                    progress=False, log=None, **pwt_options) -> dict:
     """Encode ``btf`` with every method and setting and score each file.
 
     Parameters
@@ -89,7 +95,11 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
     ratios : floats
         PWT size budgets as fractions of the PTM-RGB size (``--ratio``).
     wavelets : names
-        PWT wavelets, one curve each.
+        PWT wavelets, one curve each (per basis mode).
+    bases : names
+        PWT ``--basis`` modes (``poly``, ``pca``, ``auto``), one curve each per
+        wavelet; ``poly`` curves are named ``pwt-<wavelet>``, the others
+        ``pwt-<wavelet>-<basis>``.
     components : ints
         Per-view PCA component counts, one point each.
     workdir : path, optional
@@ -128,20 +138,22 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
 
     try:
         for w in wavelets:
-            for r in ratios:
-                out = os.path.join(workdir, f"pwt-{w}-r{r:g}.pwt")
-                t0 = time.perf_counter()
-                try:
-                    rep = encode_pwt(btf, out, target=Target("ratio", r), wavelet=w,
-                                     progress=progress, **pwt_options)
-                except BTFError as e:
-                    skipped.append({"method": f"pwt-{w}", "setting": f"ratio {r:g}",
-                                    "reason": e.problem})
-                    say(f"pwt-{w} ratio {r:g}: skipped ({e.problem})")
-                    continue
-                add(_score(btf, out, f"pwt-{w}", f"ratio {r:g}",
-                           {"encode_s": time.perf_counter() - t0, "budget_bytes":
-                            rep["budget_bytes"]}))
+            for basis in bases:
+                name = f"pwt-{w}" if basis == "poly" else f"pwt-{w}-{basis}"
+                for r in ratios:
+                    out = os.path.join(workdir, f"{name}-r{r:g}.pwt")
+                    t0 = time.perf_counter()
+                    try:
+                        rep = encode_pwt(btf, out, target=Target("ratio", r), wavelet=w,
+                                         basis=basis, progress=progress, **pwt_options)
+                    except BTFError as e:
+                        skipped.append({"method": name, "setting": f"ratio {r:g}",
+                                        "reason": e.problem})
+                        say(f"{name} ratio {r:g}: skipped ({e.problem})")
+                        continue
+                    add(_score(btf, out, name, f"ratio {r:g}",
+                               {"encode_s": time.perf_counter() - t0, "budget_bytes":
+                                rep["budget_bytes"], "basis_use": rep["basis_use"]}))
         for kind in ("ptm-rgb", "ptm-lrgb"):
             out = os.path.join(workdir, f"{kind}.pwt")
             t0 = time.perf_counter()

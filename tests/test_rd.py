@@ -29,7 +29,7 @@ def test_points_are_real_files(rd):
     b, res, keep, lines = rd
     ptm = 18 * 32 * 32 * 3
     assert res["ptm_rgb_bytes"] == ptm and res["n_views"] == 3 and res["n_lights"] == 41
-    assert len(res["points"]) == 2 * 2 + 2 + 2 and not res["skipped"]
+    assert len(res["points"]) == 2 * 2 * 2 + 2 + 2 and not res["skipped"]
     assert len(lines) == len(res["points"])
     for p in res["points"]:
         assert p["fraction"] == pytest.approx(p["bytes"] / ptm)
@@ -54,6 +54,9 @@ def test_curves_behave(rd):
     assert lrgb["fraction"] == pytest.approx(0.5, abs=0.05)
     # the mission: PWT at half the PTM-RGB bytes is better than PTM-RGB
     assert pts(res, "pwt-cdf97")[1]["psnr"] > rgb["psnr"]
+    # tabulated light functions pay on this glossy tile: auto beats poly at both budgets
+    for lo_p, lo_a in zip(pts(res, "pwt-cdf97"), pts(res, "pwt-cdf97-auto")):
+        assert lo_a["psnr"] > lo_p["psnr"] + 1.0, (lo_p, lo_a)
 
 
 def test_markdown(rd):
@@ -88,9 +91,12 @@ def test_cli(tmp_path, capsys):
     png, js, md = tmp_path / "p.png", tmp_path / "p.json", tmp_path / "p.md"
     assert cli_rd.main([str(src), "-o", str(png), "--json", str(js), "--md", str(md),
                         "--ratios", "0.3", "--wavelets", "cdf53", "--components", "1",
-                        "--max-degree", "4", "-q"]) == 0
+                        "--max-degree", "4", "--bases", "poly", "auto", "--pca-components", "3",
+                        "-q"]) == 0
     res = json.loads(js.read_text())
-    assert [p["method"] for p in res["points"]] == ["pwt-cdf53", "ptm-rgb", "ptm-lrgb", "pca"]
+    assert [p["method"] for p in res["points"]] == ["pwt-cdf53", "pwt-cdf53-auto", "ptm-rgb",
+                                                    "ptm-lrgb", "pca"]
+    assert res["pwt_options"]["pca_components"] == 3
     assert png.stat().st_size > 1000 and md.read_text() in capsys.readouterr().out
     assert cli_rd.main([str(tmp_path / "missing.rbtf"), "-o", str(png)]) == 2
     assert cli_rd.main([str(src), "-o", str(png), "--ratios", "-1", "-q"]) == 2

@@ -41,6 +41,10 @@ def _parser():
     p.add_argument("--components", type=int, nargs="*", default=list(DEFAULT_COMPONENTS),
                    help="PCA components per view, one point each "
                         f"(default {' '.join(map(str, DEFAULT_COMPONENTS))})")
+    p.add_argument("--bases", nargs="+", default=["poly", "auto"], choices=("poly", "pca", "auto"),
+                   help="PWT --basis modes, one curve each per wavelet (default: poly auto)")
+    p.add_argument("--pca-components", type=int, default=8,
+                   help="PWT principal light functions per view (--bases pca/auto; default 8)")
     p.add_argument("--depth", type=int, help="PWT wavelet packet levels (default: automatic)")
     p.add_argument("--max-degree", type=int, default=6, help="PWT highest polynomial degree")
     p.add_argument("--keep", metavar="DIR", help="keep the encoded files in DIR")
@@ -60,8 +64,10 @@ def _main(argv):
     opts = {"max_degree": a.max_degree}
     if a.depth is not None:
         opts["depth"] = a.depth
+    if set(a.bases) - {"poly"}:
+        opts["pca_components"] = a.pca_components
     rd = rate_distortion(btf, ratios=a.ratios, wavelets=a.wavelets, components=a.components,
-                         workdir=a.keep, log=log, **opts)
+                         bases=a.bases, workdir=a.keep, log=log, **opts)
     plot_rd(rd, a.output, title=a.title, inputs=[a.input])
     if a.json:
         with atomic_output(a.json, inputs=[a.input]) as tmp:
