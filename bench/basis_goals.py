@@ -13,7 +13,11 @@ encodes with :func:`encoder.pwt_encode.encode_pwt` and scores with the functions
 * the held-out-light error (``pwt-eval --holdout 0.2``: re-encoded without every
   5th light at the same bytes, scored at those lights only) of each 25 % file;
 * per-view PCA with K = 1 and 2 components, and ``--basis auto`` at the PCA
-  file's exact size, both at the measured and at held-out lights.
+  file's exact size, both at the measured and at held-out lights;
+* the *interpolation floor*: the held-out error of the uncompressed data
+  interpolated barycentrically from the kept lights
+  (:func:`encoder.evaluate.holdout_interpolation_floor`), which no tabulated
+  light function (``auto``'s or PCA's) can beat by more than smoothing does.
 
 Goals checked (glossy: brushed_metal, glazed_tiles; diffuse-looking: corduroy,
 leather, pebbles):
@@ -75,7 +79,9 @@ def holdout(ref_path, pwt_path):
 def measure(material, path, work, log):
     from encoder.pca import encode_pca
     from encoder.pwt_encode import Target, encode_pwt
+    from encoder.evaluate import holdout_interpolation_floor
     out = {"material": material, "glossy": material in GLOSSY, "input": os.path.relpath(path, ROOT)}
+    out["holdout_floor"] = holdout_interpolation_floor(open_btf(path), HOLDOUT)["rmse"]
     for r in (0.25, 0.5):
         for name, kw in CONFIGS.items():
             if r == 0.5 and name == "poly6":
@@ -139,8 +145,8 @@ def markdown(res):
         "",
         "| material | poly 25 %: RMSE (held-out) | poly6 25 %: RMSE (held-out) | **auto 25 %**: "
         "RMSE (held-out) | auto / best poly | poly 50 % | auto 50 % | subbands of auto 25 %: "
-        "poly / pca / pruned |",
-        "|---|---|---|---|---:|---:|---:|---|",
+        "poly / pca / pruned | interpolation floor (held-out) |",
+        "|---|---|---|---|---:|---:|---:|---|---:|",
     ]
     for m in res["materials"]:
         p, p6, a = m["poly_25"], m["poly6_25"], m["auto_25"]
@@ -150,7 +156,8 @@ def markdown(res):
             f"| {p6['rmse']:.4f} ({p6['holdout']['rmse']:.4f}) "
             f"| **{a['rmse']:.4f}** ({a['holdout']['rmse']:.4f}) "
             f"| {m['goals']['auto_over_best_poly_25']:.3f} | {m['poly_50']['rmse']:.4f} "
-            f"| {m['auto_50']['rmse']:.4f} | {u['poly']} / {u['pca']} / {u['pruned']} |")
+            f"| {m['auto_50']['rmse']:.4f} | {u['poly']} / {u['pca']} / {u['pruned']} "
+            f"| {m['holdout_floor']:.4f} |")
     lines += ["", "Per-view PCA vs `auto` at the PCA file's size: RMSE at the measured lights "
               "(held-out lights).", "",
               "| material | K | bytes (x PTM-RGB) | PCA | auto |", "|---|---:|---|---|---|"]
@@ -182,7 +189,25 @@ def main(argv=None):
     p.add_argument("--data", default=os.path.join(ROOT, "bench-data"))
     p.add_argument("--out", default=os.path.join(HERE, "results"))
     p.add_argument("--materials", nargs="+", default=list(MATERIALS), choices=MATERIALS)
+    p.add_argument("--add-floor", action="store_true",
+                   help="only add the interpolation floor to an existing basis_goals.json "
+                        "and rewrite the tables")
     a = p.parse_args(argv)
+    if a.add_floor:
+        from encoder.evaluate import holdout_interpolation_floor
+        jp = os.path.join(a.out, "basis_goals.json")
+        with open(jp) as f:
+            res = json.load(f)
+        for m in res["materials"]:
+            m["holdout_floor"] = holdout_interpolation_floor(
+                open_btf(os.path.join(ROOT, m["input"])), HOLDOUT)["rmse"]
+        for name, text in (("basis_goals.json", json.dumps(res, indent=2, sort_keys=True) + "\n"),
+                           ("basis_goals.md", markdown(res))):
+            with atomic_output(os.path.join(a.out, name)) as tmp:
+                with open(tmp, "w") as f:
+                    f.write(text)
+        print(markdown(res))
+        return 0
 
     def log(s):
         print(s, file=sys.stderr, flush=True)

@@ -1,15 +1,17 @@
 """One command for every benchmark number in README.md and BENCHMARKS.md.
 
-    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,rd,render,compare]
+    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,basis,rd,render,compare]
 
 Runs, in this order (each writes its own tables under ``bench/results/``):
 
 1. ``bench/encoder_goals.py`` -- BTF-space PSNR of PWT / PTM-RGB / PTM-LRGB / PCA on the
    built-in materials (64 x 64, 81 x 81), encode time vs just reading the BTF;
-2. ``pwt-rd`` on pebbles -- rate-distortion curves (``rd-pebbles.png``);
-3. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
+2. ``bench/basis_goals.py`` -- ``--basis auto`` vs polynomial-only PWT and per-view PCA,
+   at the measured and at held-out lights;
+3. ``pwt-rd`` on pebbles -- rate-distortion curves (``rd-pebbles.png``), both bases;
+4. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
    built-in ``diffuse`` + ``bitmap`` on one scene (ratios from one run), render-time memory;
-4. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
+5. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
 
 then assembles ``BENCHMARKS.md`` from their Markdown outputs, with the machine noted.
 The synthetic BTFs are measured once into ``bench-data/`` and reused.  With a GPU,
@@ -65,6 +67,8 @@ def main(argv=None):
     data = os.path.join(ROOT, "bench-data")
     if "encoder" not in skip:
         _run(["bench/encoder_goals.py"])
+    if "basis" not in skip:
+        _run(["bench/basis_goals.py"])
     if "rd" not in skip:
         _run(["-m", "encoder.cli.rd", os.path.join(data, "pebbles-64.rbtf"),
               "-o", os.path.join(RES, "rd-pebbles.png"),
@@ -83,6 +87,8 @@ def main(argv=None):
         "machine are noisy: every time below is a ratio measured within one run.",
         "## Encoder: BTF-space quality vs bytes, encode time vs read time",
         _read("encoder_goals.md"),
+        "## Light basis per subband: polynomials vs principal light functions",
+        _read("basis_goals.md"),
         "## Rate-distortion (pebbles)",
         "![rate-distortion](bench/results/rd-pebbles.png)",
         _read("rd-pebbles.md"),

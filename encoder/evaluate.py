@@ -32,7 +32,8 @@ from pwt_mitsuba.btf import BTF, FunctionBTF
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 
-__all__ = ["evaluate", "holdout_split", "holdout_evaluate", "LightSubsetBTF"]
+__all__ = ["evaluate", "holdout_split", "holdout_evaluate", "holdout_interpolation_floor",
+           "LightSubsetBTF"]
 
 
 def _check_compatible(ref: BTF, cmp: BTF):
@@ -164,3 +165,46 @@ def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=Fals
     res.update({"holdout_fraction": fraction, "held_out_lights": held,
                 "compressed": template.path})
     return res
+
+
+def holdout_interpolation_floor(reference: BTF, fraction: float) -> dict:
+    """Held-out-light error of the *uncompressed* data interpolated from the kept lights.
+
+    The held-out lights of :func:`holdout_split` are predicted by barycentric
+    interpolation over the Delaunay triangulation of the kept lights in
+    paraboloid space (:meth:`pwt_mitsuba.dirmap.DirectionMap.weights`, the
+    interpolation of tabulated light functions and of the ``btf`` plugin).
+    A tabulated representation cannot interpolate better than this; it is the
+    reference for ``--holdout`` scores of ``--basis pca/auto`` and per-view PCA.
+    Returns ``rmse`` and ``psnr`` over the held-out lights.
+    """
+    from pwt_mitsuba.dirmap import DirectionMap
+    kept, held = holdout_split(reference.n_lights, fraction)
+    d = reference.light_dirs
+    sub = Directions(tuple(d.theta[j] for j in kept), tuple(d.phi[j] for j in kept))
+    hd = Directions(tuple(d.theta[j] for j in held), tuple(d.phi[j] for j in held))
+    wts = DirectionMap(sub).weights(hd.paraboloid())
+    blk = reference.width * reference.height * 3
+    n = len(held) * blk
+    p = dr.arange(C.UInt32, n)
+    h = p // blk
+    t = p - h * blk
+    idx = [C.UInt32([kept[w[0][k]] for w in wts]) for k in range(3)]
+    wk = [C.Float([w[1][k] for w in wts]) for k in range(3)]
+    tgt = dr.gather(C.UInt32, C.UInt32(held), h) * blk + t
+    sse, peak = 0.0, 0.0
+    for i in range(reference.n_views):
+        y = reference.view(i).array
+        pred = C.Float(0.0)
+        for k in range(3):
+            pred = pred + dr.gather(C.Float, wk[k], h) * dr.gather(
+                C.Float, y, dr.gather(C.UInt32, idx[k], h) * blk + t)
+        e = dr.gather(C.Float, y, tgt) - pred
+        st = dr.concat([dr.sum(e * e), dr.max(y)])
+        dr.eval(st)
+        a, m = C.to_numpy(st, "float64").tolist()
+        sse += a
+        peak = max(peak, m)
+    mse = sse / (n * reference.n_views)
+    return {"rmse": math.sqrt(mse), "psnr": _psnr(peak, mse), "holdout_fraction": fraction,
+            "held_out_lights": held}

@@ -279,3 +279,21 @@ def test_plugin_tabulated_bases_are_continuous_across_edges(mixed_file):
         assert rng > 1e-3
         # a jump would stand far above the 90th percentile step of a piecewise-smooth curve
         assert max(d) <= 8.0 * typical + 2e-3 * rng, (theta, max(d), typical, rng)
+
+
+def test_holdout_interpolation_floor_matches_a_direct_computation():
+    from encoder.evaluate import holdout_interpolation_floor, holdout_split
+    b = low_rank_btf(size=4, n_views=1)
+    res = holdout_interpolation_floor(b, 0.2)
+    kept, held = holdout_split(b.n_lights, 0.2)
+    d = b.light_dirs
+    sub = Directions(tuple(d.theta[j] for j in kept), tuple(d.phi[j] for j in kept))
+    hd = Directions(tuple(d.theta[j] for j in held), tuple(d.phi[j] for j in held))
+    y = C.to_numpy(b.view(0).array).reshape(b.n_lights, -1)
+    sse = 0.0
+    for h, (idx, w) in zip(held, DirectionMap(sub).weights(hd.paraboloid())):
+        pred = sum(wk * y[kept[i]] for i, wk in zip(idx, w))
+        sse += float(((y[h] - pred) ** 2).sum())
+    want = math.sqrt(sse / (len(held) * y.shape[1]))
+    assert res["held_out_lights"] == held and abs(res["rmse"] - want) < 1e-5 * max(want, 1e-3)
+    assert res["rmse"] > 1e-3                                 # the lobes are not interpolable
