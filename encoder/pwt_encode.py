@@ -77,6 +77,8 @@ __all__ = ["Target", "TARGETS", "BASES", "encode_pwt", "ptm_rgb_bytes", "default
 TARGETS = ("psnr", "rmse", "energy", "size", "ratio")
 #: light bases a subband may use: polynomials only, tabulated principal functions only, or both
 BASES = ("poly", "pca", "auto")
+#: principal light functions a view may store by default (--pca-components)
+DEFAULT_PCA_COMPONENTS = 8
 _BASIS_VALUE_BYTES = 1.6                 # estimated LZMA bytes per stored int16 function value
 _LAMBDA = 4.0 * math.log(2.0) / 3.0       # distortion per byte, in units of delta**2
 _BAND_OVERHEAD = 0.25                    # bytes charged per stored band (LZMA bookkeeping)
@@ -205,11 +207,13 @@ class PWTEncoder:
     """
 
     def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, max_degree=6, bits=16,
-                 basis="auto", pca_components=8, spill_bytes=1 << 30, progress=True):
+                 basis="auto", pca_components=None, spill_bytes=1 << 30, progress=True):
         wavelets._steps(wavelet)
         if basis not in BASES:
             raise BTFError(btf.path, f"unknown --basis {basis!r}; use one of {', '.join(BASES)}")
         k_max = min(64, btf.n_lights - 1)
+        if pca_components is None:                 # default: 8, or fewer for small light sets
+            pca_components = max(1, min(DEFAULT_PCA_COMPONENTS, k_max))
         if basis != "poly" and not 1 <= int(pca_components) <= k_max:
             raise BTFError(btf.path, f"--pca-components {pca_components} is out of range "
                                      f"[1, {k_max}]")
@@ -364,7 +368,7 @@ class PWTEncoder:
         G = dr.matmul(Y, Y, Bt=True)
         dr.eval(G)
         vecs, _ = top_eigvecs(G, L, K, iters=12 if start is None else 5, start=start)
-        cols = [[r[c] for r in vecs] for c in range(len(vecs[0]))]
+        cols = [[r[c] for r in vecs] for c in range(len(vecs[0]) if vecs else 0)]
         while len(cols) < K:
             cols.append([0.0] * L)
         stored = quantise_functions(cols)
@@ -732,7 +736,7 @@ def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24, guess=None):
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
-               max_degree=6, bits=16, basis="auto", pca_components=8, progress=True, inputs=(),
+               max_degree=6, bits=16, basis="auto", pca_components=None, progress=True, inputs=(),
                spill_bytes=1 << 30) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 

@@ -214,6 +214,8 @@ def pwt_payload(degrees, planes: bytes, pca=None, functions=()) -> bytes:
     functions as K lists of n_lights int16 values (:func:`quantise_functions`;
     they decode through :func:`tabulated_basis`).
     """
+    if isinstance(degrees, (bytes, bytearray)):          # raw int8 table
+        degrees = struct.unpack(f"<{len(degrees)}b", bytes(degrees))
     degrees = list(degrees)
     pca = [0] * len(degrees) if pca is None else list(pca)
     k = len(functions)

@@ -41,9 +41,9 @@ def _parser():
                    help="light basis of each subband: polynomials, the view's tabulated "
                         "principal light functions, or the cheaper of the two by "
                         "rate-distortion (default auto)")
-    p.add_argument("--pca-components", type=int, default=8,
+    p.add_argument("--pca-components", type=int, default=None,
                    help="most principal light functions a view stores (--basis pca/auto; "
-                        "default 8)")
+                        "default 8, at most lights - 1)")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()

@@ -43,7 +43,7 @@ def _parser():
                         f"(default {' '.join(map(str, DEFAULT_COMPONENTS))})")
     p.add_argument("--bases", nargs="+", default=["poly", "auto"], choices=("poly", "pca", "auto"),
                    help="PWT --basis modes, one curve each per wavelet (default: poly auto)")
-    p.add_argument("--pca-components", type=int, default=8,
+    p.add_argument("--pca-components", type=int, default=None,
                    help="PWT principal light functions per view (--bases pca/auto; default 8)")
     p.add_argument("--depth", type=int, help="PWT wavelet packet levels (default: automatic)")
     p.add_argument("--max-degree", type=int, default=6, help="PWT highest polynomial degree")
@@ -64,7 +64,7 @@ def _main(argv):
     opts = {"max_degree": a.max_degree}
     if a.depth is not None:
         opts["depth"] = a.depth
-    if set(a.bases) - {"poly"}:
+    if set(a.bases) - {"poly"} and a.pca_components is not None:
         opts["pca_components"] = a.pca_components
     rd = rate_distortion(btf, ratios=a.ratios, wavelets=a.wavelets, components=a.components,
                          bases=a.bases, workdir=a.keep, log=log, **opts)
