@@ -170,10 +170,11 @@ def markdown(res):
         "jobs (1-minute load average when each material started: "
         + ", ".join(f"{m['material']} {m['load_average_1min']:.1f}" for m in res["materials"])
         + "); read = open + decode every view, encode = `encode_pwt` at the default 25 % "
-        "budget, measured back to back.  *Fit floor*: PSNR of the unquantised degree-6 "
-        "polynomial fit (no pruning), the best any PWT budget can reach with these settings; "
-        "what it misses is the part of the data a degree-6 polynomial in the light cannot "
-        "follow (sharp highlights, shadow edges) plus the Monte Carlo noise of the "
+        "budget, measured back to back.  *Fit floor*: PSNR of the residual outside the span "
+        "of the degree-6 polynomials and the view's 8 principal light functions (unquantised, "
+        "nothing pruned), a bound no PWT budget can pass with these settings (a subband uses "
+        "one of the two bases, so the reachable floor is somewhat lower); what it misses is "
+        "light dependence neither basis captures plus the Monte Carlo noise of the "
         "measurement.  PCA columns: PCA PSNR vs PWT PSNR at the PCA file's size (bold: the "
         "better one).",
         "",
@@ -239,7 +240,8 @@ def main(argv=None):
     t_all = time.perf_counter()
     res = {"settings": {"size": SIZE, "directions": DIRECTIONS, "views": 81, "lights": 81,
                         "spp": SPP, "depth": DEPTH, "seed": SEED,
-                        "pwt": "cdf97, automatic depth, max degree 6, 16 bits",
+                        "pwt": "cdf97, automatic depth, max degree 6, --basis auto with up to 8 "
+                               "principal light functions per view, 16 bits",
                         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
                                    f"Dr.Jit {dr.__version__}",
                         "date": time.strftime("%Y-%m-%d")},
