@@ -1,6 +1,6 @@
 """One command for every benchmark number in README.md and BENCHMARKS.md.
 
-    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,basis,rd,render,compare]
+    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,basis,rd,render,cost,compare]
 
 Runs, in this order (each writes its own tables under ``bench/results/``):
 
@@ -11,7 +11,8 @@ Runs, in this order (each writes its own tables under ``bench/results/``):
 3. ``pwt-rd`` on pebbles -- rate-distortion curves (``rd-pebbles.png``), both bases;
 4. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
    built-in ``diffuse`` + ``bitmap`` on one scene (ratios from one run), render-time memory;
-5. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
+5. ``bench/basis_cost.py`` -- quality vs render cost of ``--pca-components`` K;
+6. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
 
 then assembles ``BENCHMARKS.md`` from their Markdown outputs, with the machine noted.
 The synthetic BTFs are measured once into ``bench-data/`` and reused.  With a GPU,
@@ -78,6 +79,8 @@ def main(argv=None):
     var = ["--variant", a.variant] if a.variant else []
     if "render" not in skip:
         _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"), *var])
+    if "cost" not in skip:
+        _run(["bench/basis_cost.py"])
     if "compare" not in skip:
         for ratio in ("0.25", "0.5"):
             _run(["bench/compare_all.py", "-q", "--ratio", ratio])
@@ -94,6 +97,8 @@ def main(argv=None):
         _read("rd-pebbles.md"),
         "## Rendering: time and memory",
         _read("render.md"),
+        "## Principal light functions: quality vs render cost",
+        _read("basis_cost.md"),
         "## Image-space comparison against the ground truth",
         _read("compare_all-r0.25.md"),
         _read("compare_all-r0.5.md"),
