@@ -52,7 +52,7 @@ sys.path.insert(0, HERE)
 
 import drjit as dr  # noqa: E402
 
-from encoder_goals import dataset, score  # noqa: E402
+from encoder_goals import dataset, score, yn  # noqa: E402
 from pwt_mitsuba.atomic import atomic_output  # noqa: E402
 from pwt_mitsuba.errors import BTFError  # noqa: E402
 from pwt_mitsuba.formats import open_btf  # noqa: E402
@@ -127,10 +127,6 @@ def measure(material, path, work, log):
     return out
 
 
-def yn(b):
-    return "yes" if b else "**no**"
-
-
 def markdown(res):
     s = res["settings"]
     lines = [
@@ -184,6 +180,18 @@ def markdown(res):
     return "\n".join(lines)
 
 
+def _write(out, res) -> int:
+    """Write basis_goals.json and .md (each complete or not at all) and print the tables."""
+    os.makedirs(out, exist_ok=True)
+    for name, text in (("basis_goals.json", json.dumps(res, indent=2, sort_keys=True) + "\n"),
+                       ("basis_goals.md", markdown(res))):
+        with atomic_output(os.path.join(out, name)) as tmp:
+            with open(tmp, "w") as f:
+                f.write(text)
+    print(markdown(res))
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description="Measure the light-basis Goals (issue 8).")
     p.add_argument("--data", default=os.path.join(ROOT, "bench-data"))
@@ -201,13 +209,7 @@ def main(argv=None):
         for m in res["materials"]:
             m["holdout_floor"] = holdout_interpolation_floor(
                 open_btf(os.path.join(ROOT, m["input"])), HOLDOUT)["rmse"]
-        for name, text in (("basis_goals.json", json.dumps(res, indent=2, sort_keys=True) + "\n"),
-                           ("basis_goals.md", markdown(res))):
-            with atomic_output(os.path.join(a.out, name)) as tmp:
-                with open(tmp, "w") as f:
-                    f.write(text)
-        print(markdown(res))
-        return 0
+        return _write(a.out, res)
 
     def log(s):
         print(s, file=sys.stderr, flush=True)
@@ -225,14 +227,7 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     res["total_s"] = time.perf_counter() - t0
-    os.makedirs(a.out, exist_ok=True)
-    for name, text in (("basis_goals.json", json.dumps(res, indent=2, sort_keys=True) + "\n"),
-                       ("basis_goals.md", markdown(res))):
-        with atomic_output(os.path.join(a.out, name)) as tmp:
-            with open(tmp, "w") as f:
-                f.write(text)
-    print(markdown(res))
-    return 0
+    return _write(a.out, res)
 
 
 if __name__ == "__main__":

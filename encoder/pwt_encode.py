@@ -55,7 +55,6 @@ from __future__ import annotations
 import lzma
 import math
 import os
-import struct
 import tempfile
 import time
 from dataclasses import dataclass
@@ -441,7 +440,7 @@ class PWTEncoder:
         """
         lam = dr.opaque(C.Float, _LAMBDA * delta * delta)
         kap = dr.opaque(C.Float, kappa / 8.0)
-        ns, nb, K = self.ns, self.nb, self.K
+        ns, K = self.ns, self.K
         nv = self.btf.n_views
         ng = nv * ns * 3
         g = dr.arange(C.UInt32, ng)

@@ -12,8 +12,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import struct
-import lzma
 
 import drjit as dr
 import pytest
@@ -24,7 +22,7 @@ from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.dirmap import DirectionMap
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.pwtfile import LZMA_FILTERS, open_pwt
+from pwt_mitsuba.pwtfile import open_pwt
 from encoder.evaluate import evaluate
 from encoder.pwt_encode import Target, encode_pwt
 from test_encode import RINGS, glossy_btf, poly_btf
