@@ -359,6 +359,7 @@ class PWTBTF(BTF):
             self.fixed_size = 4 + 8 * (k + 1) + 4 * self.n_lights * k + (k + 1) * hw * 3
         self._basis_cache = {}
         self._tab_cache = {}
+        self._last_block = None
         self._dmap = None
 
     def light_map(self):
@@ -376,6 +377,10 @@ class PWTBTF(BTF):
 
     # -- raw blocks -----------------------------------------------------------
     def _block(self, i):
+        """View ``i``'s block (decompressed), checked; the last one is kept, since the
+        tables, functions and coefficients of a view are usually read one after another."""
+        if self._last_block is not None and self._last_block[0] == i:
+            return self._last_block[1]
         blob = self._c.block(i)
         if self.kind == "pwt":
             try:
@@ -385,6 +390,7 @@ class PWTBTF(BTF):
         elif len(blob) != self.fixed_size:
             raise BTFError(self.path, f"view {i} block holds {len(blob)} bytes, expected "
                                       f"{self.fixed_size}")
+        self._last_block = (i, blob)
         return blob
 
     # -- light basis ------------------------------------------------------------

@@ -139,11 +139,12 @@ def make_class():
             # tabulated light functions (pca eigen-image weights, pwt principal functions)
             self.K = 0
             w = []
-            for i in range(self.n_views):
+            planes = []
+            for i in range(self.n_views):               # one block read per view
                 self.K, wi = tabulated_functions(f, i)
                 w.extend(wi)
+                planes.append(view_planes(f, i))
             self.table = dyn_float(w) if self.K else None      # [view][light][K]
-            planes = [view_planes(f, i) for i in range(self.n_views)]
             # keep only planes that are non-zero in some view
             n_planes = lay["n_planes"]
             hw = self.h * self.w
