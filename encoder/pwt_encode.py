@@ -757,9 +757,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     target = target or Target("ratio", 0.25)
     t_start = time.perf_counter()
     degree_selection = None
-    if basis == "pca":
-        max_degree = 0
-    elif max_degree == "auto":
+    if max_degree == "auto" and basis != "pca":      # (pca: PWTEncoder fits degree 0)
         from .degree import select_max_degree
         max_degree, degree_selection = select_max_degree(btf)
     enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,

@@ -97,7 +97,7 @@ def make_class():
             d = 1.0 + dr.maximum(wi.z, 0.0)
             (v0, v1, v2), (a0, a1, a2) = self.views.weights(wi.x / d, wi.y / d)
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
-            (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv)
+            (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
             uv = self.uvmap(si.uv)
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)

@@ -148,14 +148,19 @@ class DirectionTables:
         sc = dr.select(outside, rh / dr.maximum(r, 1e-12), 1.0)
         return self.cx + du * sc, self.cy + dv * sc, outside
 
-    def weights(self, u, v):
-        """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0)."""
+    def weights(self, u, v, clamped: bool = False):
+        """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0).
+
+        ``clamped``: (u, v) already went through :meth:`clamp` (e.g. from
+        :func:`light_paraboloid_clamped`), so it is not clamped again.
+        """
         if self.degenerate:
             z = mi.UInt32(0)
             i1 = gather_u(self.tri, z + 1)
             return (z, i1, i1), (mi.Float(0.5), mi.Float(0.5) if self.n > 1 else mi.Float(0.0),
                                  mi.Float(0.0) if self.n > 1 else mi.Float(0.5))
-        u, v, _ = self.clamp(u, v)
+        if not clamped:
+            u, v, _ = self.clamp(u, v)
         r = self.res
         ix = mi.UInt32(dr.clip(mi.Int32(dr.floor((u + 1.0) * 0.5 * r)), 0, r - 1))
         iy = mi.UInt32(dr.clip(mi.Int32(dr.floor((v + 1.0) * 0.5 * r)), 0, r - 1))

@@ -300,7 +300,7 @@ def make_class():
             level = self._level(si) if self.mipmap else mi.Float(0.0)
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             b = self._basis(lu, lv)
-            lw = self.lights.weights(lu, lv) if self.K else None
+            lw = self.lights.weights(lu, lv, clamped=True) if self.K else None
             result = mi.Color3f(0.0)
             for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
                 c = self._fetch(vi, level, u, v, ok)
