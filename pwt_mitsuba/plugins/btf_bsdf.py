@@ -34,9 +34,9 @@ paraboloid space.  Views and lights beyond the measured range are pulled onto
 its boundary; the light's cosine then scales the value so it falls to zero at
 the horizon.  Samples are cosine-weighted hemisphere directions, from the
 routine the ``pwt`` BSDF shares, so renders with the same seed trace the same
-paths.  The data is kept as one half-float texture atlas (all images with a
-one-texel periodic border): about ``n_views * n_lights * (H + 2) * (W + 2) * 8``
-bytes on LLVM (3 channels pad to 4).
+paths.  The data is kept as half floats, texel-major with 3 channels padded to 4
+(:mod:`pwt_mitsuba.plugins.texelstore`, the same store and lookup code as the
+``pwt`` BSDF): ``n_views * n_lights * H * W * 8`` bytes.
 
 .. tabs::
 
@@ -61,9 +61,9 @@ import mitsuba as mi
 
 from ..dirmap import DirectionMap
 from ..formats import open_btf
-from .atlas import build_atlas, tile_coords
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
-                     measured_bsdf_base, to_variant_tensor16)
+                     measured_bsdf_base)
+from .texelstore import TexelStore
 
 __all__ = ["make_class"]
 
@@ -84,11 +84,10 @@ def make_class():
                 self.cosine_included = btf.cosine_included
                 self.views = DirectionTables(DirectionMap(btf.view_dirs))
                 self.lights = DirectionTables(DirectionMap(btf.light_dirs))
-                flat, ah, aw = build_atlas((t for _, t in btf.views()), self.h, self.w, 3)
-            self.atlas_h, self.atlas_w = ah, aw
-            self.texture = mi.Texture2f16(to_variant_tensor16(flat, (ah, aw, 3)),
-                                          filter_mode=dr.FilterMode.Linear,
-                                          wrap_mode=dr.WrapMode.Clamp)
+                # tile (view, light) = view * n_lights + light, RGB texel-major
+                self.store = TexelStore.from_texel_images(
+                    (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
+                    self.h, self.w)
             self._set_flags()
 
         # -- the BTF value ---------------------------------------------------------
@@ -101,20 +100,19 @@ def make_class():
             uv = self.uvmap(si.uv)
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
-            result = mi.Color3f(0.0)
+            acc = [mi.Float(0.0) for _ in range(3)]
+            rgb = [(0, 1.0), (1, 1.0), (2, 1.0)]
+            level = mi.Float(0.0)
             for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
                 for li, wl in ((l0, b0), (l1, b1), (l2, b2)):
-                    x, y = tile_coords(u, v, mi.Float(vi), mi.Float(li), self.h, self.w,
-                                       self.atlas_h, self.atlas_w)
-                    c = self.texture.eval(mi.Point2f(x, y), active=ok)
-                    result += (wv * wl) * mi.Color3f(c[0], c[1], c[2])
-            result = dr.maximum(result, 0.0) * (fac * self.scale)
+                    self.store.accumulate(acc, vi * self.n_lights + li, level, u, v, wv * wl,
+                                          rgb, ok)
+            result = dr.maximum(mi.Color3f(acc[0], acc[1], acc[2]), 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
         def texture_bytes(self) -> int:
-            """Render-time memory of the data: the half-float atlas (3 channels padded to 4)."""
-            ch = 4 if dr.is_jit_v(mi.Float) else 3
-            return self.atlas_h * self.atlas_w * ch * 2
+            """Render-time memory of the data: half floats, 3 channels padded to 4."""
+            return self.store.nbytes()
 
         def to_string(self):
             return (f"BTFBSDF[\n  filename = \"{self.filename}\",\n  name = \"{self.name}\",\n"

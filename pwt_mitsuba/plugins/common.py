@@ -27,10 +27,9 @@ import os
 import drjit as dr
 import mitsuba as mi
 
-from .. import compute as C
 from ..errors import BTFError
 
-__all__ = ["measured_bsdf_base", "resolve_filename", "to_variant_tensor16", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
+__all__ = ["measured_bsdf_base", "resolve_filename", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped"]
 
 
@@ -259,22 +258,6 @@ def resolve_filename(props, plugin: str) -> str:
     if not os.path.exists(path):
         raise BTFError(path, f"{plugin}: file not found")
     return path
-
-
-def to_variant_tensor16(flat, shape):
-    """Compute-backend flat array -> half tensor of the active variant (evaluated).
-
-    Values below half's normal range (|x| < 2^-14) are flushed to zero.  The
-    result is evaluated here: a texture built on an unevaluated cast would
-    redo the cast inside every rendering kernel.
-    """
-    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
-    if isinstance(flat, mi.Float) or type(flat).__module__ == mi.Float.__module__:
-        t = mi.TensorXf16(mi.TensorXf(flat, shape=shape))
-    else:
-        t = mi.TensorXf16(C.to_numpy(C.TensorXf(flat, shape=shape), dtype="float16"))
-    dr.eval(t)
-    return t
 
 
 _BASES = {}

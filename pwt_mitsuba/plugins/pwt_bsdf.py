@@ -37,7 +37,7 @@ At load the plugin decodes every view's coefficient planes -- for ``pwt``
 files the inverse wavelet transform is precomputed on the polynomial
 coefficients -- and stores them, with a mip pyramid whose coarse levels are
 partial reconstructions of the wavelet tree, in one half-float texture atlas
-(:mod:`pwt_mitsuba.plugins.mipatlas`).  Planes that are zero in every view
+(:mod:`pwt_mitsuba.plugins.texelstore`).  Planes that are zero in every view
 (basis functions the encoder pruned everywhere) are not stored.  A lookup:
 
 * the view direction ``si.wi`` goes through a precomputed paraboloid map of
@@ -85,21 +85,11 @@ from ..dirmap import DirectionMap
 from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, dyn_float, gather_f, light_paraboloid_clamped,
-                     local_directions, measured_bsdf_base, to_variant_tensor16)
-from .mipatlas import MipLayout, build_mip_atlas, max_levels, mip_chain
+                     local_directions, measured_bsdf_base)
+from .mipmaps import max_levels, mip_chain
+from .texelstore import TexelStore
 
 __all__ = ["make_class"]
-
-
-#: channels per coefficient texture
-GROUP = 4
-
-
-def _pow2(n: int) -> int:
-    p = 1
-    while p < n:
-        p *= 2
-    return p
 
 
 def make_class():
@@ -169,31 +159,10 @@ def make_class():
                                 + idx % hw)
                 chains.append(mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)),
                                         self.levels, self.wavelet))
-            # planes go into textures of GROUP channels each (JIT backends pad a texture's
-            # channel count to a power of two, so one wide texture would waste up to half)
-            self.layout = L = MipLayout(self.n_views, self.h, self.w, self.levels)
-            jit = dr.is_jit_v(mi.Float)
-            self.groups = []
-            for g0 in range(0, p, GROUP):
-                n = min(GROUP, p - g0)
-                ch = _pow2(n) if jit else n
-                self.groups.append(ch)
-            self.textures = []
-            for gi, g0 in enumerate(range(0, p, GROUP)):
-                n = min(GROUP, p - g0)
-                sub_chains = [[C.TensorXf(dr.gather(C.Float, t.array, g0 * t.shape[1] * t.shape[2]
-                                                    + dr.arange(C.UInt32,
-                                                                n * t.shape[1] * t.shape[2])),
-                                          shape=(n, t.shape[1], t.shape[2])) for t in chain]
-                              for chain in chains]
-                flat = build_mip_atlas(L, sub_chains, self.groups[gi])
-                self.textures.append(mi.Texture2f16(
-                    to_variant_tensor16(flat, (L.atlas_h, L.atlas_w, self.groups[gi])),
-                    filter_mode=dr.FilterMode.Linear, wrap_mode=dr.WrapMode.Clamp))
-            self.channels = sum(self.groups)
-            self.lvl_y0 = dyn_float([float(y) for y in L.level_y0])
-            self.lvl_h = dyn_float([float(x) for x in L.level_h])
-            self.lvl_w = dyn_float([float(x) for x in L.level_w])
+            # all planes of a texel side by side (one packet load per corner, not one
+            # scalar load per plane): see texelstore
+            self.store = TexelStore.from_chains(chains, self.h, self.w, self.levels)
+            self.channels = self.store.channels
 
         # -- light basis -------------------------------------------------------------
         def _basis(self, u, v):
@@ -247,48 +216,20 @@ def make_class():
             lod = dr.select(fp > 0, dr.log2(dr.maximum(fp, 1e-20)), 0.0) + self.mip_bias
             return dr.clip(dr.round(lod), 0.0, float(self.levels - 1))
 
-        def _fetch(self, view, level, u, v, active):
-            L = self.layout
-            lvl = mi.UInt32(level)
-            h = gather_f(self.lvl_h, lvl)
-            w = gather_f(self.lvl_w, lvl)
-            y0 = gather_f(self.lvl_y0, lvl)
-            row = mi.Float(view // L.cols)
-            col = mi.Float(view % L.cols)
-            x = (col * (w + 2) + 1 + u * w) / L.atlas_w
-            y = (y0 + row * (h + 2) + 1 + v * h) / L.atlas_h
-            pos = mi.Point2f(x, y)
-            out = []
-            for tex, n in zip(self.textures, self.groups):
-                out.extend(tex.eval(pos, active=active))
-            return out
+        def _coefficients(self, b):
+            """Per stored plane: (accumulator, light-basis factor), or None.
 
-        def _plane(self, c, k):
-            s = self.slot.get(k)
-            return None if s is None else c[s]
-
-        def _combine(self, c, b, view, wo_l):
-            """Colour value of one view from its fetched planes ``c`` and basis ``b``."""
+            Accumulators: the file's 3 colour channels; for ``ptm-lrgb``
+            luminance, then the 3 RGB planes.
+            """
             nc = self.n_colour
-            if self.kind == "ptm-lrgb":
-                lum = mi.Float(0.0)
-                for k in range(6):
-                    p = self._plane(c, k)
-                    if p is not None:
-                        lum = dr.fma(b[k], p, lum)
-                return mi.Color3f(lum * c[self.slot[6]], lum * c[self.slot[7]],
-                                  lum * c[self.slot[8]])
-            acc = [mi.Float(0.0) for _ in range(nc)]
-            for k in range(self.n_basis):
-                for j in range(nc):
-                    p = self._plane(c, k * nc + j)
-                    if p is not None:
-                        acc[j] = dr.fma(b[k], p, acc[j])
-            if self.kind == "pwt":
-                rgb = [OPPONENT[0][ch] * acc[0] + OPPONENT[1][ch] * acc[1]
-                       + OPPONENT[2][ch] * acc[2] for ch in range(3)]
-                return mi.Color3f(*rgb)
-            return mi.Color3f(acc[0], acc[1], acc[2])
+            out = []
+            for k in self.plane_ids:
+                if self.kind == "ptm-lrgb":
+                    out.append((0, b[k]) if k < 6 else (k - 5, 1.0))
+                else:
+                    out.append((k % nc, b[k // nc]))
+            return out
 
         def _value(self, si, wo, active):
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
@@ -301,17 +242,30 @@ def make_class():
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             b = self._basis(lu, lv)
             lw = self.lights.weights(lu, lv, clamped=True) if self.K else None
-            result = mi.Color3f(0.0)
-            for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
-                c = self._fetch(vi, level, u, v, ok)
-                bv = b + self._tabulated(vi, lw) if self.K else b
-                result += wv * self._combine(c, bv, vi, wo_l)
+            if self.kind == "ptm-lrgb":
+                # luminance polynomial times RGB, per view (not linear across views)
+                result = mi.Color3f(0.0)
+                coef = self._coefficients(b)
+                for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
+                    acc = [mi.Float(0.0) for _ in range(4)]
+                    self.store.accumulate(acc, vi, level, u, v, 1.0, coef, ok)
+                    result += wv * acc[0] * mi.Color3f(acc[1], acc[2], acc[3])
+            else:
+                # linear in the planes: the three views sum into the same accumulators
+                acc = [mi.Float(0.0) for _ in range(3)]
+                for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
+                    bv = b + self._tabulated(vi, lw) if self.K else b
+                    self.store.accumulate(acc, vi, level, u, v, wv, self._coefficients(bv), ok)
+                if self.kind == "pwt":
+                    acc = [OPPONENT[0][ch] * acc[0] + OPPONENT[1][ch] * acc[1]
+                           + OPPONENT[2][ch] * acc[2] for ch in range(3)]
+                result = mi.Color3f(acc[0], acc[1], acc[2])
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
         def texture_bytes(self) -> int:
             """Render-time memory of the coefficient atlas (half floats, all mip levels)."""
-            return self.layout.atlas_h * self.layout.atlas_w * self.channels * 2
+            return self.store.nbytes()
 
         def to_string(self):
             return (f"PWTBSDF[\n  filename = \"{self.filename}\",\n  kind = {self.kind},\n"
@@ -319,7 +273,7 @@ def make_class():
                     f"  views = {self.n_views},\n  lights = {self.n_lights},\n"
                     f"  tabulated_functions = {self.K},\n"
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
-                    f" (texture channels {self.channels} in {len(self.textures)} textures),\n"
+                    f" (stored channels {self.channels}),\n"
                     f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
                     f"  scale = {self.scale},\n  {self.uvmap},\n"
                     f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"

@@ -1,0 +1,228 @@
+"""Texel-major coefficient storage with bilinear, periodic lookups for the ``pwt`` BSDF.
+
+A ``pwt`` lookup needs *every* coefficient plane of a view at 4 texels (the
+bilinear footprint).  Stored as textures of 4 channels each, that is 4 x
+``planes`` scalar loads from ``planes / 4`` distant memory regions per view,
+and those loads are what a lookup costs.  Here all planes of a texel are
+adjacent instead (``[level][view][row][column][channel]``, half floats,
+channels padded to an even count), so a corner is ``channels / 2`` 32-bit
+loads from one or two cache lines, each carrying two planes.
+
+Each mip level ``l`` of a view is an ``(H >> l) x (W >> l)`` tile; lookups
+wrap inside the tile (textures tile), so no border texels are stored.  The
+texel-centre convention is the usual one (``x = u * w - 0.5``), the same as
+Dr.Jit's ``Texture`` with linear filtering.
+
+JIT variants gather a pair of half floats per 32-bit load and widen them
+with integer shifts (Dr.Jit's own half-to-float conversion is several times
+slower on CPUs; the widened bits are the half value times 2^-112, and that
+factor is folded into the caller's coefficients).  Scalar variants keep the
+same half-rounded values in a host ``array('f')`` and slice it.
+
+Example
+-------
+>>> import mitsuba as mi
+>>> mi.set_variant("scalar_rgb")
+>>> from pwt_mitsuba import compute as C
+>>> plane = C.TensorXf(C.Float([0.0, 1.0, 2.0, 3.0]), shape=(1, 2, 2))
+>>> store = TexelStore.from_chains([[plane]], height=2, width=2, levels=1)
+>>> [round(x, 3) for x in store.fetch(0, 0.0, 0.5, 0.5, True)]    # between all 4 texels
+[1.5]
+>>> store.channels, store.nbytes()
+(2, 16)
+"""
+
+from __future__ import annotations
+
+import array
+
+import drjit as dr
+import mitsuba as mi
+
+from .. import compute as C
+from .common import dyn_uint, gather_u
+
+__all__ = ["TexelStore"]
+
+#: a half's bits shifted into a float32's place read as the value times 2^-112
+_HALF_SCALE = 2.0 ** 112
+
+
+def _even(n: int) -> int:
+    return 2 * ((n + 1) // 2)
+
+
+class TexelStore:
+    """Images of ``P`` planes ("tiles": views, or view x light pairs) at every mip level.
+
+    Texel-major, half floats.  Build one with :meth:`from_chains` (mip
+    pyramids of plane images) or :meth:`from_texel_images` (single-level
+    images already texel-major, e.g. a BTF's RGB images).  Values below
+    half's normal range are flushed to zero.
+    """
+
+    def __init__(self, flat, n_tiles: int, planes: int, height: int, width: int, levels: int):
+        """``flat``: compute-backend floats ``[level][tile][row][column][channel]``
+        with ``channels`` = ``planes`` rounded up to even (see :meth:`layout`)."""
+        self.n_tiles, self.planes, self.levels = n_tiles, planes, levels
+        (self.channels, self.level_h, self.level_w, self.level_offset,
+         self.texels) = self.layout(n_tiles, planes, height, width, levels)
+        if dr.width(flat) != self.texels * self.channels:
+            raise ValueError(f"texel store: {dr.width(flat)} values given, "
+                             f"{self.texels * self.channels} expected")
+        flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
+        self.jit = dr.is_jit_v(mi.Float)
+        halves = C.to_numpy(flat, dtype="float16")              # host buffer handoff
+        if self.jit:
+            self.data = mi.UInt32(halves.view("uint32"))
+            dr.eval(self.data)
+        else:
+            self.data = array.array("f", halves.astype("float32").tobytes())
+        self.lvl_w = dyn_uint(self.level_w)
+        self.lvl_h = dyn_uint(self.level_h)
+        self.lvl_off = dyn_uint(self.level_offset)
+
+    @staticmethod
+    def layout(n_tiles: int, planes: int, height: int, width: int, levels: int):
+        """``(channels, level_h, level_w, level_offset in texels, total texels)``."""
+        level_h = [max(height >> l, 1) for l in range(levels)]
+        level_w = [max(width >> l, 1) for l in range(levels)]
+        offset, n = [], 0
+        for l in range(levels):
+            offset.append(n)
+            n += n_tiles * level_h[l] * level_w[l]
+        return _even(planes), level_h, level_w, offset, n
+
+    @classmethod
+    def from_chains(cls, chains, height: int, width: int, levels: int):
+        """``chains[t][l]``: the ``[P, H >> l, W >> l]`` planes of tile ``t`` at level ``l``."""
+        n_tiles, planes = len(chains), chains[0][0].shape[0]
+        cp, level_h, level_w, offset, n = cls.layout(n_tiles, planes, height, width, levels)
+        flat = dr.zeros(C.Float, n * cp)
+        for l in range(levels):
+            h, w = level_h[l], level_w[l]
+            for v, chain in enumerate(chains):
+                t = chain[l]
+                if tuple(t.shape) != (planes, h, w):
+                    raise ValueError(f"tile {v} level {l}: planes of shape {tuple(t.shape)}, "
+                                     f"expected {(planes, h, w)}")
+                idx = dr.arange(C.UInt32, planes * h * w)
+                k = idx // (h * w)
+                texel = idx - k * (h * w)
+                dr.scatter(flat, t.array, (offset[l] + v * h * w + texel) * cp + k)
+            dr.eval(flat)
+        return cls(flat, n_tiles, planes, height, width, levels)
+
+    @classmethod
+    def from_texel_images(cls, images, n_tiles: int, planes: int, height: int, width: int):
+        """One level from ``images``: tensors ``[tiles, H, W, P]``, in tile order."""
+        cp, _, _, _, n = cls.layout(n_tiles, planes, height, width, 1)
+        flat = dr.zeros(C.Float, n * cp)
+        t0 = 0
+        for img in images:
+            m = img.shape[0] * height * width
+            if tuple(img.shape[1:]) != (height, width, planes) or t0 + img.shape[0] > n_tiles:
+                raise ValueError(f"texel store: image block of shape {tuple(img.shape)} "
+                                 f"does not fit {n_tiles} tiles of {(height, width, planes)}")
+            idx = dr.arange(C.UInt32, m * planes)
+            texel = idx // planes
+            dr.scatter(flat, img.array, (t0 * height * width + texel) * cp + (idx - texel * planes))
+            dr.eval(flat)
+            t0 += img.shape[0]
+        if t0 != n_tiles:
+            raise ValueError(f"texel store: {t0} tiles given, {n_tiles} expected")
+        return cls(flat, n_tiles, planes, height, width, 1)
+
+    def nbytes(self) -> int:
+        """Render-time bytes of the store (half floats)."""
+        return self.texels * self.channels * 2
+
+    def _footprint(self, view, level, u, v):
+        """Texel indices and bilinear weights of the 4 corners (JIT variants)."""
+        lvl = mi.UInt32(level)
+        w = gather_u(self.lvl_w, lvl)
+        h = gather_u(self.lvl_h, lvl)
+        base = gather_u(self.lvl_off, lvl) + mi.UInt32(view) * (w * h)
+        x = u * mi.Float(w) - 0.5
+        y = v * mi.Float(h) - 0.5
+        xf, yf = dr.floor(x), dr.floor(y)
+        fx, fy = x - xf, y - yf
+        wi, hi = mi.Int32(w), mi.Int32(h)
+        x0, y0 = mi.Int32(xf), mi.Int32(yf)
+        x0 = dr.select(x0 < 0, x0 + wi, dr.select(x0 >= wi, x0 - wi, x0))
+        y0 = dr.select(y0 < 0, y0 + hi, dr.select(y0 >= hi, y0 - hi, y0))
+        x1 = dr.select(x0 + 1 >= wi, 0, x0 + 1)
+        y1 = dr.select(y0 + 1 >= hi, 0, y0 + 1)
+        r0, r1 = base + mi.UInt32(y0) * w, base + mi.UInt32(y1) * w
+        c0, c1 = mi.UInt32(x0), mi.UInt32(x1)
+        gx, gy = 1.0 - fx, 1.0 - fy
+        return ((r0 + c0, gx * gy), (r0 + c1, fx * gy), (r1 + c0, gx * fy), (r1 + c1, fx * fy))
+
+    def _footprint_scalar(self, view, level, u, v):
+        view, level, u, v = int(view), int(level), float(u), float(v)
+        w, h = self.level_w[level], self.level_h[level]
+        base = self.level_offset[level] + view * w * h
+        x, y = u * w - 0.5, v * h - 0.5
+        xf, yf = int(dr.floor(x)), int(dr.floor(y))
+        fx, fy = x - xf, y - yf
+        x0, y0 = xf % w, yf % h
+        x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+        gx, gy = 1.0 - fx, 1.0 - fy
+        return ((base + y0 * w + x0, gx * gy), (base + y0 * w + x1, fx * gy),
+                (base + y1 * w + x0, gx * fy), (base + y1 * w + x1, fx * fy))
+
+    def fetch(self, view, level, u, v, active=True):
+        """The ``P`` planes of ``view`` at ``(u, v)`` in [0, 1)^2, bilinear and periodic.
+
+        ``level`` (float, integral values) picks the mip level.
+        """
+        out = [mi.Float(0.0) for _ in range(self.planes)]
+        return self.accumulate(out, view, level, u, v, 1.0,
+                               [(k, 1.0) for k in range(self.planes)], active)
+
+    def accumulate(self, acc, view, level, u, v, weight, coef, active=True):
+        """``acc[i] += weight * sum of coef_k * plane_k(u, v)`` over planes ``k`` with ``coef[k] = (i, coef_k)``.
+
+        ``coef[k]`` is ``None`` for a plane that does not contribute.  Each
+        corner's dot product is formed as its planes arrive, so only ``len(acc)``
+        sums stay live rather than 4 x ``P`` plane values.  Returns ``acc``.
+        """
+        if self.jit:
+            corners = self._footprint(view, level, u, v)
+        else:
+            corners = self._footprint_scalar(view, level, u, v)
+        q = self.channels // 2
+        if self.jit:    # widened halves are value * 2^-112 (see module doc)
+            coef = [None if c is None else (c[0], c[1] * _HALF_SCALE) for c in coef]
+        for texel, wc in corners:
+            dot = [None] * len(acc)
+            if self.jit:
+                for g in range(q):
+                    lo, hi = 2 * g, 2 * g + 1
+                    use_lo = coef[lo] is not None
+                    use_hi = hi < self.planes and coef[hi] is not None
+                    if not (use_lo or use_hi):
+                        continue
+                    x = dr.gather(mi.UInt32, self.data, texel * q + g, active)
+                    for k, use in ((lo, use_lo), (hi, use_hi)):
+                        if not use:
+                            continue
+                        if k == lo:
+                            bits = ((x << 16) & 0x80000000) | ((x << 13) & 0x0FFFE000)
+                        else:
+                            bits = (x & 0x80000000) | ((x >> 3) & 0x0FFFE000)
+                        i, c = coef[k]
+                        val = dr.reinterpret_array(mi.Float, bits)
+                        dot[i] = val * c if dot[i] is None else dr.fma(val, c, dot[i])
+            else:
+                t = int(texel) * self.channels
+                vals = self.data[t:t + self.planes]
+                for k, x in enumerate(vals):
+                    if coef[k] is not None:
+                        i, c = coef[k]
+                        dot[i] = x * c if dot[i] is None else dot[i] + x * c
+            wcw = wc * weight
+            for i, d in enumerate(dot):
+                if d is not None:
+                    acc[i] = dr.fma(wcw, d, acc[i]) if self.jit else acc[i] + wcw * d
+        return acc
