@@ -84,10 +84,10 @@ from .. import compute as C
 from ..dirmap import DirectionMap
 from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
-from .common import (DirectionTables, dyn_float, gather_f, light_paraboloid_clamped,
-                     local_directions, measured_bsdf_base)
+from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
+                     measured_bsdf_base)
 from .mipmaps import max_levels, mip_chain
-from .texelstore import TexelStore
+from .texelstore import HalfRows, TexelStore
 
 __all__ = ["make_class"]
 
@@ -134,7 +134,9 @@ def make_class():
                 self.K, wi = tabulated_functions(f, i)
                 w.extend(wi)
                 planes.append(view_planes(f, i))
-            self.table = dyn_float(w) if self.K else None      # [view][light][K]
+            # [view * n_lights + light][K], half floats like the planes
+            self.table = (HalfRows(C.Float(w), self.n_views * self.n_lights, self.K)
+                          if self.K else None)
             # keep only planes that are non-zero in some view
             n_planes = lay["n_planes"]
             hw = self.h * self.w
@@ -193,14 +195,8 @@ def make_class():
         def _tabulated(self, view, lw):
             """The view's K tabulated functions at the light (barycentric weights ``lw``)."""
             (l0, l1, l2), (w0, w1, w2) = lw
-            base = view * (self.n_lights * self.K)
-            out = []
-            for k in range(self.K):
-                acc = mi.Float(0.0)
-                for li, wl in ((l0, w0), (l1, w1), (l2, w2)):
-                    acc = dr.fma(wl, gather_f(self.table, base + li * self.K + k), acc)
-                out.append(acc)
-            return out
+            row = view * self.n_lights
+            return self.table.blend(((row + l0, w0), (row + l1, w1), (row + l2, w2)))
 
         # -- the BTF value ---------------------------------------------------------
         def _level(self, si):
@@ -264,8 +260,9 @@ def make_class():
             return dr.select(ok, result, 0.0), ok
 
         def texture_bytes(self) -> int:
-            """Render-time memory of the coefficient atlas (half floats, all mip levels)."""
-            return self.store.nbytes()
+            """Render-time memory: coefficient planes (half floats, all mip levels) and
+            the tabulated light functions."""
+            return self.store.nbytes() + (self.table.nbytes() if self.K else 0)
 
         def to_string(self):
             return (f"PWTBSDF[\n  filename = \"{self.filename}\",\n  kind = {self.kind},\n"

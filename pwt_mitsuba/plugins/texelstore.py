@@ -42,10 +42,89 @@ import mitsuba as mi
 from .. import compute as C
 from .common import dyn_uint, gather_u
 
-__all__ = ["TexelStore"]
+__all__ = ["TexelStore", "HalfRows", "widen_half"]
 
 #: a half's bits shifted into a float32's place read as the value times 2^-112
 _HALF_SCALE = 2.0 ** 112
+
+
+def widen_half(x, high: bool):
+    """The low or high half float of 32-bit words ``x`` as float32 bits, times 2^-112.
+
+    Exact for every finite half whose magnitude is 0 or at least 2^-14 (the
+    stores flush smaller values to zero); infinities and NaNs are never stored.
+    """
+    if high:
+        bits = (x & 0x80000000) | ((x >> 3) & 0x0FFFE000)
+    else:
+        bits = ((x << 16) & 0x80000000) | ((x << 13) & 0x0FFFE000)
+    return dr.reinterpret_array(mi.Float, bits)
+
+
+def _to_words(flat):
+    """Compute-backend floats (even count) -> the active variant's storage.
+
+    JIT variants: ``UInt32`` words of two half floats; scalar variants: a host
+    ``array('f')`` of the half-rounded values.
+    """
+    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
+    halves = C.to_numpy(flat, dtype="float16")                  # host buffer handoff
+    if dr.is_jit_v(mi.Float):
+        data = mi.UInt32(halves.view("uint32"))
+        dr.eval(data)
+        return data
+    return array.array("f", halves.astype("float32").tobytes())
+
+
+class HalfRows:
+    """A table of ``rows`` x ``n`` values in half floats, read a whole row at a time.
+
+    :meth:`blend` returns ``sum_i w_i * row(r_i)`` for a few (row, weight)
+    pairs per lane, e.g. a view's tabulated light functions at the 3 lights of
+    a triangle.
+
+    >>> import mitsuba as mi
+    >>> mi.set_variant("scalar_rgb")
+    >>> from pwt_mitsuba import compute as C
+    >>> t = HalfRows(C.Float([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), rows=2, n=3)
+    >>> [float(x) for x in t.blend([(0, 0.5), (1, 0.5)])]
+    [2.5, 3.5, 4.5]
+    """
+
+    def __init__(self, values, rows: int, n: int):
+        self.rows, self.n, self.words = rows, n, (n + 1) // 2
+        if dr.width(values) != rows * n:
+            raise ValueError(f"half table: {dr.width(values)} values, {rows} x {n} expected")
+        if n % 2:
+            idx = dr.arange(C.UInt32, rows * n)
+            padded = dr.zeros(C.Float, rows * (n + 1))
+            dr.scatter(padded, values, idx + idx // n)
+            values = padded
+        self.jit = dr.is_jit_v(mi.Float)
+        self.data = _to_words(values)
+
+    def nbytes(self) -> int:
+        return self.rows * self.words * 4
+
+    def blend(self, pairs, active=True):
+        """``[sum_i w_i * table[r_i][k] for k < n]`` for ``pairs = [(r_i, w_i), ...]``."""
+        out = [None] * self.n
+        for r, w in pairs:
+            if self.jit:
+                ws = w * _HALF_SCALE
+                base = mi.UInt32(r) * self.words
+                vals = []
+                for g in range(self.words):
+                    x = dr.gather(mi.UInt32, self.data, base + g, active)
+                    vals.append(widen_half(x, False))
+                    vals.append(widen_half(x, True))
+            else:
+                ws = w
+                i = int(r) * 2 * self.words
+                vals = self.data[i:i + self.n]
+            for k in range(self.n):
+                out[k] = vals[k] * ws if out[k] is None else dr.fma(vals[k], ws, out[k])
+        return out
 
 
 def _even(n: int) -> int:
@@ -70,14 +149,8 @@ class TexelStore:
         if dr.width(flat) != self.texels * self.channels:
             raise ValueError(f"texel store: {dr.width(flat)} values given, "
                              f"{self.texels * self.channels} expected")
-        flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
         self.jit = dr.is_jit_v(mi.Float)
-        halves = C.to_numpy(flat, dtype="float16")              # host buffer handoff
-        if self.jit:
-            self.data = mi.UInt32(halves.view("uint32"))
-            dr.eval(self.data)
-        else:
-            self.data = array.array("f", halves.astype("float32").tobytes())
+        self.data = _to_words(flat)
         self.lvl_w = dyn_uint(self.level_w)
         self.lvl_h = dyn_uint(self.level_h)
         self.lvl_off = dyn_uint(self.level_offset)
@@ -207,12 +280,8 @@ class TexelStore:
                     for k, use in ((lo, use_lo), (hi, use_hi)):
                         if not use:
                             continue
-                        if k == lo:
-                            bits = ((x << 16) & 0x80000000) | ((x << 13) & 0x0FFFE000)
-                        else:
-                            bits = (x & 0x80000000) | ((x >> 3) & 0x0FFFE000)
                         i, c = coef[k]
-                        val = dr.reinterpret_array(mi.Float, bits)
+                        val = widen_half(x, k == hi)
                         dot[i] = val * c if dot[i] is None else dr.fma(val, c, dot[i])
             else:
                 t = int(texel) * self.channels
