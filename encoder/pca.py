@@ -79,10 +79,9 @@ def top_eigvecs(G, n, k, iters=12, start=None):
     if not cols:                                     # G = 0 (e.g. constant data, centred)
         return [[0.0] * k for _ in range(n)], [0.0] * k
     GV = product(cols)
-    Bm = [[math.fsum(a * b for a, b in zip(ci, gj)) for gj in GV] for ci in cols]
+    Bm = linalg.matmul(cols, linalg.transpose(GV))
     w, Z = linalg.eigh(Bm)                           # descending
-    X = [[math.fsum(cols[r][i] * Z[r][c] for r in range(len(cols))) for c in range(len(cols))]
-         for i in range(n)]
+    X = linalg.matmul(linalg.transpose(cols), Z)
     kk = min(k, len(cols))
     pad = [0.0] * (k - kk)                           # rank-deficient G: zero columns
     return [r[:kk] + pad for r in X], list(w[:kk]) + pad

@@ -375,7 +375,7 @@ class PWTEncoder:
         Qc = [[row[k] for row in self.basis.Q] for k in range(self.nb)]
         Wc = linalg.orthonormalize(funcs, against=Qc, tol=1e-6)
         Uc = Qc + Wc
-        M = [math.fsum(u[l] * f[l] for l in range(L)) for u in Uc for f in funcs]
+        M = [x for r in linalg.matmul(Uc, linalg.transpose(funcs)) for x in r]
         rows = [list(c) for c in Uc] + [list(f) for f in funcs]
         F = C.tensor([x for r in rows for x in r], (self.n_funcs, L))
         U = C.tensor([Uc[k][l] for l in range(L) for k in range(self.n_a)], (L, self.n_a))

@@ -1,4 +1,4 @@
-"""Small dense linear algebra in double precision (pure Python).
+"""Small dense linear algebra in double precision, on the host.
 
 The matrices this project decomposes are small -- a per-view polynomial design
 matrix (e.g. 81 lights x 28 monomials) or a K x K Gram matrix of a truncated
@@ -26,6 +26,9 @@ from __future__ import annotations
 
 import math
 
+import drjit as dr
+from drjit.scalar import ArrayXf64 as _Vec
+
 __all__ = ["eigh", "svd", "pinv", "matmul", "transpose", "identity", "orthonormalize"]
 
 
@@ -40,8 +43,12 @@ def identity(n):
 
 def matmul(A, B):
     """Product of two list-of-rows matrices."""
-    Bt = transpose(B)
-    return [[math.fsum(a * b for a, b in zip(row, col)) for col in Bt] for row in A]
+    cols = [_Vec(c) for c in zip(*B)] if B else []
+    out = []
+    for row in A:
+        r = _Vec(row)
+        out.append([dr.sum(r * c) for c in cols])
+    return out
 
 
 def orthonormalize(cols, against=(), tol: float = 1e-9):
@@ -56,22 +63,23 @@ def orthonormalize(cols, against=(), tol: float = 1e-9):
     >>> [round(x, 9) for x in q[1]]
     [0.707106781, -0.707106781, 0.0]
     """
-    basis = [list(c) for c in against]
+    # vectors as Dr.Jit scalar float64 arrays: each dot product is one C++ loop
+    # (sequential, so deterministic: encoder and decoder get identical bits)
+    basis = [_Vec(c) for c in against]
     out = []
     for c in cols:
-        v = [float(x) for x in c]
-        n0 = math.sqrt(math.fsum(x * x for x in v))
+        v = _Vec(c)
+        n0 = math.sqrt(dr.sum(v * v))
         for _ in range(2):
             for b in basis:
-                g = math.fsum(x * y for x, y in zip(b, v))
-                v = [x - g * y for x, y in zip(v, b)]
-        n1 = math.sqrt(math.fsum(x * x for x in v))
+                v = v - dr.sum(b * v) * b
+        n1 = math.sqrt(dr.sum(v * v))
         if n0 == 0.0 or n1 <= tol * n0:
             out.append([0.0] * len(v))
             continue
-        v = [x / n1 for x in v]
+        v = v * (1.0 / n1)
         basis.append(v)
-        out.append(v)
+        out.append([float(x) for x in v])
     return out
 
 
