@@ -125,6 +125,12 @@ def measure(material, path, work, log):
                                                                rep["fit_residual_mse"]))
         log(f"{material}: pwt <= {r:.0%} PSNR {out[f'pwt_{int(r * 100)}']['psnr']:.2f} dB  "
             f"({rep['bytes']} bytes, encode {t:.1f} s)")
+    # the same 50 % budget with twice the default principal light functions per view
+    f = os.path.join(work, "pwt-0.5-k16.pwt")
+    encode_pwt(open_btf(path), f, target=Target("ratio", 0.5), pca_components=16,
+               progress=False)
+    out["pwt_50_k16"] = score(path, f)
+    log(f"{material}: pwt <= 50% --pca-components 16 PSNR {out['pwt_50_k16']['psnr']:.2f} dB")
     out["encode_s"] = out["pwt_25"]["encode_s"]
     out["encode_over_read"] = out["encode_s"] / out["read_s"]
     out["pca"] = []
@@ -145,6 +151,9 @@ def measure(material, path, work, log):
         "pwt_50_gain_db": out["pwt_50"]["psnr"] - p["psnr"],
         "pwt_50_plus_3db": (out["pwt_50"]["psnr"] >= p["psnr"] + 3.0
                             and out["pwt_50"]["bytes"] <= 0.5 * p["ptm_rgb_bytes"]),
+        "pwt_50_k16_gain_db": out["pwt_50_k16"]["psnr"] - p["psnr"],
+        "pwt_50_k16_plus_3db": (out["pwt_50_k16"]["psnr"] >= p["psnr"] + 3.0
+                                and out["pwt_50_k16"]["bytes"] <= 0.5 * p["ptm_rgb_bytes"]),
         "pwt_beats_pca": all(c["pwt"]["rmse"] < c["pca"]["rmse"]
                              and c["pwt"]["bytes"] <= c["pca"]["bytes"] for c in out["pca"]),
         "encode_under_60s": out["encode_s"] < 60.0,
@@ -204,6 +213,8 @@ def markdown(res):
     rows = [("PWT RMSE below PTM-RGB's at <= 25 % of its bytes", "pwt_25_beats_ptm_rgb", None),
             ("PWT >= PTM-RGB + 3 dB at <= 50 % of its bytes", "pwt_50_plus_3db",
              "pwt_50_gain_db"),
+            ("... the same with `--pca-components 16`", "pwt_50_k16_plus_3db",
+             "pwt_50_k16_gain_db"),
             ("PWT beats per-view PCA at equal bytes (K = 1, 2)", "pwt_beats_pca", None),
             ("encode < 1 minute", "encode_under_60s", "encode_s"),
             ("encode <= 2 x read time", "encode_le_2x_read", "encode_over_read")]
@@ -211,7 +222,7 @@ def markdown(res):
         cells = []
         for m in res["materials"]:
             g = m["goals"]
-            if num == "pwt_50_gain_db":
+            if num in ("pwt_50_gain_db", "pwt_50_k16_gain_db"):
                 cells.append(f"{yn(g[key])} ({g[num]:+.2f} dB)")
             elif num == "encode_s":
                 cells.append(f"{yn(g[key])} ({m['encode_s']:.1f} s)")
