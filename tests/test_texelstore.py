@@ -1,0 +1,137 @@
+"""The plugins' texel store: half widening, bilinear periodic lookups, mip levels, row tables."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import drjit as dr
+import mitsuba as mi
+import pytest
+
+from pwt_mitsuba import compute as C
+
+
+def _plane_values(p, h, w, seed):
+    rng = random.Random(seed)
+    # a mix of magnitudes and signs, including exact zeros and tiny values (flushed)
+    vals = []
+    for _ in range(p * h * w):
+        r = rng.random()
+        if r < 0.05:
+            vals.append(0.0)
+        elif r < 0.08:
+            vals.append(1e-6)
+        else:
+            vals.append(rng.choice((-1, 1)) * 10 ** rng.uniform(-3, 2))
+    return vals
+
+
+def _first(x):
+    """The first lane of a JIT value, or a scalar variant's float."""
+    return float(x) if isinstance(x, (int, float)) else float(dr.ravel(x)[0])
+
+
+def _half(x):
+    import numpy as np
+    return float(np.float32(np.float16(x))) if abs(x) >= 2.0 ** -14 else 0.0
+
+
+def _bilinear(img, h, w, u, v):
+    """Reference: periodic bilinear lookup of a row-major h x w list, texel centres at +0.5."""
+    x, y = u * w - 0.5, v * h - 0.5
+    x0, y0 = math.floor(x), math.floor(y)
+    fx, fy = x - x0, y - y0
+
+    def at(i, j):
+        return img[(j % h) * w + (i % w)]
+    return ((at(x0, y0) * (1 - fx) + at(x0 + 1, y0) * fx) * (1 - fy)
+            + (at(x0, y0 + 1) * (1 - fx) + at(x0 + 1, y0 + 1) * fx) * fy)
+
+
+def test_widen_half_is_exact(variant):
+    if variant == "scalar_rgb":
+        pytest.skip("the bit widening is the JIT path")
+    import numpy as np
+    from pwt_mitsuba.plugins.texelstore import _HALF_SCALE, widen_half
+    rng = np.random.default_rng(0)
+    vals = np.concatenate([rng.standard_normal(2000) * 10.0 ** rng.uniform(-4, 4, 2000),
+                           [0.0, -0.0, 2.0 ** -14, -(2.0 ** -14), 65504.0, -65504.0]])
+    halves = vals.astype(np.float16)
+    halves[np.abs(halves.astype(np.float32)) < 2.0 ** -14] = 0
+    words = mi.UInt32(halves.view(np.uint32))
+    lo = np.asarray(widen_half(words, False)) * _HALF_SCALE
+    hi = np.asarray(widen_half(words, True)) * _HALF_SCALE
+    got = np.stack([lo, hi], axis=1).ravel()
+    assert np.array_equal(got, halves.astype(np.float32))
+
+
+@pytest.mark.parametrize("planes", [1, 3, 5])
+def test_fetch_is_periodic_bilinear_at_every_level(variant, planes):
+    from pwt_mitsuba.plugins.mipmaps import mip_chain
+    from pwt_mitsuba.plugins.texelstore import TexelStore
+    h, w, views, levels = 4, 8, 3, 3
+    chains, refs = [], []
+    for v in range(views):
+        t = C.TensorXf(C.Float(_plane_values(planes, h, w, seed=v)), shape=(planes, h, w))
+        chain = mip_chain(t, levels, "haar")
+        chains.append(chain)
+        refs.append([[_half(x) for x in c.array] for c in chain])
+    store = TexelStore.from_chains(chains, h, w, levels)
+    assert store.channels == planes + planes % 2
+    assert store.nbytes() == store.channels * 2 * views * (32 + 8 + 2)
+    rng = random.Random(1)
+    for _ in range(40 if variant == "scalar_rgb" else 200):
+        v, lvl = rng.randrange(views), rng.randrange(levels)
+        u_, v_ = rng.random(), rng.random()
+        if rng.random() < 0.2:                      # at and across the tile's edges
+            u_ = rng.choice((0.0, 1.0 - 1e-6, 0.5 / (w >> lvl)))
+        got = store.fetch(v, float(lvl), u_, v_)
+        hl, wl = h >> lvl, w >> lvl
+        for k in range(planes):
+            img = refs[v][lvl][k * hl * wl:(k + 1) * hl * wl]
+            want = _bilinear(img, hl, wl, u_, v_)
+            assert abs(_first(got[k]) - want) <= 1e-5 * max(1.0, abs(want)) + 1e-6, (v, lvl, k)
+
+
+def test_accumulate_forms_weighted_dot_products(variant):
+    from pwt_mitsuba.plugins.texelstore import TexelStore
+    h, w, planes = 2, 2, 4
+    vals = [float(k + 1) for k in range(planes) for _ in range(h * w)]   # plane k == k + 1
+    t = C.TensorXf(C.Float(vals), shape=(planes, h, w))
+    store = TexelStore.from_chains([[t]], h, w, 1)
+    acc = [mi.Float(0.0), mi.Float(0.0)]
+    coef = [(0, 2.0), None, (1, 0.5), (0, -1.0)]      # acc0 = 2*1 - 4, acc1 = 0.5 * 3
+    store.accumulate(acc, 0, 0.0, 0.3, 0.7, 3.0, coef)
+    assert abs(_first(acc[0]) - 3.0 * (2.0 - 4.0)) < 1e-5
+    assert abs(_first(acc[1]) - 3.0 * 1.5) < 1e-5
+
+
+def test_texel_images_and_bad_shapes(variant):
+    from pwt_mitsuba.plugins.texelstore import TexelStore
+    h, w = 2, 3
+    imgs = [C.TensorXf(C.Float([float(i + 10 * t) for i in range(2 * h * w * 3)]),
+                       shape=(2, h, w, 3)) for t in range(2)]
+    store = TexelStore.from_texel_images(imgs, 4, 3, h, w)
+    # tile 3 = second block's second image; texel (x=1, y=1), channel 2
+    got = store.fetch(3, 0.0, 1.5 / w, 1.5 / h)
+    want = 10.0 + ((1 * h + 1) * w + 1) * 3 + 2
+    assert abs(_first(got[2]) - want) <= 0.05
+    with pytest.raises(ValueError, match="tiles given"):
+        TexelStore.from_texel_images(imgs[:1], 4, 3, h, w)
+    with pytest.raises(ValueError, match="does not fit"):
+        TexelStore.from_texel_images([C.TensorXf(C.Float([0.0] * 8), shape=(1, 2, 2, 2))],
+                                     1, 3, h, w)
+
+
+def test_half_rows_blend(variant):
+    from pwt_mitsuba.plugins.texelstore import HalfRows
+    vals = [0.25 * (r + 1) * (k - 1) for r in range(4) for k in range(5)]   # odd row length
+    t = HalfRows(C.Float(vals), rows=4, n=5)
+    assert t.nbytes() == 4 * 3 * 4
+    out = t.blend([(1, 0.5), (3, 0.25)])
+    for k in range(5):
+        want = 0.5 * 0.5 * (k - 1) + 0.25 * 1.0 * (k - 1)
+        assert abs(_first(out[k]) - want) < 1e-6
+    with pytest.raises(ValueError, match="values"):
+        HalfRows(C.Float([1.0, 2.0, 3.0]), rows=2, n=2)
