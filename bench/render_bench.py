@@ -15,6 +15,12 @@ with four materials, same spp and seed:
 * ``pwt-poly``: the same budget with ``--basis poly`` (polynomials only);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
+``--tile N`` renders a BTF of N x the resolution instead: the input repeated
+N x N times (written once next to the input as ``<stem>-tiled<N>.rbtf`` and
+encoded like any other).  The content stays that of the input, but the data a
+lookup touches grows like real high-resolution captures (N^2 x the texels), so
+the rows show how each plugin's cost scales with the BTF's size.
+
 Every material renders once to compile its kernel, then ``--rounds`` times,
 interleaved (round-robin), so machine noise hits all of them alike; the table
 reports the median time of each as a **ratio** to ``diffuse+bitmap`` and to
@@ -54,6 +60,37 @@ def scene_dict(mi, bsdf, width=320, height=240, spp=32):
     }
 
 
+def tiled(path, n):
+    """``path`` repeated ``n x n`` times in space, written once beside it (``.rbtf``)."""
+    import drjit as dr
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.btf import FunctionBTF
+    from pwt_mitsuba.formats import open_btf, write_btf
+    out = f"{os.path.splitext(path)[0]}-tiled{n}.rbtf"
+    if os.path.exists(out):
+        return out
+    src = open_btf(path)
+    h, w = src.height, src.width
+
+    def view(i):
+        t = src.view(i)                                  # [L, h, w, 3]
+        nl = t.shape[0]
+        idx = dr.arange(C.UInt32, nl * n * h * n * w * 3)
+        c = idx % 3
+        x = (idx // 3) % (n * w)
+        y = (idx // (3 * n * w)) % (n * h)
+        l_ = idx // (3 * n * w * n * h)
+        v = dr.gather(C.Float, t.array, ((l_ * h + y % h) * w + x % w) * 3 + c)
+        return C.TensorXf(v, shape=(nl, n * h, n * w, 3))
+
+    big = FunctionBTF(view, src.view_dirs, src.light_dirs, n * w, n * h,
+                      name=f"{src.name}-tiled{n}", cosine_included=src.cosine_included,
+                      meta=dict(src.meta, tiled=n))
+    print(f"writing {out} ({n * w} x {n * h}) ...", file=sys.stderr, flush=True)
+    write_btf(big, out)
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--btf", help="ground-truth BTF (default: the demo's built-in one)")
@@ -63,9 +100,16 @@ def main(argv=None):
     p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--uv-scale", default="6, 3")
     p.add_argument("--variant", default=None)
+    p.add_argument("--tile", type=int, default=1,
+                   help="render the input repeated N x N times (N x the resolution)")
     p.add_argument("--data", default=os.path.join(HERE, "..", "bench-data"))
-    p.add_argument("--out", default=os.path.join(HERE, "results", "render.json"))
+    p.add_argument("--out", default=None,
+                   help="JSON result (default: bench/results/render.json, or "
+                        "render-tiled<N>.json with --tile)")
     a = p.parse_args(argv)
+    if a.out is None:
+        name = "render.json" if a.tile <= 1 else f"render-tiled{a.tile}.json"
+        a.out = os.path.join(HERE, "results", name)
 
     import mitsuba as mi
     import pwt_mitsuba
@@ -81,6 +125,8 @@ def main(argv=None):
     pwt_mitsuba.register()
     os.makedirs(a.data, exist_ok=True)
     btf_path = a.btf or default_btf(a.data, quiet=True)
+    if a.tile > 1:
+        btf_path = tiled(btf_path, a.tile)
     ref = open_btf(btf_path)
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(btf_path))[0])
     pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-basis-auto.pwt"
@@ -125,7 +171,7 @@ def main(argv=None):
     files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
              "pwt-poly": os.path.getsize(poly_path), "ptm": os.path.getsize(ptm_path)}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
-           "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height],
+           "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height], "tile": a.tile,
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
            "load_average_1min": os.getloadavg()[0],
            "median_seconds_do_not_quote": med,
@@ -136,7 +182,8 @@ def main(argv=None):
     with open(a.out, "w") as f:
         json.dump(res, f, indent=2)
     md = [f"Render benchmark ({variant}, {a.spp} spp, 320 x 240, preview sphere; BTF "
-          f"{ref.width} x {ref.height} texels, {ref.n_views} x {ref.n_lights} directions; "
+          f"{ref.width} x {ref.height} texels"
+          f"{f' (the input tiled {a.tile} x {a.tile})' if a.tile > 1 else ''}, {ref.n_views} x {ref.n_lights} directions; "
           f"median of {a.rounds} interleaved rounds, ratios measured in one run; 1-minute load "
           f"average {res['load_average_1min']:.1f}):", "",
           "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes | file bytes |",
