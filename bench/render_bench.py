@@ -13,6 +13,8 @@ with four materials, same spp and seed:
   ``pwt-encode``'s defaults -- ``--basis auto``, degree chosen by held-out
   lights -- unless given);
 * ``pwt-poly``: the same budget with ``--basis poly`` (polynomials only);
+* ``pwt-16planes``: the same budget and basis as ``pwt`` with ``--max-planes 16``
+  (the render budget: at most 16 coefficient planes per view);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
@@ -131,10 +133,12 @@ def main(argv=None):
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(btf_path))[0])
     pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-basis-auto.pwt"
     poly_path = f"{stem}-pwt{a.ratio:g}-basis-poly.pwt"
-    for path, basis in ((pwt_path, "auto"), (poly_path, "poly")):
+    capped_path = f"{stem}-pwt{a.ratio:g}-basis-auto-planes16.pwt"
+    for path, basis, planes in ((pwt_path, "auto", None), (poly_path, "poly", None),
+                                (capped_path, "auto", 16)):
         if not os.path.exists(path):
             encode_pwt(ref, path, target=Target("ratio", a.ratio), max_degree="auto",
-                       basis=basis, progress=False)
+                       basis=basis, max_planes=planes, progress=False)
     ptm_path = f"{stem}-ptm-rgb.pwt"
     if not os.path.exists(ptm_path):
         encode_ptm(ref, ptm_path, progress=False)
@@ -152,6 +156,7 @@ def main(argv=None):
         "btf": {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale},
         "pwt": {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale},
         "pwt-poly": {"type": "pwt", "filename": poly_path, "uv_scale": a.uv_scale},
+        "pwt-16planes": {"type": "pwt", "filename": capped_path, "uv_scale": a.uv_scale},
         "ptm": {"type": "pwt", "filename": ptm_path, "uv_scale": a.uv_scale},
     }
     scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
@@ -165,11 +170,20 @@ def main(argv=None):
         print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
     mem = {"diffuse+bitmap": tex.size * 4}
-    for k in ("btf", "pwt", "pwt-poly", "ptm"):
+    for k in ("btf", "pwt", "pwt-poly", "pwt-16planes", "ptm"):
         mem[k] = next(s.bsdf() for s in scenes[k].shapes()
                       if hasattr(s.bsdf(), "texture_bytes")).texture_bytes()
     files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
-             "pwt-poly": os.path.getsize(poly_path), "ptm": os.path.getsize(ptm_path)}
+             "pwt-poly": os.path.getsize(poly_path), "pwt-16planes": os.path.getsize(capped_path),
+             "ptm": os.path.getsize(ptm_path)}
+    from encoder.evaluate import evaluate
+    paths = {"pwt": pwt_path, "pwt-poly": poly_path, "pwt-16planes": capped_path,
+             "ptm": ptm_path}
+    btf_rmse = {"btf": 0.0}
+    for k, path in paths.items():
+        btf_rmse[k] = evaluate(ref, open_btf(path))["rmse"]
+    planes = {k: len(next(s.bsdf() for s in scenes[k].shapes()
+                          if hasattr(s.bsdf(), "texture_bytes")).plane_ids) for k in paths}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
            "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height], "tile": a.tile,
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
@@ -177,7 +191,8 @@ def main(argv=None):
            "median_seconds_do_not_quote": med,
            "time_vs_diffuse_bitmap": {k: med[k] / med["diffuse+bitmap"] for k in med},
            "time_vs_btf": {k: med[k] / med["btf"] for k in med},
-           "texture_bytes": mem, "file_bytes": files}
+           "texture_bytes": mem, "file_bytes": files, "btf_rmse": btf_rmse,
+           "planes": planes}
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     with open(a.out, "w") as f:
         json.dump(res, f, indent=2)
@@ -186,11 +201,14 @@ def main(argv=None):
           f"{f' (the input tiled {a.tile} x {a.tile})' if a.tile > 1 else ''}, {ref.n_views} x {ref.n_lights} directions; "
           f"median of {a.rounds} interleaved rounds, ratios measured in one run; 1-minute load "
           f"average {res['load_average_1min']:.1f}):", "",
-          "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes | file bytes |",
-          "|---|---|---|---|---|"]
+          "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes "
+          "| file bytes | planes | BTF RMSE |",
+          "|---|---|---|---|---|---|---|"]
     for k in mats:
+        rm = btf_rmse.get(k)
         md.append(f"| {k} | {res['time_vs_diffuse_bitmap'][k]:.2f} | {res['time_vs_btf'][k]:.2f} "
-                  f"| {mem[k]} | {files.get(k, '-')} |")
+                  f"| {mem[k]} | {files.get(k, '-')} | {planes.get(k, '-')} "
+                  f"| {'-' if rm is None else f'{rm:.5f}'} |")
     with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))

@@ -262,6 +262,9 @@ class PWTEncoder:
         self.timings = {}
         self.header_bytes = self.header_size()
         self._stats_memo = {}
+        # per colour channel: highest polynomial degree (-1: none) and most principal
+        # functions a band may use (the render budget of --max-planes); None: no limit
+        self.caps = None
 
     # -- phase 1: read, fit, transform, statistics --------------------------------
     def analyse(self):
@@ -456,6 +459,9 @@ class PWTEncoder:
         etot = etot * ws
         best_j, best_deg = C.Float(etot), dr.full(C.Int32, -1, ng)
         best_d, best_r = C.Float(etot), dr.zeros(C.Float, ng)
+        if self.caps is not None:
+            dcap = dr.gather(C.Int32, C.Int32(self.caps[0]), ch)
+            tcap = dr.gather(C.Int32, C.Int32(self.caps[1]), ch)
         if self.basis_mode != "pca":
             tail = C.Float(etot)
             acc_d = dr.zeros(C.Float, ng)
@@ -474,6 +480,8 @@ class PWTEncoder:
                 dist = acc_d + dr.maximum(tail, 0.0)
                 j = dist + lam * acc_r
                 better = j < best_j
+                if self.caps is not None:
+                    better &= dcap >= deg
                 best_j = dr.select(better, j, best_j)
                 best_deg = dr.select(better, deg, best_deg)
                 best_d = dr.select(better, dist, best_d)
@@ -495,6 +503,8 @@ class PWTEncoder:
                 j = dist + lam * acc_r
                 bj, bdeg, bp, bd, br = run[-1]
                 better = j < bj
+                if self.caps is not None:
+                    better &= tcap >= t + 1
                 run.append((dr.select(better, j, bj), dr.select(better, -1, bdeg),
                             dr.select(better, t + 1, bp), dr.select(better, dist, bd),
                             dr.select(better, acc_r, br)))
@@ -519,6 +529,87 @@ class PWTEncoder:
         d_tot, *r_view = _host(tot)
         r_view = [r + _VIEW_OVERHEAD + ns * 3 * (0.35 if K else 0.25) for r in r_view]
         return best_deg, best_pca, kv, d_tot + self.resid_total, sum(r_view), r_view
+
+    def planes_of(self, caps) -> int:
+        """Coefficient planes the ``pwt`` BSDF stores at most under per-channel ``caps``."""
+        dcap, tcap = caps
+        return sum((self.cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dcap, tcap))
+
+    def used_caps(self, degrees, pca):
+        """The per-channel (degree, principal-function count) maxima of a solution."""
+        ns3 = self.ns * 3
+        dh, ph = _host(degrees, "int32"), _host(pca, "int32")
+        dcap, tcap = [-1, -1, -1], [0, 0, 0]
+        for i in range(len(dh)):
+            ch = (i % ns3) % 3
+            if ph[i] > 0:
+                tcap[ch] = max(tcap[ch], ph[i])
+            elif dh[i] >= 0:
+                dcap[ch] = max(dcap[ch], dh[i])
+        return dcap, tcap
+
+    def limit_planes(self, delta, max_planes: int, kappa=1.0) -> dict:
+        """Per-channel caps so the ``pwt`` BSDF stores at most ``max_planes`` planes.
+
+        Greedy at step ``delta``: starting from the maxima the unconstrained
+        solution uses, repeatedly lower the cap (a channel's polynomial degree
+        or its number of principal functions) that raises the Lagrangian
+        ``D + lambda R`` least per plane saved.  Sets :attr:`caps` (later
+        rate control respects them) and returns a summary.
+        """
+        self.caps = None
+        qerr, bits = self._stats(delta)
+        deg, pca, _, d, r, _ = self._choose(delta, qerr, bits, kappa)
+        lam = _LAMBDA * delta * delta
+        caps = self.used_caps(deg, pca)
+        start = self.planes_of(caps)
+        j_now = d + lam * r
+        while self.planes_of(caps) > max_planes:
+            best = None
+            for ch in range(3):
+                for kind in (0, 1):
+                    cur = caps[kind][ch]
+                    if cur <= (-1 if kind == 0 else 0):
+                        continue
+                    trial = ([list(caps[0]), list(caps[1])])
+                    trial[kind][ch] = cur - 1
+                    saved = self.planes_of(caps) - self.planes_of(trial)
+                    self.caps = trial
+                    _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
+                    cost = (d_ + lam * r_ - j_now) / saved
+                    if best is None or cost < best[0]:
+                        best = (cost, trial, d_ + lam * r_)
+            if best is None:
+                break
+            _, caps, j_now = best
+        # a degree step frees several planes at once: spend what is left of the budget
+        # on the raise (of any channel's cap, up to the unconstrained maxima) that lowers
+        # the Lagrangian most per plane added
+        top = self.used_caps(deg, pca)
+        while True:
+            best = None
+            for ch in range(3):
+                for kind in (0, 1):
+                    if caps[kind][ch] >= top[kind][ch]:
+                        continue
+                    trial = ([list(caps[0]), list(caps[1])])
+                    trial[kind][ch] += 1
+                    added = self.planes_of(trial) - self.planes_of(caps)
+                    if self.planes_of(trial) > max_planes:
+                        continue
+                    self.caps = trial
+                    _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
+                    gain = (j_now - (d_ + lam * r_)) / max(added, 1)
+                    if gain > 0 and (best is None or gain > best[0]):
+                        best = (gain, trial, d_ + lam * r_)
+            if best is None:
+                break
+            _, caps, j_now = best
+        self.caps = (list(caps[0]), list(caps[1]))
+        return {"max_planes": int(max_planes), "planes_before": start,
+                "planes": self.planes_of(self.caps),
+                "max_degree_per_channel": list(self.caps[0]),
+                "pca_per_channel": list(self.caps[1])}
 
     def estimate(self, delta, kappa=1.0):
         """(total distortion, total bytes) estimated at step ``delta``."""
@@ -735,8 +826,8 @@ def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24, guess=None):
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
-               max_degree=6, bits=16, basis="auto", pca_components=None, progress=True, inputs=(),
-               spill_bytes=1 << 30) -> dict:
+               max_degree=6, bits=16, basis="auto", pca_components=None, max_planes=None,
+               progress=True, inputs=(), spill_bytes=1 << 30) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
     The report holds ``bytes`` (file size), ``budget_bytes`` (size targets),
@@ -750,10 +841,22 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     degree lowers the error at the measured lights but oscillates between
     them); the report then holds ``degree_selection``.
 
+    ``max_planes`` is a render budget: the ``pwt`` BSDF's lookup cost grows
+    with the coefficient planes it stores per view (one per light function
+    and colour channel any band uses), so with ``max_planes`` the encoder caps,
+    per colour channel, the polynomial degree and the number of principal
+    functions until at most that many planes remain (greedy, by the smallest
+    rate-distortion loss per plane saved; :meth:`PWTEncoder.limit_planes`),
+    then runs the rate control within those caps.  The report's ``planes``
+    is what the file's bands use.
+
     Raises :class:`BTFError` with a clear message when a quality target cannot
     be met (e.g. the max-degree fit alone is too coarse) or a size budget is
     smaller than the smallest possible file.
     """
+    if max_planes is not None and int(max_planes) < 1:
+        raise BTFError(getattr(btf, "path", None),
+                       f"--max-planes {max_planes} must be at least 1")
     target = target or Target("ratio", 0.25)
     t_start = time.perf_counter()
     degree_selection = None
@@ -780,6 +883,10 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
             nv = btf.n_views
             sample = list(range(0, nv, max(2, nv // 16))) if nv >= 16 else None
             kappa, best, delta = 1.0, None, None
+            if max_planes is not None:
+                d0 = _solve(lambda x: enc.estimate(x)[1], budget * 0.99, lo, hi,
+                            increasing=False, rtol=0.03)
+                report["plane_limit"] = enc.limit_planes(d0, int(max_planes))
             for _round in range(8):
                 # (before calibration a rough step is enough: kappa moves it anyway)
                 delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
@@ -824,6 +931,10 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                                          f"{what} alone gives {got[target.kind]:.6g}; raise "
                                          f"--max-degree" + (" or --pca-components" if enc.K
                                                             else ""))
+            if max_planes is not None:
+                d0 = _solve(lambda x: enc.estimate(x)[0], dmax, lo, hi, increasing=True,
+                            rtol=0.03)
+                report["plane_limit"] = enc.limit_planes(d0, int(max_planes))
             # rounds check the exact distortion only; the blocks are coded once at the end
             rho = 1.0
             delta = None
@@ -839,6 +950,8 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                     hint = ("raise --bits" if not enc.K else
                             "each subband uses one light basis (polynomials or principal "
                             "functions); raise --max-degree or --pca-components, or --bits")
+                    if enc.caps is not None:
+                        hint += ", or --max-planes"
                     raise BTFError(btf.path, f"cannot reach --{target.kind} {target.value:g} "
                                              f"with --bits {enc.bits}: best is "
                                              f"{got[target.kind]:.6g}; {hint}")
@@ -858,8 +971,16 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 key = f"pca{t}" if t else str(d)
                 hist[key] = hist.get(key, 0) + 1
                 uses["pca" if t else ("poly" if d >= 0 else "pruned")] += 1
+        dcap, tcap = [-1, -1, -1], [0, 0, 0]
+        for dg, pc in degs:
+            for i, (d, t) in enumerate(zip(dg, pc)):
+                if t:
+                    tcap[i % 3] = max(tcap[i % 3], t)
+                elif d >= 0:
+                    dcap[i % 3] = max(dcap[i % 3], d)
         report.update({
             "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm,
+            "planes": enc.planes_of((dcap, tcap)),
             "ratio_vs_ptm_rgb": size / ptm, "delta": delta, "wavelet": enc.wavelet,
             "depth": enc.depth, "max_degree": enc.max_degree, "bits": enc.bits,
             "degree_histogram": dict(sorted(hist.items())), "basis": enc.basis_mode,

@@ -295,3 +295,35 @@ def test_holdout_interpolation_floor_matches_a_direct_computation():
     want = math.sqrt(sse / (len(held) * y.shape[1]))
     assert res["held_out_lights"] == held and abs(res["rmse"] - want) < 1e-5 * max(want, 1e-3)
     assert res["rmse"] > 1e-3                                 # the lobes are not interpolable
+
+
+def test_max_planes_caps_what_the_plugin_stores(tmp_path):
+    """--max-planes: the file's bands use at most N (function, channel) planes, the plugin
+    stores no more, size and quality targets still hold, and fewer planes cost error."""
+    import mitsuba as mi
+    import pwt_mitsuba
+    b = glossy_btf(size=16, n_views=3, gloss=60.0)
+    free = encode_pwt(b, tmp_path / "free.pwt", target=Target("ratio", 0.5), max_degree=3,
+                      progress=False)
+    assert free["planes"] > 8 and "plane_limit" not in free
+    rm = {}
+    for n in (8, 3):
+        out = tmp_path / f"p{n}.pwt"
+        rep = encode_pwt(b, out, target=Target("ratio", 0.5), max_degree=3, max_planes=n,
+                         progress=False)
+        assert rep["planes"] <= n and rep["plane_limit"]["planes"] <= n
+        assert rep["bytes"] <= rep["budget_bytes"]
+        ev = evaluate(b, open_pwt(out))
+        assert abs(ev["rmse"] - rep["rmse"]) < 1e-6
+        rm[n] = ev["rmse"]
+        mi.set_variant("scalar_rgb")
+        pwt_mitsuba.register()
+        bsdf = mi.load_dict({"type": "pwt", "filename": str(out)})
+        assert len(bsdf.plane_ids) <= n
+    assert free["rmse"] <= rm[8] * (1 + 1e-3) and rm[8] < rm[3], (free["rmse"], rm)
+    rep = encode_pwt(b, tmp_path / "q.pwt", target=Target("psnr", 30.0), max_degree=3,
+                     max_planes=6, progress=False)
+    assert rep["psnr"] >= 30.0 - 1e-6 and rep["planes"] <= 6
+    with pytest.raises(BTFError, match="--max-planes 0 must be at least 1"):
+        encode_pwt(b, tmp_path / "z.pwt", target=Target("ratio", 0.5), max_planes=0,
+                   progress=False)

@@ -44,6 +44,10 @@ def _parser():
     p.add_argument("--pca-components", type=int, default=None,
                    help="most principal light functions a view stores (--basis pca/auto; "
                         "default 8, at most lights - 1)")
+    p.add_argument("--max-planes", type=int, default=None,
+                   help="render budget (pwt): at most N coefficient planes per view, one per "
+                        "light function and colour channel; the pwt BSDF's lookup cost grows "
+                        "with them (default: no limit)")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
@@ -94,7 +98,8 @@ def _main(argv):
         target = Target(*crit[0]) if crit else Target("ratio", 0.25)
         rep = encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
                          max_degree=_degree(a.max_degree), bits=a.bits, basis=a.basis,
-                         pca_components=a.pca_components, progress=progress)
+                         pca_components=a.pca_components,
+                         max_planes=a.max_planes, progress=progress)
     else:
         if crit:
             fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
