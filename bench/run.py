@@ -11,6 +11,7 @@ Runs, in this order (each writes its own tables under ``bench/results/``):
 3. ``pwt-rd`` on pebbles -- rate-distortion curves (``rd-pebbles.png``), both bases;
 4. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
    built-in ``diffuse`` + ``bitmap`` on one scene (ratios from one run), render-time memory;
+   again with the BTF tiled 2 x 2 (``--tile 2``: how the costs scale with resolution);
 5. ``bench/basis_cost.py`` -- quality vs render cost of ``--pca-components`` K;
 6. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
 
@@ -79,6 +80,8 @@ def main(argv=None):
     var = ["--variant", a.variant] if a.variant else []
     if "render" not in skip:
         _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"), *var])
+        _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"),
+              "--tile", "2", *var])
     if "cost" not in skip:
         _run(["bench/basis_cost.py"])
     if "compare" not in skip:
@@ -97,6 +100,7 @@ def main(argv=None):
         _read("rd-pebbles.md"),
         "## Rendering: time and memory",
         _read("render.md"),
+        _read("render-tiled2.md"),
         "## Principal light functions: quality vs render cost",
         _read("basis_cost.md"),
         "## Image-space comparison against the ground truth",
