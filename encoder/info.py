@@ -24,7 +24,7 @@ import drjit as dr
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.progress import Progress
 
-__all__ = ["describe", "bytes_on_disk", "value_range", "subband_bases"]
+__all__ = ["describe", "bytes_on_disk", "value_range", "subband_bases", "render_planes"]
 
 
 def bytes_on_disk(path) -> int:
@@ -75,6 +75,28 @@ def subband_bases(btf) -> list:
     return out
 
 
+def render_planes(btf, bases=None) -> dict:
+    """Coefficient planes the ``pwt`` BSDF stores per view for a ``pwt`` file.
+
+    One plane per light function and opponent channel that any band uses
+    (polynomial degree d uses the first ``cum[d + 1]`` functions, t principal
+    functions the first t).  Returns ``planes`` and, per channel,
+    ``max_degree`` (-1: none) and ``principal``; the lookup cost grows with
+    ``planes`` (``pwt-encode --max-planes`` caps it).
+    """
+    bases = bases if bases is not None else subband_bases(btf)
+    dmax, tmax = [-1, -1, -1], [0, 0, 0]
+    for vb in bases:
+        for group in vb["bases"].values():
+            for ch, x in enumerate(group):
+                if x.startswith("pca"):
+                    tmax[ch] = max(tmax[ch], int(x[3:]))
+                elif x.startswith("poly"):
+                    dmax[ch] = max(dmax[ch], int(x[4:]))
+    planes = sum((btf.cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dmax, tmax))
+    return {"planes": planes, "max_degree": dmax, "principal": tmax}
+
+
 def describe(path, *, with_range: bool = True, progress: bool = False,
              with_bases: bool = True) -> dict:
     """Everything ``pwt-info`` reports, as a JSON-ready dict.
@@ -86,6 +108,7 @@ def describe(path, *, with_range: bool = True, progress: bool = False,
         s = btf.summary()
         if with_bases and getattr(btf, "kind", None) == "pwt":
             s["subband_bases"] = subband_bases(btf)
+            s["render_planes"] = render_planes(btf, s["subband_bases"])
         s["bytes"] = bytes_on_disk(path)
         s["path"] = os.fspath(path)
         s["value_range"] = value_range(btf, progress) if with_range else None

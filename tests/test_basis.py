@@ -312,6 +312,8 @@ def test_max_planes_caps_what_the_plugin_stores(tmp_path):
         rep = encode_pwt(b, out, target=Target("ratio", 0.5), max_degree=3, max_planes=n,
                          progress=False)
         assert rep["planes"] <= n and rep["plane_limit"]["planes"] <= n
+        from encoder.info import describe
+        assert describe(out, with_range=False)["render_planes"]["planes"] == rep["planes"]
         assert rep["bytes"] <= rep["budget_bytes"]
         ev = evaluate(b, open_pwt(out))
         assert abs(ev["rmse"] - rep["rmse"]) < 1e-6

@@ -53,6 +53,9 @@ def _main(argv):
         print(f"pwt         {s['wavelet']} depth {s['depth']}, max degree {s['max_degree']}, "
               f"up to {s.get('pca_max', 0)} principal light functions per view "
               f"(format version {s.get('format_version', 1)})")
+        rp = s["render_planes"]
+        print(f"render      {rp['planes']} coefficient planes per view (per opponent channel: "
+              f"max degree {rp['max_degree']}, principal functions {rp['principal']})")
         print("light basis per view (subband x channel groups): polynomial / principal "
               "functions / pruned; functions stored")
         for vb in s["subband_bases"]:
