@@ -5,8 +5,8 @@
 
 For each material (the cached 64 x 64, 81 x 81 BTFs of ``bench/encoder_goals.py``)
 this encodes PWT at ``--ratio`` x PTM-RGB bytes with ``--basis poly`` and with
-``--basis auto`` at K = 2, 4 and 8 principal light functions per view (degree
-chosen by held-out lights), scores each file in BTF space (``pwt-eval``'s RMSE)
+``--basis auto`` at K = 2, 4 and 8 principal light functions per view, and at
+K = 8 with ``--max-planes 16`` (degree chosen by held-out lights), scores each file in BTF space (``pwt-eval``'s RMSE)
 and renders each scene with the ground truth and every file, same seed and spp,
 ``--rounds`` times interleaved after a warm-up; it reports the median render
 time as a ratio to the ground truth's (measured in the same run), the image
@@ -57,9 +57,11 @@ def main(argv=None):
         ref = dataset(a.data, m, log)
         files = {"poly": dict(basis="poly")}
         files.update({f"auto K={k}": dict(basis="auto", pca_components=k) for k in KS})
+        files["auto K=8, max 16 planes"] = dict(basis="auto", pca_components=8, max_planes=16)
         paths = {}
         for name, kw in files.items():
-            path = os.path.join(a.data, f"{m}-64-cost-r{a.ratio:g}-{name.replace(' ', '').replace('=', '')}.pwt")
+            safe = "".join(ch for ch in name if ch.isalnum())
+            path = os.path.join(a.data, f"{m}-64-cost-r{a.ratio:g}-{safe}.pwt")
             if not os.path.exists(path):
                 encode_pwt(open_btf(ref), path, target=Target("ratio", a.ratio), max_degree="auto",
                            progress=False, **kw)

@@ -36,9 +36,11 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
 At load the plugin decodes every view's coefficient planes -- for ``pwt``
 files the inverse wavelet transform is precomputed on the polynomial
 coefficients -- and stores them, with a mip pyramid whose coarse levels are
-partial reconstructions of the wavelet tree, in one half-float texture atlas
-(:mod:`pwt_mitsuba.plugins.texelstore`).  Planes that are zero in every view
-(basis functions the encoder pruned everywhere) are not stored.  A lookup:
+partial reconstructions of the wavelet tree, in one half-float texel store
+(:mod:`pwt_mitsuba.plugins.texelstore`: all planes of a texel side by side,
+read two per 32-bit load).  Planes that are zero in every view (basis
+functions the encoder pruned everywhere) are not stored; ``pwt-encode
+--max-planes`` bounds their number, which is what a lookup costs.  A lookup:
 
 * the view direction ``si.wi`` goes through a precomputed paraboloid map of
   the Delaunay triangulation of the measured views to 3 views and their
@@ -50,8 +52,9 @@ partial reconstructions of the wavelet tree, in one half-float texture atlas
   lights (one triangle lookup per lane, shared by the 3 views); lights beyond
   the measured range are clamped onto it and scaled by the cosine ratio, so
   values stay finite, non-negative and continuous down to the horizon;
-* one bilinear (periodic) texture lookup per view returns all planes, at the
-  mip level nearest to log2(footprint in texels) + ``mip_bias``.  Mitsuba
+* per view, the 4 texels of a bilinear (periodic) footprint are read, each
+  texel's planes dotted with the light basis as they arrive, at the mip level
+  nearest to log2(footprint in texels) + ``mip_bias``.  Mitsuba
   3.9's ``path`` integrator passes no uv footprint to BSDFs, so there the
   level is ``mip_bias`` alone (0: full resolution).
 
