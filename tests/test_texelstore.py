@@ -32,9 +32,11 @@ def _first(x):
     return float(x) if isinstance(x, (int, float)) else float(dr.ravel(x)[0])
 
 
-def _half(x):
+def _half(x, scale=1.0):
+    """x as the store keeps it: half-rounded after dividing by the store's scale."""
     import numpy as np
-    return float(np.float32(np.float16(x))) if abs(x) >= 2.0 ** -14 else 0.0
+    y = x / scale
+    return float(np.float32(np.float16(y))) * scale if abs(y) >= 2.0 ** -14 else 0.0
 
 
 def _bilinear(img, h, w, u, v):
@@ -71,13 +73,14 @@ def test_fetch_is_periodic_bilinear_at_every_level(variant, planes):
     from pwt_mitsuba.plugins.mipmaps import mip_chain
     from pwt_mitsuba.plugins.texelstore import TexelStore
     h, w, views, levels = 4, 8, 3, 3
-    chains, refs = [], []
+    chains = []
     for v in range(views):
         t = C.TensorXf(C.Float(_plane_values(planes, h, w, seed=v)), shape=(planes, h, w))
-        chain = mip_chain(t, levels, "haar")
-        chains.append(chain)
-        refs.append([[_half(x) for x in c.array] for c in chain])
+        chains.append(mip_chain(t, levels, "haar"))
     store = TexelStore.from_chains(chains, h, w, levels)
+    big = max(abs(x) for chain in chains for c in chain for x in c.array)
+    assert 2.0 ** 13 <= big / store.scale <= 2.0 ** 14
+    refs = [[[_half(x, store.scale) for x in c.array] for c in chain] for chain in chains]
     assert store.channels == planes + planes % 2
     assert store.nbytes() == store.channels * 2 * views * (32 + 8 + 2)
     rng = random.Random(1)
@@ -122,6 +125,27 @@ def test_texel_images_and_bad_shapes(variant):
     with pytest.raises(ValueError, match="does not fit"):
         TexelStore.from_texel_images([C.TensorXf(C.Float([0.0] * 8), shape=(1, 2, 2, 2))],
                                      1, 3, h, w)
+
+
+@pytest.mark.parametrize("unit", [1e-7, 1.0, 3e6])
+def test_any_units_keep_half_precision(variant, unit):
+    """Raw sensor counts (beyond half's 65504) and tiny radiances store alike."""
+    from pwt_mitsuba.plugins.texelstore import HalfRows, TexelStore
+    vals = [unit * (0.001 + k) for k in range(8)]
+    t = C.TensorXf(C.Float(vals), shape=(2, 2, 2))
+    store = TexelStore.from_chains([[t]], 2, 2, 1)
+    got = store.fetch(0, 0.0, 0.25, 0.25)            # texel (0, 0) exactly
+    for k in range(2):
+        want = vals[k * 4]
+        assert abs(_first(got[k]) - want) <= 1e-3 * abs(want) + 1e-9 * unit, (k, want)
+    rows = HalfRows(C.Float(vals), rows=2, n=4)
+    out = rows.blend([(1, 1.0)])
+    for k in range(4):
+        assert abs(_first(out[k]) - vals[4 + k]) <= 1e-3 * vals[4 + k]
+    for bad in (float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="not all finite"):
+            TexelStore.from_chains([[C.TensorXf(C.Float([1.0, bad, 0.0, 0.0]),
+                                                shape=(1, 2, 2))]], 2, 2, 1)
 
 
 def test_half_rows_blend(variant):

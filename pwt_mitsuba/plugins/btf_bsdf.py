@@ -60,6 +60,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..dirmap import DirectionMap
+from ..errors import BTFError
 from ..formats import open_btf
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
@@ -85,9 +86,13 @@ def make_class():
                 self.views = DirectionTables(DirectionMap(btf.view_dirs))
                 self.lights = DirectionTables(DirectionMap(btf.light_dirs))
                 # tile (view, light) = view * n_lights + light, RGB texel-major
-                self.store = TexelStore.from_texel_images(
-                    (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
-                    self.h, self.w)
+                try:
+                    self.store = TexelStore.from_texel_images(
+                        (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
+                        self.h, self.w)
+                except ValueError as e:          # the texel store's checks
+                    raise BTFError(self.filename, f"cannot build the render data: {e}") \
+                        from None
             self._set_flags()
 
         # -- the BTF value ---------------------------------------------------------

@@ -85,6 +85,7 @@ import mitsuba as mi
 
 from .. import compute as C
 from ..dirmap import DirectionMap
+from ..errors import BTFError
 from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
@@ -107,7 +108,10 @@ def make_class():
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
             with open_pwt(self.filename) as f:
-                self._load(f)
+                try:
+                    self._load(f)
+                except ValueError as e:          # the texel store's checks
+                    raise BTFError(self.filename, f"cannot build the render data: {e}") from None
             self._set_flags()
 
         # -- loading -----------------------------------------------------------------

@@ -35,6 +35,7 @@ Example
 from __future__ import annotations
 
 import array
+import math
 
 import drjit as dr
 import mitsuba as mi
@@ -61,19 +62,41 @@ def widen_half(x, high: bool):
     return dr.reinterpret_array(mi.Float, bits)
 
 
-def _to_words(flat):
-    """Compute-backend floats (even count) -> the active variant's storage.
+#: stored magnitudes are scaled into [_HALF_RANGE / 2, _HALF_RANGE] (half floats end at 65504)
+_HALF_RANGE = 2.0 ** 14
 
+
+def _to_words(flat):
+    """Compute-backend floats (even count) -> ``(storage, scale)`` for the active variant.
+
+    Values are stored divided by ``scale``, the power of two that brings the
+    largest magnitude into [2^13, 2^14]: half floats then cover 28 binary orders
+    of magnitude below the maximum whatever the data's units (raw sensor
+    counts or tiny radiances alike), and the relative precision (11 bits) is
+    unchanged by a power-of-two scale.
     JIT variants: ``UInt32`` words of two half floats; scalar variants: a host
-    ``array('f')`` of the half-rounded values.
+    ``array('f')`` of the half-rounded values.  Non-finite values raise
+    ``ValueError``.
     """
+    big = 0.0
+    if dr.width(flat):
+        m = dr.max(dr.abs(flat), axis=None)
+        big = float(m[0] if hasattr(m, "__len__") else m)
+        nan = dr.any(dr.isnan(flat), axis=None)
+        if bool(nan[0] if hasattr(nan, "__len__") else nan):
+            big = math.nan
+    if not math.isfinite(big):
+        raise ValueError("values to store are not all finite")
+    scale = 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else 1.0
+    if scale != 1.0:
+        flat = flat * (1.0 / scale)
     flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
     halves = C.to_numpy(flat, dtype="float16")                  # host buffer handoff
     if dr.is_jit_v(mi.Float):
         data = mi.UInt32(halves.view("uint32"))
         dr.eval(data)
-        return data
-    return array.array("f", halves.astype("float32").tobytes())
+        return data, scale
+    return array.array("f", halves.astype("float32").tobytes()), scale
 
 
 class HalfRows:
@@ -101,7 +124,9 @@ class HalfRows:
             dr.scatter(padded, values, idx + idx // n)
             values = padded
         self.jit = dr.is_jit_v(mi.Float)
-        self.data = _to_words(values)
+        self.data, self.scale = _to_words(values)
+        # what a widened word (JIT) or a stored value (scalar) is multiplied by
+        self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
 
     def nbytes(self) -> int:
         return self.rows * self.words * 4
@@ -110,8 +135,8 @@ class HalfRows:
         """``[sum_i w_i * table[r_i][k] for k < n]`` for ``pairs = [(r_i, w_i), ...]``."""
         out = [None] * self.n
         for r, w in pairs:
+            ws = w * self.unit
             if self.jit:
-                ws = w * _HALF_SCALE
                 base = mi.UInt32(r) * self.words
                 vals = []
                 for g in range(self.words):
@@ -119,7 +144,6 @@ class HalfRows:
                     vals.append(widen_half(x, False))
                     vals.append(widen_half(x, True))
             else:
-                ws = w
                 i = int(r) * 2 * self.words
                 vals = self.data[i:i + self.n]
             for k in range(self.n):
@@ -136,8 +160,9 @@ class TexelStore:
 
     Texel-major, half floats.  Build one with :meth:`from_chains` (mip
     pyramids of plane images) or :meth:`from_texel_images` (single-level
-    images already texel-major, e.g. a BTF's RGB images).  Values below
-    half's normal range are flushed to zero.
+    images already texel-major, e.g. a BTF's RGB images).  Values are stored
+    scaled by a power of two (``scale``, see :func:`_to_words`); those more than
+    2^28 below the largest magnitude are flushed to zero.
     """
 
     def __init__(self, flat, n_tiles: int, planes: int, height: int, width: int, levels: int):
@@ -150,7 +175,8 @@ class TexelStore:
             raise ValueError(f"texel store: {dr.width(flat)} values given, "
                              f"{self.texels * self.channels} expected")
         self.jit = dr.is_jit_v(mi.Float)
-        self.data = _to_words(flat)
+        self.data, self.scale = _to_words(flat)
+        self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
         self.lvl_w = dyn_uint(self.level_w)
         self.lvl_h = dyn_uint(self.level_h)
         self.lvl_off = dyn_uint(self.level_offset)
@@ -265,8 +291,8 @@ class TexelStore:
         else:
             corners = self._footprint_scalar(view, level, u, v)
         q = self.channels // 2
-        if self.jit:    # widened halves are value * 2^-112 (see module doc)
-            coef = [None if c is None else (c[0], c[1] * _HALF_SCALE) for c in coef]
+        # widened halves are value * 2^-112 / scale (see module doc and _to_words)
+        coef = [None if c is None else (c[0], c[1] * self.unit) for c in coef]
         for texel, wc in corners:
             dot = [None] * len(acc)
             if self.jit:
