@@ -6,7 +6,8 @@ Both run in a fresh subprocess, whose peak resident set size is read with
 * a generated 256 x 256 texel, 81 views x 81 lights BTF (the analytic
   :func:`conftest.analytic_view`, 5.2 GB as float32) encodes to ``.pwt`` with
   the default target (ratio 0.25) within ``ENCODE_RSS_LIMIT`` (4 GiB); measured:
-  1.56-1.85 GiB peak RSS in two runs (284-603 s on the shared 2-core machine);
+  1.56-1.85 GiB peak RSS in two runs (284-603 s on the shared 2-core machine), 1.62 GiB
+  and 127 s after the host algebra moved to Dr.Jit scalar arrays;
 * a UBO2014 layout -- 151 views x 151 lights, 64 x 64 texels, DFMF with 4
   components per channel (1.1 GB decompressed as float32) -- decodes every view
   with a peak RSS far below the decompressed size and no growth from view to
