@@ -1,6 +1,6 @@
 """Render-time and render-memory benchmark of the plugins (issue 5 / 7 tables).
 
-    python bench/render_bench.py [--btf FILE] [--ratio 0.25] [--spp 32] [--rounds 5]
+    python bench/render_bench.py [--btf FILE] [--ratio 0.25] [--spp 32] [--rounds 9]
                                  [--variant llvm_ad_rgb] [--out bench/results/render.json]
 
 Renders one scene -- the preview sphere on a ground plane with sky and sun, 320 x 240 --
@@ -99,7 +99,7 @@ def main(argv=None):
     p.add_argument("--pwt", help="PWT file (default: encode at --ratio)")
     p.add_argument("--ratio", type=float, default=0.25)
     p.add_argument("--spp", type=int, default=32)
-    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=9)
     p.add_argument("--uv-scale", default="6, 3")
     p.add_argument("--variant", default=None)
     p.add_argument("--tile", type=int, default=1,
