@@ -1,4 +1,4 @@
-"""Texel-major coefficient storage with bilinear, periodic lookups for the ``pwt`` BSDF.
+"""Texel-major half-float storage with bilinear, periodic lookups, for both BSDFs.
 
 A ``pwt`` lookup needs *every* coefficient plane of a view at 4 texels (the
 bilinear footprint).  Stored as textures of 4 channels each, that is 4 x
@@ -6,7 +6,9 @@ bilinear footprint).  Stored as textures of 4 channels each, that is 4 x
 and those loads are what a lookup costs.  Here all planes of a texel are
 adjacent instead (``[level][view][row][column][channel]``, half floats,
 channels padded to an even count), so a corner is ``channels / 2`` 32-bit
-loads from one or two cache lines, each carrying two planes.
+loads from one or two cache lines, each carrying two planes.  The ``btf``
+BSDF keeps its raw images the same way (every view x light image a tile of 3
+planes), so the ground truth and the compressed renders share one lookup.
 
 Each mip level ``l`` of a view is an ``(H >> l) x (W >> l)`` tile; lookups
 wrap inside the tile (textures tile), so no border texels are stored.  The
@@ -16,8 +18,10 @@ Dr.Jit's ``Texture`` with linear filtering.
 JIT variants gather a pair of half floats per 32-bit load and widen them
 with integer shifts (Dr.Jit's own half-to-float conversion is several times
 slower on CPUs; the widened bits are the half value times 2^-112, and that
-factor is folded into the caller's coefficients).  Scalar variants keep the
-same half-rounded values in a host ``array('f')`` and slice it.
+factor is folded into the caller's coefficients, with the store's
+power-of-two ``scale`` that keeps any data units inside half range).  Scalar
+variants keep the same half-rounded values in a host ``array('f')`` and
+slice it.
 
 Example
 -------
