@@ -571,7 +571,7 @@ class PWTEncoder:
                     cur = caps[kind][ch]
                     if cur <= (-1 if kind == 0 else 0):
                         continue
-                    trial = ([list(caps[0]), list(caps[1])])
+                    trial = [list(caps[0]), list(caps[1])]
                     trial[kind][ch] = cur - 1
                     saved = self.planes_of(caps) - self.planes_of(trial)
                     self.caps = trial
@@ -592,7 +592,7 @@ class PWTEncoder:
                 for kind in (0, 1):
                     if caps[kind][ch] >= top[kind][ch]:
                         continue
-                    trial = ([list(caps[0]), list(caps[1])])
+                    trial = [list(caps[0]), list(caps[1])]
                     trial[kind][ch] += 1
                     added = self.planes_of(trial) - self.planes_of(caps)
                     if self.planes_of(trial) > max_planes:

@@ -157,7 +157,6 @@ def make_class():
             self.plane_ids = [k for k in range(n_planes) if used[k]]
             if not self.plane_ids:
                 self.plane_ids = [0]
-            self.slot = {k: s for s, k in enumerate(self.plane_ids)}
             keep = C.UInt32(self.plane_ids)
             p = len(self.plane_ids)
             self.levels = max_levels(self.h, self.w) if self.mipmap else 1
@@ -168,8 +167,7 @@ def make_class():
                                 + idx % hw)
                 chains.append(mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)),
                                         self.levels, self.wavelet))
-            # all planes of a texel side by side (one packet load per corner, not one
-            # scalar load per plane): see texelstore
+            # all planes of a texel side by side, two per 32-bit load: see texelstore
             self.store = TexelStore.from_chains(chains, self.h, self.w, self.levels)
             self.channels = self.store.channels
 
