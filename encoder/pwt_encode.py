@@ -554,54 +554,53 @@ class PWTEncoder:
         Greedy at step ``delta``: starting from the maxima the unconstrained
         solution uses, repeatedly lower the cap (a channel's polynomial degree
         or its number of principal functions) that raises the Lagrangian
-        ``D + lambda R`` least per plane saved.  Sets :attr:`caps` (later
-        rate control respects them) and returns a summary.
+        ``D + lambda R`` least per plane saved, then make any raise that still
+        fits and lowers it.  Sets :attr:`caps` (later rate control respects
+        them) and returns a summary.
         """
         self.caps = None
         qerr, bits = self._stats(delta)
         deg, pca, _, d, r, _ = self._choose(delta, qerr, bits, kappa)
         lam = _LAMBDA * delta * delta
-        caps = self.used_caps(deg, pca)
+        top = self.used_caps(deg, pca)          # what the unconstrained solution uses
+        caps, j_now = top, d + lam * r
         start = self.planes_of(caps)
-        j_now = d + lam * r
+
+        def lagrangian(trial):
+            self.caps = trial
+            _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
+            return d_ + lam * r_
+
+        def moves(step):
+            """Caps one step from ``caps`` (any channel, either kind), within range."""
+            for ch in range(3):
+                for kind, lowest in ((0, -1), (1, 0)):
+                    trial = [list(caps[0]), list(caps[1])]
+                    trial[kind][ch] += step
+                    if lowest <= trial[kind][ch] <= top[kind][ch]:
+                        yield trial
+
         while self.planes_of(caps) > max_planes:
             best = None
-            for ch in range(3):
-                for kind in (0, 1):
-                    cur = caps[kind][ch]
-                    if cur <= (-1 if kind == 0 else 0):
-                        continue
-                    trial = [list(caps[0]), list(caps[1])]
-                    trial[kind][ch] = cur - 1
-                    saved = self.planes_of(caps) - self.planes_of(trial)
-                    self.caps = trial
-                    _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
-                    cost = (d_ + lam * r_ - j_now) / saved
-                    if best is None or cost < best[0]:
-                        best = (cost, trial, d_ + lam * r_)
+            for trial in moves(-1):
+                j = lagrangian(trial)
+                cost = (j - j_now) / (self.planes_of(caps) - self.planes_of(trial))
+                if best is None or cost < best[0]:
+                    best = (cost, trial, j)
             if best is None:
                 break
             _, caps, j_now = best
         # a degree step frees several planes at once: spend what is left of the budget
-        # on the raise (of any channel's cap, up to the unconstrained maxima) that lowers
-        # the Lagrangian most per plane added
-        top = self.used_caps(deg, pca)
+        # on the raise that lowers the Lagrangian most per plane added
         while True:
             best = None
-            for ch in range(3):
-                for kind in (0, 1):
-                    if caps[kind][ch] >= top[kind][ch]:
-                        continue
-                    trial = [list(caps[0]), list(caps[1])]
-                    trial[kind][ch] += 1
-                    added = self.planes_of(trial) - self.planes_of(caps)
-                    if self.planes_of(trial) > max_planes:
-                        continue
-                    self.caps = trial
-                    _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
-                    gain = (j_now - (d_ + lam * r_)) / max(added, 1)
-                    if gain > 0 and (best is None or gain > best[0]):
-                        best = (gain, trial, d_ + lam * r_)
+            for trial in moves(+1):
+                if self.planes_of(trial) > max_planes:
+                    continue
+                j = lagrangian(trial)
+                gain = (j_now - j) / max(self.planes_of(trial) - self.planes_of(caps), 1)
+                if gain > 0 and (best is None or gain > best[0]):
+                    best = (gain, trial, j)
             if best is None:
                 break
             _, caps, j_now = best
