@@ -1,6 +1,6 @@
 """One command for every benchmark number in README.md and BENCHMARKS.md.
 
-    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,basis,rd,render,cost,compare]
+    python bench/run.py [--variant llvm_ad_rgb|cuda_ad_rgb] [--skip encoder,basis,rd,render,cost,budget,compare]
 
 Runs, in this order (each writes its own tables under ``bench/results/``):
 
@@ -12,7 +12,8 @@ Runs, in this order (each writes its own tables under ``bench/results/``):
 4. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
    built-in ``diffuse`` + ``bitmap`` on one scene (ratios from one run), render-time memory;
    again with the BTF tiled 2 x 2 (``--tile 2``: how the costs scale with resolution);
-5. ``bench/basis_cost.py`` -- quality vs render cost of ``--pca-components`` K;
+5. ``bench/basis_cost.py`` -- quality vs render cost of ``--pca-components`` K, and
+   ``bench/plane_budget.py`` -- image-space quality of ``--max-planes 16`` files;
 6. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
 
 then assembles ``BENCHMARKS.md`` from their Markdown outputs, with the machine noted.
@@ -84,6 +85,8 @@ def main(argv=None):
               "--tile", "2", *var])
     if "cost" not in skip:
         _run(["bench/basis_cost.py"])
+    if "budget" not in skip:
+        _run(["bench/plane_budget.py"])
     if "compare" not in skip:
         for ratio in ("0.25", "0.5"):
             _run(["bench/compare_all.py", "-q", "--ratio", ratio])
@@ -103,6 +106,8 @@ def main(argv=None):
         _read("render-tiled2.md"),
         "## Principal light functions: quality vs render cost",
         _read("basis_cost.md"),
+        "## The render budget (`--max-planes`) in image space",
+        _read("plane_budget-r0.25.md"),
         "## Image-space comparison against the ground truth",
         _read("compare_all-r0.25.md"),
         _read("compare_all-r0.5.md"),
