@@ -52,7 +52,7 @@ def _log(msg, quiet):
         print(msg, flush=True)
 
 
-def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
+def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet, max_planes=None):
     from .ptm import encode_ptm
     from .pwt_encode import Target, encode_pwt
     methods = []
@@ -62,9 +62,10 @@ def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
         degree, table = select_max_degree(btf)
         _log(f"max polynomial degree {degree} (held-out-light RMSE by degree: "
              + ", ".join(f"{d}: {e:.4f}" for d, e in table.items()) + ")", quiet)
-        _log(f"encoding PWT at {ratio:g} x PTM-RGB bytes -> {p}", quiet)
+        cap = f", at most {max_planes} planes per view" if max_planes else ""
+        _log(f"encoding PWT at {ratio:g} x PTM-RGB bytes{cap} -> {p}", quiet)
         encode_pwt(btf, p, target=Target("ratio", ratio), max_degree=degree,
-                   progress=not quiet)
+                   max_planes=max_planes, progress=not quiet)
         pwt_files = [p]
     for i, p in enumerate(pwt_files):
         if isinstance(p, (tuple, list)):            # (name, path): a named method
@@ -81,8 +82,12 @@ def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet):
 
 def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int = 64,
             seed: int = 0, variant: str | None = None, params: dict | None = None,
-            ratio: float = 0.25, quiet: bool = False) -> dict:
-    """Run the comparison (see module doc); returns the report dict."""
+            ratio: float = 0.25, quiet: bool = False, max_planes: int | None = None) -> dict:
+    """Run the comparison (see module doc); returns the report dict.
+
+    ``max_planes`` is passed to ``encode_pwt`` when the PWT file is encoded here
+    (the render budget, ``pwt-encode --max-planes``).
+    """
     from .evaluate import evaluate
     t_all = time.perf_counter()
     btf_path = os.fspath(btf_path)
@@ -93,7 +98,7 @@ def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int =
             raise BTFError(out_dir, f"cannot create the report folder: {e.strerror or e}") \
                 from None
     ref = open_btf(btf_path)
-    methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet)
+    methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
     ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views
     base = dict(params or {})
     runs = [("gt", "btf", btf_path)] + [(n, "pwt", p) for n, p in methods]

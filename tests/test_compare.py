@@ -74,3 +74,16 @@ def test_compare_end_to_end(tiny, tmp_path):
         assert e["render_time_vs_gt"] > 0
     assert "| PWT |" in (out / "report.md").read_text()
     assert rep["methods"]["pwt"]["image_rmse"] == pwt["image_rmse"]
+
+
+def test_compare_passes_the_render_budget_to_the_encoder(tiny, tmp_path):
+    from encoder.compare import _encode_missing
+    from encoder.info import render_planes
+    from pwt_mitsuba.formats import open_btf
+    from pwt_mitsuba.pwtfile import open_pwt
+    methods = dict(_encode_missing(open_btf(tiny), str(tmp_path), [], None, 0.5, True,
+                                   max_planes=3))
+    with open_pwt(methods["pwt"]) as f:
+        assert render_planes(f)["planes"] <= 3
+    with open_pwt(tmp_path / "ptm.pwt") as f:
+        assert f.kind == "ptm-rgb"

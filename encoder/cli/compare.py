@@ -26,6 +26,9 @@ def _parser():
     p.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb if available)")
     p.add_argument("--ratio", type=float, default=0.25,
                    help="budget of the PWT encoded when --pwt is not given, x PTM-RGB bytes")
+    p.add_argument("--max-planes", type=int, default=None,
+                   help="render budget of the PWT encoded when --pwt is not given "
+                        "(see pwt-encode --max-planes)")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
                    help="extra scene parameter (e.g. -D width=640)")
     p.add_argument("-o", "--output", required=True, help="report folder")
@@ -37,7 +40,7 @@ def _main(argv):
     a = _parser().parse_args(argv)
     compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
                   seed=a.seed, variant=a.variant, params=parse_defines(a.defines),
-                  ratio=a.ratio, quiet=a.quiet)
+                  ratio=a.ratio, quiet=a.quiet, max_planes=a.max_planes)
     if not a.quiet:
         print(open(f"{a.output}/report.md").read())
     return 0
