@@ -548,16 +548,19 @@ class PWTEncoder:
                 dcap[ch] = max(dcap[ch], dh[i])
         return dcap, tcap
 
-    def limit_planes(self, delta, max_planes: int, kappa=1.0) -> dict:
+    def limit_planes(self, delta, max_planes, kappa=1.0) -> dict:
         """Per-channel caps so the ``pwt`` BSDF stores at most ``max_planes`` planes.
 
         Greedy at step ``delta``: starting from the maxima the unconstrained
         solution uses, repeatedly lower the cap (a channel's polynomial degree
         or its number of principal functions) that raises the Lagrangian
         ``D + lambda R`` least per plane saved, then make any raise that still
-        fits and lowers it.  Sets :attr:`caps` (later rate control respects
-        them) and returns a summary.
+        fits and lowers it.  ``max_planes="auto"`` keeps lowering only while
+        the distortion at ``delta`` stays within ``AUTO_PLANES_LOSS`` of the
+        unconstrained one (planes that are worth almost nothing).  Sets
+        :attr:`caps` (later rate control respects them) and returns a summary.
         """
+        auto = max_planes == "auto"
         self.caps = None
         qerr, bits = self._stats(delta)
         deg, pca, _, d, r, _ = self._choose(delta, qerr, bits, kappa)
@@ -565,10 +568,13 @@ class PWTEncoder:
         top = self.used_caps(deg, pca)          # what the unconstrained solution uses
         caps, j_now = top, d + lam * r
         start = self.planes_of(caps)
+        d_limit = d * (1.0 + AUTO_PLANES_LOSS)
+        dists = {}
 
         def lagrangian(trial):
             self.caps = trial
             _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
+            dists[repr(trial)] = d_
             return d_ + lam * r_
 
         def moves(step):
@@ -580,16 +586,20 @@ class PWTEncoder:
                     if lowest <= trial[kind][ch] <= top[kind][ch]:
                         yield trial
 
-        while self.planes_of(caps) > max_planes:
+        while auto or self.planes_of(caps) > max_planes:
             best = None
             for trial in moves(-1):
                 j = lagrangian(trial)
+                if auto and dists[repr(trial)] > d_limit:
+                    continue
                 cost = (j - j_now) / (self.planes_of(caps) - self.planes_of(trial))
                 if best is None or cost < best[0]:
                     best = (cost, trial, j)
             if best is None:
                 break
             _, caps, j_now = best
+        if auto:
+            max_planes = self.planes_of(caps)
         # a degree step frees several planes at once: spend what is left of the budget
         # on the raise that lowers the Lagrangian most per plane added
         while True:
@@ -605,7 +615,7 @@ class PWTEncoder:
                 break
             _, caps, j_now = best
         self.caps = (list(caps[0]), list(caps[1]))
-        return {"max_planes": int(max_planes), "planes_before": start,
+        return {"max_planes": "auto" if auto else int(max_planes), "planes_before": start,
                 "planes": self.planes_of(self.caps),
                 "max_degree_per_channel": list(self.caps[0]),
                 "pca_per_channel": list(self.caps[1])}
@@ -746,6 +756,10 @@ class PWTEncoder:
         return 8 + 8 + len(header_bytes(self.header(1.0))) + 4 + 4 + 16
 
 
+#: ``--max-planes auto``: planes are dropped while the distortion grows by at most this fraction
+AUTO_PLANES_LOSS = 0.01
+
+
 # -- driver ---------------------------------------------------------------------------
 def _solve(f, goal, lo, hi, increasing, rtol=0.004, iters=24, guess=None):
     """Step ``delta`` in [lo, hi] with f(delta) <= goal, as close to ``goal`` as found.
@@ -846,16 +860,19 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     per colour channel, the polynomial degree and the number of principal
     functions until at most that many planes remain (greedy, by the smallest
     rate-distortion loss per plane saved; :meth:`PWTEncoder.limit_planes`),
-    then runs the rate control within those caps.  The report's ``planes``
-    is what the file's bands use.
+    then runs the rate control within those caps; ``max_planes="auto"`` drops
+    only planes whose loss is negligible (the distortion grows by at most
+    ``AUTO_PLANES_LOSS``, 1 %, at the step the rate control starts from).
+    The report's ``planes`` is what the file's bands use.
 
     Raises :class:`BTFError` with a clear message when a quality target cannot
     be met (e.g. the max-degree fit alone is too coarse) or a size budget is
     smaller than the smallest possible file.
     """
-    if max_planes is not None and int(max_planes) < 1:
-        raise BTFError(getattr(btf, "path", None),
-                       f"--max-planes {max_planes} must be at least 1")
+    if max_planes is not None and max_planes != "auto":
+        if not isinstance(max_planes, int) or max_planes < 1:
+            raise BTFError(getattr(btf, "path", None),
+                           f"--max-planes {max_planes} must be 'auto' or at least 1")
     target = target or Target("ratio", 0.25)
     t_start = time.perf_counter()
     degree_selection = None
@@ -885,7 +902,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
             if max_planes is not None:
                 d0 = _solve(lambda x: enc.estimate(x)[1], budget * 0.99, lo, hi,
                             increasing=False, rtol=0.03)
-                report["plane_limit"] = enc.limit_planes(d0, int(max_planes))
+                report["plane_limit"] = enc.limit_planes(d0, max_planes)
             for _round in range(8):
                 # (before calibration a rough step is enough: kappa moves it anyway)
                 delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
@@ -933,7 +950,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
             if max_planes is not None:
                 d0 = _solve(lambda x: enc.estimate(x)[0], dmax, lo, hi, increasing=True,
                             rtol=0.03)
-                report["plane_limit"] = enc.limit_planes(d0, int(max_planes))
+                report["plane_limit"] = enc.limit_planes(d0, max_planes)
             # rounds check the exact distortion only; the blocks are coded once at the end
             rho = 1.0
             delta = None

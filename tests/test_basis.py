@@ -326,6 +326,11 @@ def test_max_planes_caps_what_the_plugin_stores(tmp_path):
     rep = encode_pwt(b, tmp_path / "q.pwt", target=Target("psnr", 30.0), max_degree=3,
                      max_planes=6, progress=False)
     assert rep["psnr"] >= 30.0 - 1e-6 and rep["planes"] <= 6
-    with pytest.raises(BTFError, match="--max-planes 0 must be at least 1"):
+    with pytest.raises(BTFError, match="--max-planes 0 must be 'auto' or at least 1"):
         encode_pwt(b, tmp_path / "z.pwt", target=Target("ratio", 0.5), max_planes=0,
                    progress=False)
+    # auto: drops only what costs (almost) nothing
+    rep = encode_pwt(b, tmp_path / "a.pwt", target=Target("ratio", 0.5), max_degree=3,
+                     max_planes="auto", progress=False)
+    assert rep["planes"] <= free["planes"] and rep["plane_limit"]["max_planes"] == "auto"
+    assert rep["rmse"] <= free["rmse"] * 1.01 and rep["bytes"] <= rep["budget_bytes"]

@@ -44,10 +44,11 @@ def _parser():
     p.add_argument("--pca-components", type=int, default=None,
                    help="most principal light functions a view stores (--basis pca/auto; "
                         "default 8, at most lights - 1)")
-    p.add_argument("--max-planes", type=int, default=None,
+    p.add_argument("--max-planes", type=_planes, default=None, metavar="N|auto",
                    help="render budget (pwt): at most N coefficient planes per view, one per "
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
-                        "with them (default: no limit)")
+                        "with them; 'auto' drops planes while the error grows by at most 1 %% "
+                        "(default: no limit)")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
@@ -122,6 +123,15 @@ def _main(argv):
                      f"{u['pruned']} pruned")
         print(line)
     return 0
+
+
+def _planes(text):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
 
 
 def main(argv=None) -> int:
