@@ -15,6 +15,8 @@ with four materials, same spp and seed:
 * ``pwt-poly``: the same budget with ``--basis poly`` (polynomials only);
 * ``pwt-16planes``: the same budget and basis as ``pwt`` with ``--max-planes 16``
   (the render budget: at most 16 coefficient planes per view);
+* ``pwt-autoplanes``: the same with ``--max-planes auto`` (only the planes whose loss
+  is negligible are dropped);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
@@ -134,8 +136,9 @@ def main(argv=None):
     pwt_path = a.pwt or f"{stem}-pwt{a.ratio:g}-basis-auto.pwt"
     poly_path = f"{stem}-pwt{a.ratio:g}-basis-poly.pwt"
     capped_path = f"{stem}-pwt{a.ratio:g}-basis-auto-planes16.pwt"
+    autoplanes_path = f"{stem}-pwt{a.ratio:g}-basis-auto-planesauto.pwt"
     for path, basis, planes in ((pwt_path, "auto", None), (poly_path, "poly", None),
-                                (capped_path, "auto", 16)):
+                                (capped_path, "auto", 16), (autoplanes_path, "auto", "auto")):
         if not os.path.exists(path):
             encode_pwt(ref, path, target=Target("ratio", a.ratio), max_degree="auto",
                        basis=basis, max_planes=planes, progress=False)
@@ -157,6 +160,7 @@ def main(argv=None):
         "pwt": {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale},
         "pwt-poly": {"type": "pwt", "filename": poly_path, "uv_scale": a.uv_scale},
         "pwt-16planes": {"type": "pwt", "filename": capped_path, "uv_scale": a.uv_scale},
+        "pwt-autoplanes": {"type": "pwt", "filename": autoplanes_path, "uv_scale": a.uv_scale},
         "ptm": {"type": "pwt", "filename": ptm_path, "uv_scale": a.uv_scale},
     }
     scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
@@ -170,15 +174,16 @@ def main(argv=None):
         print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
     med = {k: statistics.median(v) for k, v in times.items()}
     mem = {"diffuse+bitmap": tex.size * 4}
-    for k in ("btf", "pwt", "pwt-poly", "pwt-16planes", "ptm"):
+    for k in ("btf", "pwt", "pwt-poly", "pwt-16planes", "pwt-autoplanes", "ptm"):
         mem[k] = next(s.bsdf() for s in scenes[k].shapes()
                       if hasattr(s.bsdf(), "texture_bytes")).texture_bytes()
     files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
              "pwt-poly": os.path.getsize(poly_path), "pwt-16planes": os.path.getsize(capped_path),
+             "pwt-autoplanes": os.path.getsize(autoplanes_path),
              "ptm": os.path.getsize(ptm_path)}
     from encoder.evaluate import evaluate
     paths = {"pwt": pwt_path, "pwt-poly": poly_path, "pwt-16planes": capped_path,
-             "ptm": ptm_path}
+             "pwt-autoplanes": autoplanes_path, "ptm": ptm_path}
     btf_rmse = {"btf": 0.0}
     for k, path in paths.items():
         btf_rmse[k] = evaluate(ref, open_btf(path))["rmse"]
