@@ -7,6 +7,7 @@ written atomically, so nothing partial is left behind).
 
 from __future__ import annotations
 
+import argparse
 import sys
 
 from pwt_mitsuba.errors import BTFError
@@ -29,3 +30,13 @@ def run(main, argv=None) -> int:
         print("\ninterrupted; no partial output was left", file=sys.stderr)
         return 130
     return int(rc or 0)
+
+
+def planes_arg(text):
+    """argparse type of ``--max-planes``: a positive count or ``auto``."""
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None

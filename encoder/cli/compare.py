@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from encoder.cli.common import run
+from encoder.cli.common import planes_arg, run
 from encoder.compare import compare
 from encoder.render import parse_defines
 
@@ -26,7 +26,7 @@ def _parser():
     p.add_argument("--variant", help="Mitsuba variant (default llvm_ad_rgb if available)")
     p.add_argument("--ratio", type=float, default=0.25,
                    help="budget of the PWT encoded when --pwt is not given, x PTM-RGB bytes")
-    p.add_argument("--max-planes", type=int, default=None,
+    p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget of the PWT encoded when --pwt is not given "
                         "(see pwt-encode --max-planes)")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",

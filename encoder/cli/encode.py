@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from encoder.cli.common import fail, run
+from encoder.cli.common import fail, planes_arg, run
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.sanitize import SanitizedBTF
 from pwt_mitsuba.wavelets import WAVELETS
@@ -44,7 +44,7 @@ def _parser():
     p.add_argument("--pca-components", type=int, default=None,
                    help="most principal light functions a view stores (--basis pca/auto; "
                         "default 8, at most lights - 1)")
-    p.add_argument("--max-planes", type=_planes, default=None, metavar="N|auto",
+    p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget (pwt): at most N coefficient planes per view, one per "
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
                         "with them; 'auto' drops planes while the error grows by at most 1 %% "
@@ -123,15 +123,6 @@ def _main(argv):
                      f"{u['pruned']} pruned")
         print(line)
     return 0
-
-
-def _planes(text):
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
 
 
 def main(argv=None) -> int:
