@@ -84,17 +84,14 @@ def render_planes(btf, bases=None) -> dict:
     ``max_degree`` (-1: none) and ``principal``; the lookup cost grows with
     ``planes`` (``pwt-encode --max-planes`` caps it).
     """
+    from .pwt_encode import channel_maxima, count_planes
     bases = bases if bases is not None else subband_bases(btf)
-    dmax, tmax = [-1, -1, -1], [0, 0, 0]
-    for vb in bases:
-        for group in vb["bases"].values():
-            for ch, x in enumerate(group):
-                if x.startswith("pca"):
-                    tmax[ch] = max(tmax[ch], int(x[3:]))
-                elif x.startswith("poly"):
-                    dmax[ch] = max(dmax[ch], int(x[4:]))
-    planes = sum((btf.cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dmax, tmax))
-    return {"planes": planes, "max_degree": dmax, "principal": tmax}
+    labels = [x for vb in bases for group in vb["bases"].values() for x in group]
+    dmax, tmax = channel_maxima(
+        [int(x[4:]) if x.startswith("poly") else -1 for x in labels],
+        [int(x[3:]) if x.startswith("pca") else 0 for x in labels])
+    return {"planes": count_planes(btf.cum, (dmax, tmax)), "max_degree": dmax,
+            "principal": tmax}
 
 
 def describe(path, *, with_range: bool = True, progress: bool = False,

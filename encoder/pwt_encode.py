@@ -532,21 +532,11 @@ class PWTEncoder:
 
     def planes_of(self, caps) -> int:
         """Coefficient planes the ``pwt`` BSDF stores at most under per-channel ``caps``."""
-        dcap, tcap = caps
-        return sum((self.cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dcap, tcap))
+        return count_planes(self.cum, caps)
 
     def used_caps(self, degrees, pca):
         """The per-channel (degree, principal-function count) maxima of a solution."""
-        ns3 = self.ns * 3
-        dh, ph = _host(degrees, "int32"), _host(pca, "int32")
-        dcap, tcap = [-1, -1, -1], [0, 0, 0]
-        for i in range(len(dh)):
-            ch = (i % ns3) % 3
-            if ph[i] > 0:
-                tcap[ch] = max(tcap[ch], ph[i])
-            elif dh[i] >= 0:
-                dcap[ch] = max(dcap[ch], dh[i])
-        return dcap, tcap
+        return channel_maxima(_host(degrees, "int32"), _host(pca, "int32"))
 
     def limit_planes(self, delta, max_planes, kappa=1.0) -> dict:
         """Per-channel caps so the ``pwt`` BSDF stores at most ``max_planes`` planes.
@@ -569,13 +559,12 @@ class PWTEncoder:
         caps, j_now = top, d + lam * r
         start = self.planes_of(caps)
         d_limit = d * (1.0 + AUTO_PLANES_LOSS)
-        dists = {}
 
         def lagrangian(trial):
+            """(D + lambda R, D) at ``delta`` under ``trial`` caps."""
             self.caps = trial
             _, _, _, d_, r_, _ = self._choose(delta, qerr, bits, kappa)
-            dists[repr(trial)] = d_
-            return d_ + lam * r_
+            return d_ + lam * r_, d_
 
         def moves(step):
             """Caps one step from ``caps`` (any channel, either kind), within range."""
@@ -589,8 +578,8 @@ class PWTEncoder:
         while auto or self.planes_of(caps) > max_planes:
             best = None
             for trial in moves(-1):
-                j = lagrangian(trial)
-                if auto and dists[repr(trial)] > d_limit:
+                j, d_trial = lagrangian(trial)
+                if auto and d_trial > d_limit:
                     continue
                 cost = (j - j_now) / (self.planes_of(caps) - self.planes_of(trial))
                 if best is None or cost < best[0]:
@@ -607,7 +596,7 @@ class PWTEncoder:
             for trial in moves(+1):
                 if self.planes_of(trial) > max_planes:
                     continue
-                j = lagrangian(trial)
+                j, _ = lagrangian(trial)
                 gain = (j_now - j) / max(self.planes_of(trial) - self.planes_of(caps), 1)
                 if gain > 0 and (best is None or gain > best[0]):
                     best = (gain, trial, j)
@@ -758,6 +747,29 @@ class PWTEncoder:
 
 #: ``--max-planes auto``: planes are dropped while the distortion grows by at most this fraction
 AUTO_PLANES_LOSS = 0.01
+
+
+def count_planes(cum, caps) -> int:
+    """Coefficient planes per view under per-channel ``caps = (degrees, principal counts)``.
+
+    Degree d uses the first ``cum[d + 1]`` polynomials, t principal functions
+    the first t (both nested), one plane each per channel.
+    """
+    dcap, tcap = caps
+    return sum((cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dcap, tcap))
+
+
+def channel_maxima(degrees, pca):
+    """Per opponent channel, the highest polynomial degree (-1: none) and the most
+    principal functions any band uses; flat ``[..][subband][channel]`` host lists."""
+    dcap, tcap = [-1, -1, -1], [0, 0, 0]
+    for i, (d, t) in enumerate(zip(degrees, pca)):
+        ch = i % 3
+        if t > 0:
+            tcap[ch] = max(tcap[ch], t)
+        elif d >= 0:
+            dcap[ch] = max(dcap[ch], d)
+    return dcap, tcap
 
 
 # -- driver ---------------------------------------------------------------------------
@@ -987,16 +999,10 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 key = f"pca{t}" if t else str(d)
                 hist[key] = hist.get(key, 0) + 1
                 uses["pca" if t else ("poly" if d >= 0 else "pruned")] += 1
-        dcap, tcap = [-1, -1, -1], [0, 0, 0]
-        for dg, pc in degs:
-            for i, (d, t) in enumerate(zip(dg, pc)):
-                if t:
-                    tcap[i % 3] = max(tcap[i % 3], t)
-                elif d >= 0:
-                    dcap[i % 3] = max(dcap[i % 3], d)
         report.update({
             "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm,
-            "planes": enc.planes_of((dcap, tcap)),
+            "planes": enc.planes_of(channel_maxima([d for dg, _ in degs for d in dg],
+                                                   [t for _, pc in degs for t in pc])),
             "ratio_vs_ptm_rgb": size / ptm, "delta": delta, "wavelet": enc.wavelet,
             "depth": enc.depth, "max_degree": enc.max_degree, "bits": enc.bits,
             "degree_histogram": dict(sorted(hist.items())), "basis": enc.basis_mode,
