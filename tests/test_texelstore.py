@@ -68,10 +68,11 @@ def test_widen_half_is_exact(variant):
     assert np.array_equal(got, halves.astype(np.float32))
 
 
-@pytest.mark.parametrize("planes", [1, 3, 5])
+# 17, 23 and 38 planes: records of 9, 12 and 19 words, read as packets of 8 plus 1, 4 and 4
+@pytest.mark.parametrize("planes", [1, 3, 5, 17, 23, 38])
 def test_fetch_is_periodic_bilinear_at_every_level(variant, planes):
     from pwt_mitsuba.plugins.mipmaps import mip_chain
-    from pwt_mitsuba.plugins.texelstore import TexelStore
+    from pwt_mitsuba.plugins.texelstore import TexelStore, WordParts
     h, w, views, levels = 4, 8, 3, 3
     chains = []
     for v in range(views):
@@ -82,19 +83,39 @@ def test_fetch_is_periodic_bilinear_at_every_level(variant, planes):
     assert 2.0 ** 13 <= big / store.scale <= 2.0 ** 14
     refs = [[[_half(x, store.scale) for x in c.array] for c in chain] for chain in chains]
     assert store.channels == planes + planes % 2
-    assert store.nbytes() == store.channels * 2 * views * (32 + 8 + 2)
+    words = store.channels // 2
+    if variant != "scalar_rgb":                     # packet parts: padded to powers of two
+        plan = WordParts.plan(words)
+        assert [p.packet for p in plan] == [8] * (words >= 8) + [
+            {0: 0, 1: 1, 2: 2, 3: 4, 4: 4}[words % 8]] * (words % 8 > 0)
+        words = sum(p.width for p in plan)
+        assert words - store.channels // 2 <= 3
+    assert store.nbytes() == words * 4 * views * (32 + 8 + 2)
     rng = random.Random(1)
+    samples = []
     for _ in range(40 if variant == "scalar_rgb" else 200):
         v, lvl = rng.randrange(views), rng.randrange(levels)
         u_, v_ = rng.random(), rng.random()
         if rng.random() < 0.2:                      # at and across the tile's edges
             u_ = rng.choice((0.0, 1.0 - 1e-6, 0.5 / (w >> lvl)))
-        got = store.fetch(v, float(lvl), u_, v_)
+        samples.append((v, lvl, u_, v_))
+    if variant == "scalar_rgb":
+        got = [store.fetch(v, float(lvl), u_, v_) for v, lvl, u_, v_ in samples]
+    else:                                           # all samples as the lanes of one lookup
+        cols = list(zip(*samples))
+        lanes = store.fetch(mi.UInt32(cols[0]), mi.Float(cols[1]), mi.Float(cols[2]),
+                            mi.Float(cols[3]))
+        lanes = [dr.ravel(x).numpy() for x in lanes]
+        got = [[float(lanes[k][i]) for k in range(planes)] for i in range(len(samples))]
+    for (v, lvl, u_, v_), g in zip(samples, got):
         hl, wl = h >> lvl, w >> lvl
         for k in range(planes):
             img = refs[v][lvl][k * hl * wl:(k + 1) * hl * wl]
             want = _bilinear(img, hl, wl, u_, v_)
-            assert abs(_first(got[k]) - want) <= 1e-5 * max(1.0, abs(want)) + 1e-6, (v, lvl, k)
+            # float32 blending of corners up to ~100: allow for cancellation
+            mag = _bilinear([abs(x) for x in img], hl, wl, u_, v_)
+            assert abs(_first(g[k]) - want) <= 1e-5 * max(1.0, abs(want)) + 1e-6 * mag, \
+                (v, lvl, k)
 
 
 def test_accumulate_forms_weighted_dot_products(variant):
@@ -152,7 +173,8 @@ def test_half_rows_blend(variant):
     from pwt_mitsuba.plugins.texelstore import HalfRows
     vals = [0.25 * (r + 1) * (k - 1) for r in range(4) for k in range(5)]   # odd row length
     t = HalfRows(C.Float(vals), rows=4, n=5)
-    assert t.nbytes() == 4 * 3 * 4
+    # 3 words a row; JIT variants read it as one packet of 4
+    assert t.nbytes() == 4 * (3 if variant == "scalar_rgb" else 4) * 4
     out = t.blend([(1, 0.5), (3, 0.25)])
     for k in range(5):
         want = 0.5 * 0.5 * (k - 1) + 0.25 * 1.0 * (k - 1)

@@ -15,7 +15,10 @@ wrap inside the tile (textures tile), so no border texels are stored.  The
 texel-centre convention is the usual one (``x = u * w - 0.5``), the same as
 Dr.Jit's ``Texture`` with linear filtering.
 
-JIT variants gather a pair of half floats per 32-bit load and widen them
+JIT variants read a texel's words with Dr.Jit's *packet* gathers (one
+vector load of 8, 4, 2 or 1 adjacent 32-bit words per lane and corner, about
+3 x faster than as many single-word gathers on CPUs; see :class:`WordParts`),
+each word a pair of half floats, and widen the halves
 with integer shifts (Dr.Jit's own half-to-float conversion is several times
 slower on CPUs; the widened bits are the half value times 2^-112, and that
 factor is folded into the caller's coefficients, with the store's
@@ -47,7 +50,7 @@ import mitsuba as mi
 from .. import compute as C
 from .common import dyn_uint, gather_u
 
-__all__ = ["TexelStore", "HalfRows", "widen_half"]
+__all__ = ["TexelStore", "HalfRows", "WordParts", "widen_half"]
 
 #: a half's bits shifted into a float32's place read as the value times 2^-112
 _HALF_SCALE = 2.0 ** 112
@@ -103,6 +106,95 @@ def _to_words(flat):
     return array.array("f", halves.astype("float32").tobytes()), scale
 
 
+def _pow2_at_least(n: int) -> int:
+    p = 1
+    while p < n:
+        p *= 2
+    return p
+
+
+#: the widest packet gather (32-bit words per lane and load)
+_MAX_PACKET = 8
+
+
+class WordParts:
+    """Records of ``words`` 32-bit words (JIT variants), read with packet gathers.
+
+    A packet gather loads ``P`` adjacent words per lane (``P`` a power of two)
+    from an index in units of ``P`` words, so a record must start at a multiple
+    of ``P``.  A record of ``words`` words is therefore split into parts, each
+    kept in its own array: ``8 * (words // 8)`` words read as packets of 8,
+    then the remainder padded to a power of two (at most 3 words of padding
+    per record).
+
+    >>> [(p.offset, p.width, p.packet) for p in WordParts.plan(9)]
+    [(0, 8, 8), (8, 1, 1)]
+    >>> [(p.offset, p.width, p.packet) for p in WordParts.plan(19)]
+    [(0, 16, 8), (16, 4, 4)]
+    """
+
+    class Part:
+        def __init__(self, offset, width, packet):
+            self.offset, self.width, self.packet = offset, width, packet
+            self.data = None
+
+    @staticmethod
+    def plan(words: int) -> list:
+        """The parts ``(offset, width, packet)`` of a record of ``words`` words."""
+        parts = []
+        full = _MAX_PACKET * (words // _MAX_PACKET)
+        if full:
+            parts.append(WordParts.Part(0, full, _MAX_PACKET))
+        rest = words - full
+        if rest:
+            p = _pow2_at_least(rest)
+            parts.append(WordParts.Part(full, p, p))
+        return parts
+
+    def __init__(self, data, records: int, words: int):
+        """``data``: ``UInt32`` words ``[record][words]``."""
+        self.records, self.words = records, words
+        self.parts = self.plan(words)
+        mod = __import__(type(data).__module__, fromlist=["ArrayXu"])
+        self._xu = mod.ArrayXu
+        # every part is a copy Dr.Jit allocates itself, even a part that is the whole
+        # record: gathers from the array made from the host buffer were measured
+        # 1.5-2.5 x slower (same values, same indices)
+        for part in self.parts:
+            idx = dr.arange(mi.UInt32, records * part.width)
+            r = idx // part.width
+            w = idx - r * part.width + part.offset
+            part.data = dr.gather(mi.UInt32, data, r * words + dr.minimum(w, words - 1))
+            part.data = dr.select(w < words, part.data, 0)
+            dr.eval(part.data)
+
+    def nbytes(self) -> int:
+        return self.records * sum(p.width for p in self.parts) * 4
+
+    def read(self, record, want, active=True) -> dict:
+        """``{word: UInt32}`` for the words ``w`` of ``record`` with ``want(w)`` true.
+
+        Packets without a wanted word are not loaded.
+        """
+        out = {}
+        for part in self.parts:
+            n = part.width // part.packet
+            for j in range(n):
+                first = part.offset + j * part.packet
+                ws = [w for w in range(first, min(first + part.packet, self.words)) if want(w)]
+                if not ws:
+                    continue
+                index = record * n + j if n > 1 else record
+                if part.packet == 1:
+                    out[first] = dr.gather(mi.UInt32, part.data, index, active)
+                    continue
+                vals = dr.gather(self._xu, part.data, index, active,
+                                 shape=(part.packet, dr.width(index)))
+                for w in ws:
+                    out[w] = vals[w - first]
+        return out
+
+
 class HalfRows:
     """A table of ``rows`` x ``n`` values in half floats, read a whole row at a time.
 
@@ -129,11 +221,13 @@ class HalfRows:
             values = padded
         self.jit = dr.is_jit_v(mi.Float)
         self.data, self.scale = _to_words(values)
+        if self.jit:
+            self.data = WordParts(self.data, rows, self.words)
         # what a widened word (JIT) or a stored value (scalar) is multiplied by
         self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
 
     def nbytes(self) -> int:
-        return self.rows * self.words * 4
+        return self.data.nbytes() if self.jit else self.rows * self.words * 4
 
     def blend(self, pairs, active=True):
         """``[sum_i w_i * table[r_i][k] for k < n]`` for ``pairs = [(r_i, w_i), ...]``."""
@@ -141,12 +235,11 @@ class HalfRows:
         for r, w in pairs:
             ws = w * self.unit
             if self.jit:
-                base = mi.UInt32(r) * self.words
+                words = self.data.read(mi.UInt32(r), lambda g: True, active)
                 vals = []
                 for g in range(self.words):
-                    x = dr.gather(mi.UInt32, self.data, base + g, active)
-                    vals.append(widen_half(x, False))
-                    vals.append(widen_half(x, True))
+                    vals.append(widen_half(words[g], False))
+                    vals.append(widen_half(words[g], True))
             else:
                 i = int(r) * 2 * self.words
                 vals = self.data[i:i + self.n]
@@ -180,6 +273,8 @@ class TexelStore:
                              f"{self.texels * self.channels} expected")
         self.jit = dr.is_jit_v(mi.Float)
         self.data, self.scale = _to_words(flat)
+        if self.jit:
+            self.data = WordParts(self.data, self.texels, self.channels // 2)
         self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
         self.lvl_w = dyn_uint(self.level_w)
         self.lvl_h = dyn_uint(self.level_h)
@@ -237,8 +332,8 @@ class TexelStore:
         return cls(flat, n_tiles, planes, height, width, 1)
 
     def nbytes(self) -> int:
-        """Render-time bytes of the store (half floats)."""
-        return self.texels * self.channels * 2
+        """Render-time bytes of the store (half floats, with the packet padding)."""
+        return self.data.nbytes() if self.jit else self.texels * self.channels * 2
 
     def _footprint(self, view, level, u, v):
         """Texel indices and bilinear weights of the 4 corners (JIT variants)."""
@@ -297,16 +392,19 @@ class TexelStore:
         q = self.channels // 2
         # widened halves are value * 2^-112 / scale (see module doc and _to_words)
         coef = [None if c is None else (c[0], c[1] * self.unit) for c in coef]
+        used = [coef[2 * g] is not None or (2 * g + 1 < self.planes and coef[2 * g + 1] is not None)
+                for g in range(q)]
         for texel, wc in corners:
             dot = [None] * len(acc)
             if self.jit:
+                words = self.data.read(texel, used.__getitem__, active)
                 for g in range(q):
                     lo, hi = 2 * g, 2 * g + 1
                     use_lo = coef[lo] is not None
                     use_hi = hi < self.planes and coef[hi] is not None
                     if not (use_lo or use_hi):
                         continue
-                    x = dr.gather(mi.UInt32, self.data, texel * q + g, active)
+                    x = words[g]
                     for k, use in ((lo, use_lo), (hi, use_hi)):
                         if not use:
                             continue
