@@ -181,3 +181,36 @@ def test_half_rows_blend(variant):
         assert abs(_first(out[k]) - want) < 1e-6
     with pytest.raises(ValueError, match="values"):
         HalfRows(C.Float([1.0, 2.0, 3.0]), rows=2, n=2)
+
+
+def test_blocks_of_different_magnitude_store_like_one_conversion(variant):
+    """The store converts block by block (one block as float32 at a time) and rescales
+    blocks to the common power-of-two scale at the end: exactly what converting the
+    whole array at once gives, flushing included."""
+    from pwt_mitsuba.plugins.texelstore import TexelStore, _to_words
+    h, w, planes = 2, 4, 3
+    vals = [_plane_values(1, 2 * h * w * planes, 1, seed=s) for s in range(3)]
+    vals[1] = [x * 1e4 for x in vals[1]]            # the largest block in the middle
+    vals[2] = [x * 1e-5 for x in vals[2]]           # some fall below the flush limit
+    images = [C.TensorXf(C.Float(v), shape=(2, h, w, planes)) for v in vals]
+    store = TexelStore.from_texel_images(iter(images), 6, planes, h, w)
+    flat = []
+    for v in vals:                                  # the same layout, 3 planes padded to 4
+        for t in range(0, len(v), planes):
+            flat.extend(v[t:t + planes] + [0.0])
+    once, scale = _to_words(C.Float(flat))
+    assert store.scale == scale
+    for i in range(0, len(flat), 7):
+        lane = store.fetch(i // (4 * h * w), 0.0, ((i // 4) % w + 0.5) / w,
+                           ((i // (4 * w)) % h + 0.5) / h)
+        if i % 4 < planes:
+            want = (once[i] if variant == "scalar_rgb" else None)
+            got = _first(lane[i % 4])
+            if want is None:                        # JIT: read the one-shot words back
+                import numpy as np
+                word = np.asarray(once)[i // 2].astype(np.uint32)
+                half = np.array([word], dtype=np.uint32).view(np.float16)[i % 2]
+                want = float(half) * scale
+            else:
+                want = want * scale
+            assert got == pytest.approx(want, rel=1e-6, abs=0.0), i

@@ -73,17 +73,10 @@ def widen_half(x, high: bool):
 _HALF_RANGE = 2.0 ** 14
 
 
-def _to_words(flat):
-    """Compute-backend floats (even count) -> ``(storage, scale)`` for the active variant.
+def _block_scale(flat) -> float:
+    """The power of two that brings the largest magnitude of ``flat`` into [2^13, 2^14].
 
-    Values are stored divided by ``scale``, the power of two that brings the
-    largest magnitude into [2^13, 2^14]: half floats then cover 28 binary orders
-    of magnitude below the maximum whatever the data's units (raw sensor
-    counts or tiny radiances alike), and the relative precision (11 bits) is
-    unchanged by a power-of-two scale.
-    JIT variants: ``UInt32`` words of two half floats; scalar variants: a host
-    ``array('f')`` of the half-rounded values.  Non-finite values raise
-    ``ValueError``.
+    Non-finite values raise ``ValueError``.
     """
     big = 0.0
     if dr.width(flat):
@@ -94,16 +87,74 @@ def _to_words(flat):
             big = math.nan
     if not math.isfinite(big):
         raise ValueError("values to store are not all finite")
-    scale = 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else 1.0
-    if scale != 1.0:
-        flat = flat * (1.0 / scale)
-    flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
-    halves = C.to_numpy(flat, dtype="float16")                  # host buffer handoff
-    if dr.is_jit_v(mi.Float):
-        data = mi.UInt32(halves.view("uint32"))
-        dr.eval(data)
-        return data, scale
-    return array.array("f", halves.astype("float32").tobytes()), scale
+    return 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else 1.0
+
+
+class _HalfBlocks:
+    """Half-float bits of a long float array, assembled block by block in host memory.
+
+    Values are stored divided by ``scale``, the power of two that brings the
+    largest magnitude into [2^13, 2^14]: half floats then cover 28 binary orders
+    of magnitude below the maximum whatever the data's units (raw sensor
+    counts or tiny radiances alike), and the relative precision (11 bits) is
+    unchanged by a power-of-two scale.  Each block is converted with its own
+    scale as it arrives (so only one block is ever held as float32); at the end
+    blocks with a smaller scale are rescaled to the common one, which for half
+    floats only changes exponents and so gives exactly what one conversion of the
+    whole array would (values pushed below 2^-14 are flushed to zero in both).
+    """
+
+    _SLICE = 1 << 24
+
+    def __init__(self, total: int):
+        import numpy as np                                  # host buffer handoff
+        self.bits = np.zeros(total + total % 2, dtype=np.uint16)
+        self.total, self.pos, self.blocks = total, 0, []
+
+    def add(self, flat, at: int | None = None):
+        """Convert the compute-backend floats ``flat`` into positions ``at``, ``at + 1``, ...
+
+        ``at`` defaults to the end of the previous block.
+        """
+        n = dr.width(flat)
+        at = self.pos if at is None else at
+        if at + n > self.total:
+            raise ValueError(f"texel store: values up to {at + n} given, {self.total} expected")
+        scale = _block_scale(flat)
+        if scale != 1.0:
+            flat = flat * (1.0 / scale)
+        flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
+        self.bits[at:at + n] = C.to_numpy(flat, dtype="float16").view("uint16")
+        self.blocks.append((at, at + n, scale))
+        self.pos = at + n
+
+    def finish(self):
+        """``(storage, scale)``: ``UInt32`` words of two halves (JIT variants) or a host
+        ``array('f')`` of the half-rounded values (scalar variants)."""
+        import numpy as np
+        scale = max((sc for _, _, sc in self.blocks), default=1.0)
+        for b0, b1, sc in self.blocks:
+            if sc == scale:
+                continue
+            for s0 in range(b0, b1, self._SLICE):           # exact power-of-two rescale
+                s1 = min(s0 + self._SLICE, b1)
+                x = self.bits[s0:s1].view(np.float16).astype(np.float32) * np.float32(sc / scale)
+                x[np.abs(x) < 2.0 ** -14] = 0.0
+                self.bits[s0:s1] = x.astype(np.float16).view(np.uint16)
+        bits, self.bits = self.bits, None
+        if dr.is_jit_v(mi.Float):
+            data = mi.UInt32(bits.view(np.uint32))
+            del bits
+            dr.eval(data)
+            return data, scale
+        return array.array("f", bits.view(np.float16).astype(np.float32).tobytes()), scale
+
+
+def _to_words(flat):
+    """Compute-backend floats (even count) -> ``(storage, scale)`` (see :class:`_HalfBlocks`)."""
+    blocks = _HalfBlocks(dr.width(flat))
+    blocks.add(flat)
+    return blocks.finish()
 
 
 def _pow2_at_least(n: int) -> int:
@@ -258,21 +309,22 @@ class TexelStore:
     Texel-major, half floats.  Build one with :meth:`from_chains` (mip
     pyramids of plane images) or :meth:`from_texel_images` (single-level
     images already texel-major, e.g. a BTF's RGB images).  Values are stored
-    scaled by a power of two (``scale``, see :func:`_to_words`); those more than
+    scaled by a power of two (``scale``, see :class:`_HalfBlocks`); those more than
     2^28 below the largest magnitude are flushed to zero.
     """
 
-    def __init__(self, flat, n_tiles: int, planes: int, height: int, width: int, levels: int):
-        """``flat``: compute-backend floats ``[level][tile][row][column][channel]``
-        with ``channels`` = ``planes`` rounded up to even (see :meth:`layout`)."""
+    def __init__(self, blocks, n_tiles: int, planes: int, height: int, width: int, levels: int):
+        """``blocks``: a finished-to-be :class:`_HalfBlocks` of ``[level][tile][row][column]
+        [channel]`` values with ``channels`` = ``planes`` rounded up to even (see
+        :meth:`layout`); use :meth:`from_chains` or :meth:`from_texel_images`."""
         self.n_tiles, self.planes, self.levels = n_tiles, planes, levels
         (self.channels, self.level_h, self.level_w, self.level_offset,
          self.texels) = self.layout(n_tiles, planes, height, width, levels)
-        if dr.width(flat) != self.texels * self.channels:
-            raise ValueError(f"texel store: {dr.width(flat)} values given, "
+        if blocks.total != self.texels * self.channels:
+            raise ValueError(f"texel store: {blocks.total} values given, "
                              f"{self.texels * self.channels} expected")
         self.jit = dr.is_jit_v(mi.Float)
-        self.data, self.scale = _to_words(flat)
+        self.data, self.scale = blocks.finish()
         if self.jit:
             self.data = WordParts(self.data, self.texels, self.channels // 2)
         self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
@@ -296,9 +348,10 @@ class TexelStore:
         """``chains[t][l]``: the ``[P, H >> l, W >> l]`` planes of tile ``t`` at level ``l``."""
         n_tiles, planes = len(chains), chains[0][0].shape[0]
         cp, level_h, level_w, offset, n = cls.layout(n_tiles, planes, height, width, levels)
-        flat = dr.zeros(C.Float, n * cp)
-        for l in range(levels):
+        blocks = _HalfBlocks(n * cp)
+        for l in range(levels):                      # one level of every tile at a time
             h, w = level_h[l], level_w[l]
+            flat = dr.zeros(C.Float, n_tiles * h * w * cp)
             for v, chain in enumerate(chains):
                 t = chain[l]
                 if tuple(t.shape) != (planes, h, w):
@@ -307,29 +360,33 @@ class TexelStore:
                 idx = dr.arange(C.UInt32, planes * h * w)
                 k = idx // (h * w)
                 texel = idx - k * (h * w)
-                dr.scatter(flat, t.array, (offset[l] + v * h * w + texel) * cp + k)
-            dr.eval(flat)
-        return cls(flat, n_tiles, planes, height, width, levels)
+                dr.scatter(flat, t.array, (v * h * w + texel) * cp + k)
+            blocks.add(flat, offset[l] * cp)
+        return cls(blocks, n_tiles, planes, height, width, levels)
 
     @classmethod
     def from_texel_images(cls, images, n_tiles: int, planes: int, height: int, width: int):
         """One level from ``images``: tensors ``[tiles, H, W, P]``, in tile order."""
         cp, _, _, _, n = cls.layout(n_tiles, planes, height, width, 1)
-        flat = dr.zeros(C.Float, n * cp)
+        blocks = _HalfBlocks(n * cp)                 # one image block as float32 at a time
         t0 = 0
         for img in images:
             m = img.shape[0] * height * width
             if tuple(img.shape[1:]) != (height, width, planes) or t0 + img.shape[0] > n_tiles:
                 raise ValueError(f"texel store: image block of shape {tuple(img.shape)} "
                                  f"does not fit {n_tiles} tiles of {(height, width, planes)}")
-            idx = dr.arange(C.UInt32, m * planes)
-            texel = idx // planes
-            dr.scatter(flat, img.array, (t0 * height * width + texel) * cp + (idx - texel * planes))
-            dr.eval(flat)
+            if cp == planes:
+                flat = img.array
+            else:
+                idx = dr.arange(C.UInt32, m * planes)
+                texel = idx // planes
+                flat = dr.zeros(C.Float, m * cp)
+                dr.scatter(flat, img.array, texel * cp + (idx - texel * planes))
+            blocks.add(flat, t0 * height * width * cp)
             t0 += img.shape[0]
         if t0 != n_tiles:
             raise ValueError(f"texel store: {t0} tiles given, {n_tiles} expected")
-        return cls(flat, n_tiles, planes, height, width, 1)
+        return cls(blocks, n_tiles, planes, height, width, 1)
 
     def nbytes(self) -> int:
         """Render-time bytes of the store (half floats, with the packet padding)."""
@@ -390,7 +447,7 @@ class TexelStore:
         else:
             corners = self._footprint_scalar(view, level, u, v)
         q = self.channels // 2
-        # widened halves are value * 2^-112 / scale (see module doc and _to_words)
+        # widened halves are value * 2^-112 / scale (see module doc and _HalfBlocks)
         coef = [None if c is None else (c[0], c[1] * self.unit) for c in coef]
         used = [coef[2 * g] is not None or (2 * g + 1 < self.planes and coef[2 * g + 1] is not None)
                 for g in range(q)]
