@@ -11,7 +11,8 @@ Runs, in this order (each writes its own tables under ``bench/results/``):
 3. ``pwt-rd`` on pebbles -- rate-distortion curves (``rd-pebbles.png``), both bases;
 4. ``bench/render_bench.py`` -- render time of ``pwt``, ``btf``, PTM through ``pwt`` and
    built-in ``diffuse`` + ``bitmap`` on one scene (ratios from one run), render-time memory;
-   again with the BTF tiled 2 x 2 (``--tile 2``: how the costs scale with resolution);
+   again with the BTF tiled 2 x 2 and 4 x 4 (``--tile 2``, ``--tile 4``: how the costs scale
+   with resolution, up to the Bonn captures' 256 x 256);
 5. ``bench/basis_cost.py`` -- quality vs render cost of ``--pca-components`` K, and
    ``bench/plane_budget.py`` -- image-space quality of ``--max-planes 16`` files;
 6. ``bench/compare_all.py`` -- the image-space comparison of every material in every scene;
@@ -83,6 +84,9 @@ def main(argv=None):
         _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"), *var])
         _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"),
               "--tile", "2", *var])
+        # the native resolution of the Bonn captures: 256 x 256 (btf: 3.4 GB, ~4 GiB peak RSS)
+        _run(["bench/render_bench.py", "--btf", os.path.join(data, "leather-64.rbtf"),
+              "--tile", "4", "--rounds", "5", *var])
     if "cost" not in skip:
         _run(["bench/basis_cost.py"])
     if "budget" not in skip:
@@ -104,6 +108,7 @@ def main(argv=None):
         "## Rendering: time and memory",
         _read("render.md"),
         _read("render-tiled2.md"),
+        _read("render-tiled4.md"),
         "## Principal light functions: quality vs render cost",
         _read("basis_cost.md"),
         "## The render budget (`--max-planes`) in image space",

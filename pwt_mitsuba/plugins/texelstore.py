@@ -26,6 +26,12 @@ power-of-two ``scale`` that keeps any data units inside half range).  Scalar
 variants keep the same half-rounded values in a host ``array('f')`` and
 slice it.
 
+Stores are built block by block (a mip level of every view, or a BTF's
+images of one view): only one block is held as float32 at a time, and the
+half bits go into one host buffer (:class:`_HalfBlocks`), so building the
+store of a 256 x 256 x 81 x 81 BTF (3.4 GB of halves) peaks near its own
+size.
+
 Example
 -------
 >>> import mitsuba as mi
