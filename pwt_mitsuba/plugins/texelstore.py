@@ -212,8 +212,6 @@ class WordParts:
         """``data``: ``UInt32`` words ``[record][words]``."""
         self.records, self.words = records, words
         self.parts = self.plan(words)
-        mod = __import__(type(data).__module__, fromlist=["ArrayXu"])
-        self._xu = mod.ArrayXu
         # every part is a copy Dr.Jit allocates itself, even a part that is the whole
         # record: gathers from the array made from the host buffer were measured
         # 1.5-2.5 x slower (same values, same indices)
@@ -245,7 +243,7 @@ class WordParts:
                 if part.packet == 1:
                     out[first] = dr.gather(mi.UInt32, part.data, index, active)
                     continue
-                vals = dr.gather(self._xu, part.data, index, active,
+                vals = dr.gather(mi.ArrayXu, part.data, index, active,
                                  shape=(part.packet, dr.width(index)))
                 for w in ws:
                     out[w] = vals[w - first]
