@@ -525,12 +525,16 @@ class PWTBTF(BTF):
         _, _, k, funcs, _ = self._pwt_tables(i, self._block(i))
         return k, funcs
 
-    def _pwt_coefficients(self, i, blob):
+    def _pwt_quantised(self, i, blob):
+        """Parse a ``pwt`` block's coefficients: ``(band ids, q)``.
+
+        ``band ids`` (host list, storage order) are ``(k * 3 + ch) * ns + s`` for
+        light function k, opponent channel ch and subband s; ``q`` (``Int32``, one
+        ``hw`` run per band, or ``None`` when no band is stored) the quantised values.
+        """
         import numpy as np
-        from . import wavelets
         ns = 4 ** self.depth
-        h, w = self.height >> self.depth, self.width >> self.depth
-        hw = h * w
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
         degs, pca, _, _, body = self._pwt_tables(i, blob)
         band_ids = []          # band id = (k * 3 + ch) * ns + s, in storage order
         for s in range(ns):
@@ -550,23 +554,49 @@ class PWTBTF(BTF):
         if len(body) != n * nb:
             raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
                                       f"expected {n * nb}")
-        total = self.n_funcs * 3 * ns * hw
         if n == 0:
-            flat = dr.zeros(C.Float, total)
-        else:
-            planes = np.frombuffer(body, dtype=np.uint8).reshape(nb, n)
-            u = np.zeros(n, dtype=np.uint32)
-            for b in range(nb):
-                u |= planes[b].astype(np.uint32) << np.uint32(8 * b)
-            uz = C.UInt32(u)
-            q = C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
+            return band_ids, None
+        planes = np.frombuffer(body, dtype=np.uint8).reshape(nb, n)
+        u = np.zeros(n, dtype=np.uint32)
+        for b in range(nb):
+            u |= planes[b].astype(np.uint32) << np.uint32(8 * b)
+        uz = C.UInt32(u)
+        return band_ids, C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
+
+    def nonzero_planes(self, i: int) -> list:
+        """PWT only: the coefficient planes ``k * 3 + ch`` (light function k, opponent
+        channel ch) of view ``i`` with a non-zero quantised coefficient, sorted.
+
+        The wavelet synthesis is invertible, so these are exactly the non-zero planes
+        of :meth:`coefficients`, found without reconstructing them.
+        """
+        if self.kind != "pwt":
+            raise BTFError(self.path, f"nonzero_planes() needs a pwt file, this is {self.kind}")
+        band_ids, q = self._pwt_quantised(i, self._block(i))
+        if q is None:
+            return []
+        ns = 4 ** self.depth
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(q), hw)       # per stored band
+        nz = [x > 0 for x in C.to_numpy(m, "int32").tolist()]
+        return sorted({band_ids[j] // ns for j, z in enumerate(nz) if z})
+
+    def _pwt_coefficients(self, i, blob):
+        from . import wavelets
+        ns = 4 ** self.depth
+        h, w = self.height >> self.depth, self.width >> self.depth
+        hw = h * w
+        band_ids, q = self._pwt_quantised(i, blob)
+        total = self.n_funcs * 3 * ns * hw
+        flat = dr.zeros(C.Float, total)
+        if q is not None:
+            n = len(band_ids) * hw
             scale = C.Float([self.step * x for x in self.subband_scale])
             bid = C.UInt32(band_ids)
             p = dr.arange(C.UInt32, n)
             j = p // hw
             b_of = dr.gather(C.UInt32, bid, j)
             val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
-            flat = dr.zeros(C.Float, total)
             dr.scatter(flat, val, b_of * hw + (p - j * hw))
         coeffs = C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
         img = wavelets.wp_reconstruct(coeffs, self.wavelet)

@@ -26,6 +26,24 @@ def test_open_btf_detects_pwt(pwt_file):
     assert s["bytes"] == pwt_file.stat().st_size and s["wavelet"] == "cdf97"
 
 
+
+def test_nonzero_planes_are_those_of_the_reconstruction(pwt_file):
+    """The plugin finds its planes from the quantised bands (no reconstruction):
+    they must be exactly the non-zero planes of the decoded coefficients."""
+    import drjit as dr
+    from pwt_mitsuba import compute as C
+    with open_pwt(pwt_file) as f:
+        some_zero = False
+        for i in range(f.n_views):
+            c = f.coefficients(i)                             # [n_funcs, 3, H, W]
+            n = c.shape[0] * 3
+            m = dr.max(dr.abs(C.TensorXf(c.array, shape=(n, f.height * f.width))), axis=1)
+            want = [k for k, x in enumerate(m.array) if float(x) > 0.0]
+            assert f.nonzero_planes(i) == want
+            some_zero |= len(want) < n
+        assert some_zero                                      # pruning left zero planes
+
+
 def _write(tmp_path, data):
     p = tmp_path / "bad.pwt"
     p.write_bytes(data)

@@ -35,7 +35,8 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
 
 At load the plugin decodes every view's coefficient planes -- for ``pwt``
 files the inverse wavelet transform is precomputed on the polynomial
-coefficients -- and stores them, with a mip pyramid whose coarse levels are
+coefficients -- one view at a time (a first pass over the quantised bands finds
+the planes any view uses), and stores them, with a mip pyramid whose coarse levels are
 partial reconstructions of the wavelet tree, in one half-float texel store
 (:mod:`pwt_mitsuba.plugins.texelstore`: all planes of a texel side by side,
 read two per 32-bit load).  Planes that are zero in every view (basis
@@ -133,25 +134,27 @@ def make_class():
                 self.n_poly = f.n_basis
             else:
                 self.wavelet = "haar"
-            # tabulated light functions (pca eigen-image weights, pwt principal functions)
+            # pass 1 (no planes kept): the tabulated light functions (pca eigen-image
+            # weights, pwt principal functions) and which planes are non-zero in some view
+            n_planes = lay["n_planes"]
+            hw = self.h * self.w
             self.K = 0
             w = []
-            planes = []
-            for i in range(self.n_views):               # one block read per view
+            used = [False] * n_planes
+            for i in range(self.n_views):
                 self.K, wi = tabulated_functions(f, i)
                 w.extend(wi)
-                planes.append(view_planes(f, i))
+                if self.kind == "pwt":                   # from the quantised bands, cheap
+                    nz = f.nonzero_planes(i)
+                else:
+                    t = view_planes(f, i)
+                    m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)
+                    nz = [k for k, x in enumerate(m.array) if float(x) > 0.0]
+                for k in nz:
+                    used[k] = True
             # [view * n_lights + light][K], half floats like the planes
             self.table = (HalfRows(C.Float(w), self.n_views * self.n_lights, self.K)
                           if self.K else None)
-            # keep only planes that are non-zero in some view
-            n_planes = lay["n_planes"]
-            hw = self.h * self.w
-            used = [False] * n_planes
-            for t in planes:
-                m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)
-                for k, x in enumerate(m.array):
-                    used[k] = used[k] or float(x) > 0.0
             if self.kind == "ptm-lrgb":
                 used[6:9] = [True, True, True]
             self.plane_ids = [k for k in range(n_planes) if used[k]]
@@ -160,15 +163,19 @@ def make_class():
             keep = C.UInt32(self.plane_ids)
             p = len(self.plane_ids)
             self.levels = max_levels(self.h, self.w) if self.mipmap else 1
-            chains = []
-            for t in planes:
-                idx = dr.arange(C.UInt32, p * hw)
-                sel = dr.gather(C.Float, t.array, dr.gather(C.UInt32, keep, idx // hw) * hw
-                                + idx % hw)
-                chains.append(mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)),
-                                        self.levels, self.wavelet))
-            # all planes of a texel side by side, two per 32-bit load: see texelstore
-            self.store = TexelStore.from_chains(chains, self.h, self.w, self.levels)
+
+            def chains():
+                """Pass 2: one view's stored planes and mip pyramid at a time."""
+                for i in range(self.n_views):
+                    t = view_planes(f, i)
+                    idx = dr.arange(C.UInt32, p * hw)
+                    sel = dr.gather(C.Float, t.array,
+                                    dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
+                    yield mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)), self.levels,
+                                    self.wavelet)
+            # all planes of a texel side by side, read as packets: see texelstore
+            self.store = TexelStore.from_chains(chains(), self.h, self.w, self.levels,
+                                                n_tiles=self.n_views, planes=p)
             self.channels = self.store.channels
 
         # -- light basis -------------------------------------------------------------

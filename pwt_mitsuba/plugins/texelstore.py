@@ -4,7 +4,7 @@ A ``pwt`` lookup needs *every* coefficient plane of a view at 4 texels (the
 bilinear footprint).  Stored as textures of 4 channels each, that is 4 x
 ``planes`` scalar loads from ``planes / 4`` distant memory regions per view,
 and those loads are what a lookup costs.  Here all planes of a texel are
-adjacent instead (``[level][view][row][column][channel]``, half floats,
+adjacent instead (``[view][level][row][column][channel]``, half floats,
 channels padded to an even count), so a corner is ``channels / 2`` 32-bit
 loads from one or two cache lines, each carrying two planes.  The ``btf``
 BSDF keeps its raw images the same way (every view x light image a tile of 3
@@ -26,7 +26,7 @@ power-of-two ``scale`` that keeps any data units inside half range).  Scalar
 variants keep the same half-rounded values in a host ``array('f')`` and
 slice it.
 
-Stores are built block by block (a mip level of every view, or a BTF's
+Stores are built block by block (one view's mip pyramid, or a BTF's
 images of one view): only one block is held as float32 at a time, and the
 half bits go into one host buffer (:class:`_HalfBlocks`), so building the
 store of a 256 x 256 x 81 x 81 BTF (3.4 GB of halves) peaks near its own
@@ -318,11 +318,11 @@ class TexelStore:
     """
 
     def __init__(self, blocks, n_tiles: int, planes: int, height: int, width: int, levels: int):
-        """``blocks``: a finished-to-be :class:`_HalfBlocks` of ``[level][tile][row][column]
-        [channel]`` values with ``channels`` = ``planes`` rounded up to even (see
+        """``blocks``: a :class:`_HalfBlocks` (not yet finished) of ``[tile][level][row]
+        [column][channel]`` values with ``channels`` = ``planes`` rounded up to even (see
         :meth:`layout`); use :meth:`from_chains` or :meth:`from_texel_images`."""
         self.n_tiles, self.planes, self.levels = n_tiles, planes, levels
-        (self.channels, self.level_h, self.level_w, self.level_offset,
+        (self.channels, self.level_h, self.level_w, self.level_offset, self.tile_texels,
          self.texels) = self.layout(n_tiles, planes, height, width, levels)
         if blocks.total != self.texels * self.channels:
             raise ValueError(f"texel store: {blocks.total} values given, "
@@ -338,25 +338,39 @@ class TexelStore:
 
     @staticmethod
     def layout(n_tiles: int, planes: int, height: int, width: int, levels: int):
-        """``(channels, level_h, level_w, level_offset in texels, total texels)``."""
+        """``(channels, level_h, level_w, level_offset in texels within a tile,
+        texels per tile, total texels)``."""
         level_h = [max(height >> l, 1) for l in range(levels)]
         level_w = [max(width >> l, 1) for l in range(levels)]
-        offset, n = [], 0
+        offset, per_tile = [], 0
         for l in range(levels):
-            offset.append(n)
-            n += n_tiles * level_h[l] * level_w[l]
-        return _even(planes), level_h, level_w, offset, n
+            offset.append(per_tile)
+            per_tile += level_h[l] * level_w[l]
+        return _even(planes), level_h, level_w, offset, per_tile, n_tiles * per_tile
 
     @classmethod
-    def from_chains(cls, chains, height: int, width: int, levels: int):
-        """``chains[t][l]``: the ``[P, H >> l, W >> l]`` planes of tile ``t`` at level ``l``."""
-        n_tiles, planes = len(chains), chains[0][0].shape[0]
-        cp, level_h, level_w, offset, n = cls.layout(n_tiles, planes, height, width, levels)
+    def from_chains(cls, chains, height: int, width: int, levels: int,
+                    n_tiles: int | None = None, planes: int | None = None):
+        """``chains[t][l]``: the ``[P, H >> l, W >> l]`` planes of tile ``t`` at level ``l``.
+
+        ``chains`` may be any iterable (e.g. a generator that decodes one view at a
+        time: only one tile's pyramid is then held as float32); give ``n_tiles`` and
+        ``planes`` when it is not a sequence.
+        """
+        if n_tiles is None:
+            n_tiles = len(chains)
+        if planes is None:
+            planes = chains[0][0].shape[0]
+        cp, level_h, level_w, offset, per_tile, n = cls.layout(n_tiles, planes, height, width,
+                                                               levels)
         blocks = _HalfBlocks(n * cp)
-        for l in range(levels):                      # one level of every tile at a time
-            h, w = level_h[l], level_w[l]
-            flat = dr.zeros(C.Float, n_tiles * h * w * cp)
-            for v, chain in enumerate(chains):
+        count = 0
+        for v, chain in enumerate(chains):
+            if v >= n_tiles:
+                raise ValueError(f"texel store: more than {n_tiles} tiles given")
+            flat = dr.zeros(C.Float, per_tile * cp)
+            for l in range(levels):
+                h, w = level_h[l], level_w[l]
                 t = chain[l]
                 if tuple(t.shape) != (planes, h, w):
                     raise ValueError(f"tile {v} level {l}: planes of shape {tuple(t.shape)}, "
@@ -364,14 +378,17 @@ class TexelStore:
                 idx = dr.arange(C.UInt32, planes * h * w)
                 k = idx // (h * w)
                 texel = idx - k * (h * w)
-                dr.scatter(flat, t.array, (v * h * w + texel) * cp + k)
-            blocks.add(flat, offset[l] * cp)
+                dr.scatter(flat, t.array, (offset[l] + texel) * cp + k)
+            blocks.add(flat, v * per_tile * cp)
+            count += 1
+        if count != n_tiles:
+            raise ValueError(f"texel store: {count} tiles given, {n_tiles} expected")
         return cls(blocks, n_tiles, planes, height, width, levels)
 
     @classmethod
     def from_texel_images(cls, images, n_tiles: int, planes: int, height: int, width: int):
         """One level from ``images``: tensors ``[tiles, H, W, P]``, in tile order."""
-        cp, _, _, _, n = cls.layout(n_tiles, planes, height, width, 1)
+        cp, _, _, _, _, n = cls.layout(n_tiles, planes, height, width, 1)
         blocks = _HalfBlocks(n * cp)                 # one image block as float32 at a time
         t0 = 0
         for img in images:
@@ -401,7 +418,7 @@ class TexelStore:
         lvl = mi.UInt32(level)
         w = gather_u(self.lvl_w, lvl)
         h = gather_u(self.lvl_h, lvl)
-        base = gather_u(self.lvl_off, lvl) + mi.UInt32(view) * (w * h)
+        base = mi.UInt32(view) * self.tile_texels + gather_u(self.lvl_off, lvl)
         x = u * mi.Float(w) - 0.5
         y = v * mi.Float(h) - 0.5
         xf, yf = dr.floor(x), dr.floor(y)
@@ -420,7 +437,7 @@ class TexelStore:
     def _footprint_scalar(self, view, level, u, v):
         view, level, u, v = int(view), int(level), float(u), float(v)
         w, h = self.level_w[level], self.level_h[level]
-        base = self.level_offset[level] + view * w * h
+        base = view * self.tile_texels + self.level_offset[level]
         x, y = u * w - 0.5, v * h - 0.5
         xf, yf = int(dr.floor(x)), int(dr.floor(y))
         fx, fy = x - xf, y - yf
