@@ -39,9 +39,10 @@ coefficients -- one view at a time (a first pass over the quantised bands finds
 the planes any view uses), and stores them, with a mip pyramid whose coarse levels are
 partial reconstructions of the wavelet tree, in one half-float texel store
 (:mod:`pwt_mitsuba.plugins.texelstore`: all planes of a texel side by side,
-read two per 32-bit load).  Planes that are zero in every view (basis
-functions the encoder pruned everywhere) are not stored; ``pwt-encode
---max-planes`` bounds their number, which is what a lookup costs.  A lookup:
+two half floats per 32-bit word, read with packet gathers).  Planes that are
+zero in every view (basis functions the encoder pruned everywhere) are not
+stored; ``pwt-encode --max-planes`` bounds their number, which is what a
+lookup costs.  A lookup:
 
 * the view direction ``si.wi`` goes through a precomputed paraboloid map of
   the Delaunay triangulation of the measured views to 3 views and their
