@@ -148,6 +148,29 @@ def test_texel_images_and_bad_shapes(variant):
                                      1, 3, h, w)
 
 
+
+def test_chains_from_a_generator(variant):
+    """The pwt plugin streams one view's pyramid at a time: a generator gives the same
+    store as a list, and a wrong tile count or shape is refused."""
+    from pwt_mitsuba.plugins.mipmaps import mip_chain
+    from pwt_mitsuba.plugins.texelstore import TexelStore
+    h, w, levels, planes = 4, 4, 3, 3
+    chains = [mip_chain(C.TensorXf(C.Float(_plane_values(planes, h, w, seed=v)),
+                                   shape=(planes, h, w)), levels, "haar") for v in range(3)]
+    a = TexelStore.from_chains(chains, h, w, levels)
+    b = TexelStore.from_chains(iter(chains), h, w, levels, n_tiles=3, planes=planes)
+    assert a.scale == b.scale and a.nbytes() == b.nbytes()
+    for v in range(3):
+        for lvl in range(levels):
+            fa, fb = a.fetch(v, float(lvl), 0.3, 0.7), b.fetch(v, float(lvl), 0.3, 0.7)
+            assert [_first(x) for x in fa] == [_first(x) for x in fb]
+    with pytest.raises(ValueError, match="2 tiles given, 3 expected"):
+        TexelStore.from_chains(iter(chains[:2]), h, w, levels, n_tiles=3, planes=planes)
+    with pytest.raises(ValueError, match="more than 2 tiles"):
+        TexelStore.from_chains(iter(chains), h, w, levels, n_tiles=2, planes=planes)
+    with pytest.raises(ValueError, match="level 0: planes of shape"):
+        TexelStore.from_chains(iter(chains), h, w, levels, n_tiles=3, planes=2)
+
 @pytest.mark.parametrize("unit", [1e-7, 1.0, 3e6])
 def test_any_units_keep_half_precision(variant, unit):
     """Raw sensor counts (beyond half's 65504) and tiny radiances store alike."""
