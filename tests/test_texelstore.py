@@ -206,7 +206,8 @@ def test_half_rows_blend(variant):
         HalfRows(C.Float([1.0, 2.0, 3.0]), rows=2, n=2)
 
 
-def test_blocks_of_different_magnitude_store_like_one_conversion(variant):
+@pytest.mark.parametrize("tiny", [False, True])
+def test_blocks_of_different_magnitude_store_like_one_conversion(variant, tiny):
     """The store converts block by block (one block as float32 at a time) and rescales
     blocks to the common power-of-two scale at the end: exactly what converting the
     whole array at once gives, flushing included."""
@@ -215,6 +216,8 @@ def test_blocks_of_different_magnitude_store_like_one_conversion(variant):
     vals = [_plane_values(1, 2 * h * w * planes, 1, seed=s) for s in range(3)]
     vals[1] = [x * 1e4 for x in vals[1]]            # the largest block in the middle
     vals[2] = [x * 1e-5 for x in vals[2]]           # some fall below the flush limit
+    if tiny:                                        # tiny units, and an all-zero block
+        vals = [[x * 1e-9 for x in vals[0]], [0.0] * len(vals[1]), [x * 1e-9 for x in vals[2]]]
     images = [C.TensorXf(C.Float(v), shape=(2, h, w, planes)) for v in vals]
     store = TexelStore.from_texel_images(iter(images), 6, planes, h, w)
     flat = []
@@ -223,6 +226,8 @@ def test_blocks_of_different_magnitude_store_like_one_conversion(variant):
             flat.extend(v[t:t + planes] + [0.0])
     once, scale = _to_words(C.Float(flat))
     assert store.scale == scale
+    if tiny:                                        # the zero block must not set the scale
+        assert scale < 1e-8
     for i in range(0, len(flat), 7):
         lane = store.fetch(i // (4 * h * w), 0.0, ((i // 4) % w + 0.5) / w,
                            ((i // (4 * w)) % h + 0.5) / h)

@@ -6,7 +6,7 @@ bilinear footprint).  Stored as textures of 4 channels each, that is 4 x
 and those loads are what a lookup costs.  Here all planes of a texel are
 adjacent instead (``[view][level][row][column][channel]``, half floats,
 channels padded to an even count), so a corner is ``channels / 2`` 32-bit
-loads from one or two cache lines, each carrying two planes.  The ``btf``
+words from one or two cache lines, each carrying two planes.  The ``btf``
 BSDF keeps its raw images the same way (every view x light image a tile of 3
 planes), so the ground truth and the compressed renders share one lookup.
 
@@ -79,8 +79,9 @@ def widen_half(x, high: bool):
 _HALF_RANGE = 2.0 ** 14
 
 
-def _block_scale(flat) -> float:
-    """The power of two that brings the largest magnitude of ``flat`` into [2^13, 2^14].
+def _block_scale(flat) -> float | None:
+    """The power of two that brings the largest magnitude of ``flat`` into [2^13, 2^14]
+    (``None`` for an empty or all-zero block, which any scale stores exactly).
 
     Non-finite values raise ``ValueError``.
     """
@@ -93,7 +94,7 @@ def _block_scale(flat) -> float:
             big = math.nan
     if not math.isfinite(big):
         raise ValueError("values to store are not all finite")
-    return 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else 1.0
+    return 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else None
 
 
 class _HalfBlocks:
@@ -127,7 +128,7 @@ class _HalfBlocks:
         if at + n > self.total:
             raise ValueError(f"texel store: values up to {at + n} given, {self.total} expected")
         scale = _block_scale(flat)
-        if scale != 1.0:
+        if scale is not None and scale != 1.0:
             flat = flat * (1.0 / scale)
         flat = dr.select(dr.abs(flat) < 2.0 ** -14, 0.0, flat)
         self.bits[at:at + n] = C.to_numpy(flat, dtype="float16").view("uint16")
@@ -138,9 +139,11 @@ class _HalfBlocks:
         """``(storage, scale)``: ``UInt32`` words of two halves (JIT variants) or a host
         ``array('f')`` of the half-rounded values (scalar variants)."""
         import numpy as np
-        scale = max((sc for _, _, sc in self.blocks), default=1.0)
+        # all-zero blocks (scale None) take part neither in the common scale nor in
+        # the rescale: their bits are zero whatever the scale
+        scale = max((sc for _, _, sc in self.blocks if sc is not None), default=1.0)
         for b0, b1, sc in self.blocks:
-            if sc == scale:
+            if sc is None or sc == scale:
                 continue
             for s0 in range(b0, b1, self._SLICE):           # exact power-of-two rescale
                 s1 = min(s0 + self._SLICE, b1)
