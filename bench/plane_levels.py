@@ -36,16 +36,9 @@ def plane_levels(path):
             return next((j for j, ch in enumerate(p) if ch != "a"), d)
         hist, split, full = collections.Counter(), 0, 0
         for i in range(f.n_views):
-            bases, lvl = f.bases(i), {}
-            for s, p in enumerate(paths):
-                for ch in range(3):
-                    b = bases[s * 3 + ch]
-                    if b == "pruned":
-                        continue
-                    ks = (range(f.n_basis, f.n_basis + int(b[3:])) if b.startswith("pca")
-                          else range(f.cum[int(b[4:]) + 1]))
-                    for k in ks:
-                        lvl[(k, ch)] = min(lvl.get((k, ch), d), need(p))
+            lvl = {}
+            for plane, sb in f.stored_bands(i):
+                lvl[plane] = min(lvl.get(plane, d), need(paths[sb]))
             for l in lvl.values():
                 hist[l] += 1
                 split += (f.width * f.height) >> (2 * l)

@@ -525,18 +525,11 @@ class PWTBTF(BTF):
         _, _, k, funcs, _ = self._pwt_tables(i, self._block(i))
         return k, funcs
 
-    def _pwt_quantised(self, i, blob):
-        """Parse a ``pwt`` block's coefficients: ``(band ids, q)``.
-
-        ``band ids`` (host list, storage order) are ``(k * 3 + ch) * ns + s`` for
-        light function k, opponent channel ch and subband s; ``q`` (``Int32``, one
-        ``hw`` run per band, or ``None`` when no band is stored) the quantised values.
-        """
-        import numpy as np
+    def _band_ids(self, i, degs, pca) -> list:
+        """Stored bands of view ``i`` in storage order: ``(k * 3 + ch) * ns + s`` for
+        light function k, opponent channel ch and subband s (degrees checked)."""
         ns = 4 ** self.depth
-        hw = (self.height >> self.depth) * (self.width >> self.depth)
-        degs, pca, _, _, body = self._pwt_tables(i, blob)
-        band_ids = []          # band id = (k * 3 + ch) * ns + s, in storage order
+        band_ids = []
         for s in range(ns):
             for ch in range(3):
                 d = degs[s * 3 + ch]
@@ -549,6 +542,28 @@ class PWTBTF(BTF):
                     ks = range(self.cum[d + 1] if d >= 0 else 0)
                 for k in ks:
                     band_ids.append((k * 3 + ch) * ns + s)
+        return band_ids
+
+    def stored_bands(self, i: int) -> list:
+        """PWT only: ``(plane, subband)`` of every band view ``i`` stores, in storage
+        order; plane ``k * 3 + ch`` is light function k in opponent channel ch, subband
+        an index into :func:`pwt_mitsuba.wavelets.subband_paths`."""
+        if self.kind != "pwt":
+            raise BTFError(self.path, f"stored_bands() needs a pwt file, this is {self.kind}")
+        degs, pca, _, _, _ = self._pwt_tables(i, self._block(i))
+        ns = 4 ** self.depth
+        return [divmod(b, ns) for b in self._band_ids(i, degs, pca)]
+
+    def _pwt_quantised(self, i, blob):
+        """Parse a ``pwt`` block's coefficients: ``(band ids, q)``.
+
+        ``band ids`` (see :meth:`_band_ids`) are in storage order; ``q`` (``Int32``,
+        one ``hw`` run per band, or ``None`` when no band is stored) the quantised values.
+        """
+        import numpy as np
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
+        degs, pca, _, _, body = self._pwt_tables(i, blob)
+        band_ids = self._band_ids(i, degs, pca)
         nb = (self.bits + 7) // 8
         n = len(band_ids) * hw
         if len(body) != n * nb:
