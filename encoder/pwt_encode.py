@@ -82,6 +82,9 @@ _BASIS_VALUE_BYTES = 1.6                 # estimated LZMA bytes per stored int16
 _LAMBDA = 4.0 * math.log(2.0) / 3.0       # distortion per byte, in units of delta**2
 _BAND_OVERHEAD = 0.25                    # bytes charged per stored band (LZMA bookkeeping)
 _VIEW_OVERHEAD = 20 + 16                 # view-table entry + LZMA stream end, per view
+#: rate control measures the per-band statistics at steps exp(g * STEP_GRID), g integer
+STEP_GRID = math.log(2.0) / 2.0
+_MAG_BINS = 64                           # rate model: magnitudes 1..63 binned, larger escaped
 
 
 @dataclass(frozen=True)
@@ -175,9 +178,11 @@ _POOL = None
 #: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
 #: nice length only steer the encoder's search: the stream is plain LZMA2 that
 #: :data:`pwt_mitsuba.pwtfile.LZMA_FILTERS` (same dictionary, same lc/lp/pb)
-#: decodes.  Binary-tree-2 with nice length 16 is ~3x faster than preset 6
-#: on quantised coefficient planes for ~1 % more bytes.
-ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mf=lzma.MF_BT2, nice_len=16, depth=4)]
+#: decodes.  On quantised coefficient planes, hash-chain-3 with nice length 8
+#: and depth 1 is ~4x faster than preset 6, and 25 % faster than binary-tree-2
+#: (nice length 16, depth 4) with 1.5-2.6 % fewer bytes (leather, corduroy).
+ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mode=lzma.MODE_NORMAL, mf=lzma.MF_HC3, nice_len=8,
+                       depth=1)]
 
 
 def _block(payload: bytes) -> bytes:
@@ -262,6 +267,7 @@ class PWTEncoder:
         self.timings = {}
         self.header_bytes = self.header_size()
         self._stats_memo = {}
+        self.n_stat_passes = 0          # passes over all coefficients by the rate control
         # per colour channel: highest polynomial degree (-1: none) and most principal
         # functions a band may use (the render budget of --max-planes); None: no limit
         self.caps = None
@@ -392,38 +398,115 @@ class PWTEncoder:
         return q, step, band
 
     def _chunk_stats(self, ci, delta):
-        """Per band of a chunk at step delta: (quantisation error, estimated bits)."""
+        """Per band of a chunk at step delta: (quantisation error, estimated bits).
+
+        Only bands that can be stored (polynomials and principal functions) are
+        quantised; the completion functions ``W`` (never stored) get zeros.
+        The bits are the empirical entropy of the band's quantised magnitudes
+        (magnitudes beyond 63 escaped at ~2 log2|q| + 2 bits) plus a sign bit
+        per non-zero integer.
+        """
         cw = self.store.get(ci)
-        q, step, band = self._quantise(cw, delta)
-        nbands = dr.width(cw) // self.hw
-        err = cw - q * step
-        qerr = dr.block_sum(err * err, self.hw)
+        nv_c = dr.width(cw) // self.n_elem
+        nb_c = nv_c * self.n_bands
+        # candidate elements: per view, [0, nb*3*ns*hw) and [n_a*3*ns*hw, n_elem)
+        lo_n = self.nb * 3 * self.ns * self.hw
+        gap = self.K * 3 * self.ns * self.hw
+        per_v = self.n_elem - gap
+        e = dr.arange(C.UInt32, nv_c * per_v)
+        ve = e // per_v
+        off = e - ve * per_v
+        src = ve * self.n_elem + off + dr.select(off >= lo_n, gap, 0)
+        x = dr.gather(C.Float, cw, src)
+        sel = e // self.hw                             # candidate band, compact numbering
+        step = dr.gather(C.Float, self._mult, (src // self.hw) % self.ns) * dr.opaque(C.Float,
+                                                                                      delta)
+        q = dr.round(x / step)
+        err = x - q * step
         a = dr.abs(q)
-        esc = a > 127.0
-        z = dr.select(esc, 255, C.UInt32(C.Int32(q) + 127))
-        hist = dr.zeros(C.Float, nbands * 256)
-        dr.scatter_add(hist, C.Float(1.0), band * 256 + z)
-        ent = dr.select(hist > 0, -hist * dr.log2(hist * (1.0 / self.hw)), 0.0)
-        bits = dr.block_sum(ent, 256) + dr.block_sum(
-            dr.select(esc, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, 0.0), self.hw)
+        nz = a > 0.0
+        esc = a > float(_MAG_BINS - 1)
+        n_sel = dr.width(e) // self.hw
+        # one pass: per-band sums by packet-local reduction (a band is hw consecutive
+        # lanes), the magnitude histogram of the non-zero integers by atomics
+        qerr_s = dr.zeros(C.Float, n_sel)
+        nnz = dr.zeros(C.Float, n_sel)
+        escb = dr.zeros(C.Float, n_sel)
+        hist = dr.zeros(C.Float, n_sel * _MAG_BINS)
+        dr.scatter_add(qerr_s, err * err, sel, mode=dr.ReduceMode.Local)
+        dr.scatter_add(nnz, 1.0, sel, active=nz, mode=dr.ReduceMode.Local)
+        dr.scatter_add(escb, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, sel, active=esc,
+                       mode=dr.ReduceMode.Direct)
+        dr.scatter_add(hist, 1.0, sel * _MAG_BINS + dr.select(esc, 0, C.UInt32(a)), active=nz,
+                       mode=dr.ReduceMode.Direct)
+        dr.eval(qerr_s, nnz, escb, hist)
+        inv = 1.0 / self.hw
+        ent = dr.select(hist > 0, -hist * dr.log2(hist * inv), 0.0)
+        n0 = self.hw - nnz
+        # bits: entropy of the magnitudes (bin 0 = escape), a sign bit per non-zero
+        # integer, escaped magnitudes' own bits
+        bits_s = (dr.block_sum(ent, _MAG_BINS) + dr.select(n0 > 0, -n0 * dr.log2(n0 * inv), 0.0)
+                  + nnz + escb)
+        # back to the full band numbering (W bands: 0)
+        j = dr.arange(C.UInt32, n_sel)
+        dst = dr.gather(C.UInt32, src, j * self.hw) // self.hw
+        qerr = dr.zeros(C.Float, nb_c)
+        bits = dr.zeros(C.Float, nb_c)
+        dr.scatter(qerr, qerr_s, dst)
+        dr.scatter(bits, bits_s, dst)
         dr.eval(qerr, bits)
         return qerr, bits
 
-    def _stats(self, delta):
-        """Per band of every view at step delta (memoised: rate control revisits steps)."""
-        key = float(delta)
-        hit = self._stats_memo.get(key)
+    def _grid_stats(self, g):
+        """:meth:`_chunk_stats` of every view at the grid step ``exp(g * STEP_GRID)``."""
+        hit = self._stats_memo.get(g)
         if hit is not None:
             return hit
-        parts = [self._chunk_stats(ci, delta) for ci in range(len(self.chunks))]
-        if len(parts) == 1:
-            out = parts[0]
+        delta = math.exp(g * STEP_GRID)
+        if delta * 0.5 > self.maxabs:          # every coefficient quantises to 0
+            out = self._zero_stats()
         else:
-            out = dr.concat([p[0] for p in parts]), dr.concat([p[1] for p in parts])
-        if len(self._stats_memo) >= 16:
+            parts = [self._chunk_stats(ci, delta) for ci in range(len(self.chunks))]
+            if len(parts) == 1:
+                out = parts[0]
+            else:
+                out = dr.concat([p[0] for p in parts]), dr.concat([p[1] for p in parts])
+            self.n_stat_passes += 1
+        if len(self._stats_memo) >= 24:
             self._stats_memo.pop(next(iter(self._stats_memo)))
-        self._stats_memo[key] = out
+        self._stats_memo[g] = out
         return out
+
+    def _zero_stats(self):
+        """Stats of a step at which every coefficient quantises to 0: error = energy."""
+        band = dr.arange(C.UInt32, dr.width(self.E)) % self.n_bands
+        k = band // (3 * self.ns)
+        cand = (k < self.nb) | (k >= self.n_a)
+        return dr.select(cand, self.E, 0.0), dr.zeros(C.Float, dr.width(self.E))
+
+    def _stats(self, delta):
+        """Per band of every view at step delta: (quantisation error, estimated bits).
+
+        Measured at the grid steps ``exp(g * STEP_GRID)`` (memoised: the rate
+        control revisits them) and interpolated in between: bits linearly and
+        the error geometrically in ``log delta`` (rate and log distortion are
+        nearly linear in it), so finding a step costs a few passes over the
+        coefficients, not one per trial.
+        """
+        x = math.log(delta) / STEP_GRID
+        g0 = math.floor(x)
+        t = x - g0
+        q0, b0 = self._grid_stats(g0)
+        if t < 1e-9:
+            return q0, b0
+        q1, b1 = self._grid_stats(g0 + 1)
+        tt = dr.opaque(C.Float, t)
+        bits = b0 + (b1 - b0) * tt
+        pos = (q0 > 0) & (q1 > 0)
+        geo = dr.exp2(dr.log2(dr.select(pos, q0, 1.0)) * (1.0 - tt)
+                      + dr.log2(dr.select(pos, q1, 1.0)) * tt)
+        qerr = dr.select(pos, geo, q0 + (q1 - q0) * tt)
+        return qerr, bits
 
     def _choose(self, delta, qerr, bits, kappa):
         """Light basis per (view, subband, channel) minimising D + lambda R, for all views.
@@ -1013,6 +1096,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         })
         enc.timings["total_s"] = time.perf_counter() - t_start
         report["timings"] = dict(enc.timings)
+        report["stat_passes"] = enc.n_stat_passes
         return report
     finally:
         enc.store.close() if hasattr(enc, "store") else None
