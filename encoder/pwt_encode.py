@@ -200,6 +200,62 @@ def _pool():
     return _POOL
 
 
+def _new_scope():
+    """Separate Dr.Jit's basic blocks before a thread uses another thread's arrays."""
+    if C.backend_name == "llvm":
+        dr.detail.new_scope(dr.JitBackend.LLVM)
+
+
+class _Prefetch:
+    """Views of a BTF decoded ahead by one reader thread, in order.
+
+    The readers spend their time in zlib, image decoders and numpy copies,
+    which release the GIL, so decoding overlaps the encoder's kernels.  Each
+    view is decoded without the finiteness check (a backend reduction that
+    would wait for the encoder's queued kernels); :meth:`PWTEncoder.analyse`
+    counts non-finite values in its own per-view statistics.  Errors (a
+    corrupt view) are raised by :meth:`get`.
+    """
+
+    def __init__(self, btf: BTF, ahead: int):
+        from concurrent.futures import ThreadPoolExecutor
+        self.btf = btf
+        self.ahead = max(1, int(ahead))
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pwt-read")
+        self.futures = {}
+        self.next = 0
+        import inspect
+        try:          # a reader class that overrides view() may not take check_finite
+            self.kw = ({"check_finite": False}
+                       if "check_finite" in inspect.signature(btf.view).parameters else {})
+        except (TypeError, ValueError):
+            self.kw = {}
+
+    def _load(self, i):
+        _new_scope()                  # Dr.Jit: a new scope at each cross-thread hand-off
+        y = self.btf.view(i, **self.kw)       # finiteness: checked by the encoder's statistics
+        dr.eval(y)
+        return y
+
+    def get(self, i: int):
+        while self.next < min(i + 1 + self.ahead, self.btf.n_views):
+            self.futures[self.next] = self.pool.submit(self._load, self.next)
+            self.next += 1
+        try:
+            y = self.futures.pop(i).result()
+            _new_scope()
+            return y
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self):
+        for f in self.futures.values():
+            f.cancel()
+        self.futures.clear()
+        self.pool.shutdown(wait=True)
+
+
 class PWTEncoder:
     """Streaming PWT encoder of one BTF (see the module docstring).
 
@@ -283,48 +339,55 @@ class PWTEncoder:
         t_read = t_fit = 0.0
         prog = Progress(nv, "pwt-encode: fit", enabled=self.progress)
         mult_b = dr.gather(C.Float, self._mult, dr.arange(C.UInt32, self.n_bands) % self.ns)
-        # No host read-back inside the loop: Dr.Jit runs a view's kernels while
-        # Python decodes the next view; all statistics come back in one transfer.
-        self.functions, M_all, start = [], [], None
-        for i in range(nv):
+        # No host read-back inside the loop: Dr.Jit runs a view's kernels while a
+        # reader thread decodes the next views; all statistics come back in one
+        # transfer.  ``read_s`` is the time spent waiting for views.
+        self.functions, M_all = [], []
+        reader = _Prefetch(btf, ahead=2 * self.cv)
+        for ci, (v0, v1) in enumerate(self.chunks):
+            # a chunk's views are read first, so that their principal light functions
+            # come from one batched eigen-solve (encoder.subspace)
             t0 = time.perf_counter()
-            y = btf.view(i)
+            ys = [reader.get(i) for i in range(v0, v1)]
             t1 = time.perf_counter()
             t_read += t1 - t0
-            if self.K:
-                F, U, funcs, M, start = self._view_basis(y, start)
-                self.functions.append(funcs)
-                M_all.extend(M)
-                c = fit_view(F, y)                                     # [n_funcs, hw*3]
-                ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
-                    C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
-                yhat = dr.matmul(U, ca)
-            else:
-                c = fit_view(Qt, y)                                    # [nb, hw*3]
-                yhat = dr.matmul(Q, c)
-            r = y.array - yhat.array
-            planes = _to_opponent_planes(c, self.n_funcs, hw_full)
-            cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.n_funcs * 3, btf.height,
-                                                                 btf.width, 1)),
-                                       self.wavelet, self.depth).array
-            e_b = dr.block_sum(cw * cw, self.hw)
-            m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
-            sums = dr.block_sum(cw, self.hw)
-            st = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
-                            dr.max(m_b)])
-            dr.eval(cw, e_b, sums, st)
-            pending.append(cw)
-            E.append(e_b)
-            S.append(sums)
-            ST.append(st)
-            ci = len(self.store.mem) + len(self.store.index)
-            if i + 1 == self.chunks[ci][1]:
-                arr = pending[0] if len(pending) == 1 else dr.concat(pending)
-                dr.eval(arr)
-                self.store.put(ci, arr)
-                pending = []
+            bases = self._chunk_bases(ys) if self.K else None
+            for j, i in enumerate(range(v0, v1)):
+                y, ys[j] = ys[j], None
+                if self.K:
+                    F, U, funcs, M = bases[j]
+                    self.functions.append(funcs)
+                    M_all.extend(M)
+                    c = fit_view(F, y)                                 # [n_funcs, hw*3]
+                    ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
+                        C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
+                    yhat = dr.matmul(U, ca)
+                else:
+                    c = fit_view(Qt, y)                                # [nb, hw*3]
+                    yhat = dr.matmul(Q, c)
+                r = y.array - yhat.array
+                planes = _to_opponent_planes(c, self.n_funcs, hw_full)
+                cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.n_funcs * 3, btf.height,
+                                                                     btf.width, 1)),
+                                           self.wavelet, self.depth).array
+                e_b = dr.block_sum(cw * cw, self.hw)
+                m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
+                sums = dr.block_sum(cw, self.hw)
+                st = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
+                                dr.max(m_b), dr.sum(dr.select(dr.isfinite(y.array), 0.0, 1.0))])
+                dr.eval(cw, e_b, sums, st)
+                pending.append(cw)
+                E.append(e_b)
+                S.append(sums)
+                ST.append(st)
+                del y, c, r, planes, yhat
+                prog.update()
+            arr = pending[0] if len(pending) == 1 else dr.concat(pending)
+            dr.eval(arr)
+            self.store.put(ci, arr)
+            pending = []
             t_fit += time.perf_counter() - t1
-            prog.update()
+        reader.close()
         t1 = time.perf_counter()
         self.M = C.Float(M_all) if M_all else None
         self.E = dr.concat(E) if len(E) > 1 else E[0]
@@ -341,11 +404,15 @@ class PWTEncoder:
         dr.scatter_add(imp, self.E, s + 2 * ns, active=b < 3 * ns)
         st = _host(dr.concat([dr.concat(ST), imp]))
         t_fit += time.perf_counter() - t1
-        self.resid = [max(x, 0.0) for x in st[0:4 * nv:4]]
-        self.energy = sum(st[1:4 * nv:4])
-        self.peak = max(st[2:4 * nv:4])
-        self.maxabs = max(st[3:4 * nv:4])
-        imp_var, imp_sum, imp_sq = (st[4 * nv + j * ns:4 * nv + (j + 1) * ns] for j in range(3))
+        for i, bad in enumerate(st[4:5 * nv:5]):
+            if bad:
+                btf.view(i)                        # raises, naming the first non-finite value
+                raise BTFError(btf.path, f"view {i} holds {int(bad)} NaN or Inf values")
+        self.resid = [max(x, 0.0) for x in st[0:5 * nv:5]]
+        self.energy = sum(st[1:5 * nv:5])
+        self.peak = max(st[2:5 * nv:5])
+        self.maxabs = max(st[3:5 * nv:5])
+        imp_var, imp_sum, imp_sq = (st[5 * nv + j * ns:5 * nv + (j + 1) * ns] for j in range(3))
         self.resid_total = sum(self.resid)
         n_dc = nv * 3 * self.hw
         paths = wavelets.subband_paths(self.depth)
@@ -356,39 +423,42 @@ class PWTEncoder:
         self.timings["read_s"] = t_read
         self.timings["fit_s"] = t_fit
 
-    def _view_basis(self, y, start):
-        """The light functions of one view ``y`` ``[L, H, W, 3]`` (``K > 0``).
+    def _chunk_bases(self, ys):
+        """The light functions of a chunk's views ``ys`` (each ``[L, H, W, 3]``, ``K > 0``).
 
-        Returns ``(F, U, functions, M, start)``: the fit operator
+        Returns per view ``(F, U, functions, M)``: the fit operator
         ``F = [Q^T; W^T; V^T]`` (``[n_funcs, L]``), the orthonormal basis
         ``U = [Q | W]`` of the span of the polynomials and the view's principal
         light functions ``V`` (``[L, n_a]``; ``W`` completes it, zero columns where
         ``V`` adds nothing), the ``K`` functions as stored (int16 lists of L
-        values), ``M = U^T V`` flat ``[n_a][K]`` and the eigenvectors to seed the
-        next view.  ``V`` are the top-K eigenvectors of the light Gram matrix
-        ``Y Y^T`` of the view (all texels and channels), quantised as stored and
-        made orthonormal exactly as the decoder does
+        values) and ``M = U^T V`` flat ``[n_a][K]``.  ``V`` are the top-K
+        eigenvectors of each view's light Gram matrix ``Y Y^T`` (all texels and
+        channels), found for all views of the chunk at once
+        (:func:`encoder.subspace.batch_top_eigvecs`), then quantised as stored
+        and made orthonormal exactly as the decoder does
         (:func:`pwt_mitsuba.pwtfile.tabulated_basis`).
         """
-        from .pca import top_eigvecs
+        from .subspace import batch_top_eigvecs
         L, K = self.btf.n_lights, self.K
-        Y = C.TensorXf(y.array, shape=(L, dr.width(y.array) // L))
-        G = dr.matmul(Y, Y, Bt=True)
-        dr.eval(G)
-        vecs, _ = top_eigvecs(G, L, K, iters=12 if start is None else 5, start=start)
-        cols = [[r[c] for r in vecs] for c in range(len(vecs[0]) if vecs else 0)]
-        while len(cols) < K:
-            cols.append([0.0] * L)
-        stored = quantise_functions(cols)
-        funcs = tabulated_basis(stored)                                 # orthonormal, K x L
+        grams = []
+        for y in ys:
+            Y = C.TensorXf(y.array, shape=(L, dr.width(y.array) // L))
+            grams.append(dr.matmul(Y, Y, Bt=True).array)
+        G = C.TensorXf(grams[0] if len(grams) == 1 else dr.concat(grams), shape=(len(ys), L, L))
         Qc = [[row[k] for row in self.basis.Q] for k in range(self.nb)]
-        Wc = linalg.orthonormalize(funcs, against=Qc, tol=1e-6)
-        Uc = Qc + Wc
-        M = [x for r in linalg.matmul(Uc, linalg.transpose(funcs)) for x in r]
-        rows = [list(c) for c in Uc] + [list(f) for f in funcs]
-        F = C.tensor([x for r in rows for x in r], (self.n_funcs, L))
-        U = C.tensor([Uc[k][l] for l in range(L) for k in range(self.n_a)], (L, self.n_a))
-        return F, U, stored, M, cols
+        out = []
+        for vecs in batch_top_eigvecs(G, K):
+            cols = [[r[c] for r in vecs] for c in range(K)]
+            stored = quantise_functions(cols)
+            funcs = tabulated_basis(stored)                             # orthonormal, K x L
+            Wc = linalg.orthonormalize(funcs, against=Qc, tol=1e-6)
+            Uc = Qc + Wc
+            M = [x for r in linalg.matmul(Uc, linalg.transpose(funcs)) for x in r]
+            rows = [list(c) for c in Uc] + [list(f) for f in funcs]
+            F = C.tensor([x for r in rows for x in r], (self.n_funcs, L))
+            U = C.tensor([Uc[k][l] for l in range(L) for k in range(self.n_a)], (L, self.n_a))
+            out.append((F, U, stored, M))
+        return out
 
     # -- phase 2: rate-distortion ---------------------------------------------------
     def _quantise(self, cw, delta):
@@ -494,6 +564,8 @@ class PWTEncoder:
         coefficients, not one per trial.
         """
         x = math.log(delta) / STEP_GRID
+        if abs(x - round(x)) < 1e-9:             # a grid step (up to rounding)
+            x = float(round(x))
         g0 = math.floor(x)
         t = x - g0
         q0, b0 = self._grid_stats(g0)
@@ -983,6 +1055,9 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         n = enc.n_values
         lo = max(enc.maxabs / (2 ** (enc.bits - 1) - 2), 1e-30)
         hi = max(enc.maxabs * 4.0, lo * 2)
+        # on the rate control's grid: an end of the search range costs one pass, not two
+        lo = math.exp(math.ceil(math.log(lo) / STEP_GRID) * STEP_GRID)
+        hi = math.exp(math.ceil(math.log(hi) / STEP_GRID) * STEP_GRID)
         resid = enc.resid_total
         t_rc = time.perf_counter()
         report = {"target": {"kind": target.kind, "value": target.value}}

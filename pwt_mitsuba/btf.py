@@ -78,11 +78,14 @@ class BTF(abc.ABC):
         return (self.n_lights, self.height, self.width, 3)
 
     # -- data -----------------------------------------------------------------
-    def view(self, i: int):
+    def view(self, i: int, check_finite: bool = True):
         """Decode view ``i``: float32 tensor ``[n_lights, height, width, 3]``.
 
         Raises :class:`BTFError` when the stored data is corrupt, has the wrong
-        shape, or holds NaN / Inf values.
+        shape, or holds NaN / Inf values.  ``check_finite=False`` skips the last
+        check (it waits for the compute backend); a caller that passes it must
+        check the values itself and call ``view(i)`` for the error message, as
+        the PWT encoder does, folding the check into its own statistics.
         """
         i = int(i)
         if not 0 <= i < self.n_views:
@@ -91,7 +94,7 @@ class BTF(abc.ABC):
         if tuple(t.shape) != self.view_shape:
             raise BTFError(self.path, f"view {i} decodes to shape {tuple(t.shape)}, "
                                       f"expected {self.view_shape}")
-        if not C.all_finite(t):
+        if check_finite and not C.all_finite(t):
             from .sanitize import describe_nonfinite   # names view, light, texel, channel
             raise BTFError(self.path, describe_nonfinite(self, i, t))
         return t
