@@ -70,6 +70,9 @@ def _cholqr(Z, c, n, m):
             for k in range(j):
                 t = t - R[k][j] * R[k][i]
             R[j][i] = t * inv[j]
+        # one kernel per row keeps kernels O(m^2) in size: LLVM compile time grows
+        # faster than linearly with a kernel's size (m = 20 unrolled at once: ~1 min)
+        dr.eval(R[j][j:], inv[j])
     # X = R^-1 (upper triangular), column by column: X[i][j] = -inv_i sum_k>i R[i][k] X[k][j]
     out = dr.zeros(F64, c * m * m)
     for j in range(m):
@@ -82,6 +85,7 @@ def _cholqr(Z, c, n, m):
             X[i] = -inv[i] * acc
         for i in range(j + 1):
             dr.scatter(out, X[i], base + i * m + j)
+        dr.eval(out)
     return dr.matmul(Z, T64(out, shape=(c, m, m)))
 
 
