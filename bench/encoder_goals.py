@@ -50,6 +50,9 @@ from pwt_mitsuba.formats import open_btf, write_btf  # noqa: E402
 MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles", "glazed_tiles")
 SIZE, DIRECTIONS, SPP, DEPTH, SEED = 64, "ubo81", 4, 3, 0
 PCA_K = (1, 2)
+PWT_SETTINGS = ("cdf97, automatic depth, max degree 6, --basis auto with up to round(32 R) "
+                "principal light functions per view in [8, 16] for a budget of R x PTM-RGB "
+                "(8 at 25 %, 16 at 50 %), 16 bits")
 
 
 def dataset(data_dir, material, log):
@@ -125,12 +128,13 @@ def measure(material, path, work, log):
                                                                rep["fit_residual_mse"]))
         log(f"{material}: pwt <= {r:.0%} PSNR {out[f'pwt_{int(r * 100)}']['psnr']:.2f} dB  "
             f"({rep['bytes']} bytes, encode {t:.1f} s)")
-    # the same 50 % budget with twice the default principal light functions per view
-    f = os.path.join(work, "pwt-0.5-k16.pwt")
-    encode_pwt(open_btf(path), f, target=Target("ratio", 0.5), pca_components=16,
+    # the same 50 % budget with the 25 % default's 8 principal light functions per view
+    # (the default scales them with the budget: 16 at 50 %)
+    f = os.path.join(work, "pwt-0.5-k8.pwt")
+    encode_pwt(open_btf(path), f, target=Target("ratio", 0.5), pca_components=8,
                progress=False)
-    out["pwt_50_k16"] = score(path, f)
-    log(f"{material}: pwt <= 50% --pca-components 16 PSNR {out['pwt_50_k16']['psnr']:.2f} dB")
+    out["pwt_50_k8"] = score(path, f)
+    log(f"{material}: pwt <= 50% --pca-components 8 PSNR {out['pwt_50_k8']['psnr']:.2f} dB")
     out["encode_s"] = out["pwt_25"]["encode_s"]
     out["encode_over_read"] = out["encode_s"] / out["read_s"]
     out["pca"] = []
@@ -151,9 +155,10 @@ def measure(material, path, work, log):
         "pwt_50_gain_db": out["pwt_50"]["psnr"] - p["psnr"],
         "pwt_50_plus_3db": (out["pwt_50"]["psnr"] >= p["psnr"] + 3.0
                             and out["pwt_50"]["bytes"] <= 0.5 * p["ptm_rgb_bytes"]),
-        "pwt_50_k16_gain_db": out["pwt_50_k16"]["psnr"] - p["psnr"],
-        "pwt_50_k16_plus_3db": (out["pwt_50_k16"]["psnr"] >= p["psnr"] + 3.0
-                                and out["pwt_50_k16"]["bytes"] <= 0.5 * p["ptm_rgb_bytes"]),
+        **({"pwt_50_k8_gain_db": out["pwt_50_k8"]["psnr"] - p["psnr"],
+            "pwt_50_k8_plus_3db": (out["pwt_50_k8"]["psnr"] >= p["psnr"] + 3.0
+                                   and out["pwt_50_k8"]["bytes"] <= 0.5 * p["ptm_rgb_bytes"])}
+           if "pwt_50_k8" in out else {}),
         "pwt_beats_pca": all(c["pwt"]["rmse"] < c["pca"]["rmse"]
                              and c["pwt"]["bytes"] <= c["pca"]["bytes"] for c in out["pca"]),
         "encode_under_60s": out["encode_s"] < 60.0,
@@ -180,7 +185,8 @@ def markdown(res):
         + ", ".join(f"{m['material']} {m['load_average_1min']:.1f}" for m in res["materials"])
         + "); read = open + decode every view, encode = `encode_pwt` at the default 25 % "
         "budget, measured back to back.  *Fit floor*: PSNR of the residual outside the span "
-        "of the degree-6 polynomials and the view's 8 principal light functions (unquantised, "
+        "of the degree-6 polynomials and the view's 8 principal light functions of the 25 % "
+        "encode (unquantised, "
         "nothing pruned), a bound no PWT budget can pass with these settings (a subband uses "
         "one of the two bases, so the reachable floor is somewhat lower); what it misses is "
         "light dependence neither basis captures plus the Monte Carlo noise of the "
@@ -213,16 +219,18 @@ def markdown(res):
     rows = [("PWT RMSE below PTM-RGB's at <= 25 % of its bytes", "pwt_25_beats_ptm_rgb", None),
             ("PWT >= PTM-RGB + 3 dB at <= 50 % of its bytes", "pwt_50_plus_3db",
              "pwt_50_gain_db"),
-            ("... the same with `--pca-components 16`", "pwt_50_k16_plus_3db",
-             "pwt_50_k16_gain_db"),
+            ("... the same with 8 principal functions (`--pca-components 8`)",
+             "pwt_50_k8_plus_3db", "pwt_50_k8_gain_db"),
             ("PWT beats per-view PCA at equal bytes (K = 1, 2)", "pwt_beats_pca", None),
             ("encode < 1 minute", "encode_under_60s", "encode_s"),
             ("encode <= 2 x read time", "encode_le_2x_read", "encode_over_read")]
     for label, key, num in rows:
+        if any(key not in m["goals"] for m in res["materials"]):
+            continue                                  # (a result file from an older script)
         cells = []
         for m in res["materials"]:
             g = m["goals"]
-            if num in ("pwt_50_gain_db", "pwt_50_k16_gain_db"):
+            if num in ("pwt_50_gain_db", "pwt_50_k8_gain_db"):
                 cells.append(f"{yn(g[key])} ({g[num]:+.2f} dB)")
             elif num == "encode_s":
                 cells.append(f"{yn(g[key])} ({m['encode_s']:.1f} s)")
@@ -251,8 +259,7 @@ def main(argv=None):
     t_all = time.perf_counter()
     res = {"settings": {"size": SIZE, "directions": DIRECTIONS, "views": 81, "lights": 81,
                         "spp": SPP, "depth": DEPTH, "seed": SEED,
-                        "pwt": "cdf97, automatic depth, max degree 6, --basis auto with up to 8 "
-                               "principal light functions per view, 16 bits",
+                        "pwt": PWT_SETTINGS,
                         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
                                    f"Dr.Jit {dr.__version__}",
                         "date": time.strftime("%Y-%m-%d")},

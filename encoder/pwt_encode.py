@@ -18,10 +18,12 @@ Per view, following the paper:
    pixel-domain error is uniform); for every (view, subband, channel) the
    polynomial degree (``-1`` = subband pruned) minimising
    ``distortion + lambda * bytes`` with ``lambda = (4 ln 2 / 3) delta**2``,
-   bytes estimated from the empirical entropy of the quantised integers;
-   ``delta`` is found by regula falsi on the (memoised) estimates so that the
-   stopping criterion holds, then checked against the real file (actual LZMA2
-   bytes; exact distortion by inverse transform), and corrected until it does.
+   bytes estimated from the empirical entropy of the quantised integers
+   (measured at grid steps ``exp(g * STEP_GRID)`` and interpolated between,
+   so a search costs a few passes over the coefficients); ``delta`` is found
+   by regula falsi on these estimates so that the stopping criterion holds,
+   then checked against the real file (actual LZMA2 bytes; exact distortion
+   by inverse transform), and corrected until it does.
    Size budgets first calibrate the rate model on a sample of ~1/16 of the
    views (real LZMA bytes), so one full entropy-coding pass normally
    suffices; quality targets check the exact distortion without entropy
@@ -32,7 +34,9 @@ Stopping criteria (exactly one): ``psnr`` (dB, peak = max reference value),
 error energy <= (1 - F) * energy), ``size`` (bytes) or ``ratio`` (fraction of
 the PTM-RGB size 18 x texels x views).  Default: ``ratio 0.25``.
 
-Streaming: views are read one at a time; the fitted wavelet coefficients
+Streaming: views are read in chunks (a reader thread decodes ahead; each
+chunk's principal light functions come from one batched solve,
+:mod:`encoder.subspace`); the fitted wavelet coefficients
 (``n_basis / n_lights`` of the data) are kept in memory, or in a temporary
 spill file when they exceed ``spill_bytes``.
 

@@ -43,7 +43,8 @@ def _parser():
                         "rate-distortion (default auto)")
     p.add_argument("--pca-components", type=int, default=None,
                    help="most principal light functions a view stores (--basis pca/auto; "
-                        "default 8, at most lights - 1)")
+                        "default: round(32 R) in [8, 16] for a budget of R x PTM-RGB, "
+                        "16 for quality targets, at most lights / 5 beyond 8)")
     p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget (pwt): at most N coefficient planes per view, one per "
                         "light function and colour channel; the pwt BSDF's lookup cost grows "

@@ -44,7 +44,8 @@ def _parser():
     p.add_argument("--bases", nargs="+", default=["poly", "auto"], choices=("poly", "pca", "auto"),
                    help="PWT --basis modes, one curve each per wavelet (default: poly auto)")
     p.add_argument("--pca-components", type=int, default=None,
-                   help="PWT principal light functions per view (--bases pca/auto; default 8)")
+                   help="PWT principal light functions per view (--bases pca/auto; "
+                        "default: scaled with each point's budget, as pwt-encode)")
     p.add_argument("--depth", type=int, help="PWT wavelet packet levels (default: automatic)")
     p.add_argument("--max-degree", type=int, default=6, help="PWT highest polynomial degree")
     p.add_argument("--keep", metavar="DIR", help="keep the encoded files in DIR")
