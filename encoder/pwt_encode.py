@@ -66,7 +66,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba import linalg, wavelets
+from pwt_mitsuba import wavelets
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
@@ -354,6 +354,7 @@ class PWTEncoder:
         self.hw = self.h * self.w
         self.n_bands = self.n_funcs * 3 * self.ns
         self.n_elem = self.n_bands * self.hw
+        self.nv = btf.n_views           # views the rate model sees (a subset: fewer)
         self.cv = max(1, min(btf.n_views, _CHUNK_ELEMS // self.n_elem))
         self.chunks = [(v, min(v + self.cv, btf.n_views)) for v in range(0, btf.n_views, self.cv)]
         self.weights = wavelets.synthesis_weights(self.wavelet, self.depth)
@@ -363,6 +364,7 @@ class PWTEncoder:
         self.timings = {}
         self.header_bytes = self.header_size()
         self._stats_memo = {}
+        self._Q64 = None                # the polynomial basis Q in float64 (principal functions)
         self.n_stat_passes = 0          # passes over all coefficients by the rate control
         # per colour channel: highest polynomial degree (-1: none) and most principal
         # functions a band may use (the render budget of --max-planes); None: no limit
@@ -384,20 +386,29 @@ class PWTEncoder:
         # transfer.  ``read_s`` is the time spent waiting for views.
         self.functions, M_all = [], []
         reader = _Prefetch(btf, ahead=2 * self.cv)
-        for ci, (v0, v1) in enumerate(self.chunks):
-            # a chunk's views are read first, so that their principal light functions
-            # come from one batched eigen-solve (encoder.subspace)
+        # views go in batches whose principal light functions come from one batched
+        # eigen-solve (encoder.subspace); a batch is read before it is solved, so the
+        # first batches are small (the compute starts early) and later ones grow to the
+        # chunk size (few solves)
+        batches, v, size = [], 0, min(4, self.cv)
+        while v < nv:
+            batches.append((v, min(v + size, nv)))
+            v += size
+            size = min(2 * size, self.cv)
+        ci = 0
+        for v0, v1 in batches:
             t0 = time.perf_counter()
             ys = [reader.get(i) for i in range(v0, v1)]
             t1 = time.perf_counter()
             t_read += t1 - t0
-            bases = self._chunk_bases(ys) if self.K else None
+            bases, M = self._chunk_bases(ys) if self.K else (None, None)
+            if M is not None:
+                M_all.append(M)
             for j, i in enumerate(range(v0, v1)):
                 y, ys[j] = ys[j], None
                 if self.K:
-                    F, U, funcs, M = bases[j]
+                    F, U, funcs, _ = bases[j]
                     self.functions.append(funcs)
-                    M_all.extend(M)
                     c = fit_view(F, y)                                 # [n_funcs, hw*3]
                     ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
                         C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
@@ -421,15 +432,17 @@ class PWTEncoder:
                 S.append(sums)
                 ST.append(st)
                 del y, c, r, planes, yhat
+                if i + 1 == self.chunks[ci][1]:          # a store chunk is complete
+                    arr = pending[0] if len(pending) == 1 else dr.concat(pending)
+                    dr.eval(arr)
+                    self.store.put(ci, arr)
+                    pending = []
+                    ci += 1
                 prog.update()
-            arr = pending[0] if len(pending) == 1 else dr.concat(pending)
-            dr.eval(arr)
-            self.store.put(ci, arr)
-            pending = []
             t_fit += time.perf_counter() - t1
         reader.close()
         t1 = time.perf_counter()
-        self.M = C.Float(M_all) if M_all else None
+        self.M = (M_all[0] if len(M_all) == 1 else dr.concat(M_all)) if M_all else None
         self.E = dr.concat(E) if len(E) > 1 else E[0]
         S = dr.concat(S) if len(S) > 1 else S[0]
         dr.eval(self.E, S)            # E is gathered by every rate-control step
@@ -464,41 +477,66 @@ class PWTEncoder:
         self.timings["fit_s"] = t_fit
 
     def _chunk_bases(self, ys):
-        """The light functions of a chunk's views ``ys`` (each ``[L, H, W, 3]``, ``K > 0``).
+        """The light functions of a batch of views ``ys`` (each ``[L, H, W, 3]``, ``K > 0``).
 
-        Returns per view ``(F, U, functions, M)``: the fit operator
+        Returns ``(per_view, M)``: per view ``(F, U, functions, None)`` and the
+        batch's ``M`` as one flat array ``[view][n_a][K]``: the fit operator
         ``F = [Q^T; W^T; V^T]`` (``[n_funcs, L]``), the orthonormal basis
         ``U = [Q | W]`` of the span of the polynomials and the view's principal
         light functions ``V`` (``[L, n_a]``; ``W`` completes it, zero columns where
         ``V`` adds nothing), the ``K`` functions as stored (int16 lists of L
-        values) and ``M = U^T V`` flat ``[n_a][K]``.  ``V`` are the top-K
+        values) and ``M = U^T V``.  ``V`` are the top-K
         eigenvectors of each view's light Gram matrix ``Y Y^T`` (all texels and
         channels), found for all views of the chunk at once
         (:func:`encoder.subspace.batch_top_eigvecs`), then quantised as stored
         and made orthonormal exactly as the decoder does
-        (:func:`pwt_mitsuba.pwtfile.tabulated_basis`).
+        (:func:`pwt_mitsuba.pwtfile.tabulated_basis`); ``W``, ``U``, ``F`` and
+        ``M`` are computed for the whole batch on the backend in double
+        precision (:func:`encoder.subspace.batch_complete`).
         """
-        from .subspace import batch_top_eigvecs
-        L, K = self.btf.n_lights, self.K
+        from .subspace import batch_complete, batch_top_eigvecs
+        L, K, nb, na, nf = self.btf.n_lights, self.K, self.nb, self.n_a, self.n_funcs
+        F64, T64 = C._mod.Float64, C._mod.TensorXf64
         grams = []
         for y in ys:
             Y = C.TensorXf(y.array, shape=(L, dr.width(y.array) // L))
             grams.append(dr.matmul(Y, Y, Bt=True).array)
-        G = C.TensorXf(grams[0] if len(grams) == 1 else dr.concat(grams), shape=(len(ys), L, L))
-        Qc = [[row[k] for row in self.basis.Q] for k in range(self.nb)]
-        out = []
+        c = len(ys)
+        G = C.TensorXf(grams[0] if c == 1 else dr.concat(grams), shape=(c, L, L))
+        stored_all, flat = [], []
         for vecs in batch_top_eigvecs(G, K):
-            cols = [[r[c] for r in vecs] for c in range(K)]
-            stored = quantise_functions(cols)
+            stored = quantise_functions([[r[j] for r in vecs] for j in range(K)])
             funcs = tabulated_basis(stored)                             # orthonormal, K x L
-            Wc = linalg.orthonormalize(funcs, against=Qc, tol=1e-6)
-            Uc = Qc + Wc
-            M = [x for r in linalg.matmul(Uc, linalg.transpose(funcs)) for x in r]
-            rows = [list(c) for c in Uc] + [list(f) for f in funcs]
-            F = C.tensor([x for r in rows for x in r], (self.n_funcs, L))
-            U = C.tensor([Uc[k][l] for l in range(L) for k in range(self.n_a)], (L, self.n_a))
-            out.append((F, U, stored, M))
-        return out
+            stored_all.append(stored)
+            flat += [funcs[j][l] for l in range(L) for j in range(K)]
+        V = T64(F64(flat), shape=(c, L, K))                             # [c, L, K]
+        if self._Q64 is None:
+            self._Q64 = T64(F64([x for r in self.basis.Q for x in r]), shape=(L, nb))
+        W = batch_complete(self._Q64, V)                                # Q^T W = 0
+        # U = [Q | W] [c, L, n_a]; F = [U^T; V^T] [c, n_funcs, L]; M = U^T V [c, n_a, K]
+        i = dr.arange(C.UInt32, c * L * na)
+        b, r = i // (L * na), i % (L * na)
+        l, j = r // na, r % na
+        U = T64(dr.select(j < nb, dr.gather(F64, self._Q64.array, l * nb + dr.minimum(j, nb - 1)),
+                          dr.gather(F64, W.array, (b * L + l) * K + dr.maximum(j, nb) - nb)),
+                shape=(c, L, na))
+        i = dr.arange(C.UInt32, c * nf * L)
+        b, r = i // (nf * L), i % (nf * L)
+        row, l = r // L, r % L
+        F = dr.select(row < na, dr.gather(F64, U.array, (b * L + l) * na + dr.minimum(row, na - 1)),
+                      dr.gather(F64, V.array, (b * L + l) * K + dr.maximum(row, na) - na))
+        F = C.Float(F)
+        U32 = C.Float(U.array)
+        M = C.Float(dr.matmul(U, V, At=True).array)                     # [c][n_a][K]
+        dr.eval(F, U32, M)
+        out = []
+        for v in range(c):
+            Fv = C.TensorXf(dr.gather(C.Float, F, v * nf * L + dr.arange(C.UInt32, nf * L)),
+                            shape=(nf, L))
+            Uv = C.TensorXf(dr.gather(C.Float, U32, v * L * na + dr.arange(C.UInt32, L * na)),
+                            shape=(L, na))
+            out.append((Fv, Uv, stored_all[v], None))
+        return out, M
 
     # -- phase 2: rate-distortion ---------------------------------------------------
     def _quantise(self, cw, delta):
@@ -639,7 +677,7 @@ class PWTEncoder:
         lam = dr.opaque(C.Float, _LAMBDA * delta * delta)
         kap = dr.opaque(C.Float, kappa / 8.0)
         ns, K = self.ns, self.K
-        nv = self.btf.n_views
+        nv = self.nv
         ng = nv * ns * 3
         g = dr.arange(C.UInt32, ng)
         v = g // (ns * 3)
@@ -804,6 +842,52 @@ class PWTEncoder:
                 "max_degree_per_channel": list(self.caps[0]),
                 "pca_per_channel": list(self.caps[1])}
 
+    def subset(self, views) -> "PWTEncoder":
+        """An analysed encoder that sees only ``views`` (their coefficients copied).
+
+        Its rate model runs over that fraction of the coefficients: the rate
+        control's first, rough round and the rate calibration use a sample of
+        the views.  :meth:`close` it when done.
+        """
+        import copy
+        views = sorted(set(int(v) for v in views))
+        sub = copy.copy(self)
+        sub.nv = len(views)
+        nb_, ne = self.n_bands, self.n_elem
+        parts = []
+        for ci, (v0, v1) in enumerate(self.chunks):
+            mine = [v - v0 for v in views if v0 <= v < v1]
+            if not mine:
+                continue
+            cw = self.store.get(ci)
+            j = dr.arange(C.UInt32, len(mine) * ne)
+            parts.append(dr.gather(C.Float, cw, dr.gather(C.UInt32, C.UInt32(mine), j // ne) * ne
+                                   + j % ne))
+        arr = parts[0] if len(parts) == 1 else dr.concat(parts)
+        dr.eval(arr)
+        sub.store = _Store(sub.nv * ne * 4, self.spill_bytes)
+        sub.store.put(0, arr)
+        sub.chunks = [(0, sub.nv)]
+        sub.cv = sub.nv
+        vi = C.UInt32(views)
+        j = dr.arange(C.UInt32, sub.nv * nb_)
+        sub.E = dr.gather(C.Float, self.E, dr.gather(C.UInt32, vi, j // nb_) * nb_ + j % nb_)
+        if self.K:
+            per = self.n_a * self.K
+            j = dr.arange(C.UInt32, sub.nv * per)
+            sub.M = dr.gather(C.Float, self.M, dr.gather(C.UInt32, vi, j // per) * per + j % per)
+            sub.functions = [self.functions[v] for v in views]
+        dr.eval(sub.E, sub.M) if self.K else dr.eval(sub.E)
+        sub.resid = [self.resid[v] for v in views]
+        sub.resid_total = sum(sub.resid)
+        sub._stats_memo = {}
+        sub.n_stat_passes = 0
+        return sub
+
+    def close(self):
+        if hasattr(self, "store"):
+            self.store.close()
+
     def estimate(self, delta, kappa=1.0):
         """(total distortion, total bytes) estimated at step ``delta``."""
         qerr, bits = self._stats(delta)
@@ -841,7 +925,7 @@ class PWTEncoder:
         qerr, bits = self._stats(delta)
         deg_arr, pca_arr, kv, _, _, r_view = self._choose(delta, qerr, bits, kappa)
         ns3 = self.ns * 3
-        nv = self.btf.n_views
+        nv = self.nv
         want = list(range(nv)) if views is None else sorted(set(int(v) for v in views))
         wanted = set(want)
         degs_flat = _host(deg_arr, "int32")
@@ -860,6 +944,32 @@ class PWTEncoder:
                 continue
             cw = self.store.get(ci)
             q, step, band = self._quantise(cw, delta)
+            # entropy coding first: LZMA (on the pool) runs while the exact distortion's
+            # kernels do
+            if blocks:
+                qi = C.Int32(q)
+                zz = C.UInt32((qi << 1) ^ (qi >> 31))
+                dr.eval(zz)
+                for v in range(v0, v1):
+                    if v not in wanted:
+                        continue
+                    kept_b = self._kept_bands(degs[v], pcas[v])
+                    if kept_b:
+                        n = len(kept_b) * self.hw
+                        p = dr.arange(C.UInt32, n)
+                        j = p // self.hw
+                        src = (dr.gather(C.UInt32, C.UInt32(kept_b), j) * self.hw
+                               + (p - j * self.hw)
+                               + (v - v0) * self.n_elem)
+                        u = C.to_numpy(dr.gather(C.UInt32, zz, src), "uint32")
+                        planes = b"".join(((u >> np.uint32(8 * i)) & np.uint32(255))
+                                          .astype(np.uint8).tobytes() for i in range(nbytes))
+                    else:
+                        planes = b""
+                    funcs = self.functions[v][:kv[v]] if K else ()
+                    payload = pwt_payload(degs[v], planes, pcas[v], funcs)
+                    futures.append(pool.submit(_block, payload))
+                    prog.update()
             if exact:
                 bl = dr.arange(C.UInt32, (v1 - v0) * self.n_bands)
                 vl = bl // self.n_bands
@@ -896,30 +1006,6 @@ class PWTEncoder:
                 dv = dr.block_sum(img.array * img.array, per_v)
                 dr.eval(dv)
                 dist += sum(x for j, x in enumerate(_host(dv)) if v0 + j in wanted)
-            if not blocks:
-                continue
-            qi = C.Int32(q)
-            zz = C.UInt32((qi << 1) ^ (qi >> 31))
-            dr.eval(zz)
-            for v in range(v0, v1):
-                if v not in wanted:
-                    continue
-                kept_b = self._kept_bands(degs[v], pcas[v])
-                if kept_b:
-                    n = len(kept_b) * self.hw
-                    p = dr.arange(C.UInt32, n)
-                    j = p // self.hw
-                    src = (dr.gather(C.UInt32, C.UInt32(kept_b), j) * self.hw + (p - j * self.hw)
-                           + (v - v0) * self.n_elem)
-                    u = C.to_numpy(dr.gather(C.UInt32, zz, src), "uint32")
-                    planes = b"".join(((u >> np.uint32(8 * i)) & np.uint32(255))
-                                      .astype(np.uint8).tobytes() for i in range(nbytes))
-                else:
-                    planes = b""
-                funcs = self.functions[v][:kv[v]] if K else ()
-                payload = pwt_payload(degs[v], planes, pcas[v], funcs)
-                futures.append(pool.submit(_block, payload))
-                prog.update()
         out = [f.result() for f in futures] if blocks else None
         return (out, dist + self.resid_total if exact else None,
                 [(degs[v], pcas[v]) for v in range(nv)], [r_view[v] for v in want])
@@ -1115,16 +1201,23 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 d0 = _solve(lambda x: enc.estimate(x)[1], budget * 0.99, lo, hi,
                             increasing=False, rtol=0.03)
                 report["plane_limit"] = enc.limit_planes(d0, max_planes)
-            for _round in range(8):
-                # (before calibration a rough step is enough: kappa moves it anyway)
-                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
-                               increasing=False, guess=delta,
-                               rtol=0.004 if sample is None else 0.03)
-                if sample is not None:
-                    blks, _, _, est_v = enc.encode_all(delta, kappa, views=sample, exact=False)
+            if sample is not None:
+                # first, rough round on the sample's own rate model (its bytes scaled to
+                # all views; a fraction of the passes' cost), then kappa from the real
+                # LZMA bytes of the sample's blocks
+                sub = enc.subset(sample)
+                try:
+                    hdr, scale = enc.header_bytes, nv / len(sample)
+                    delta = _solve(lambda x: (sub.estimate(x, kappa)[1] - hdr) * scale + hdr,
+                                   budget * 0.99, lo, hi, increasing=False, rtol=0.03)
+                    blks, _, _, est_v = sub.encode_all(delta, kappa, exact=False)
                     kappa *= max(sum(len(b_) + 20 for b_ in blks), 1) / max(sum(est_v), 1)
-                    sample = None
-                    continue
+                    report["sample_stat_passes"] = sub.n_stat_passes
+                finally:
+                    sub.close()
+            for _round in range(8):
+                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
+                               increasing=False, guess=delta, rtol=0.004)
                 blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
                 size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
                 if size <= budget and (best is None or dist < best[1]):

@@ -33,19 +33,21 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import linalg
 
-__all__ = ["batch_top_eigvecs"]
+__all__ = ["batch_top_eigvecs", "batch_complete"]
 
 #: a column whose squared norm falls below this fraction of its own (after
 #: removing the previous columns) is dependent and becomes 0
 _DEPENDENT = 1e-10
 
 
-def _cholqr(Z, c, n, m):
+def _cholqr(Z, c, n, m, dependent=_DEPENDENT, absolute=False):
     """Orthonormal columns spanning those of each ``Z[b]`` ``[c, n, m]`` (Cholesky QR).
 
     ``B = Z^T Z = R^T R`` per matrix, then ``Q = Z R^-1``; the ``m x m``
     factors are computed entry by entry, each entry an array over the ``c``
-    matrices.  Dependent columns get a zero column in ``R^-1``.
+    matrices.  A column is dependent (a zero column in ``R^-1``) when its
+    squared norm after removing the previous columns is at most ``dependent``
+    times its own squared norm, or times 1 with ``absolute``.
     """
     F64, T64 = C._mod.Float64, C._mod.TensorXf64
     B = dr.matmul(Z, Z, At=True).array                       # [c, m, m]
@@ -61,7 +63,7 @@ def _cholqr(Z, c, n, m):
         s = bjj
         for k in range(j):
             s = s - R[k][j] * R[k][j]
-        ok = (bjj > 0.0) & (s > _DEPENDENT * bjj)
+        ok = (bjj > 0.0) & (s > (dependent if absolute else dependent * bjj))
         rjj = dr.sqrt(dr.maximum(s, 0.0))
         inv[j] = dr.select(ok, 1.0 / dr.select(ok, rjj, 1.0), 0.0)
         R[j][j] = dr.select(ok, rjj, 0.0)
@@ -119,3 +121,25 @@ def batch_top_eigvecs(G, k: int, iters: int = 12):
         rows = [h[(b * n + i) * m:(b * n + i) * m + kk] + [0.0] * (k - kk) for i in range(n)]
         out.append(rows)
     return out
+
+
+def batch_complete(Q, V, tol: float = 1e-6):
+    """Orthonormal completions ``W`` of the columns ``Q`` by the columns of each ``V[b]``.
+
+    ``Q`` ``[n, p]`` has orthonormal columns (shared by the batch), ``V``
+    ``[c, n, k]`` (float64 tensor) orthonormal columns per matrix.  Returns
+    ``W`` ``[c, n, k]``: column j spans what ``V[:, :j+1]`` adds to ``Q`` and
+    the previous columns, orthonormal, ``Q^T W = 0``; a column of ``V`` whose
+    part outside the span keeps at most ``tol`` of its norm gives a zero
+    column (what :func:`pwt_mitsuba.linalg.orthonormalize` with ``against=Q``
+    does one matrix at a time).  Projection twice, then Cholesky QR twice.
+    """
+    c, n, k = V.shape
+    T64 = C._mod.TensorXf64
+    Qb = T64(dr.tile(Q.array, c), shape=(c,) + tuple(Q.shape))
+    P = V
+    for _ in range(2):
+        P = P - dr.matmul(Qb, dr.matmul(Qb, P, At=True))
+    # a column keeping at most tol of its (unit) norm is dependent
+    W = _cholqr(P, c, n, k, dependent=tol * tol, absolute=True)
+    return _cholqr(W, c, n, k)
