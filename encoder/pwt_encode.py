@@ -1210,7 +1210,9 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                     hdr, scale = enc.header_bytes, nv / len(sample)
                     delta = _solve(lambda x: (sub.estimate(x, kappa)[1] - hdr) * scale + hdr,
                                    budget * 0.99, lo, hi, increasing=False, rtol=0.03)
+                    enc.timings["rc_sample_solve_s"] = time.perf_counter() - t_rc
                     blks, _, _, est_v = sub.encode_all(delta, kappa, exact=False)
+                    enc.timings["rc_sample_encode_s"] = time.perf_counter() - t_rc
                     kappa *= max(sum(len(b_) + 20 for b_ in blks), 1) / max(sum(est_v), 1)
                     report["sample_stat_passes"] = sub.n_stat_passes
                 finally:
@@ -1218,7 +1220,9 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
             for _round in range(8):
                 delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
                                increasing=False, guess=delta, rtol=0.004)
+                enc.timings[f"rc_round{_round}_solve_s"] = time.perf_counter() - t_rc
                 blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
+                enc.timings[f"rc_round{_round}_encode_s"] = time.perf_counter() - t_rc
                 size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
                 if size <= budget and (best is None or dist < best[1]):
                     best = (delta, dist, blocks, degs, size)
