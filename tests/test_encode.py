@@ -184,3 +184,51 @@ def test_cli_encode_and_eval(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli_encode.main([str(src), "-o", str(tmp_path / "x.pwt"), "--psnr", "30", "--size", "100"])
     assert cli_eval.main([str(src), str(tmp_path / "missing.pwt")]) == 2
+
+
+# -- rate control internals --------------------------------------------------------
+def _analysed(**kw):
+    from encoder.pwt_encode import PWTEncoder
+    enc = PWTEncoder(glossy_btf(size=16, n_views=7), depth=1, max_degree=3, progress=False,
+                     **kw)
+    enc.analyse()
+    return enc
+
+
+def test_rate_model_is_measured_at_grid_steps_and_interpolated_between():
+    import math
+    from encoder.pwt_encode import STEP_GRID
+    enc = _analysed()
+    g = math.floor(math.log(enc.maxabs / 40.0) / STEP_GRID)
+    q0, b0 = (C.to_numpy(a) for a in enc._stats(math.exp(g * STEP_GRID)))
+    q1, b1 = (C.to_numpy(a) for a in enc._stats(math.exp((g + 1) * STEP_GRID)))
+    passes = enc.n_stat_passes
+    qm, bm = (C.to_numpy(a) for a in enc._stats(math.exp((g + 0.5) * STEP_GRID)))
+    assert enc.n_stat_passes == passes == 2            # the midpoint costs no pass
+    assert b0.sum() > b1.sum() > 0                      # coarser step, fewer bits
+    assert np.allclose(bm, 0.5 * (b0 + b1), rtol=1e-5, atol=1e-4)
+    pos = (q0 > 0) & (q1 > 0)
+    assert np.allclose(qm[pos], np.sqrt(q0[pos] * q1[pos]), rtol=1e-4)
+    # a step at which every integer is 0: the error is the band energy, no bits, no pass
+    qz, bz = (C.to_numpy(a) for a in enc._stats(math.exp(
+        math.ceil(math.log(4 * enc.maxabs) / STEP_GRID) * STEP_GRID)))
+    assert enc.n_stat_passes == passes and not bz.any()
+    # (rounding to nearest never leaves more error than the coefficient itself)
+    assert (qz >= q0 * (1 - 1e-5)).all() and qz.sum() > q0.sum()
+
+
+def test_a_subset_of_views_has_the_full_model_of_those_views():
+    enc = _analysed(basis="auto", pca_components=3)
+    views = [0, 2, 5]
+    sub = enc.subset(views)
+    try:
+        delta = enc.maxabs / 30.0
+        _, _, kv, _, _, r_full = enc._choose(delta, *enc._stats(delta), 1.0)
+        _, _, kv_s, _, _, r_sub = sub._choose(delta, *sub._stats(delta), 1.0)
+        assert kv_s == [kv[v] for v in views]
+        assert r_sub == pytest.approx([r_full[v] for v in views], rel=1e-6)
+        # the same blocks as the full encoder's for those views
+        full = enc.encode_all(delta, 1.0, views=views, exact=False)[0]
+        assert sub.encode_all(delta, 1.0, exact=False)[0] == full
+    finally:
+        sub.close()
