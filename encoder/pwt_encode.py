@@ -374,7 +374,7 @@ class PWTEncoder:
     def analyse(self):
         btf = self.btf
         nv, hw_full = btf.n_views, btf.width * btf.height
-        Qt, Q = self.basis.qt(), self.basis.q()
+        self._Qt, self._Qm = self.basis.qt(), self.basis.q()
         self.store = _Store(nv * self.n_elem * 4, self.spill_bytes)
         E, S, ST, pending = [], [], [], []
         self.n_values = nv * btf.n_lights * hw_full * 3
@@ -396,51 +396,38 @@ class PWTEncoder:
             v += size
             size = min(2 * size, self.cv)
         ci = 0
-        for v0, v1 in batches:
-            t0 = time.perf_counter()
-            ys = [reader.get(i) for i in range(v0, v1)]
-            t1 = time.perf_counter()
-            t_read += t1 - t0
-            bases, M = self._chunk_bases(ys) if self.K else (None, None)
-            if M is not None:
-                M_all.append(M)
-            for j, i in enumerate(range(v0, v1)):
-                y, ys[j] = ys[j], None
-                if self.K:
-                    F, U, funcs, _ = bases[j]
-                    self.functions.append(funcs)
-                    c = fit_view(F, y)                                 # [n_funcs, hw*3]
-                    ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
-                        C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
-                    yhat = dr.matmul(U, ca)
-                else:
-                    c = fit_view(Qt, y)                                # [nb, hw*3]
-                    yhat = dr.matmul(Q, c)
-                r = y.array - yhat.array
-                planes = _to_opponent_planes(c, self.n_funcs, hw_full)
-                cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.n_funcs * 3, btf.height,
-                                                                     btf.width, 1)),
-                                           self.wavelet, self.depth).array
-                e_b = dr.block_sum(cw * cw, self.hw)
-                m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
-                sums = dr.block_sum(cw, self.hw)
-                st = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
-                                dr.max(m_b), dr.sum(dr.select(dr.isfinite(y.array), 0.0, 1.0))])
-                dr.eval(cw, e_b, sums, st)
-                pending.append(cw)
-                E.append(e_b)
-                S.append(sums)
-                ST.append(st)
-                del y, c, r, planes, yhat
-                if i + 1 == self.chunks[ci][1]:          # a store chunk is complete
-                    arr = pending[0] if len(pending) == 1 else dr.concat(pending)
-                    dr.eval(arr)
-                    self.store.put(ci, arr)
-                    pending = []
-                    ci += 1
-                prog.update()
-            t_fit += time.perf_counter() - t1
-        reader.close()
+        try:
+            for v0, v1 in batches:
+                t0 = time.perf_counter()
+                ys = [reader.get(i) for i in range(v0, v1)]
+                t1 = time.perf_counter()
+                t_read += t1 - t0
+                bases, M = self._chunk_bases(ys) if self.K else (None, None)
+                if M is not None:
+                    M_all.append(M)
+                for j, i in enumerate(range(v0, v1)):
+                    y, ys[j] = ys[j], None
+                    if self.K:
+                        F, U, funcs = bases[j]
+                        self.functions.append(funcs)
+                    else:
+                        F = U = None
+                    cw, e_b, sums, st = self._analyse_view(y, F, U, mult_b)
+                    del y
+                    pending.append(cw)
+                    E.append(e_b)
+                    S.append(sums)
+                    ST.append(st)
+                    if i + 1 == self.chunks[ci][1]:          # a store chunk is complete
+                        arr = pending[0] if len(pending) == 1 else dr.concat(pending)
+                        dr.eval(arr)
+                        self.store.put(ci, arr)
+                        pending = []
+                        ci += 1
+                    prog.update()
+                t_fit += time.perf_counter() - t1
+        finally:
+            reader.close()
         t1 = time.perf_counter()
         self.M = (M_all[0] if len(M_all) == 1 else dr.concat(M_all)) if M_all else None
         self.E = dr.concat(E) if len(E) > 1 else E[0]
@@ -476,10 +463,42 @@ class PWTEncoder:
         self.timings["read_s"] = t_read
         self.timings["fit_s"] = t_fit
 
+    def _analyse_view(self, y, F, U, mult_b):
+        """One view's fit, opponent planes, wavelet packets and statistics (lazy arrays).
+
+        ``F``/``U``: the view's fit operator and span basis (``None``: polynomials
+        only).  Returns ``(cw, e_b, sums, st)``: the wavelet coefficients of every
+        (function, channel) image, per-band energy and sum, and the view's
+        residual energy, energy, peak, largest scaled coefficient and count of
+        non-finite values.
+        """
+        btf = self.btf
+        hw_full = btf.width * btf.height
+        if F is not None:
+            c = fit_view(F, y)                                         # [n_funcs, hw*3]
+            ca = C.TensorXf(dr.gather(C.Float, c.array, dr.arange(
+                C.UInt32, self.n_a * hw_full * 3)), shape=(self.n_a, hw_full * 3))
+            yhat = dr.matmul(U, ca)
+        else:
+            c = fit_view(self._Qt, y)                                  # [nb, hw*3]
+            yhat = dr.matmul(self._Qm, c)
+        r = y.array - yhat.array
+        planes = _to_opponent_planes(c, self.n_funcs, hw_full)
+        cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(self.n_funcs * 3, btf.height,
+                                                             btf.width, 1)),
+                                   self.wavelet, self.depth).array
+        e_b = dr.block_sum(cw * cw, self.hw)
+        m_b = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw), self.hw) / mult_b
+        sums = dr.block_sum(cw, self.hw)
+        st = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
+                        dr.max(m_b), dr.sum(dr.select(dr.isfinite(y.array), 0.0, 1.0))])
+        dr.eval(cw, e_b, sums, st)
+        return cw, e_b, sums, st
+
     def _chunk_bases(self, ys):
         """The light functions of a batch of views ``ys`` (each ``[L, H, W, 3]``, ``K > 0``).
 
-        Returns ``(per_view, M)``: per view ``(F, U, functions, None)`` and the
+        Returns ``(per_view, M)``: per view ``(F, U, functions)`` and the
         batch's ``M`` as one flat array ``[view][n_a][K]``: the fit operator
         ``F = [Q^T; W^T; V^T]`` (``[n_funcs, L]``), the orthonormal basis
         ``U = [Q | W]`` of the span of the polynomials and the view's principal
@@ -535,7 +554,7 @@ class PWTEncoder:
                             shape=(nf, L))
             Uv = C.TensorXf(dr.gather(C.Float, U32, v * L * na + dr.arange(C.UInt32, L * na)),
                             shape=(L, na))
-            out.append((Fv, Uv, stored_all[v], None))
+            out.append((Fv, Uv, stored_all[v]))
         return out, M
 
     # -- phase 2: rate-distortion ---------------------------------------------------
@@ -745,7 +764,8 @@ class PWTEncoder:
             jv = dr.concat([dr.block_sum(x[0], ns * 3) for x in run])
             dr.eval(jv)
             jh = _host(jv)
-            lam_h, per_fn_h = _LAMBDA * delta * delta, kappa * _BASIS_VALUE_BYTES * self.btf.n_lights
+            lam_h = _LAMBDA * delta * delta
+            per_fn_h = kappa * _BASIS_VALUE_BYTES * self.btf.n_lights
             for vi in range(nv):
                 kv[vi] = min(range(K + 1), key=lambda kk: jh[kk * nv + vi] + lam_h * per_fn_h * kk)
             kvv = dr.gather(C.UInt32, C.UInt32(kv), v)
