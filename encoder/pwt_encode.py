@@ -905,6 +905,7 @@ class PWTEncoder:
         return sub
 
     def close(self):
+        """Release the coefficient store (and its spill file)."""
         if hasattr(self, "store"):
             self.store.close()
 
@@ -1333,7 +1334,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         report["stat_passes"] = enc.n_stat_passes
         return report
     finally:
-        enc.store.close() if hasattr(enc, "store") else None
+        enc.close()
 
 
 def _quality(dist, n, peak, energy) -> dict:
