@@ -24,18 +24,19 @@ Per view, following the paper:
    by regula falsi on these estimates so that the stopping criterion holds,
    then checked against the real file (actual LZMA2 bytes; exact distortion
    by inverse transform), and corrected until it does.
-   Size budgets first calibrate the rate model on a sample of ~1/16 of the
-   views (real LZMA bytes), so one full entropy-coding pass normally
-   suffices; quality targets check the exact distortion without entropy
-   coding and code the blocks once.  LZMA runs on a thread pool.
+   Size budgets first solve roughly on the model of a sample of the views
+   (every ``n_views // 16``-th) and calibrate it with those views' real LZMA
+   bytes, so one full entropy-coding pass normally suffices; quality targets
+   check the exact distortion without entropy coding and code the blocks
+   once.  LZMA runs on a thread pool.
 
 Stopping criteria (exactly one): ``psnr`` (dB, peak = max reference value),
 ``rmse``, ``energy`` (fraction of the BTF's energy sum(value**2) kept, i.e.
 error energy <= (1 - F) * energy), ``size`` (bytes) or ``ratio`` (fraction of
 the PTM-RGB size 18 x texels x views).  Default: ``ratio 0.25``.
 
-Streaming: views are read in chunks (a reader thread decodes ahead; each
-chunk's principal light functions come from one batched solve,
+Streaming: views are read in batches (a reader thread decodes ahead; each
+batch's principal light functions come from one batched solve,
 :mod:`encoder.subspace`); the fitted wavelet coefficients
 (``n_basis / n_lights`` of the data) are kept in memory, or in a temporary
 spill file when they exceed ``spill_bytes``.
@@ -206,6 +207,13 @@ def _to_opponent_planes(c, nb, hw):
         w = dr.select(ch == 0, OPPONENT[0][j], dr.select(ch == 1, OPPONENT[1][j], OPPONENT[2][j]))
         out = out + w * dr.gather(C.Float, c.array, base + j)
     return out
+
+
+def _take_blocks(a, blocks, size):
+    """The blocks ``blocks`` (indices) of ``size`` consecutive elements of ``a``, concatenated."""
+    j = dr.arange(C.UInt32, len(blocks) * size)
+    return dr.gather(C.Float, a, dr.gather(C.UInt32, C.UInt32(blocks), j // size) * size
+                     + j % size)
 
 
 def _host(a, dtype="float64") -> list:
@@ -402,7 +410,7 @@ class PWTEncoder:
                 ys = [reader.get(i) for i in range(v0, v1)]
                 t1 = time.perf_counter()
                 t_read += t1 - t0
-                bases, M = self._chunk_bases(ys) if self.K else (None, None)
+                bases, M = self._batch_bases(ys) if self.K else (None, None)
                 if M is not None:
                     M_all.append(M)
                 for j, i in enumerate(range(v0, v1)):
@@ -495,7 +503,7 @@ class PWTEncoder:
         dr.eval(cw, e_b, sums, st)
         return cw, e_b, sums, st
 
-    def _chunk_bases(self, ys):
+    def _batch_bases(self, ys):
         """The light functions of a batch of views ``ys`` (each ``[L, H, W, 3]``, ``K > 0``).
 
         Returns ``(per_view, M)``: per view ``(F, U, functions)`` and the
@@ -506,7 +514,7 @@ class PWTEncoder:
         ``V`` adds nothing), the ``K`` functions as stored (int16 lists of L
         values) and ``M = U^T V``.  ``V`` are the top-K
         eigenvectors of each view's light Gram matrix ``Y Y^T`` (all texels and
-        channels), found for all views of the chunk at once
+        channels), found for all views of the batch at once
         (:func:`encoder.subspace.batch_top_eigvecs`), then quantised as stored
         and made orthonormal exactly as the decoder does
         (:func:`pwt_mitsuba.pwtfile.tabulated_basis`); ``W``, ``U``, ``F`` and
@@ -548,13 +556,9 @@ class PWTEncoder:
         U32 = C.Float(U.array)
         M = C.Float(dr.matmul(U, V, At=True).array)                     # [c][n_a][K]
         dr.eval(F, U32, M)
-        out = []
-        for v in range(c):
-            Fv = C.TensorXf(dr.gather(C.Float, F, v * nf * L + dr.arange(C.UInt32, nf * L)),
-                            shape=(nf, L))
-            Uv = C.TensorXf(dr.gather(C.Float, U32, v * L * na + dr.arange(C.UInt32, L * na)),
-                            shape=(L, na))
-            out.append((Fv, Uv, stored_all[v]))
+        out = [(C.TensorXf(_take_blocks(F, [v], nf * L), shape=(nf, L)),
+                C.TensorXf(_take_blocks(U32, [v], L * na), shape=(L, na)), stored_all[v])
+               for v in range(c)]
         return out, M
 
     # -- phase 2: rate-distortion ---------------------------------------------------
@@ -879,25 +883,19 @@ class PWTEncoder:
             mine = [v - v0 for v in views if v0 <= v < v1]
             if not mine:
                 continue
-            cw = self.store.get(ci)
-            j = dr.arange(C.UInt32, len(mine) * ne)
-            parts.append(dr.gather(C.Float, cw, dr.gather(C.UInt32, C.UInt32(mine), j // ne) * ne
-                                   + j % ne))
+            parts.append(_take_blocks(self.store.get(ci), mine, ne))
         arr = parts[0] if len(parts) == 1 else dr.concat(parts)
         dr.eval(arr)
         sub.store = _Store(sub.nv * ne * 4, self.spill_bytes)
         sub.store.put(0, arr)
         sub.chunks = [(0, sub.nv)]
         sub.cv = sub.nv
-        vi = C.UInt32(views)
-        j = dr.arange(C.UInt32, sub.nv * nb_)
-        sub.E = dr.gather(C.Float, self.E, dr.gather(C.UInt32, vi, j // nb_) * nb_ + j % nb_)
+        sub.E = _take_blocks(self.E, views, nb_)
+        dr.eval(sub.E)
         if self.K:
-            per = self.n_a * self.K
-            j = dr.arange(C.UInt32, sub.nv * per)
-            sub.M = dr.gather(C.Float, self.M, dr.gather(C.UInt32, vi, j // per) * per + j % per)
+            sub.M = _take_blocks(self.M, views, self.n_a * self.K)
+            dr.eval(sub.M)
             sub.functions = [self.functions[v] for v in views]
-        dr.eval(sub.E, sub.M) if self.K else dr.eval(sub.E)
         sub.resid = [self.resid[v] for v in views]
         sub.resid_total = sum(sub.resid)
         sub._stats_memo = {}
