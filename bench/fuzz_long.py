@@ -9,6 +9,13 @@ hypothesis.  Each reader runs in its own child process, so even a hard crash
 time limit, or when it allocates more than the memory limits (see
 ``run_guarded``).
 
+Besides the mutations, ``--reader attacks`` runs every hostile-input generator of
+``tests/test_fuzz.py`` (``ATTACKS``: decompression bombs in ``.pwt`` view blocks and
+headers, huge claimed texel and direction counts, nested JSON, negative counts,
+bzip2 / LZMA zip members, huge PNG / JPEG headers in zips and folders, a FIFO in
+an image folder, zips of thousands of members), each under the same guard; every
+one must end in :class:`BTFError`.
+
 Usage::
 
     PYTHONPATH=. python bench/fuzz_long.py [-n 10000] [--seed 1] [--reader pwt ...]
@@ -42,8 +49,40 @@ ROOT = os.path.dirname(HERE)
 sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
 
 
+def _attacks(out):
+    """Every hostile-input generator once, under the guard: {counts, failures}."""
+    import test_fuzz as F
+    work = tempfile.mkdtemp(prefix="fuzz-attacks-")
+    try:
+        with open(os.path.join(out, "seeds.pickle"), "rb") as f:
+            seeds = pickle.load(f)
+        counts = {"inputs": 0, "ok": 0, "BTFError": 0, "failures": 0}
+        failures = []
+        t0 = time.perf_counter()
+        for name, (gen, _) in sorted(F.ATTACKS.items()):
+            p = gen(seeds, tempfile.mkdtemp(prefix=name + "-", dir=work))
+            counts["inputs"] += 1
+            try:
+                outcome = F.run_guarded(p, time_limit=60, py_limit=64 << 20)
+                counts[outcome] += 1
+                if outcome != "BTFError":
+                    raise F.Failure(f"{p}: accepted")
+            except F.Failure as e:
+                counts["failures"] += 1
+                failures.append({"index": name, "ops": name,
+                                 "problem": str(e).splitlines()[0][:2000]})
+        counts["seconds"] = round(time.perf_counter() - t0, 1)
+        with open(os.path.join(out, "attacks.json"), "w") as f:
+            json.dump({"reader": "attacks", "counts": counts, "failures": failures}, f,
+                      indent=1)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def _child(reader, n, seed, out, progress_every):
     import test_fuzz as F
+    if reader == "attacks":
+        return _attacks(out)
     work = tempfile.mkdtemp(prefix=f"fuzz-{reader}-")
     try:
         with open(os.path.join(out, "seeds.pickle"), "rb") as f:
@@ -93,8 +132,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("-n", type=int, default=10000, help="inputs per reader (default 10000)")
     p.add_argument("--seed", type=int, default=1, help="random seed of the mutations")
-    p.add_argument("--reader", action="append", choices=F.READERS,
-                   help="only these readers (repeatable; default all)")
+    p.add_argument("--reader", action="append", choices=F.READERS + ("attacks",),
+                   help="only these readers (repeatable; default all, and the attacks)")
     p.add_argument("--out", default="fuzz-out", help="folder for reports and failing inputs")
     p.add_argument("--json", help="write the summary as JSON here")
     p.add_argument("--progress", type=int, default=1000, help="progress line every N inputs")
@@ -104,7 +143,7 @@ def main(argv=None):
     if a.child:
         _child(a.child, a.n, a.seed, a.out, a.progress)
         return 0
-    readers = a.reader or list(F.READERS)
+    readers = a.reader or list(F.READERS) + ["attacks"]
     with tempfile.TemporaryDirectory() as d:   # seeds: built once, shared by the children
         seeds = F.build_seeds(d)
     with open(os.path.join(a.out, "seeds.pickle"), "wb") as f:

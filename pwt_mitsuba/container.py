@@ -33,6 +33,7 @@ import zlib
 
 from .atomic import atomic_output
 from .errors import BTFError
+from .limits import MAX_DIRECTIONS, MAX_HEADER_BYTES, check_directions, check_regular_file
 
 __all__ = ["ContainerReader", "write_container", "ENTRY"]
 
@@ -55,8 +56,8 @@ class ContainerReader:
 
     def __init__(self, path, magic: bytes, version: int, label: str):
         self.path = os.fspath(path)
+        self.size = check_regular_file(self.path).st_size   # a FIFO would block open()
         try:
-            self.size = os.path.getsize(self.path)
             self.fh = open(self.path, "rb")
         except OSError as e:
             raise BTFError(self.path, f"cannot open: {e.strerror or e}") from None
@@ -82,6 +83,9 @@ class ContainerReader:
                                       f"this reader (version {version}); upgrade pwt-mitsuba")
         if self.version < 1:
             raise BTFError(self.path, f"invalid {label} format version {self.version}")
+        if hlen > MAX_HEADER_BYTES:
+            raise BTFError(self.path, f"header length field {hlen} is more than the "
+                                      f"{MAX_HEADER_BYTES} bytes a header may have")
         if hlen > self.size - 20:
             raise BTFError(self.path, f"file is truncated (header length {hlen}, file size "
                                       f"{self.size})")
@@ -92,6 +96,7 @@ class ContainerReader:
 
     def read_table(self, n_views: int) -> int:
         """Read and check the view table of ``n_views`` entries; returns ``n_views``."""
+        check_directions(self.path, "view table", n_views, MAX_DIRECTIONS)
         tsize = n_views * ENTRY.size
         if self.fh.tell() + tsize + 4 > self.size:
             raise BTFError(self.path, "file is truncated (in the view table)")

@@ -55,6 +55,7 @@ import zlib
 import drjit as dr
 
 from . import compute as C
+from . import limits as L
 from .btf import BTF
 from .container import ContainerReader, write_container
 from .directions import Directions
@@ -282,81 +283,115 @@ class PWTBTF(BTF):
             raise
 
     def _parse(self, path, hbytes):
-        try:
-            h = json.loads(zlib.decompress(hbytes).decode("utf-8"))
-            kind = h["kind"]
-            views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
-            lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
-            width, height = int(h["width"]), int(h["height"])
-            name = str(h.get("name", "pwt"))
-            cos_inc = bool(h.get("cosine_included", True))
-            meta = dict(h.get("meta", {}))
-        except BTFError as e:
-            raise BTFError(path, e.problem) from None
-        except (ValueError, KeyError, TypeError, AttributeError, OverflowError, zlib.error) as e:
-            raise BTFError(path, f"header is malformed ({e!r})") from None
+        # the header's size is not stored: bound it by MAX_HEADER_BYTES (a zlib bomb
+        # stops there), its nesting by MAX_JSON_DEPTH, then type-check every field used
+        h = L.load_json(path, "header", L.zlib_bounded(path, "header", hbytes))
+        if not isinstance(h, dict):
+            raise BTFError(path, f"header must be a JSON object, not {type(h).__name__}")
+        kind = h.get("kind")
         if kind not in KINDS:
             raise BTFError(path, f"unknown .pwt kind {kind!r} (known: {', '.join(KINDS)})")
+        for key in ("width", "height", "view_dirs", "light_dirs"):
+            if key not in h:
+                raise BTFError(path, f"header has no field {key}")
+        width = L.check_int(path, "width", h["width"], 1, 1 << 31)
+        height = L.check_int(path, "height", h["height"], 1, 1 << 31)
+        name, meta = h.get("name", "pwt"), h.get("meta", {})
+        cos_inc = h.get("cosine_included", True)
+        if not isinstance(name, str) or not isinstance(meta, dict) or \
+                not isinstance(cos_inc, bool):
+            raise BTFError(path, "header is malformed: field name must be a string, meta an "
+                                 "object, cosine_included true or false")
+        try:
+            views = Directions(*L.json_directions(path, "view_dirs", h["view_dirs"]))
+            lights = Directions(*L.json_directions(path, "light_dirs", h["light_dirs"]))
+        except BTFError as e:
+            raise BTFError(path, e.problem) from None
         super().__init__(path=path, name=name, width=width, height=height,
                          view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
-                         meta=meta)
+                         meta=dict(meta))
         self.header = h
         self.kind = kind
-        if self.n_lights * width * height * 3 >= 1 << 32:   # a Dr.Jit array's limit
-            raise BTFError(path, f"a view of {self.n_lights} lights x {width} x {height} texels "
-                                 f"exceeds the 2^32 values one array can hold")
+        texels = f"{self.n_lights} lights x {width} x {height} texels"
+        L.check_elements(path, f"a view of {texels}", self.n_lights * width * height * 3)
+        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
+                      self.n_lights * width * height * 12)
         try:
             self._setup_kind(h)
+        except BTFError as e:
+            raise BTFError(path, e.problem) from None
         except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
         self._c.read_table(self.n_views)
 
     def _setup_kind(self, h):
         from . import wavelets
+        path = self.path
         hw = self.width * self.height
+
+        def num(key, default=None):
+            if key not in h and default is not None:
+                return float(default)
+            return L.check_number(path, key, h[key])
+
         if self.kind == "pwt":
-            self.wavelet = str(h["wavelet"])
-            self.depth = int(h["depth"])
-            self.max_degree = int(h["max_degree"])
-            self.basis = [[float(x) for x in r] for r in h["basis"]]
-            self.shells = [int(s) for s in h["shells"]]
-            self.step = float(h["step"])
-            self.subband_scale = [float(x) for x in h["subband_scale"]]
-            self.bits = int(h["bits"])
+            self.wavelet = h["wavelet"]
+            if not isinstance(self.wavelet, str):
+                raise ValueError(f"wavelet must be a string, not {self.wavelet!r}")
+            # before anything computes 4 ** depth or 1 << depth
+            self.depth = L.check_int(path, "depth", h["depth"], 0, 30)
+            self.max_degree = L.check_int(path, "max_degree", h["max_degree"], 0, 64)
+            if not isinstance(h["basis"], list) or not isinstance(h["shells"], list) or \
+                    not isinstance(h["subband_scale"], list) or \
+                    not all(isinstance(r, list) for r in h["basis"]):
+                raise ValueError("basis, shells and subband_scale must be lists")
+            self.shells = [L.check_int(path, f"shells[{d}]", x, 0, n_monomials(d) - n_monomials(d - 1))
+                           for d, x in enumerate(h["shells"])]
+            self.basis = [[L.check_number(path, f"basis[{t}][{k}]", x) for k, x in enumerate(r)]
+                          for t, r in enumerate(h["basis"])]
+            self.step = num("step")
+            self.subband_scale = [L.check_number(path, f"subband_scale[{s}]", x)
+                                  for s, x in enumerate(h["subband_scale"])]
+            self.bits = L.check_int(path, "bits", h["bits"], 1, 32)
             self.n_basis = sum(self.shells)
-            self.pca_max = int(h.get("pca_max", 0)) if self._c.version >= 2 else 0
-            if not 0 <= self.pca_max <= min(255, self.n_lights):
-                raise ValueError(f"pca_max {self.pca_max} is out of range [0, "
-                                 f"{min(255, self.n_lights)}]")
-            self.pca_scale = float(h.get("pca_scale", PCA_SCALE))
+            pmax = min(255, self.n_lights)
+            self.pca_max = L.check_int(path, "pca_max", h.get("pca_max", 0), 0, pmax) \
+                if self._c.version >= 2 else 0
+            self.pca_scale = num("pca_scale", PCA_SCALE)
             if not (math.isfinite(self.pca_scale) and self.pca_scale > 0):
                 raise ValueError(f"pca_scale {self.pca_scale} is not positive")
+            if not math.isfinite(self.step):
+                raise ValueError(f"step {self.step} is not finite")
             self.n_funcs = self.n_basis + self.pca_max
-            if not 0 <= self.depth <= 30:   # before anything computes 4 ** depth or 1 << depth
-                raise ValueError(f"wavelet depth {self.depth} is out of range")
             wavelets.check_shape(self.height, self.width, self.depth)
             ns = 4 ** self.depth
             if len(self.subband_scale) != ns:
                 raise ValueError(f"{len(self.subband_scale)} subband scales for {ns} subbands")
+            if len(self.shells) != self.max_degree + 1:
+                raise ValueError("shells do not match max_degree")
             if len(self.basis) != n_monomials(self.max_degree) or \
                     any(len(r) != self.n_basis for r in self.basis):
                 raise ValueError("basis matrix does not match max_degree and shells")
-            if len(self.shells) != self.max_degree + 1 or not 1 <= self.bits <= 32:
-                raise ValueError("shells or bits out of range")
-            if self.n_funcs * 3 * hw >= 1 << 32:
-                raise ValueError(f"{self.n_funcs} x 3 coefficient images of {hw} texels "
-                                 f"exceed the 2^32 values one array can hold")
+            what = f"{self.n_funcs} x 3 coefficient images of {hw} texels"
+            L.check_elements(path, what, self.n_funcs * 3 * hw)
+            L.check_alloc(path, what + " (float32)", self.n_funcs * 3 * hw * 4)
             self.cum = [0]
             for s in self.shells:
                 self.cum.append(self.cum[-1] + s)
+            # the largest payload a view block may decompress to (every band stored)
+            self.max_payload = (2 * 3 * ns + 1 + 2 * self.pca_max * self.n_lights
+                                + (self.bits + 7) // 8 * self.n_funcs * 3 * hw)
         elif self.kind == "ptm-rgb":
             self.fixed_size = 48 + 18 * hw
         elif self.kind == "ptm-lrgb":
             self.fixed_size = 52 + 9 * hw
         elif self.kind == "pca":
-            k = int(h["components"])
+            k = L.check_int(path, "components", h["components"], 0, self.n_lights)
             self.components = k
             self.fixed_size = 4 + 8 * (k + 1) + 4 * self.n_lights * k + (k + 1) * hw * 3
+            what = f"{k + 1} eigen-images of {hw} texels"
+            L.check_elements(path, what, (k + 1) * hw * 3)
+            L.check_alloc(path, what + " (float32)", (k + 1) * hw * 12)
         self._basis_cache = {}
         self._tab_cache = {}
         self._last_block = None
@@ -383,10 +418,8 @@ class PWTBTF(BTF):
             return self._last_block[1]
         blob = self._c.block(i)
         if self.kind == "pwt":
-            try:
-                blob = lzma.decompress(blob, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
-            except lzma.LZMAError as e:
-                raise BTFError(self.path, f"view {i} cannot be decompressed ({e})") from None
+            blob = L.lzma_bounded(self.path, f"view {i} block", blob, self.max_payload,
+                                  format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
         elif len(blob) != self.fixed_size:
             raise BTFError(self.path, f"view {i} block holds {len(blob)} bytes, expected "
                                       f"{self.fixed_size}")
@@ -454,6 +487,8 @@ class PWTBTF(BTF):
             if self.kind in ("ptm-rgb", "ptm-lrgb"):
                 return self._eval_ptm(blob, lights)
             return self._eval_pca(blob, lights)
+        except BTFError:
+            raise
         except (struct.error, ValueError, IndexError) as e:
             raise BTFError(self.path, f"view {i} block is malformed ({e})") from None
 

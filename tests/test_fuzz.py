@@ -709,8 +709,7 @@ def test_pwt_that_claims_a_huge_image_is_refused(seeds, scratch):
     fd, p = tempfile.mkstemp(prefix="huge-", dir=scratch)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
-    with pytest.raises(BTFError, match="exceeds the 2.32 values one array can hold|"
-                                       "exceed the 2.32 values"):
+    with pytest.raises(BTFError, match="more than the 2.32 values one array can hold"):
         open_btf(p)
     assert run_guarded(p, py_limit=4 << 20, rss_limit=32 << 20) == "BTFError"
 
@@ -750,3 +749,266 @@ def test_exr_attribute_size_beyond_the_image_is_refused_before_decoding(seeds, s
     with pytest.raises(BTFError, match="attribute b'generatedBy' claims 2080374805 bytes"):
         decode_image(bad, path="set", member=name)
     assert decode_image(data).shape == (3, 4, 3)
+
+
+# ---------------------------------------------------------------------------
+# hostile inputs (issue 15): crafted files under 1 MB that claim gigabytes
+# ---------------------------------------------------------------------------
+def _write(folder, name, data):
+    p = os.path.join(folder, name)
+    with open(p, "wb") as f:
+        f.write(data)
+    return p
+
+
+def _png_header(w, h):
+    """A PNG whose IHDR says w x h (RGB, 8 bit), one tiny IDAT, IEND."""
+    def chunk(t, b):
+        return struct.pack(">I", len(b)) + t + b + struct.pack(">I", zlib.crc32(t + b))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b""))
+
+
+def _jpeg_header(w, h):
+    """A JPEG whose frame header (SOF0) says w x h; a scan of a few bytes, EOI."""
+    sof = b"\xff\xc0" + struct.pack(">HBHHB", 17, 8, h, w, 3) + bytes(
+        [1, 0x11, 0, 2, 0x11, 0, 3, 0x11, 0])
+    return b"\xff\xd8" + sof + b"\xff\xda" + struct.pack(">H", 12) + bytes(10) + b"\0" * 64 \
+        + b"\xff\xd9"
+
+
+def _zip_with(members, method=zipfile.ZIP_STORED):
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name, data in members:
+            info = zipfile.ZipInfo(name, date_time=(2003, 1, 1, 0, 0, 0))
+            info.compress_type = method
+            zf.writestr(info, data)
+    return buf.getvalue()
+
+
+def _a_pwt_lzma_bomb(seeds, folder):
+    """A ``.pwt`` view block (LZMA2) expanding to 64 MiB (the header allows ~1 KB)."""
+    seed = seeds["pwt"]
+    version, _, text, blocks = _parse_crc(seed, seed.data)
+    import lzma
+    bomb = lzma.compress(b"\0" * (64 << 20), format=lzma.FORMAT_RAW,
+                         filters=[{"id": lzma.FILTER_LZMA2, "preset": 1, "lc": 0, "lp": 0,
+                                   "pb": 0}])
+    return _write(folder, "lzma-bomb.pwt", _build_crc(seed, version, text, [bomb] + blocks[1:]))
+
+
+def _a_pwt_header_bomb(seeds, folder):
+    """A zlib header expanding to 1 GiB of JSON (spaces)."""
+    z = zlib.compressobj(9)
+    parts = [z.compress(b'{"kind": "pwt"')]
+    chunk = b" " * (1 << 20)
+    parts += [z.compress(chunk) for _ in range(1024)]
+    parts.append(z.compress(b"}") + z.flush())
+    seed = seeds["pwt"]
+    hb = b"".join(parts)
+    return _write(folder, "header-bomb.pwt", seed.magic + struct.pack("<II", 2, len(hb)) + hb
+                  + struct.pack("<I", zlib.crc32(hb)) + struct.pack("<I", zlib.crc32(b"")))
+
+
+def _a_pwt_huge_texels(seeds, folder):
+    """32768 x 32768 texels, one light, every subband pruned: 301 bytes."""
+    d = Directions((0.0,), (0.0,))
+    h = pwtfile.pwt_header(name="huge", width=1 << 15, height=1 << 15, view_dirs=d, light_dirs=d,
+                           wavelet="haar", depth=0, max_degree=0, basis=[[1.0]], shells=[1],
+                           step=1.0, subband_scale=[1.0], bits=8)
+    p = os.path.join(folder, "huge-texels.pwt")
+    pwtfile.write_pwt(p, h, [pwtfile.pwt_block(bytes([0xFF] * 3), b"")])
+    return p
+
+
+def _a_pwt_many_lights(seeds, folder, n=5_000_000):
+    """A header listing ``n`` light directions (5 M: ~30 MB of JSON, 100 KB compressed)."""
+    seed = seeds["pwt"]
+    version, h, _, blocks = _parse_crc(seed, seed.data)
+    h["light_dirs"] = "@LIGHTS@"
+    lists = (b'{"theta": [' + b"10.0, " * (n - 1) + b'10.0], "phi": ['
+             + b"0.0, " * (n - 1) + b"0.0]}")
+    text = json.dumps(h).encode().replace(b'"@LIGHTS@"', lists)
+    return _write(folder, f"lights-{n}.pwt", _build_crc(seed, version, text, blocks))
+
+
+def _nested(depth=100_000):
+    return b"[" * depth + b"]" * depth
+
+
+def _a_pwt_nested_json(seeds, folder):
+    seed = seeds["pwt"]
+    version, _, _, blocks = _parse_crc(seed, seed.data)
+    return _write(folder, "nested.pwt", _build_crc(seed, version, _nested(), blocks))
+
+
+def _a_rbtf_nested_json(seeds, folder):
+    seed = seeds["rbtf-float16"]
+    version, h, _, blocks = _parse_crc(seed, seed.data)
+    h["meta"] = json.loads(b'{"a": ' + b"[" * 500 + b"]" * 500 + b"}")
+    return _write(folder, "nested.rbtf", _build_crc(seed, version, json.dumps(h).encode(), blocks))
+
+
+def _a_pwt_negative_count(seeds, folder):
+    seed = seeds["pca"]
+    version, h, _, blocks = _parse_crc(seed, seed.data)
+    h["components"] = -3
+    return _write(folder, "negative.pwt", _build_crc(seed, version, json.dumps(h).encode(), blocks))
+
+
+def _dfmf(n_lights, w, h, k=1):
+    from test_ubo2014 import meta_block
+    views = [(0.0, 0.0)]
+    lights = [(0.1 * (i % 15), 0.01 * i) for i in range(n_lights)]
+    b = struct.pack("<I", 1) + struct.pack("<ffI", 0.0, 0.0, n_lights)
+    b += b"".join(struct.pack("<ff", t, p) for t, p in lights)
+    body = struct.pack("<Ii3f9f", k, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1)
+    chan = struct.pack("<BIII", 2, k, len(views) * n_lights, w * h)
+    return b"!DFMF08FCR" + meta_block() + b + struct.pack("<III", w, h, 0) + body + chan
+
+
+def _a_dfmf_huge_view(seeds, folder):
+    """2048 lights x 256 x 256 texels: a 1.6 GB view from a 17 KB file."""
+    return _write(folder, "huge-view.btf", _dfmf(2048, 256, 256))
+
+
+def _a_dfmf_many_lights(seeds, folder):
+    return _write(folder, "many-lights.btf", _dfmf(24000, 256, 256))
+
+
+def _a_dfmf_negative_k(seeds, folder):
+    """K = -1 as a signed 32-bit field (0xFFFFFFFF)."""
+    return _write(folder, "negative-k.btf", _dfmf(3, 2, 2, k=0xFFFFFFFF))
+
+
+def _a_zip_bzip2(seeds, folder):
+    name, data = seeds["zip"].members[0]
+    return _write(folder, "bzip2.zip", _zip_with([(name, data)], zipfile.ZIP_BZIP2))
+
+
+def _a_zip_lzma(seeds, folder):
+    name, data = seeds["zip"].members[0]
+    return _write(folder, "lzma.zip", _zip_with([(name, data)], zipfile.ZIP_LZMA))
+
+
+def _a_zip_huge_png(seeds, folder):
+    return _write(folder, "huge-png.zip",
+                  _zip_with([("tl000 pl000 tv000 pv000.png", _png_header(16384, 16384))]))
+
+
+def _a_zip_huge_jpeg(seeds, folder):
+    return _write(folder, "huge-jpeg.zip",
+                  _zip_with([("tl000 pl000 tv000 pv000.jpg", _jpeg_header(16384, 16384))]))
+
+
+def _a_folder_huge_png(seeds, folder):
+    root = os.path.join(folder, "huge-png-set")
+    os.makedirs(root, exist_ok=True)
+    _write(root, "tl000 pl000 tv000 pv000.png", _png_header(16384, 16384))
+    return root
+
+
+def _a_folder_fifo(seeds, folder):
+    root = os.path.join(folder, "fifo-set")
+    os.makedirs(root, exist_ok=True)
+    for name, data in seeds["folder"].members[1:]:
+        p = _safe_member_path(root, name)
+        os.makedirs(os.path.dirname(p), exist_ok=True)
+        _write(os.path.dirname(p), os.path.basename(p), data)
+    p = _safe_member_path(root, seeds["folder"].members[0][0])
+    os.makedirs(os.path.dirname(p), exist_ok=True)
+    os.mkfifo(p)
+    return root
+
+
+def _a_zip_many_members(seeds, folder, n=5000):
+    """``n`` members, each its own view and light (n x n pairs, n listed)."""
+    names = [f"tl{i % 90:03d} pl{i // 90:03d} tv{i % 90:03d} pv{i // 90:03d}.png"
+             for i in range(n)]
+    return _write(folder, f"members-{n}.zip", _zip_with([(m, b"x") for m in names]))
+
+
+#: attack class -> (generator(seeds, folder) -> path, what the error must mention)
+ATTACKS = {
+    "pwt-lzma-bomb": (_a_pwt_lzma_bomb, "view 0 block expands to more than"),
+    "pwt-header-bomb": (_a_pwt_header_bomb, "header expands to more than"),
+    "pwt-huge-texels": (_a_pwt_huge_texels, "needs 12884901888 bytes"),
+    "pwt-many-lights": (_a_pwt_many_lights, "header expands to more than 16777216 bytes"),
+    "pwt-5000-lights": (lambda s, f: _a_pwt_many_lights(s, f, 5000),
+                        "light_dirs.theta: 5000 directions, more than the 4096"),
+    "pwt-nested-json": (_a_pwt_nested_json, "nested more than 32 levels"),
+    "rbtf-nested-json": (_a_rbtf_nested_json, "nested more than 32 levels"),
+    "pwt-negative-count": (_a_pwt_negative_count, "components -3 is out of range"),
+    "dfmf-huge-view": (_a_dfmf_huge_view, "2048 lights x 256 x 256 texels"),
+    "dfmf-many-lights": (_a_dfmf_many_lights, "24000 directions"),
+    "dfmf-negative-k": (_a_dfmf_negative_k, "4294967295 components"),
+    "zip-bzip2": (_a_zip_bzip2, r"method 12 \(bzip2\)"),
+    "zip-lzma": (_a_zip_lzma, r"method 14 \(LZMA\)"),
+    "zip-huge-png": (_a_zip_huge_png, "16384 x 16384"),
+    "zip-huge-jpeg": (_a_zip_huge_jpeg, "16384 x 16384"),
+    "folder-huge-png": (_a_folder_huge_png, "16384 x 16384"),
+    "folder-fifo": (_a_folder_fifo, "is not a regular file"),
+    "zip-many-members": (_a_zip_many_members, "5000 directions"),
+}
+
+
+@pytest.mark.parametrize("attack", sorted(ATTACKS))
+def test_hostile_input_is_a_fast_clear_error(seeds, scratch, attack):
+    """Each attack class: a BTFError naming the file and the field, within seconds and
+    without the allocation the file claims (run_guarded: 384 MiB RSS growth at most)."""
+    import re
+    gen, match = ATTACKS[attack]
+    p = gen(seeds, tempfile.mkdtemp(prefix=attack + "-", dir=scratch))
+    assert os.path.getsize(p) < 1 << 20 or os.path.isdir(p)
+    t0 = time.perf_counter()
+    with pytest.raises(BTFError) as e:
+        _exercise(p)                   # open and decode every view
+    assert time.perf_counter() - t0 < 10
+    assert str(e.value).startswith(p), str(e.value)
+    assert re.search(match, str(e.value)), str(e.value)
+    assert run_guarded(p, time_limit=20, py_limit=64 << 20) == "BTFError"
+
+
+def test_missing_pairs_of_a_large_sparse_set_are_counted_in_linear_time(seeds, scratch):
+    """3000 members, each its own view and light: 9 M pairs, 8,997,000 missing; the
+    message gives the count and the first five, found without listing them all."""
+    p = _a_zip_many_members(seeds, scratch, n=3000)
+    t0 = time.perf_counter()
+    with pytest.raises(BTFError, match=r"8997000 image\(s\) missing of the 3000 views x "
+                                       r"3000 lights = 9000000: tl000 pl001 tv000 pv000, "
+                                       r".* and 8996995 more$"):
+        open_btf(p)
+    assert time.perf_counter() - t0 < 10
+
+
+def test_hostile_inputs_under_an_address_space_cap(seeds, scratch):
+    """A few attack classes in a child process limited to 2 GiB of address space
+    (RLIMIT_AS): each must end in BTFError there too, not MemoryError or a crash."""
+    import subprocess
+    names = ["pwt-lzma-bomb", "pwt-header-bomb", "pwt-huge-texels", "zip-huge-png",
+             "dfmf-huge-view"]
+    paths = [ATTACKS[a][0](seeds, tempfile.mkdtemp(prefix=a + "-", dir=scratch)) for a in names]
+    script = (
+        "import resource, sys\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))\n"
+        "from pwt_mitsuba.formats import open_btf\n"
+        "from pwt_mitsuba.errors import BTFError\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (resource.getrusage(resource.RUSAGE_SELF)"
+        ".ru_maxrss * 1024 + (2 << 30),) * 2)\n"
+        "for p in sys.argv[1:]:\n"
+        "    try:\n"
+        "        b = open_btf(p)\n"
+        "        [b.view(i) for i in range(b.n_views)]\n"
+        "        print('OPENED', p)\n"
+        "    except BTFError as e:\n"
+        "        print('BTFError', e)\n")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-c", script, *paths], capture_output=True, text=True,
+                       env=env, timeout=120)
+    if r.returncode != 0 and "LLVM" in r.stderr:     # the JIT could not start under the cap
+        pytest.skip("Dr.Jit cannot start under an address-space cap here")
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = [l for l in r.stdout.splitlines() if l.startswith(("BTFError", "OPENED"))]
+    assert len(lines) == len(paths) and all(l.startswith("BTFError") for l in lines), r.stdout

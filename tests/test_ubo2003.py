@@ -297,7 +297,7 @@ def test_view_decodes_only_its_own_members(tmp_path, monkeypatch):
     read = []
     orig = UBO2003Zip._read_member
     monkeypatch.setattr(UBO2003Zip, "_read_member",
-                        lambda self, m, n=None: (read.append(m), orig(self, m, n))[1])
+                        lambda self, m, n=None, **kw: (read.append(m), orig(self, m, n, **kw))[1])
     r.view(3)
     assert sorted(read) == sorted(r.member(3, l) for l in range(5))
     assert all(parse_ubo_name(m).view == (VIEWS.theta[3], VIEWS.phi[3]) for m in read)

@@ -42,6 +42,7 @@ import drjit as dr
 
 from .. import compute as C
 from ..errors import BTFError
+from ..limits import MAX_IMAGE_PIXELS
 
 __all__ = ["ImageInfo", "GAMMA", "KINDS", "kind_of", "image_info", "decode_image",
            "to_linear", "encode_images", "normalise_format", "HALF_MAX"]
@@ -203,8 +204,12 @@ def image_info(head: bytes, *, path=None, member=None, complete: bool = True) ->
         raise _fail(path, member, f"{kind.upper()} header is truncated") from None
     except (ValueError, KeyError, struct.error, UnicodeError) as e:
         raise _fail(path, member, f"{kind.upper()} header is corrupt ({e})") from None
-    if w <= 0 or h <= 0 or w * h > 1 << 28:
+    if w <= 0 or h <= 0:
         raise _fail(path, member, f"{kind.upper()} header gives an invalid size {w} x {h}")
+    if w * h > MAX_IMAGE_PIXELS:
+        raise _fail(path, member, f"{kind.upper()} header gives {w} x {h} = {w * h} pixels, "
+                                  f"more than the {MAX_IMAGE_PIXELS} an image may have "
+                                  f"(refused before decoding)")
     return ImageInfo(kind, int(w), int(h))
 
 
@@ -253,7 +258,7 @@ def _exr_header_problem(b: bytes):
         i = k + 5 + size
 
 
-def decode_image(data: bytes, *, file=None, path=None, member=None):
+def decode_image(data: bytes, *, file=None, path=None, member=None, expect=None):
     """Decode one image to a host array ``[H, W, 3]`` of its stored values.
 
     Returns ``uint8`` / ``uint16`` arrays for gamma-encoded integer images and
@@ -271,6 +276,9 @@ def decode_image(data: bytes, *, file=None, path=None, member=None):
         it the bytes go through a temporary file.  Mitsuba's decoders report
         truncated files cleanly only when reading from a file, so no
         :class:`mitsuba.MemoryStream` is used here.
+    expect : (width, height), optional
+        The size the image must have (the BTF's resolution): checked against
+        the header before anything is decoded.
 
     Example
     -------
@@ -281,6 +289,9 @@ def decode_image(data: bytes, *, file=None, path=None, member=None):
     """
     import numpy as np
     info = image_info(data, path=path, member=member)
+    if expect is not None and (info.width, info.height) != tuple(expect):
+        raise _fail(path, member, f"{info.kind.upper()} header gives {info.width} x "
+                                  f"{info.height} pixels, expected {expect[0]} x {expect[1]}")
     problem = _check_complete(data, info.kind)
     if problem:
         raise _fail(path, member, problem)

@@ -37,6 +37,7 @@ import os
 import zlib
 
 from .. import compute as C
+from .. import limits as L
 from ..btf import BTF
 from ..container import ContainerReader, write_container
 from ..directions import Directions
@@ -77,27 +78,39 @@ class RawBTF(BTF):
             raise
 
     def _parse_header(self, path, hbytes):
-        try:
-            h = json.loads(hbytes.decode("utf-8"))
-            width, height = int(h["width"]), int(h["height"])
-            dtype = str(h["dtype"])
-            views = Directions(tuple(h["view_dirs"]["theta"]), tuple(h["view_dirs"]["phi"]))
-            lights = Directions(tuple(h["light_dirs"]["theta"]), tuple(h["light_dirs"]["phi"]))
-            name = str(h.get("name", os.path.splitext(os.path.basename(path))[0]))
-            cos_inc = bool(h.get("cosine_included", True))
-            meta = dict(h.get("meta", {}))
-            shuffle = bool(h.get("shuffle", True))
-        except BTFError as e:
-            raise BTFError(path, e.problem) from None
-        except (ValueError, KeyError, TypeError, AttributeError, OverflowError) as e:
-            raise BTFError(path, f"header is malformed ({e!r})") from None
-        if dtype not in _DTYPES:
+        h = L.load_json(path, "header", hbytes)
+        if not isinstance(h, dict):
+            raise BTFError(path, f"header must be a JSON object, not {type(h).__name__}")
+        for key in ("width", "height", "dtype", "view_dirs", "light_dirs"):
+            if key not in h:
+                raise BTFError(path, f"header is malformed: no field {key}")
+        width = L.check_int(path, "width", h["width"], -(1 << 63), 1 << 31)
+        height = L.check_int(path, "height", h["height"], -(1 << 63), 1 << 31)
+        dtype = h["dtype"]
+        if not isinstance(dtype, str) or dtype not in _DTYPES:
             raise BTFError(path, f"unsupported sample type {dtype!r}")
         if width <= 0 or height <= 0 or width * height > 1 << 31:
             raise BTFError(path, f"invalid image size {width} x {height}")
+        name = h.get("name", os.path.splitext(os.path.basename(path))[0])
+        meta = h.get("meta", {})
+        cos_inc = h.get("cosine_included", True)
+        shuffle = h.get("shuffle", True)
+        if not isinstance(name, str) or not isinstance(meta, dict) or \
+                not isinstance(cos_inc, bool) or not isinstance(shuffle, bool):
+            raise BTFError(path, "header is malformed: name must be a string, meta an "
+                                 "object, cosine_included and shuffle true or false")
+        try:
+            views = Directions(*L.json_directions(path, "view_dirs", h["view_dirs"]))
+            lights = Directions(*L.json_directions(path, "light_dirs", h["light_dirs"]))
+        except BTFError as e:
+            raise BTFError(path, e.problem) from None
+        texels = f"{len(lights)} lights x {width} x {height} texels"
+        L.check_elements(path, f"a view of {texels}", len(lights) * width * height * 3)
+        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
+                      len(lights) * width * height * 12)
         super().__init__(path=path, name=name, width=width, height=height,
                          view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
-                         meta=meta)
+                         meta=dict(meta))
         self.dtype = dtype
         self._shuffle = shuffle
         self._c.read_table(self.n_views)
@@ -106,15 +119,7 @@ class RawBTF(BTF):
     def _read_view(self, i):
         import numpy as np
         blob = self._c.block(i)
-        want = self.raw_view_bytes
-        try:
-            d = zlib.decompressobj()
-            raw = d.decompress(blob, want)
-            if len(raw) != want or d.unconsumed_tail or not d.eof:
-                raise BTFError(self.path, f"view {i} holds the wrong amount of data "
-                                          f"({len(raw)} bytes, expected {want})")
-        except zlib.error as e:
-            raise BTFError(self.path, f"view {i} cannot be decompressed ({e})") from None
+        raw = L.zlib_bounded(self.path, f"view {i}", blob, self.raw_view_bytes)
         isz = _DTYPES[self.dtype]
         if self._shuffle:
             raw = _unshuffle(raw, isz)

@@ -51,6 +51,7 @@ import zlib
 from ..atomic import atomic_output
 from ..btf import BTF
 from ..directions import Directions
+from .. import limits as L
 from ..errors import BTFError
 from . import registry
 from .images import (KINDS, decode_image, encode_images, image_info, normalise_format,
@@ -63,6 +64,13 @@ __all__ = ["UBOImageSet", "UBO2003Zip", "ImageFolder", "open_ubo2003_zip",
 
 _ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
 _HEAD = 4096
+#: an image's size must appear within this many bytes (headers are kilobytes; EXR
+#: previews and JPEG EXIF / ICC segments some hundred)
+_HEAD_MAX = 4 << 20
+#: the most bytes an image file of W x H pixels needs: uncompressed float32 RGBA
+#: (OpenEXR) is 16 per pixel; plus headers, offset tables, thumbnails
+_MAX_BYTES_PER_PIXEL = 16
+_HEADER_SLACK = 4 << 20
 _LIST = 5          # how many names an error message lists
 
 
@@ -108,23 +116,30 @@ class UBOImageSet(BTF):
             raise BTFError(path, f"duplicate image(s) for {len(dups)} (light, view) "
                                  f"pair(s): {desc}")
         views = _directions((a[2], a[3]) for a in keys)
+        L.check_directions(path, f"{kind_word}: views", len(views))
         lights = _directions((a[0], a[1]) for a in keys)
-        table = []
-        missing = []
-        for tv, pv in zip(views.theta, views.phi):
-            row = []
-            for tl, pl in zip(lights.theta, lights.phi):
-                ms = keys.get((tl, pl, tv, pv))
-                if ms is None:
-                    missing.append(format_key(tl, pl, tv, pv))
-                    row.append(None)
-                else:
-                    row.append(ms[0])
-            table.append(row)
-        if missing:
-            raise BTFError(path, f"{len(missing)} image(s) missing of the "
+        L.check_directions(path, f"{kind_word}: lights", len(lights))
+        total = len(views) * len(lights)
+        if len(keys) != total:
+            # every key is one of the views x lights pairs and no pair repeats, so
+            # exactly total - len(keys) are missing; list the first few in index
+            # order (a scan that stops after at most len(keys) + _LIST pairs)
+            first = []
+            for tv, pv in zip(views.theta, views.phi):
+                for tl, pl in zip(lights.theta, lights.phi):
+                    if (tl, pl, tv, pv) not in keys:
+                        first.append(format_key(tl, pl, tv, pv))
+                        if len(first) == _LIST:
+                            break
+                if len(first) == _LIST:
+                    break
+            n_missing = total - len(keys)
+            more = f" and {n_missing - len(first)} more" if n_missing > len(first) else ""
+            raise BTFError(path, f"{n_missing} image(s) missing of the "
                                  f"{len(views)} views x {len(lights)} lights = "
-                                 f"{len(views) * len(lights)}: {_listing(missing)}")
+                                 f"{total}: {', '.join(first)}{more}")
+        table = [[keys[(tl, pl, tv, pv)][0] for tl, pl in zip(lights.theta, lights.phi)]
+                 for tv, pv in zip(views.theta, views.phi)]
         self._table = table
         width, height, kinds = self._check_headers(path, table)
         super().__init__(path=path, name=name, width=width, height=height,
@@ -133,8 +148,9 @@ class UBOImageSet(BTF):
                                "images": len(views) * len(lights)})
 
     # -- member access (subclasses) -----------------------------------------
-    def _read_member(self, member: str, n: int | None = None) -> bytes:
-        """The member's bytes (the first ``n`` at least when ``n`` is given)."""
+    def _read_member(self, member: str, n: int | None = None, *, limit=None) -> bytes:
+        """The member's bytes (the first ``n`` at least when ``n`` is given); more
+        than ``limit`` bytes is an error."""
         raise NotImplementedError
 
     def _member_file(self, member: str):
@@ -142,30 +158,64 @@ class UBOImageSet(BTF):
         return None
 
     # -- checks and decoding --------------------------------------------------
+    def _member_size(self, member: str) -> int:
+        """The member's size in bytes (as its archive or file system says)."""
+        raise NotImplementedError
+
     def _check_headers(self, path, table):
-        """Read every image header: same size everywhere (no pixels decoded)."""
+        """Read every image header: same size everywhere (no pixels decoded).
+
+        Headers are read from growing prefixes (at most ``_HEAD_MAX`` bytes); the
+        first one fixes the resolution, which must give a view of at most
+        ``MAX_VIEW_BYTES`` as float32 and bounds every member's size.
+        """
         first = None
         kinds = set()
+        n_lights = len(table[0])
+        max_bytes = None
         for row in table:
             for m in row:
-                info = image_info(self._read_member(m, _HEAD), path=path, member=m,
-                                  complete=False)
-                if info is None:
-                    info = image_info(self._read_member(m), path=path, member=m)
+                size = self._member_size(m)
+                if max_bytes is not None and size > max_bytes:
+                    raise BTFError(path, f"member {m!r} is {size} bytes, more than any "
+                                         f"{first[1].width} x {first[1].height} image needs "
+                                         f"({max_bytes} bytes)")
+                n = _HEAD
+                while True:
+                    head = self._read_member(m, n)
+                    done = len(head) < n
+                    info = image_info(head, path=path, member=m, complete=done)
+                    if info is not None:
+                        break
+                    if n >= _HEAD_MAX:
+                        raise BTFError(path, f"member {m!r}: no image size within its first "
+                                             f"{_HEAD_MAX} bytes")
+                    n = min(8 * n, _HEAD_MAX)
                 kinds.add(info.kind)
                 if first is None:
                     first = (m, info)
+                    px = info.width * info.height
+                    L.check_alloc(path, f"one decoded view ({n_lights} lights x "
+                                        f"{info.width} x {info.height} pixels of {m!r}, "
+                                        f"float32 RGB)", n_lights * px * 12)
+                    max_bytes = _MAX_BYTES_PER_PIXEL * px + _HEADER_SLACK
+                    if size > max_bytes:
+                        raise BTFError(path, f"member {m!r} is {size} bytes, more than any "
+                                             f"{info.width} x {info.height} image needs "
+                                             f"({max_bytes} bytes)")
                 elif (info.width, info.height) != (first[1].width, first[1].height):
                     raise BTFError(path, f"member {m!r} is {info.width} x {info.height} "
                                          f"pixels, but {first[0]!r} is "
                                          f"{first[1].width} x {first[1].height}")
+        self._max_member_bytes = max_bytes
         return first[1].width, first[1].height, kinds
 
     def _read_view(self, i):
         images = []
         for m in self._table[i]:
-            a = decode_image(self._read_member(m), file=self._member_file(m),
-                             path=self.path, member=m)
+            a = decode_image(self._read_member(m, limit=self._max_member_bytes),
+                             file=self._member_file(m), path=self.path, member=m,
+                             expect=(self.width, self.height))
             if a.shape[:2] != (self.height, self.width):
                 raise BTFError(self.path, f"member {m!r} is {a.shape[1]} x {a.shape[0]} "
                                           f"pixels, expected {self.width} x {self.height}")
@@ -202,7 +252,14 @@ class UBO2003Zip(UBOImageSet):
             self._zip.close()
             raise
 
-    def _read_member(self, member, n=None):
+    def _member_size(self, member):
+        return self._zip.getinfo(member).file_size
+
+    def _read_member(self, member, n=None, *, limit=None):
+        if n is None and limit is not None and self._member_size(member) > limit:
+            raise BTFError(self.path, f"member {member!r} is {self._member_size(member)} "
+                                      f"bytes, more than any {self.width} x {self.height} "
+                                      f"image needs ({limit} bytes)")
         try:
             with self._zip.open(member) as f:
                 return f.read() if n is None else f.read(n)
@@ -238,14 +295,35 @@ class ImageFolder(UBOImageSet):
     def _member_file(self, member):
         return os.path.join(self._root, *member.split("/"))
 
-    def _read_member(self, member, n=None):
+    def _member_size(self, member):
+        # only regular files are opened: a FIFO (or device) named like an image would
+        # block (or never end) when read
+        return L.check_regular_file(self._member_file(member), f"member {member!r}",
+                                    report=self.path).st_size
+
+    def _read_member(self, member, n=None, *, limit=None):
+        size = self._member_size(member)
+        if n is None and limit is not None and size > limit:
+            raise BTFError(self.path, f"member {member!r} is {size} bytes, more than any "
+                                      f"{self.width} x {self.height} image needs "
+                                      f"({limit} bytes)")
         try:
             with open(self._member_file(member), "rb") as f:
-                return f.read() if n is None else f.read(n)
+                data = f.read(n if n is not None else (limit + 1 if limit else -1))
         except OSError as e:
             raise BTFError(self.path, f"member {member!r} cannot be read: "
                                       f"{e.strerror or e}") from None
+        if n is None and limit is not None and len(data) > limit:
+            raise BTFError(self.path, f"member {member!r} grew to more than {limit} bytes "
+                                      f"while being read")
+        return data
 
+
+#: zip compression methods read: stored and deflate (bzip2 / LZMA members could expand
+#: to gigabytes before their size is known, and no BTF archive uses them)
+_ZIP_METHODS = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED)
+_METHOD_NAMES = {zipfile.ZIP_BZIP2: "bzip2", zipfile.ZIP_LZMA: "LZMA", 9: "deflate64",
+                 93: "zstd", 95: "xz", 98: "PPMd", 99: "AES encrypted"}
 
 #: the largest expansion deflate can give (about 1032:1), with some slack
 _DEFLATE_MAX_RATIO = 1100
@@ -256,6 +334,10 @@ def _check_member_sizes(path, infos):
     what a corrupt size field claims before finding out."""
     size = os.path.getsize(path)
     for z in infos:
+        if z.compress_type not in _ZIP_METHODS:
+            raise BTFError(path, f"member {z.filename!r} is compressed with method "
+                                 f"{z.compress_type} ({_METHOD_NAMES.get(z.compress_type, 'unknown')}); "
+                                 f"only stored (0) and deflate (8) members are read")
         if z.header_offset + z.compress_size > size:
             raise BTFError(path, f"member {z.filename!r} claims {z.compress_size} bytes at "
                                  f"offset {z.header_offset}, beyond the archive's {size} bytes")

@@ -59,6 +59,7 @@ import struct
 import drjit as dr
 
 from .. import compute as C
+from .. import limits as L
 from .. import linalg
 from ..atomic import atomic_output
 from ..btf import BTF
@@ -160,8 +161,8 @@ class UBO2014BTF(BTF):
 
     def __init__(self, path):
         path = os.fspath(path)
+        size = L.check_regular_file(path).st_size       # a FIFO would block open()
         try:
-            size = os.path.getsize(path)
             self._fh = open(path, "rb")
         except OSError as e:
             raise BTFError(path, f"cannot open: {e.strerror or e}") from None
@@ -244,12 +245,14 @@ class UBO2014BTF(BTF):
         n_views = cur.u32("view count")
         if n_views == 0:
             raise BTFError(path, "the view count is 0")
+        L.check_directions(path, "view count", n_views)
         cur.need(12 * n_views, f"{n_views} view directions")
         vth, vph, lights0 = [], [], None
         for v in range(n_views):
             t, p, nl = cur.unpack("ffI", f"view direction {v}")
             if nl == 0:
                 raise BTFError(path, f"view {v} has no light directions")
+            L.check_directions(path, f"light count of view {v}", nl)
             if lights0 is not None and nl != len(lights0) // 2:
                 raise BTFError(path, f"view {v} lists {nl} light directions but view 0 "
                                      f"lists {len(lights0) // 2}; the light counts must agree")
@@ -279,6 +282,12 @@ class UBO2014BTF(BTF):
         width, height = cur.unpack("II", "image size")
         if width == 0 or height == 0:
             raise BTFError(path, f"image size {width} x {height} is empty")
+        # one decoded view, float32 [nL, H, W, 3] (and each channel's [nL, W * H]
+        # product): checked here, before anything is read or allocated
+        texels = f"{n_lights} lights x {width} x {height} texels"
+        L.check_elements(path, f"a view of {texels}", n_lights * width * height * 3)
+        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
+                      n_lights * width * height * 12)
         if has_rot:
             n_rot = cur.u32("rotation count")
             cur.need(36 * n_rot, f"{n_rot} rotation matrices")
@@ -320,6 +329,10 @@ class UBO2014BTF(BTF):
             raise BTFError(path, f"{what}: SxV has {cols} rows but the image size gives "
                                  f"{cols_expected}")
         nbytes = (k2 + rows * k2 + cols * k2) * scalar_size
+        cur.need(nbytes, f"{what} ({k2} components, {scalar_size}-byte scalars)")
+        L.check_elements(path, f"{what}: SxV ({cols} texels x {k2} components)", cols * k2)
+        L.check_alloc(path, f"{what}: SxV ({cols} texels x {k2} components, float32)",
+                      cols * k2 * 4)
         cur.need(nbytes, f"{what} ({k2} components, {scalar_size}-byte scalars)")
         s_off = cur.pos
         u_off = s_off + k2 * scalar_size
