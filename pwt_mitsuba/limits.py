@@ -233,6 +233,6 @@ def json_directions(path, field: str, obj) -> tuple:
         out.append(tuple(check_number(path, f"{field}.{key}[{i}]", x)
                          for i, x in enumerate(v)))
     if len(out[0]) != len(out[1]):
-        raise BTFError(path, f"header field {field} has {len(out[0])} thetas but "
-                             f"{len(out[1])} phis")
+        raise BTFError(path, f"direction table has {len(out[0])} thetas but "
+                             f"{len(out[1])} phis (header field {field})")
     return out[0], out[1]
