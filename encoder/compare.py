@@ -22,13 +22,14 @@ Example
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import time
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba.atomic import atomic_output
+from pwt_mitsuba.atomic import atomic_output, check_output_path, protect_input
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 
@@ -88,15 +89,49 @@ def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int =
     ``max_planes`` is passed to ``encode_pwt`` when the PWT file is encoded here
     (the render budget, ``pwt-encode --max-planes``).
     """
-    from .evaluate import evaluate
     t_all = time.perf_counter()
     btf_path = os.fspath(btf_path)
-    if not os.path.isdir(out_dir):
+    out_dir = os.fspath(out_dir)
+    inputs = _inputs(btf_path, scene, pwt_files, ptm_file, params)
+    for p in inputs:
+        protect_input(p)
+    check_output_path(out_dir, inputs)       # not an input, nor around or inside one
+    if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
+        raise BTFError(out_dir, "exists and is not a folder; choose another report folder")
+    created = not os.path.isdir(out_dir)
+    if created:
         try:
             os.makedirs(out_dir)
         except OSError as e:
             raise BTFError(out_dir, f"cannot create the report folder: {e.strerror or e}") \
                 from None
+    try:
+        return _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant,
+                        params, ratio, quiet, max_planes, t_all)
+    except BaseException:
+        if created:                           # a report folder this run made, still empty
+            with contextlib.suppress(OSError):
+                os.rmdir(out_dir)
+        raise
+
+
+def _inputs(btf_path, scene, pwt_files, ptm_file, params) -> list:
+    """Every file a comparison reads: the BTF, the given compressions, the scene and
+    the files it names."""
+    from .render import scene_inputs
+    files = [btf_path]
+    for p in pwt_files or ():
+        files.append(p[1] if isinstance(p, (tuple, list)) else p)
+    if ptm_file is not None:
+        files.append(ptm_file)
+    if os.path.isfile(os.fspath(scene)):
+        files += scene_inputs(scene, params)
+    return [os.fspath(f) for f in files if f is not None]
+
+
+def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, params, ratio,
+             quiet, max_planes, t_all):
+    from .evaluate import evaluate
     ref = open_btf(btf_path)
     methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
     ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views

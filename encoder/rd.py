@@ -41,6 +41,7 @@ import os
 import tempfile
 import time
 
+from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import open_pwt
@@ -128,6 +129,8 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix="pwt-rd-")
         workdir = tmp.name
+    else:
+        check_output_path(workdir, inputs=[btf.path])   # not an input, nor around / inside one
     os.makedirs(workdir, exist_ok=True)
     say = log or (lambda s: None)
 

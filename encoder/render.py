@@ -13,10 +13,11 @@ import time
 
 import drjit as dr
 
-from pwt_mitsuba.atomic import atomic_output
+from pwt_mitsuba.atomic import atomic_output, check_output_path, protect_input
 from pwt_mitsuba.errors import BTFError
 
-__all__ = ["parse_defines", "load_scene", "render", "save_image", "tonemap"]
+__all__ = ["parse_defines", "load_scene", "scene_inputs", "render", "save_image", "tonemap",
+           "image_paths"]
 
 
 def parse_defines(items) -> dict:
@@ -32,8 +33,46 @@ def parse_defines(items) -> dict:
     return out
 
 
+def scene_inputs(path, params: dict | None = None) -> list:
+    """The existing files a scene reads: the scene, parameter values naming files and
+    string values / ``filename`` attributes of its XML (``$name`` substituted; relative
+    names resolved against the scene's folder and the working folder)."""
+    import re
+    import xml.etree.ElementTree as ET
+    path = os.fspath(path)
+    params = {k: str(v) for k, v in (params or {}).items()}
+    found = [path]
+    values = list(params.values())
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError, ValueError):
+        root = None
+    if root is not None:
+        defaults = {e.get("name"): e.get("value") for e in root.iter("default")
+                    if e.get("name") and e.get("value") is not None}
+        subst = dict(defaults, **params)
+        for e in root.iter():
+            for attr in ("value", "filename"):
+                v = e.get(attr)
+                if v and (e.tag == "string" or attr == "filename"):
+                    values.append(re.sub(r"\$(\w+)",
+                                         lambda m: subst.get(m.group(1), m.group(0)), v))
+    base = os.path.dirname(os.path.abspath(path))
+    for v in values:
+        v = v.strip()
+        if not v:
+            continue
+        for cand in ((v,) if os.path.isabs(v) else (os.path.join(base, v), v)):
+            if os.path.exists(cand) and cand not in found:
+                found.append(cand)
+    return found
+
+
 def load_scene(path, params: dict | None = None, variant: str | None = None):
-    """Load a scene file with our plugins registered for ``variant``."""
+    """Load a scene file with our plugins registered for ``variant``.
+
+    The scene and the files it names (:func:`scene_inputs`) are registered as
+    inputs of this process, so no output may overwrite them."""
     import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant
@@ -43,6 +82,8 @@ def load_scene(path, params: dict | None = None, variant: str | None = None):
     if not os.path.isfile(path):
         raise BTFError(path, "scene file not found")
     params = {k: str(v) for k, v in (params or {}).items()}
+    for p in scene_inputs(path, params):
+        protect_input(p)
     try:
         return mi.load_file(path, **params)
     except BTFError:
@@ -67,20 +108,35 @@ def tonemap(img, exposure: float = 1.0):
     return dr.select(x <= 0.0031308, 12.92 * x, 1.055 * dr.power(x, 1 / 2.4) - 0.055)
 
 
-def save_image(img, path, png: bool = True, exposure: float = 1.0) -> list:
-    """Write ``img`` as EXR at ``path`` (and a tone-mapped PNG beside it). Returns the paths."""
-    import mitsuba as mi
+def image_paths(path, png: bool = True, inputs=()) -> list:
+    """The files :func:`save_image` writes for ``path`` (the EXR, then the PNG beside it),
+    checked with :func:`~pwt_mitsuba.atomic.check_output_path` before anything is written."""
     path = os.fspath(path)
-    written = []
-    rgb = img[..., :3] if img.shape[-1] > 3 else img
-    with atomic_output(path) as tmp:
-        mi.Bitmap(rgb).write(tmp, mi.Bitmap.FileFormat.OpenEXR)
-    written.append(path)
+    paths = [path]
     if png:
         p = os.path.splitext(path)[0] + ".png"
+        if os.path.abspath(p) == os.path.abspath(path):
+            raise BTFError(path, "the EXR output must not end in .png (the tone-mapped PNG "
+                                 "is written beside it); use .exr")
+        paths.append(p)
+    for p in paths:
+        check_output_path(p, inputs)
+    return paths
+
+
+def save_image(img, path, png: bool = True, exposure: float = 1.0, inputs=()) -> list:
+    """Write ``img`` as EXR at ``path`` (and a tone-mapped PNG beside it). Returns the paths.
+
+    Both paths are checked first: neither may be an input (``inputs`` or the registered
+    ones), so nothing is written when one of them is."""
+    import mitsuba as mi
+    paths = image_paths(path, png, inputs)
+    rgb = img[..., :3] if img.shape[-1] > 3 else img
+    with atomic_output(paths[0], inputs) as tmp:
+        mi.Bitmap(rgb).write(tmp, mi.Bitmap.FileFormat.OpenEXR)
+    if png:
         bm = mi.Bitmap(tonemap(rgb, exposure)).convert(mi.Bitmap.PixelFormat.RGB,
                                                          mi.Struct.Type.UInt8, srgb_gamma=False)
-        with atomic_output(p) as tmp:
+        with atomic_output(paths[1], inputs) as tmp:
             bm.write(tmp, mi.Bitmap.FileFormat.PNG)
-        written.append(p)
-    return written
+    return paths

@@ -1,4 +1,5 @@
-"""The BTF model, direction sets, the raw-BTF container, safe outputs, pwt-info / pwt-convert."""
+"""The BTF model, direction sets, the raw-BTF container, pwt-info / pwt-convert
+(safe outputs: tests/test_atomic.py)."""
 
 from __future__ import annotations
 
@@ -170,39 +171,6 @@ def test_rawbtf_huge_count_is_refused_quickly(tmp_path):
                   + data[16 + hlen + 4:])
     with pytest.raises(BTFError, match="truncated"):
         open_btf(str(p))
-
-
-# -- safe outputs ---------------------------------------------------------------------------------
-def test_no_partial_output_on_failure(tmp_path):
-    d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 2, 0.0)))
-
-    def view(i):
-        if i == 2:
-            raise KeyboardInterrupt
-        return C.full((3, 2, 2, 3), 0.5)
-
-    with pytest.raises(KeyboardInterrupt):
-        write_btf(FunctionBTF(view, d, d, 2, 2), str(tmp_path / "x.rbtf"))
-    assert os.listdir(tmp_path) == []
-
-
-def test_output_checks(tmp_path):
-    p, data = _valid_file(tmp_path)
-    with pytest.raises(BTFError, match="overwrite the input"):
-        write_btf(open_btf(str(p)), str(p))
-    assert p.read_bytes() == data
-    with pytest.raises(BTFError, match="does not exist"):
-        write_btf(make_btf(), str(tmp_path / "nope" / "x.rbtf"))
-    with pytest.raises(BTFError, match="no writer for extension"):
-        write_btf(make_btf(), str(tmp_path / "x.unknown"))
-    with pytest.raises(BTFError, match="does not take"):
-        write_btf(make_btf(), str(tmp_path / "x.rbtf"), quality=3)
-    if os.geteuid() != 0:
-        ro = tmp_path / "ro"
-        ro.mkdir()
-        ro.chmod(0o500)
-        with pytest.raises(BTFError, match="not writable"):
-            write_btf(make_btf(), str(ro / "x.rbtf"))
 
 
 def test_open_missing_and_empty(tmp_path):

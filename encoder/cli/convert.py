@@ -13,6 +13,7 @@ import argparse
 import sys
 
 from encoder.cli.common import run
+from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.formats import open_btf, registry, write_btf
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.sanitize import SanitizedBTF
@@ -47,6 +48,7 @@ _OPTIONS = {"dtype": "dtype", "components": "components", "color_model": "color_
 def _main(argv):
     a = _parser().parse_args(argv)
     opts = {k: getattr(a, attr) for attr, k in _OPTIONS.items() if getattr(a, attr) is not None}
+    check_output_path(a.output, inputs=[a.input])
     with open_btf(a.input) as btf:
         fmt = registry.for_output(a.output, a.format)
         prog = Progress(btf.n_views, f"{fmt.name}: views", enabled=not a.quiet)

@@ -16,6 +16,7 @@ import json
 import sys
 
 from encoder.cli.common import fail, planes_arg, run
+from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.sanitize import SanitizedBTF
 from pwt_mitsuba.wavelets import WAVELETS
@@ -83,6 +84,7 @@ def _main(argv):
     from encoder.ptm import encode_ptm, export_hp_ptm
     from encoder.pwt_encode import Target, encode_pwt
     a = _parser().parse_args(argv)
+    check_output_path(a.output, inputs=[a.input])
     btf = open_btf(a.input)
     if a.sanitize:
         btf = SanitizedBTF(btf)

@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from encoder.cli.common import run
 from pwt_mitsuba.atomic import atomic_output, check_output_path
+from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.wavelets import WAVELETS
 
@@ -57,10 +59,16 @@ def _parser():
 def _main(argv):
     from encoder.rd import plot_rd, rate_distortion, rd_markdown
     a = _parser().parse_args(argv)
-    for out in (a.output, a.json, a.md):
-        if out:
-            check_output_path(out)
+    outs = [o for o in (a.output, a.json, a.md) if o]
+    for out in outs:
+        check_output_path(out, inputs=[a.input])
+    if len({os.path.abspath(o) for o in outs}) < len(outs):
+        raise BTFError(outs[-1], "the plot, --json and --md outputs must be different files")
     btf = open_btf(a.input)
+    for out in outs:
+        check_output_path(out)                    # against what the input opened
+    if a.keep:
+        check_output_path(a.keep, inputs=[a.input])
     log = None if a.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     opts = {"max_degree": a.max_degree}
     if a.depth is not None:

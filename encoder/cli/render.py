@@ -10,7 +10,8 @@ import argparse
 import sys
 
 from encoder.cli.common import run
-from encoder.render import load_scene, parse_defines, render, save_image
+from encoder.render import (image_paths, load_scene, parse_defines, render, save_image,
+                            scene_inputs)
 
 
 def _parser():
@@ -30,9 +31,12 @@ def _main(argv):
     a = _parser().parse_args(argv)
     if a.spp is not None and a.spp <= 0:
         raise SystemExit("pwt-render: --spp must be positive")
-    scene = load_scene(a.scene, parse_defines(a.defines), a.variant)
+    params = parse_defines(a.defines)
+    inputs = scene_inputs(a.scene, params)         # the scene and the files it names
+    image_paths(a.output, inputs=inputs)           # refused before the render, not after
+    scene = load_scene(a.scene, params, a.variant)
     img, secs = render(scene, a.spp, a.seed)
-    paths = save_image(img, a.output, exposure=a.exposure)
+    paths = save_image(img, a.output, exposure=a.exposure, inputs=inputs)
     print(f"rendered {a.scene} in {secs:.2f} s -> {', '.join(paths)}")
     return 0
 

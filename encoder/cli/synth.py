@@ -21,7 +21,7 @@ import os
 import sys
 import time
 
-from encoder.cli.common import run
+from encoder.cli.common import protect_inputs, run
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.errors import BTFError
@@ -121,9 +121,12 @@ def _main(argv):
         a.output += ".rbtf"  # the raw-BTF container is the default output
     fmt = registry.for_output(a.output, a.format)
     contact = f"{a.output}.contact.png"
-    check_output_path(a.output)
+    inputs = [p for p in (a.height, a.albedo, a.directions, a.light_directions)
+              if p and os.path.exists(p)]     # the files read (a direction set may be a name)
+    protect_inputs(*inputs)
+    check_output_path(a.output, inputs)
     if not a.no_contact:
-        check_output_path(contact)
+        check_output_path(contact, inputs)
     mat = _material(a)
     t0 = time.perf_counter()
     btf = generate(mat, size=a.size, directions=a.directions,

@@ -29,7 +29,7 @@ import math
 import drjit as dr
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba.atomic import atomic_output
+from pwt_mitsuba.atomic import atomic_output, check_output_path
 from pwt_mitsuba.errors import BTFError
 
 from .heightfield import _item
@@ -112,9 +112,11 @@ class ContactSheet:
 
 def write_contact_sheet(btf, path, *, max_side: int = 2048, key: float = 0.35) -> ContactSheet:
     """Draw every view of ``btf`` into a PNG at ``path``; returns the sheet."""
+    inputs = (btf.path,) if btf.path else ()
+    check_output_path(path, inputs)           # refused before every view is read, not after
     sheet = ContactSheet(btf.n_views, btf.n_lights, btf.height, btf.width,
                          max_side=max_side, key=key)
     for i, v in btf.views():
         sheet.add(i, v)
-    sheet.write(path, inputs=(btf.path,) if btf.path else ())
+    sheet.write(path, inputs=inputs)
     return sheet

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 
+from ..atomic import protect_input
 from ..btf import BTF
 from ..errors import BTFError
 from . import registry
@@ -39,10 +40,14 @@ def open_btf(path) -> BTF:
     """Open the BTF at ``path`` (file or folder), whatever its format.
 
     Raises :class:`~pwt_mitsuba.errors.BTFError` for unreadable, corrupt or
-    inconsistent input.
+    inconsistent input.  An opened file or folder is registered as an input
+    of this process (:func:`pwt_mitsuba.atomic.protect_input`): no later
+    output of the process may overwrite, contain or lie inside it.
     """
     fmt = registry.detect(path)
-    return fmt.open(os.fspath(path))
+    btf = fmt.open(os.fspath(path))
+    protect_input(path)
+    return btf
 
 
 def write_btf(btf: BTF, path, *, format: str | None = None, progress=None, **options) -> None:
