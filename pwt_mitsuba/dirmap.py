@@ -8,7 +8,12 @@ plugins need to interpolate between measured directions inside a kernel:
 * a ``res x res`` **paraboloid map** over the square [-1, 1]^2 whose texel
   holds the triangle covering the texel centre (for texels outside the convex
   hull: the triangle nearest to it, by the largest minimum barycentric
-  coordinate);
+  coordinate over every triangle; for sets so large that texels x triangles
+  passes 2^26, the triangle containing the centre pulled radially onto the
+  hull).  Built by rasterising each triangle's rows, so the work is the map's
+  area plus the triangles' heights, not texels x triangles;
+* at most :data:`~pwt_mitsuba.delaunay.MAX_DIRECTIONS` directions, checked
+  first (duplicates and the limit raise :class:`BTFError` naming ``path``);
 * a table of the hull's radius around its centroid (``n_angles`` entries),
   used to pull a direction outside the measured range (grazing, below the
   horizon) radially back onto the hull, so lookups there stay finite and vary
@@ -30,29 +35,46 @@ Example
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 
 import drjit as dr
 
 from . import compute as C
-from .delaunay import convex_hull, delaunay
+from .delaunay import MAX_DIRECTIONS, convex_hull, delaunay, find_duplicate
 from .directions import Directions
 from .errors import BTFError
 
-__all__ = ["DirectionMap"]
+__all__ = ["DirectionMap", "MAX_DIRECTIONS"]
+
+#: hull triangles on each side of a texel's angle compared for texels outside the hull
+_HULL_REACH = 3
+
+#: texels x triangles up to which texels outside the hull compare every triangle
+_EXACT_OUTSIDE = 1 << 26
+
+#: lanes per kernel of the map build
+_CHUNK = 1 << 22
 
 
 class DirectionMap:
     """Tables for barycentric interpolation over ``dirs`` (see module doc)."""
 
-    def __init__(self, dirs: Directions, res: int = 512, n_angles: int = 512):
+    def __init__(self, dirs: Directions, res: int = 512, n_angles: int = 512, path=None):
         self.dirs = dirs
+        self.path = None if path is None else str(path)
         self.res = int(res)
         self.n_angles = int(n_angles)
+        if len(dirs) > MAX_DIRECTIONS:
+            raise BTFError(self.path, f"the direction set has {len(dirs)} directions; at most "
+                                      f"{MAX_DIRECTIONS} are supported")
         pts = dirs.paraboloid()
         self.points = pts
         if len(pts) < 3:
             # one or two directions: degenerate "triangles" repeat the vertices
+            if len(pts) == 2 and find_duplicate(pts) is not None:
+                raise BTFError(self.path, self._duplicate_problem(0, 1))
             idx = [0, min(1, len(pts) - 1), min(1, len(pts) - 1)]
             self.triangles = [tuple(idx)]
             self.tri_of_texel = [0] * (self.res * self.res)
@@ -61,59 +83,277 @@ class DirectionMap:
             self.hull_radius = [0.0] * self.n_angles
             self.degenerate = True
             return
+        dup = find_duplicate(pts)
+        if dup is not None:
+            raise BTFError(self.path, self._duplicate_problem(*dup))
         try:
             self.triangles = delaunay(pts)
         except ValueError as e:
-            raise BTFError(None, f"cannot triangulate the direction set: {e}") from None
+            raise BTFError(self.path, f"cannot triangulate the direction set: {e}") from None
         self.degenerate = False
         hull = convex_hull(pts)
         cx = sum(pts[i][0] for i in hull) / len(hull)
         cy = sum(pts[i][1] for i in hull) / len(hull)
         self.centroid = (cx, cy)
-        self.hull_radius = [self._ray_hull(cx, cy, 2 * math.pi * k / self.n_angles, hull, pts)
-                            for k in range(self.n_angles)]
+        self.hull_radius = self._hull_radii(cx, cy, hull, pts)
         self.tri_of_texel = self._build_map()
 
+    def _duplicate_problem(self, i, j):
+        d = self.dirs
+        return (f"directions {i} and {j} coincide (theta {d.theta[i]:g}, phi {d.phi[i]:g} "
+                f"and theta {d.theta[j]:g}, phi {d.phi[j]:g} deg): duplicate directions")
+
     @staticmethod
-    def _ray_hull(cx, cy, ang, hull, pts):
-        dx, dy = math.cos(ang), math.sin(ang)
-        best = float("inf")
-        for k in range(len(hull)):
-            ax, ay = pts[hull[k]]
-            bx, by = pts[hull[(k + 1) % len(hull)]]
-            ex, ey = bx - ax, by - ay
-            den = dx * ey - dy * ex
-            if abs(den) < 1e-15:
-                continue
-            t = ((ax - cx) * ey - (ay - cy) * ex) / den
-            s = ((ax - cx) * dy - (ay - cy) * dx) / den
-            if t > 0 and -1e-9 <= s <= 1 + 1e-9:
-                best = min(best, t)
-        return best if math.isfinite(best) else 0.0
+    def _ray_edge(cx, cy, dx, dy, a, b):
+        ax, ay = a
+        bx, by = b
+        ex, ey = bx - ax, by - ay
+        den = dx * ey - dy * ex
+        if abs(den) < 1e-15:
+            return float("inf")
+        t = ((ax - cx) * ey - (ay - cy) * ex) / den
+        s = ((ax - cx) * dy - (ay - cy) * dx) / den
+        return t if t > 0 and -1e-9 <= s <= 1 + 1e-9 else float("inf")
+
+    def _hull_radii(self, cx, cy, hull, pts):
+        """Per ray angle 2 pi k / n_angles: the distance from (cx, cy) to the hull.
+
+        The hull is counter-clockwise around its centroid, so its vertices'
+        angles increase around the circle: the edge a ray crosses is found by
+        bisection and only it and its two neighbours are intersected (the
+        crossing at a vertex takes the nearer of two edges, as a scan over all
+        edges would).
+        """
+        h = len(hull)
+        ang = [math.atan2(pts[i][1] - cy, pts[i][0] - cx) % (2 * math.pi) for i in hull]
+        k0 = min(range(h), key=ang.__getitem__)
+        order = [hull[(k0 + k) % h] for k in range(h)]
+        sa = [ang[(k0 + k) % h] for k in range(h)]
+        out = []
+        for k in range(self.n_angles):
+            a = 2 * math.pi * k / self.n_angles
+            dx, dy = math.cos(a), math.sin(a)
+            e = bisect.bisect_right(sa, a) - 1          # edge order[e] -> order[e + 1]
+            best = float("inf")
+            for j in (e - 1, e, e + 1):
+                best = min(best, self._ray_edge(cx, cy, dx, dy, pts[order[j % h]],
+                                                pts[order[(j + 1) % h]]))
+            out.append(best if math.isfinite(best) else 0.0)
+        return out
 
     def _build_map(self):
-        """Per texel of the res x res map: the triangle covering its centre."""
+        """Per texel of the res x res map: the triangle covering its centre.
+
+        The triangle with the largest minimum barycentric coordinate at the
+        texel centre (float32, the lowest triangle index on ties).  Candidates
+        are the triangles whose rows cover the texel (each triangle's bounding
+        box split into rows, each row's span widened by a texel: work
+        proportional to the map's area plus the triangles' heights, never
+        texels x triangles); texels left with no covering triangle (outside
+        the hull) compare the triangles on the hull near their angle around
+        the centroid.
+        """
         r = self.res
-        i = dr.arange(C.UInt32, r * r)
-        u = (C.Float(i % r) + 0.5) / r * 2.0 - 1.0
-        v = (C.Float(i // r) + 0.5) / r * 2.0 - 1.0
-        best = dr.full(C.Float, -1e30, r * r)
-        best_id = dr.zeros(C.UInt32, r * r)
         P = self.points
-        for t, (a, b, c) in enumerate(self.triangles):
-            (ax, ay), (bx, by), (cx, cy) = P[a], P[b], P[c]
-            d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-            w0 = ((bx - u) * (cy - v) - (by - v) * (cx - u)) / d
-            w1 = ((u - ax) * (cy - ay) - (v - ay) * (cx - ax)) / d
+        T = self.triangles
+        nt = len(T)
+        ax = C.Float([P[a][0] for a, _, _ in T])
+        ay = C.Float([P[a][1] for a, _, _ in T])
+        bx = C.Float([P[b][0] for _, b, _ in T])
+        by = C.Float([P[b][1] for _, b, _ in T])
+        cx = C.Float([P[c][0] for _, _, c in T])
+        cy = C.Float([P[c][1] for _, _, c in T])
+        # differences of two vertex coordinates in double precision, then rounded, like
+        # the plain scan this reproduces
+        eyy = C.Float([P[c][1] - P[a][1] for a, _, c in T])
+        exx = C.Float([P[c][0] - P[a][0] for a, _, c in T])
+        dd = C.Float([(P[b][0] - P[a][0]) * (P[c][1] - P[a][1])
+                      - (P[b][1] - P[a][1]) * (P[c][0] - P[a][0]) for a, b, c in T])
+        best = dr.full(C.Float, -1e30, r * r)
+        best_id = dr.full(C.UInt32, 0xFFFFFFFF, r * r)
+
+        def score(t, x, y):
+            """Minimum barycentric coordinate of texel (x, y)'s centre in triangle t."""
+            u = (C.Float(x) + 0.5) / r * 2.0 - 1.0
+            v = (C.Float(y) + 0.5) / r * 2.0 - 1.0
+            g = lambda a: dr.gather(C.Float, a, t)          # noqa: E731
+            Ax, Ay, Bx, By, Cx, Cy, d = g(ax), g(ay), g(bx), g(by), g(cx), g(cy), g(dd)
+            w0 = ((Bx - u) * (Cy - v) - (By - v) * (Cx - u)) / d
+            w1 = ((u - Ax) * g(eyy) - (v - Ay) * g(exx)) / d
             w2 = 1.0 - w0 - w1
-            m = dr.minimum(dr.minimum(w0, w1), w2)
-            take = m > best
-            best = dr.select(take, m, best)
-            best_id = dr.select(take, t, best_id)
-            if t % 32 == 31:
-                dr.eval(best, best_id)
+            return dr.minimum(dr.minimum(w0, w1), w2)
+
+        def reduce(chunks, best, best_id, maxima=True):
+            """``chunks``: callables giving ``(triangle, texel, score)`` lanes.  The
+            largest score per texel first, then the lowest triangle index reaching it."""
+            for chunk in chunks if maxima else ():
+                t, texel, m = chunk()
+                dr.scatter_reduce(dr.ReduceOp.Max, best, m, texel, m == m)   # NaN never wins
+                dr.eval(best)
+            for chunk in chunks if best_id is not None else ():
+                t, texel, m = chunk()
+                tie = (m == m) & (m == dr.gather(C.Float, best, texel))
+                dr.scatter_reduce(dr.ReduceOp.Min, best_id, t, texel, tie)
+                dr.eval(best_id)
+
+        # rows of each triangle's bounding box (texel-centre coordinates, one texel margin)
+        def tx(x):                                           # continuous texel coordinate
+            return (x + 1.0) * 0.5 * r - 0.5
+        rows = []
+        for a, b, c in T:
+            ys = (tx(P[a][1]), tx(P[b][1]), tx(P[c][1]))
+            y0 = max(0, int(math.floor(min(ys))) - 1)
+            y1 = min(r - 1, int(math.ceil(max(ys))) + 1)
+            rows.append(max(0, y1 - y0 + 1))
+            rows.append(y0)
+        nrows, row0 = rows[0::2], rows[1::2]
+        total = sum(nrows)
+        if total:
+            # lane -> (triangle, row): mark where each triangle's rows begin, then cumsum
+            off = list(itertools.accumulate(nrows, initial=0))
+            marks = dr.zeros(C.UInt32, total)
+            starts = [o for o in off[1:-1] if o < total]
+            if starts:
+                dr.scatter_reduce(dr.ReduceOp.Add, marks, 1, C.UInt32(starts))
+            t = dr.cumsum(marks)
+            y = dr.arange(C.UInt32, total) - dr.gather(C.UInt32, C.UInt32(off[:-1]), t) \
+                + dr.gather(C.UInt32, C.UInt32(row0), t)
+            # the triangle's x extent over the band y +- 1 texel (edges clipped to the band)
+            yc = C.Float(y)
+            lo, hi = yc - 1.0, yc + 1.0
+            g = lambda a: dr.gather(C.Float, a, t) * (0.5 * r) + (0.5 * r - 0.5)  # noqa: E731
+            X = (g(ax), g(bx), g(cx))
+            Y = (g(ay), g(by), g(cy))
+            xmin = dr.full(C.Float, 1e30, total)
+            xmax = dr.full(C.Float, -1e30, total)
+            for k in range(3):
+                px, py, qx, qy = X[k], Y[k], X[(k + 1) % 3], Y[(k + 1) % 3]
+                hit = (dr.maximum(py, qy) >= lo) & (dr.minimum(py, qy) <= hi)
+                dy = qy - py
+                flat = dr.abs(dy) < 1e-12
+                s0 = dr.select(flat, 0.0, dr.clip((lo - py) / dr.select(flat, 1.0, dy), 0, 1))
+                s1 = dr.select(flat, 1.0, dr.clip((hi - py) / dr.select(flat, 1.0, dy), 0, 1))
+                x0_, x1_ = px + (qx - px) * s0, px + (qx - px) * s1
+                xmin = dr.select(hit, dr.minimum(xmin, dr.minimum(x0_, x1_)), xmin)
+                xmax = dr.select(hit, dr.maximum(xmax, dr.maximum(x0_, x1_)), xmax)
+            xa = dr.clip(C.Int32(dr.floor(dr.clip(xmin, -2.0, r + 1.0))) - 1, 0, r - 1)
+            xb = dr.clip(C.Int32(dr.ceil(dr.clip(xmax, -2.0, r + 1.0))) + 1, 0, r - 1)
+            cnt = dr.select(xmax >= xmin, C.UInt32(dr.maximum(xb - xa + 1, 0)), 0)
+            dr.eval(t, y, xa, cnt)
+            # lane -> (row, column)
+            coff = dr.cumsum(cnt)
+            ntex = int(coff[total - 1]) if total else 0
+            first = coff - cnt
+            rows_t, rows_y, rows_x = t, y, C.UInt32(xa)
+            chunks = []
+            for c0 in range(0, ntex, _CHUNK):
+                def chunk(c0=c0):
+                    lane = dr.arange(C.UInt32, c0, min(c0 + _CHUNK, ntex))
+                    row = dr.binary_search(0, total,
+                                           lambda i: dr.gather(C.UInt32, first, i) <= lane)
+                    row = dr.maximum(row, 1) - 1
+                    tt = dr.gather(C.UInt32, rows_t, row)
+                    yy = dr.gather(C.UInt32, rows_y, row)
+                    xx = dr.gather(C.UInt32, rows_x, row) + lane - dr.gather(C.UInt32, first, row)
+                    return tt, yy * r + xx, score(tt, xx, yy)
+                chunks.append(chunk)
+            inside = chunks
+            reduce(chunks, best, None)
+        else:
+            inside = []
+        # texels outside the hull (no triangle covers their centre)
+        miss = dr.compress(best < 0.0)
+        nm = dr.width(miss)
+        if nm and nt * nm <= _EXACT_OUTSIDE:
+            # every triangle, as the definition says
+            per = max(1, _CHUNK // nm)
+            chunks = []
+            for t0 in range(0, nt, per):
+                def chunk(t0=t0):
+                    k = min(per, nt - t0)
+                    lane = dr.arange(C.UInt32, nm * k)
+                    t = lane // nm + t0
+                    texel = dr.gather(C.UInt32, miss, lane % nm)
+                    return t, texel, score(t, texel % r, texel // r)
+                chunks.append(chunk)
+            # the maxima of both candidate sets first, then the lowest index reaching them
+            reduce(chunks, best, None)
+            reduce(inside + chunks, best, best_id, maxima=False)
+        else:
+            reduce(inside, best, best_id, maxima=False)
+            if nm:
+                self._outside_near_hull(miss, score, reduce, best, best_id)
+        best_id = dr.select(best_id == 0xFFFFFFFF, 0, best_id)
         dr.eval(best_id)
         return [int(x) for x in best_id]
+
+    def _outside_near_hull(self, miss, score, reduce, best, best_id):
+        """Large sets: texels ``miss`` outside the hull take the triangle containing their
+        centre pulled radially onto the hull (:meth:`clamp`), found among the hull
+        triangles near the centre's angle and their neighbours."""
+        r = self.res
+        bnd = self._boundary_triangles()
+        nb = len(bnd)
+        edges = {}
+        for t, (a, b, c) in enumerate(self.triangles):
+            for e in ((a, b), (b, c), (c, a)):
+                edges[e] = t
+        near = []
+        for k in range(nb):
+            cand = {bnd[(k + j) % nb][1] for j in range(-_HULL_REACH, _HULL_REACH + 1)}
+            for t in list(cand):
+                a, b, c = self.triangles[t]
+                cand.update(edges[(y, x)] for x, y in ((a, b), (b, c), (c, a)) if (y, x) in edges)
+            near.append(sorted(cand))
+        width = max(len(c) for c in near)
+        table = C.UInt32([c[min(j, len(c) - 1)] for c in near for j in range(width)])
+        ang = C.Float([a for a, _ in bnd])
+        mu = (C.Float(miss % r) + 0.5) / r * 2.0 - 1.0
+        mv = (C.Float(miss // r) + 0.5) / r * 2.0 - 1.0
+        du, dv = mu - self.centroid[0], mv - self.centroid[1]
+        th = dr.atan2(dv, du)
+        th = dr.select(th < 0, th + 2 * math.pi, th)
+        s = th * (self.n_angles / (2 * math.pi))
+        k = C.UInt32(dr.clip(C.Int32(dr.floor(s)), 0, self.n_angles - 1))
+        f = dr.clip(s - C.Float(k), 0.0, 1.0)
+        hr = C.Float(list(self.hull_radius) + [self.hull_radius[0]])
+        rh = dr.lerp(dr.gather(C.Float, hr, k), dr.gather(C.Float, hr, k + 1), f) * (1.0 - 1e-5)
+        sc = rh / dr.maximum(dr.sqrt(du * du + dv * dv), 1e-12)
+        # texel coordinates of the pulled point, so score() sees it as a "centre"
+        px = ((self.centroid[0] + du * sc) + 1.0) * 0.5 * r - 0.5
+        py = ((self.centroid[1] + dv * sc) + 1.0) * 0.5 * r - 0.5
+        kb = dr.binary_search(0, nb, lambda i: dr.gather(C.Float, ang, i) <= th)
+        kb = dr.select(kb == 0, nb - 1, kb - 1)
+        inner = dr.full(C.Float, -1e30, dr.width(miss))
+        inner_id = dr.full(C.UInt32, 0xFFFFFFFF, dr.width(miss))
+        slot = dr.arange(C.UInt32, dr.width(miss))
+        chunks = []
+        for j in range(width):
+            def chunk(j=j):
+                t = dr.gather(C.UInt32, table, kb * width + j)
+                return t, slot, score(t, px, py)
+            chunks.append(chunk)
+        reduce(chunks, inner, inner_id)
+        dr.scatter(best, inner, miss)
+        dr.scatter(best_id, inner_id, miss)
+
+    def _boundary_triangles(self):
+        """``(angle of the edge's midpoint around the centroid, triangle)`` per edge of
+        the triangulation's boundary, sorted by angle."""
+        edges = {}
+        for t, (a, b, c) in enumerate(self.triangles):
+            for e in ((a, b), (b, c), (c, a)):
+                edges[e] = t
+        P = self.points
+        cx, cy = self.centroid
+        out = []
+        for (a, b), t in edges.items():
+            if (b, a) in edges:
+                continue
+            mx, my = (P[a][0] + P[b][0]) / 2, (P[a][1] + P[b][1]) / 2
+            out.append((math.atan2(my - cy, mx - cx) % (2 * math.pi), t))
+        out.sort()
+        return out
 
     def clamp(self, u: float, v: float) -> tuple:
         """Host version of the kernels' hull clamp: ``(u', v', outside)``."""

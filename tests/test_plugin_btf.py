@@ -136,3 +136,27 @@ def test_xml_and_errors(variant, btf_file, tmp_path):
         mi.load_dict({"type": "btf", "filename": str(bad)})
     with pytest.raises(Exception, match="uv_scale"):
         mi.load_dict({"type": "btf", "filename": path, "uv_scale": "abc"})
+
+
+def test_duplicate_directions_name_the_file(variant, tmp_path):
+    from conftest import make_btf
+    from pwt_mitsuba.formats import write_btf
+    b = make_btf(width=4, height=4, rings=((0.0, 1, 0.0), (30.0, 4, 0.0), (30.0, 4, 0.0)))
+    path = str(tmp_path / "dup.rbtf")
+    try:
+        write_btf(b, path)
+    except Exception as e:                   # the writer refuses them itself: fine too
+        assert "dup.rbtf" in str(e) or "coincide" in str(e) or "duplicate" in str(e)
+        return
+    with pytest.raises(Exception, match=r"dup\.rbtf: .*coincide"):
+        mi.load_dict({"type": "btf", "filename": path})
+
+
+def test_raw_store_larger_than_memory_is_refused(variant, btf_file, monkeypatch):
+    from pwt_mitsuba.plugins import memory
+    path, _ = btf_file
+    monkeypatch.setattr(memory, "available_bytes", lambda: 4096)
+    with pytest.raises(Exception, match=r"raw texel store .* needs .* bytes.*4096 bytes\) of "
+                                        r"memory is available; convert to a factorised DFMF "
+                                        r"with `pwt-convert .* --components K`"):
+        mi.load_dict({"type": "btf", "filename": path})

@@ -167,3 +167,68 @@ def test_xml_and_errors(variant, pwt_file, tmp_path):
     bad.write_bytes(open(path, "rb").read()[:100])
     with pytest.raises(Exception, match="trunc.pwt"):
         mi.load_dict({"type": "pwt", "filename": str(bad)})
+
+
+def _rewrite_header(path, out, edit):
+    """Copy the ``.pwt`` ``path`` to ``out`` with its JSON header changed by ``edit(h)``
+    (CRCs recomputed, as tests/test_fuzz.py does)."""
+    import json
+    import struct
+    import zlib
+    data = open(path, "rb").read()
+    version, hlen = struct.unpack_from("<II", data, 8)
+    hb = data[16:16 + hlen]
+    try:
+        text, packed = zlib.decompress(hb), True
+    except zlib.error:
+        text, packed = hb, False
+    h = json.loads(text.decode("utf-8"))
+    nv = len(h["view_dirs"]["theta"])
+    t0 = 16 + hlen + 4
+    blocks = []
+    for i in range(nv):
+        off, n, _ = struct.unpack_from("<QQI", data, t0 + 20 * i)
+        blocks.append(data[off:off + n])
+    edit(h)
+    text = json.dumps(h).encode("utf-8")
+    hb = zlib.compress(text, 9) if packed else text
+    parts = [data[:8], struct.pack("<II", version, len(hb)), hb, struct.pack("<I", zlib.crc32(hb))]
+    off = 16 + len(hb) + 4 + 20 * len(blocks) + 4
+    table = b""
+    for b in blocks:
+        table += struct.pack("<QQI", off, len(b), zlib.crc32(b))
+        off += len(b)
+    parts += [table, struct.pack("<I", zlib.crc32(table))] + blocks
+    with open(out, "wb") as f:
+        f.write(b"".join(parts))
+    return str(out)
+
+
+def test_non_finite_basis_is_refused(variant, pwt_file, tmp_path):
+    path, _ = pwt_file
+
+    def poison(h):
+        h["basis"][0][0] = float("nan")
+    bad = _rewrite_header(path, tmp_path / "nanbasis.pwt", poison)
+    with pytest.raises(Exception, match=r"nanbasis\.pwt.*(non-finite|NaN|finite)"):
+        mi.load_dict({"type": "pwt", "filename": bad})
+
+
+def test_store_larger_than_memory_is_refused(variant, pwt_file, monkeypatch):
+    from pwt_mitsuba.plugins import memory
+    path, _ = pwt_file
+    monkeypatch.setattr(memory, "available_bytes", lambda: 1000)
+    with pytest.raises(Exception, match=r"small\.pwt: the render data .* needs .* bytes.*only "
+                                        r".*1000 bytes of memory is available"):
+        mi.load_dict({"type": "pwt", "filename": path})
+
+
+def test_check_store_limits():
+    from pwt_mitsuba.errors import BTFError
+    from pwt_mitsuba.plugins.memory import available_bytes, check_store
+    assert available_bytes() is None or available_bytes() > 0
+    check_store("f.pwt", 16, [4])
+    with pytest.raises(BTFError, match=r"f\.pwt: .*2\^32"):
+        check_store("f.pwt", 8 << 32, [1 << 32])
+    with pytest.raises(BTFError, match=r"f\.pwt: .*needs .*available; do X"):
+        check_store("f.pwt", 1 << 62, [16], remedy="do X")

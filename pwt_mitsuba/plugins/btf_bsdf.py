@@ -64,6 +64,7 @@ from ..errors import BTFError
 from ..formats import open_btf
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
+from .memory import check_store
 from .texelstore import TexelStore
 
 __all__ = ["make_class"]
@@ -83,8 +84,9 @@ def make_class():
                 self.w, self.h = btf.width, btf.height
                 self.n_views, self.n_lights = btf.n_views, btf.n_lights
                 self.cosine_included = btf.cosine_included
-                self.views = DirectionTables(DirectionMap(btf.view_dirs))
-                self.lights = DirectionTables(DirectionMap(btf.light_dirs))
+                self._check_memory()
+                self.views = DirectionTables(DirectionMap(btf.view_dirs, path=self.filename))
+                self.lights = DirectionTables(DirectionMap(btf.light_dirs, path=self.filename))
                 # tile (view, light) = view * n_lights + light, RGB texel-major
                 try:
                     self.store = TexelStore.from_texel_images(
@@ -94,6 +96,20 @@ def make_class():
                     raise BTFError(self.filename, f"cannot build the render data: {e}") \
                         from None
             self._set_flags()
+
+        def _check_memory(self):
+            """Refuse, from the header alone, a raw store that cannot be allocated."""
+            tiles = self.n_views * self.n_lights
+            texels = tiles * self.h * self.w
+            # the store (4 half floats per texel) and one view's images as float32
+            view_floats = self.n_lights * self.h * self.w * 3
+            nbytes = texels * 8 + view_floats * 4
+            check_store(self.filename, nbytes, [texels * 4, view_floats],
+                        what=f"raw texel store ({self.n_views} views x {self.n_lights} lights "
+                             f"of {self.w} x {self.h} texels)",
+                        remedy=f"convert to a factorised DFMF with `pwt-convert "
+                               f"{self.filename} -o {self.filename}.btf --components K` "
+                               f"and render that")
 
         # -- the BTF value ---------------------------------------------------------
         def _value(self, si, wo, active):

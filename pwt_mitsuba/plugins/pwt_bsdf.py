@@ -92,10 +92,17 @@ from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
+from .memory import check_store
 from .mipmaps import max_levels, mip_chain
 from .texelstore import HalfRows, TexelStore
 
 __all__ = ["make_class"]
+
+
+def _all_finite(x) -> bool:
+    """Every value of the backend array ``x`` finite (one reduction)."""
+    r = dr.all(dr.isfinite(x), axis=None)
+    return bool(r[0] if hasattr(r, "__len__") else r)
 
 
 def make_class():
@@ -126,29 +133,43 @@ def make_class():
             self.file_bytes = f.bytes_on_disk
             lay = plane_layout(f)
             self.n_basis, self.n_colour = lay["n_basis"], lay["n_colour"]
-            self.views = DirectionTables(DirectionMap(f.view_dirs))
-            self.lights = DirectionTables(DirectionMap(f.light_dirs))
+            n_planes = lay["n_planes"]
+            hw = self.h * self.w
+            self.levels = max_levels(self.h, self.w) if self.mipmap else 1
+            # the smallest store (one plane) and one view's decoded planes, from the
+            # header alone, before anything is allocated
+            self._check_memory(1, n_planes)
+            self.views = DirectionTables(DirectionMap(f.view_dirs, path=self.filename))
+            self.lights = DirectionTables(DirectionMap(f.light_dirs, path=self.filename))
             if self.kind == "pwt":
                 self.wavelet = f.wavelet
                 self.exponents = monomial_exponents(f.max_degree)
                 self.T = f.basis
                 self.n_poly = f.n_basis
+                flat = [float(c) for row in self.T for c in row]
+                if flat and not _all_finite(C.Float(flat)):
+                    raise BTFError(self.filename, "the light basis (orthonormalisation "
+                                                  "matrix) has non-finite (NaN/Inf) entries")
             else:
                 self.wavelet = "haar"
             # pass 1 (no planes kept): the tabulated light functions (pca eigen-image
             # weights, pwt principal functions) and which planes are non-zero in some view
-            n_planes = lay["n_planes"]
-            hw = self.h * self.w
             self.K = 0
             w = []
             used = [False] * n_planes
             for i in range(self.n_views):
                 self.K, wi = tabulated_functions(f, i)
+                if wi and not _all_finite(C.Float(wi)):
+                    raise BTFError(self.filename, f"view {i}: the tabulated light functions "
+                                                  "have non-finite (NaN/Inf) values")
                 w.extend(wi)
                 if self.kind == "pwt":                   # from the quantised bands, cheap
                     nz = f.nonzero_planes(i)
                 else:
                     t = view_planes(f, i)
+                    if not _all_finite(t.array):
+                        raise BTFError(self.filename, f"view {i}: the coefficient planes have "
+                                                      "non-finite (NaN/Inf) values")
                     m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)
                     nz = [k for k, x in enumerate(m.array) if float(x) > 0.0]
                 for k in nz:
@@ -163,12 +184,15 @@ def make_class():
                 self.plane_ids = [0]
             keep = C.UInt32(self.plane_ids)
             p = len(self.plane_ids)
-            self.levels = max_levels(self.h, self.w) if self.mipmap else 1
+            self._check_memory(p, n_planes)
 
             def chains():
                 """Pass 2: one view's stored planes and mip pyramid at a time."""
                 for i in range(self.n_views):
                     t = view_planes(f, i)
+                    if not _all_finite(t.array):
+                        raise BTFError(self.filename, f"view {i}: the coefficient planes have "
+                                                      "non-finite (NaN/Inf) values")
                     idx = dr.arange(C.UInt32, p * hw)
                     sel = dr.gather(C.Float, t.array,
                                     dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
@@ -178,6 +202,21 @@ def make_class():
             self.store = TexelStore.from_chains(chains(), self.h, self.w, self.levels,
                                                 n_tiles=self.n_views, planes=p)
             self.channels = self.store.channels
+
+        def _check_memory(self, planes: int, n_planes: int):
+            """Refuse a store of ``planes`` planes (and the decode of one view's
+            ``n_planes`` planes) that cannot be allocated (see :mod:`.memory`)."""
+            _, _, _, _, per_tile, texels = TexelStore.layout(self.n_views, planes, self.h,
+                                                            self.w, self.levels)
+            channels = planes + planes % 2
+            halves = texels * channels
+            table = self.n_views * self.n_lights * 64      # tabulated functions, generous
+            # the store (half floats) and one view's planes and mip pyramid as float32
+            nbytes = halves * 2 + per_tile * max(channels, n_planes) * 4 + table
+            check_store(self.filename, nbytes,
+                        [halves, per_tile * channels, self.h * self.w * n_planes],
+                        what=f"render data ({self.n_views} views of {self.w} x {self.h} texels, "
+                             f"{planes} planes, {self.levels} mip levels)")
 
         # -- light basis -------------------------------------------------------------
         def _basis(self, u, v):
