@@ -1236,6 +1236,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                     report["sample_stat_passes"] = sub.n_stat_passes
                 finally:
                     sub.close()
+            rounds = report["rate_rounds"] = []
             for _round in range(8):
                 delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
                                increasing=False, guess=delta, rtol=0.004)
@@ -1243,9 +1244,16 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
                 enc.timings[f"rc_round{_round}_encode_s"] = time.perf_counter() - t_rc
                 size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
+                rounds.append({"delta": delta, "kappa": kappa, "bytes": size,
+                               "estimated_bytes": enc.header_bytes + sum(est_v)})
                 if size <= budget and (best is None or dist < best[1]):
                     best = (delta, dist, blocks, degs, size)
                 if best is not None and size >= 0.975 * budget:
+                    break
+                if size <= budget and (delta <= lo * (1.0 + 1e-9)
+                                       or (len(rounds) > 1 and delta == rounds[-2]["delta"])):
+                    # the finest step --bits allows, or a step the corrected model repeats:
+                    # another round would write the same file
                     break
                 kappa *= max(size - enc.header_bytes, 1) / max(sum(est_v), 1)
             if best is None:
