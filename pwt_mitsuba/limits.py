@@ -31,6 +31,12 @@ The limits and why:
     one member image of an image set (checked from its header before it is
     decoded); UBO2003 / ATRIUM images are 256 x 256 to 800 x 800.
 
+The BSDFs check their render stores with :func:`check_store`: the bytes the
+store would need, computed from the header fields before anything is
+allocated, against :func:`available_bytes` (the kernel's ``MemAvailable``
+and, when set, what ``RLIMIT_AS`` leaves), and its largest array against
+``MAX_ELEMENTS``.
+
 Example
 -------
 >>> check_alloc("x.pwt", "view 0", 3 << 30)
@@ -39,6 +45,9 @@ Traceback (most recent call last):
 pwt_mitsuba.errors.BTFError: x.pwt: view 0 needs 3221225472 bytes (3 GiB), more than the 536870912 bytes (512 MiB) allowed
 >>> load_json(None, "header", b'{"a": [1, 2]}')
 {'a': [1, 2]}
+>>> available_bytes() > 0
+True
+>>> check_store("x.pwt", 1024, [256])     # fits: returns None
 """
 
 from __future__ import annotations
@@ -54,7 +63,8 @@ from .errors import BTFError
 __all__ = ["MAX_ELEMENTS", "MAX_VIEW_BYTES", "MAX_DIRECTIONS", "MAX_HEADER_BYTES",
            "MAX_JSON_DEPTH", "MAX_IMAGE_PIXELS", "check_alloc", "check_elements",
            "check_int", "check_directions", "check_regular_file", "zlib_bounded",
-           "lzma_bounded", "load_json", "json_depth", "check_number", "json_directions"]
+           "lzma_bounded", "load_json", "json_depth", "check_number", "json_directions",
+           "available_bytes", "check_store", "format_bytes"]
 
 MAX_ELEMENTS = (1 << 32) - 1
 MAX_VIEW_BYTES = 1 << 29
@@ -70,6 +80,11 @@ def _human(n: int) -> str:
             v = n / (1 << shift)
             return f"{v:.1f} {unit}" if v < 100 and v != int(v) else f"{v:.0f} {unit}"
     return f"{n} B"
+
+
+def format_bytes(n: int) -> str:
+    """``"1.5 KiB (1536 bytes)"``; below a KiB just ``"1000 bytes"``."""
+    return f"{_human(n)} ({n} bytes)" if n >= 1 << 10 else f"{n} bytes"
 
 
 def check_alloc(path, what: str, nbytes: int, limit: int = MAX_VIEW_BYTES) -> int:
@@ -236,3 +251,58 @@ def json_directions(path, field: str, obj) -> tuple:
         raise BTFError(path, f"direction table has {len(out[0])} thetas but "
                              f"{len(out[1])} phis (header field {field})")
     return out[0], out[1]
+
+
+
+# -- memory the process may still allocate (render stores) ------------------------
+
+def _meminfo_available() -> int | None:
+    try:
+        with open("/proc/meminfo", "r", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _address_space_left() -> int | None:
+    try:
+        import resource
+        soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, ValueError):
+        return None
+    if soft == resource.RLIM_INFINITY or soft < 0:
+        return None
+    used = 0
+    try:
+        with open("/proc/self/statm", "r", encoding="ascii") as f:
+            used = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError, IndexError):
+        pass
+    return max(soft - used, 0)
+
+
+def available_bytes() -> int | None:
+    """Bytes this process can still allocate: the kernel's ``MemAvailable`` and, when
+    set, the ``RLIMIT_AS`` address space less what is mapped (``None`` when neither
+    can be read)."""
+    vals = [v for v in (_meminfo_available(), _address_space_left()) if v is not None]
+    return min(vals) if vals else None
+
+
+def check_store(path, nbytes: int, elements, what: str = "render data",
+                remedy: str = "") -> None:
+    """Refuse a render store of ``nbytes`` that exceeds :func:`available_bytes`, or one
+    whose largest array (``elements``: one count per array to allocate) passes
+    :data:`MAX_ELEMENTS`.  ``remedy`` is appended to the message."""
+    tail = f"; {remedy}" if remedy else ""
+    big = max(elements, default=0)
+    if big > MAX_ELEMENTS:
+        raise BTFError(path, f"the {what} needs an array of {big} elements, more than Dr.Jit's "
+                             f"limit of 2^32 - 1 per array ({format_bytes(nbytes)} in all){tail}")
+    avail = available_bytes()
+    if avail is not None and nbytes > avail:
+        raise BTFError(path, f"the {what} needs {format_bytes(nbytes)}, but only "
+                             f"{format_bytes(avail)} of memory is available{tail}")

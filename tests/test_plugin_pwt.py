@@ -215,9 +215,9 @@ def test_non_finite_basis_is_refused(variant, pwt_file, tmp_path):
 
 
 def test_store_larger_than_memory_is_refused(variant, pwt_file, monkeypatch):
-    from pwt_mitsuba.plugins import memory
+    from pwt_mitsuba import limits
     path, _ = pwt_file
-    monkeypatch.setattr(memory, "available_bytes", lambda: 1000)
+    monkeypatch.setattr(limits, "available_bytes", lambda: 1000)
     with pytest.raises(Exception, match=r"small\.pwt: the render data .* needs .* bytes.*only "
                                         r".*1000 bytes of memory is available"):
         mi.load_dict({"type": "pwt", "filename": path})
@@ -225,7 +225,7 @@ def test_store_larger_than_memory_is_refused(variant, pwt_file, monkeypatch):
 
 def test_check_store_limits():
     from pwt_mitsuba.errors import BTFError
-    from pwt_mitsuba.plugins.memory import available_bytes, check_store
+    from pwt_mitsuba.limits import available_bytes, check_store
     assert available_bytes() is None or available_bytes() > 0
     check_store("f.pwt", 16, [4])
     with pytest.raises(BTFError, match=r"f\.pwt: .*2\^32"):

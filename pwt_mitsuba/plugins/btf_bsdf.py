@@ -64,7 +64,7 @@ from ..errors import BTFError
 from ..formats import open_btf
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
-from .memory import check_store
+from ..limits import check_store
 from .texelstore import TexelStore
 
 __all__ = ["make_class"]

@@ -92,7 +92,7 @@ from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
-from .memory import check_store
+from ..limits import check_store
 from .mipmaps import max_levels, mip_chain
 from .texelstore import HalfRows, TexelStore
 
@@ -205,7 +205,7 @@ def make_class():
 
         def _check_memory(self, planes: int, n_planes: int):
             """Refuse a store of ``planes`` planes (and the decode of one view's
-            ``n_planes`` planes) that cannot be allocated (see :mod:`.memory`)."""
+            ``n_planes`` planes) that cannot be allocated (see :mod:`pwt_mitsuba.limits`)."""
             _, _, _, _, per_tile, texels = TexelStore.layout(self.n_views, planes, self.h,
                                                             self.w, self.levels)
             channels = planes + planes % 2
