@@ -15,8 +15,10 @@ from __future__ import annotations
 import json
 import os
 
+from pwt_mitsuba.atomic import atomic_output
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, write_btf
+from pwt_mitsuba.limits import check_regular_file
 
 __all__ = ["DEFAULTS", "scenes_dir", "default_btf", "run_demo"]
 
@@ -41,6 +43,7 @@ def default_btf(out_dir: str, settings: dict | None = None, quiet: bool = False)
     stamp = path + ".json"
     if os.path.exists(path) and os.path.exists(stamp):
         try:
+            check_regular_file(stamp)            # a FIFO would block the read
             with open(stamp) as f:
                 if json.load(f) == s:
                     open_btf(path).close()       # still readable?
@@ -56,7 +59,7 @@ def default_btf(out_dir: str, settings: dict | None = None, quiet: bool = False)
                    depth=s["depth"], seed=s["seed"], progress=not quiet)
     write_btf(btf, path)
     write_contact_sheet(open_btf(path), os.path.splitext(path)[0] + ".contact.png")
-    with open(stamp, "w") as f:
+    with atomic_output(stamp) as tmp, open(tmp, "w") as f:
         json.dump(s, f)
     return path
 

@@ -56,6 +56,7 @@ import drjit as dr
 
 from . import compute as C
 from . import limits as L
+from .atomic import protect_input
 from .btf import BTF
 from .container import ContainerReader, write_container
 from .directions import Directions
@@ -748,8 +749,11 @@ class PWTBTF(BTF):
 
 
 def open_pwt(path) -> PWTBTF:
-    """Open a ``.pwt`` file (any kind) as a BTF."""
-    return PWTBTF(path)
+    """Open a ``.pwt`` file (any kind) as a BTF, registered as an input of this process
+    (:func:`pwt_mitsuba.atomic.protect_input`): no later output may overwrite it."""
+    btf = PWTBTF(path)
+    protect_input(path)
+    return btf
 
 
 register(Format(

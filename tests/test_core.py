@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import zlib
 
@@ -161,16 +162,24 @@ def test_rawbtf_bitflips_detected(tmp_path):
 
 
 def test_rawbtf_huge_count_is_refused_quickly(tmp_path):
-    # a header claiming 10^7 views must fail against the file length, not allocate
+    # a header claiming 2 * 10^6 views is refused from its length field alone (before it is
+    # read or parsed), one claiming 10^5 from its direction count: neither allocates per view
+    from pwt_mitsuba.limits import MAX_DIRECTIONS, MAX_HEADER_BYTES
     p, data = _valid_file(tmp_path)
     hlen = struct.unpack_from("<I", data, 12)[0]
     h = json.loads(data[16:16 + hlen])
-    h["view_dirs"] = {"theta": [10.0] * 2_000_000, "phi": [0.0] * 2_000_000}
-    hb = json.dumps(h).encode()
-    p.write_bytes(data[:12] + struct.pack("<I", len(hb)) + hb + struct.pack("<I", zlib.crc32(hb))
-                  + data[16 + hlen + 4:])
-    with pytest.raises(BTFError, match="truncated"):
-        open_btf(str(p))
+    for n in (2_000_000, 100_000):
+        h["view_dirs"] = {"theta": [10.0] * n, "phi": [0.0] * n}
+        hb = json.dumps(h).encode()
+        p.write_bytes(data[:12] + struct.pack("<I", len(hb)) + hb
+                      + struct.pack("<I", zlib.crc32(hb)) + data[16 + hlen + 4:])
+        if len(hb) > MAX_HEADER_BYTES:
+            msg = (rf"^{re.escape(str(p))}: header length field {len(hb)} is more than the "
+                   rf"{MAX_HEADER_BYTES} bytes a header may have")
+        else:
+            msg = rf"^{re.escape(str(p))}: .*{n} directions, more than the {MAX_DIRECTIONS}"
+        with pytest.raises(BTFError, match=msg):
+            open_btf(str(p))
 
 
 def test_open_missing_and_empty(tmp_path):

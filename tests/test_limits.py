@@ -1,6 +1,8 @@
-"""Limits (slow): peak memory of a full-size encode and of streaming a UBO2014-sized layout.
+"""Limits (pwt_mitsuba/limits.py): the checks every reader and both BSDFs run before they
+allocate what a header claims (fast), and peak memory of a full-size encode and of streaming
+a UBO2014-sized layout (slow, marked one by one).
 
-Both run in a fresh subprocess, whose peak resident set size is read with
+The slow ones run in a fresh subprocess, whose peak resident set size is read with
 ``resource.getrusage(RUSAGE_SELF).ru_maxrss`` at the end:
 
 * a generated 256 x 256 texel, 81 views x 81 lights BTF (the analytic
@@ -14,24 +16,26 @@ Both run in a fresh subprocess, whose peak resident set size is read with
   view (it streams: one view, plus the cached SxV factors, at a time); measured:
   145 MiB peak RSS for 1.04 GiB of decoded views (136 MiB after the first view).
 
-Run with ``make test-slow`` (or ``pytest -m slow tests/test_limits.py``).
+Run the slow ones with ``make test-slow`` (or ``pytest -m slow tests/test_limits.py``).
 """
 
 from __future__ import annotations
 
 import json
+import lzma
 import os
+import re
 import struct
 import subprocess
 import sys
+import time
+import zlib
 
 import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ENCODE_RSS_LIMIT = 4 << 30
-
-pytestmark = pytest.mark.slow
 
 
 def _run(script, *args, timeout=3600):
@@ -60,6 +64,7 @@ print(json.dumps({"maxrss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss *
 """
 
 
+@pytest.mark.slow
 def test_encode_256x256_81x81_within_4_gib(tmp_path):
     out = tmp_path / "limit.pwt"
     r = _run(_ENCODE, 256, out)
@@ -112,6 +117,7 @@ print(json.dumps({"maxrss": rss(), "after_first": after_first, "views": b.n_view
 """
 
 
+@pytest.mark.slow
 def test_ubo2014_sized_layout_streams_per_view(tmp_path):
     p = tmp_path / "dome.btf"
     u, v = _dfmf_151(p)
@@ -128,3 +134,170 @@ def test_ubo2014_sized_layout_streams_per_view(tmp_path):
         i = int(i)
         want = [float(u[c, i * 151 + l] @ v[c, xy]) for l in (0, 80, 150) for c in range(3)]
         assert np.allclose(got, want, rtol=2e-3), (i, got, want)
+
+
+# -- fast: the checks themselves ----------------------------------------------------------------
+from pwt_mitsuba import limits as L            # noqa: E402
+from pwt_mitsuba.errors import BTFError       # noqa: E402
+
+
+def test_check_alloc_names_the_field_and_the_bytes():
+    assert L.check_alloc("a.pwt", "view 0", L.MAX_VIEW_BYTES) == L.MAX_VIEW_BYTES
+    with pytest.raises(BTFError, match=rf"^a\.pwt: view 0 needs {L.MAX_VIEW_BYTES + 1} bytes "
+                                       rf"\(512 MiB\), more than the {L.MAX_VIEW_BYTES} bytes "
+                                       rf"\(512 MiB\) allowed$"):
+        L.check_alloc("a.pwt", "view 0", L.MAX_VIEW_BYTES + 1)
+    with pytest.raises(BTFError, match=r"^a\.pwt: block gives a negative size \(-4 bytes\)$"):
+        L.check_alloc("a.pwt", "block", -4)
+    assert L.check_alloc("a.pwt", "x", 100, limit=100) == 100
+    with pytest.raises(BTFError, match=r"101 bytes \(101 B\), more than the 100 bytes"):
+        L.check_alloc("a.pwt", "x", 101, limit=100)
+
+
+def test_check_elements_and_check_int():
+    assert L.check_elements("a.btf", "plane", L.MAX_ELEMENTS) == L.MAX_ELEMENTS
+    with pytest.raises(BTFError, match=r"^a\.btf: plane has 4294967296 values, more than the "
+                                       r"2\^32 values one array can hold$"):
+        L.check_elements("a.btf", "plane", 1 << 32)
+    assert L.check_int("a.pwt", "depth", 3, 0, 8) == 3
+    for bad, kind in ((True, "bool"), (3.0, "float"), ("3", "str"), (None, "NoneType")):
+        with pytest.raises(BTFError, match=rf"^a\.pwt: header is malformed: field depth must "
+                                           rf"be an integer, not {kind}"):
+            L.check_int("a.pwt", "depth", bad, 0, 8)
+    with pytest.raises(BTFError, match=r"^a\.pwt: header field depth 9 is out of range \[0, 8\]$"):
+        L.check_int("a.pwt", "depth", 9, 0, 8)
+    with pytest.raises(BTFError, match=r"header field components -3 is out of range >= 1$"):
+        L.check_int("a.pwt", "components", -3, 1)
+    assert L.check_directions("a.pwt", "lights", L.MAX_DIRECTIONS) == L.MAX_DIRECTIONS
+    with pytest.raises(BTFError, match=rf"^a\.pwt: lights: {L.MAX_DIRECTIONS + 1} directions, "
+                                       rf"more than the {L.MAX_DIRECTIONS}"):
+        L.check_directions("a.pwt", "lights", L.MAX_DIRECTIONS + 1)
+
+
+def _zeros_zlib(n):
+    z = zlib.compressobj(9)
+    return b"".join([z.compress(b"\0" * (1 << 20)) for _ in range(n >> 20)] + [z.flush()])
+
+
+def _bounded_peak(fn):
+    """Python allocation peak (bytes) of ``fn()`` and its exception."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        fn()
+    except BTFError as e:
+        err = e
+    else:
+        err = None
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak, err
+
+
+def test_zlib_bounded_bomb_exact_size_and_trailing_bytes():
+    bomb = _zeros_zlib(64 << 20)                       # 64 KiB that expand to 64 MiB
+    assert len(bomb) < 1 << 17
+    t = time.perf_counter()
+    peak, err = _bounded_peak(lambda: L.zlib_bounded("h.pwt", "header", bomb, 1000))
+    assert time.perf_counter() - t < 1.0 and peak < 1 << 20
+    assert re.match(r"^h\.pwt: header expands to more than 1000 bytes \(the size its header "
+                    r"implies\)$", str(err)), err
+    peak, err = _bounded_peak(lambda: L.zlib_bounded("h.pwt", "header", bomb, limit=1 << 16))
+    assert peak < 1 << 20 and "expands to more than 65536 bytes (64 KiB, the limit)" in str(err)
+    data = b"x" * 1000
+    z = zlib.compress(data)
+    assert L.zlib_bounded("h.pwt", "header", z, 1000) == data          # exact size: fine
+    assert L.zlib_bounded("h.pwt", "header", z) == data                # within the limit
+    with pytest.raises(BTFError, match=r"^h\.pwt: header has 3 bytes after its compressed stream$"):
+        L.zlib_bounded("h.pwt", "header", z + b"abc", 1000)
+    with pytest.raises(BTFError, match=r"header expands to 1000 bytes, expected 1001$"):
+        L.zlib_bounded("h.pwt", "header", z, 1001)
+    with pytest.raises(BTFError, match=r"header is truncated"):
+        L.zlib_bounded("h.pwt", "header", z[:-6], 1000)
+    with pytest.raises(BTFError, match=r"^h\.pwt: header cannot be decompressed"):
+        L.zlib_bounded("h.pwt", "header", b"not zlib at all", 1000)
+
+
+def test_lzma_bounded_bomb_exact_size_and_trailing_bytes():
+    raw = dict(format=lzma.FORMAT_RAW, filters=[{"id": lzma.FILTER_LZMA2, "preset": 1}])
+    bomb = lzma.compress(b"\0" * (64 << 20), **raw)
+    assert len(bomb) < 1 << 16
+    t = time.perf_counter()
+    peak, err = _bounded_peak(lambda: L.lzma_bounded("v.pwt", "view 0 block", bomb, 4096, **raw))
+    assert time.perf_counter() - t < 1.0 and peak < 4 << 20      # the LZMA2 dictionary: 1 MiB
+    assert re.match(r"^v\.pwt: view 0 block expands to more than 4096 bytes, the most its "
+                    r"header allows$", str(err)), err
+    data = bytes(range(256)) * 16
+    for kw in (raw, {}):                                   # raw LZMA2 and .xz
+        z = lzma.compress(data, **kw)
+        assert L.lzma_bounded("v.pwt", "block", z, len(data), **kw) == data    # exact size
+        with pytest.raises(BTFError, match=r"^v\.pwt: block expands to more than 4095 bytes"):
+            L.lzma_bounded("v.pwt", "block", z, len(data) - 1, **kw)
+        with pytest.raises(BTFError, match=r"block is truncated"):
+            L.lzma_bounded("v.pwt", "block", z[:len(z) // 2], len(data), **kw)
+    xz = lzma.compress(data)
+    with pytest.raises(BTFError, match=r"^v\.pwt: block has 5 bytes after its compressed stream$"):
+        L.lzma_bounded("v.pwt", "block", xz + b"trail", len(data))
+    with pytest.raises(BTFError, match=r"^v\.pwt: block cannot be decompressed"):
+        L.lzma_bounded("v.pwt", "block", b"garbage garbage", len(data))
+
+
+def test_load_json_depth_size_and_malformed():
+    ok = b"[" * L.MAX_JSON_DEPTH + b"]" * L.MAX_JSON_DEPTH
+    assert L.json_depth(L.load_json("h.rbtf", "header", ok)) == L.MAX_JSON_DEPTH
+    deep = b"[" * (L.MAX_JSON_DEPTH + 1) + b"]" * (L.MAX_JSON_DEPTH + 1)
+    msg = rf"^h\.rbtf: header is nested more than {L.MAX_JSON_DEPTH} levels deep$"
+    with pytest.raises(BTFError, match=msg):
+        L.load_json("h.rbtf", "header", deep)
+    with pytest.raises(BTFError, match=msg):                  # no RecursionError either
+        L.load_json("h.rbtf", "header", b'{"a": ' + b"[" * 100_000 + b"]" * 100_000 + b"}")
+    with pytest.raises(BTFError, match=r"^h\.rbtf: header is 11 bytes, more than the 10 "
+                                       r"\(10 B\) allowed$"):
+        L.load_json("h.rbtf", "header", b'{"a": 1234}', limit=10)
+    for bad in (b'{"a": ', b"\xff\xfe{}"):
+        with pytest.raises(BTFError, match=r"^h\.rbtf: header is malformed"):
+            L.load_json("h.rbtf", "header", bad)
+    assert L.json_depth({"a": [1, {"b": []}]}) == 4 and L.json_depth(5) == 0
+
+
+def test_check_regular_file(tmp_path):
+    f = tmp_path / "a.rbtf"
+    f.write_bytes(b"x" * 7)
+    assert L.check_regular_file(str(f)).st_size == 7
+    fifo = str(tmp_path / "fifo.rbtf")
+    os.mkfifo(fifo)
+    t = time.perf_counter()
+    with pytest.raises(BTFError, match=rf"^{re.escape(fifo)}: is not a regular file"):
+        L.check_regular_file(fifo)                   # never opened: would block
+    assert time.perf_counter() - t < 1.0
+    with pytest.raises(BTFError, match=r"^shown\.png: member: is not a regular file"):
+        L.check_regular_file(str(tmp_path), "member", report="shown.png")
+    with pytest.raises(BTFError, match=r"^.*missing\.rbtf: cannot open: No such file"):
+        L.check_regular_file(str(tmp_path / "missing.rbtf"))
+
+
+def test_check_store_and_available_bytes():
+    assert L.available_bytes() is None or L.available_bytes() > 0
+    L.check_store("f.pwt", 16, [4])
+    with pytest.raises(BTFError, match=r"^f\.pwt: the render data needs an array of 4294967296 "
+                                       r"elements, more than Dr\.Jit's limit of 2\^32 - 1 per "
+                                       r"array \(32 GiB \(34359738368 bytes\) in all\)$"):
+        L.check_store("f.pwt", 8 << 32, [1 << 32])
+    with pytest.raises(BTFError, match=r"^f\.pwt: the render data needs .*4611686018427387904 "
+                                       r"bytes\), but only .* of memory is available; do X$"):
+        L.check_store("f.pwt", 1 << 62, [16], remedy="do X")
+    assert L.format_bytes(1000) == "1000 bytes" and L.format_bytes(1536) == "1.5 KiB (1536 bytes)"
+
+
+def test_available_bytes_follows_the_address_space_limit():
+    """Under RLIMIT_AS the answer is at most what the limit leaves."""
+    code = ("import resource\n"
+            "from pwt_mitsuba import limits\n"
+            "vm = int(open('/proc/self/statm').read().split()[0]) * resource.getpagesize()\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (vm + (256 << 20),) * 2)\n"
+            "print(limits.available_bytes())\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert 0 < int(r.stdout) <= 256 << 20

@@ -223,12 +223,3 @@ def test_store_larger_than_memory_is_refused(variant, pwt_file, monkeypatch):
         mi.load_dict({"type": "pwt", "filename": path})
 
 
-def test_check_store_limits():
-    from pwt_mitsuba.errors import BTFError
-    from pwt_mitsuba.limits import available_bytes, check_store
-    assert available_bytes() is None or available_bytes() > 0
-    check_store("f.pwt", 16, [4])
-    with pytest.raises(BTFError, match=r"f\.pwt: .*2\^32"):
-        check_store("f.pwt", 8 << 32, [1 << 32])
-    with pytest.raises(BTFError, match=r"f\.pwt: .*needs .*available; do X"):
-        check_store("f.pwt", 1 << 62, [16], remedy="do X")

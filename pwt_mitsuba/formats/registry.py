@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 from ..errors import BTFError
+from ..limits import check_regular_file
 
 __all__ = ["Format", "register", "formats", "detect", "by_name", "for_output", "HEAD_BYTES"]
 
@@ -86,6 +87,7 @@ def detect(path) -> Format:
                 return f
         raise BTFError(path, "folder holds no BTF images named with the UBO pattern "
                              "(... tlTTT plPPP tvTTT pvPPP.ext)")
+    check_regular_file(path)        # a FIFO or device would block the read below
     try:
         with open(path, "rb") as fh:
             head = fh.read(HEAD_BYTES)
