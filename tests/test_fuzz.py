@@ -929,6 +929,13 @@ def _a_zip_many_members(seeds, folder, n=5000):
     return _write(folder, f"members-{n}.zip", _zip_with([(m, b"x") for m in names]))
 
 
+def _a_file_fifo(seeds, folder):
+    """A FIFO given as the BTF file itself (opening it to sniff would block)."""
+    p = os.path.join(folder, "fifo.pwt")
+    os.mkfifo(p)
+    return p
+
+
 #: attack class -> (generator(seeds, folder) -> path, what the error must mention)
 ATTACKS = {
     "pwt-lzma-bomb": (_a_pwt_lzma_bomb, "view 0 block expands to more than"),
@@ -937,6 +944,8 @@ ATTACKS = {
     "pwt-many-lights": (_a_pwt_many_lights, "header expands to more than 16777216 bytes"),
     "pwt-5000-lights": (lambda s, f: _a_pwt_many_lights(s, f, 5000),
                         "light_dirs.theta: 5000 directions, more than the 4096"),
+    "pwt-30000-lights": (lambda s, f: _a_pwt_many_lights(s, f, 30000),
+                         "light_dirs.theta: 30000 directions, more than the 4096"),
     "pwt-nested-json": (_a_pwt_nested_json, "nested more than 32 levels"),
     "rbtf-nested-json": (_a_rbtf_nested_json, "nested more than 32 levels"),
     "pwt-negative-count": (_a_pwt_negative_count, "components -3 is out of range"),
@@ -949,6 +958,7 @@ ATTACKS = {
     "zip-huge-jpeg": (_a_zip_huge_jpeg, "16384 x 16384"),
     "folder-huge-png": (_a_folder_huge_png, "16384 x 16384"),
     "folder-fifo": (_a_folder_fifo, "is not a regular file"),
+    "file-fifo": (_a_file_fifo, "is not a regular file"),
     "zip-many-members": (_a_zip_many_members, "5000 directions"),
 }
 
@@ -983,32 +993,39 @@ def test_missing_pairs_of_a_large_sparse_set_are_counted_in_linear_time(seeds, s
 
 
 def test_hostile_inputs_under_an_address_space_cap(seeds, scratch):
-    """A few attack classes in a child process limited to 2 GiB of address space
-    (RLIMIT_AS): each must end in BTFError there too, not MemoryError or a crash."""
-    import subprocess
+    """A few attack classes in a child process limited to 2 GiB of address space beyond its
+    imports (RLIMIT_AS): each must end in BTFError there too, not MemoryError or a crash."""
     names = ["pwt-lzma-bomb", "pwt-header-bomb", "pwt-huge-texels", "zip-huge-png",
              "dfmf-huge-view"]
     paths = [ATTACKS[a][0](seeds, tempfile.mkdtemp(prefix=a + "-", dir=scratch)) for a in names]
-    script = (
-        "import resource, sys\n"
-        "resource.setrlimit(resource.RLIMIT_AS, (6 << 30, 6 << 30))\n"
-        "from pwt_mitsuba.formats import open_btf\n"
-        "from pwt_mitsuba.errors import BTFError\n"
-        "resource.setrlimit(resource.RLIMIT_AS, (resource.getrusage(resource.RUSAGE_SELF)"
-        ".ru_maxrss * 1024 + (2 << 30),) * 2)\n"
-        "for p in sys.argv[1:]:\n"
-        "    try:\n"
-        "        b = open_btf(p)\n"
-        "        [b.view(i) for i in range(b.n_views)]\n"
-        "        print('OPENED', p)\n"
-        "    except BTFError as e:\n"
-        "        print('BTFError', e)\n")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
-    r = subprocess.run([sys.executable, "-c", script, *paths], capture_output=True, text=True,
-                       env=env, timeout=120)
-    if r.returncode != 0 and "LLVM" in r.stderr:     # the JIT could not start under the cap
-        pytest.skip("Dr.Jit cannot start under an address-space cap here")
+    r = run_capped("for p in sys.argv[1:]:\n"
+                   "    try:\n"
+                   "        b = open_btf(p)\n"
+                   "        [b.view(i) for i in range(b.n_views)]\n"
+                   "        print('OPENED', p)\n"
+                   "    except BTFError as e:\n"
+                   "        print('BTFError', e)\n", *paths,
+                   imports="from pwt_mitsuba.formats import open_btf\n"
+                           "from pwt_mitsuba.errors import BTFError\n")
     assert r.returncode == 0, r.stderr[-2000:]
     lines = [l for l in r.stdout.splitlines() if l.startswith(("BTFError", "OPENED"))]
     assert len(lines) == len(paths) and all(l.startswith("BTFError") for l in lines), r.stdout
+
+
+def run_capped(code: str, *args, imports: str = "", cap: int = 2 << 30, timeout: float = 120):
+    """Run ``code`` (argv: ``args``) in a child Python whose address space (RLIMIT_AS) is
+    capped at ``cap`` bytes beyond what it maps after ``imports`` (Dr.Jit, Mitsuba and the
+    LLVM JIT reserve address space when loaded).  A segfault or an allocation failure
+    shows as a non-zero ``returncode`` of the returned ``CompletedProcess``, never as a
+    dead pytest.  Skips when the JIT cannot start under the cap."""
+    import subprocess
+    script = ("import resource, sys\n" + imports +
+              "_vm = int(open('/proc/self/statm').read().split()[0]) * resource.getpagesize()\n"
+              f"resource.setrlimit(resource.RLIMIT_AS, (_vm + {int(cap)},) * 2)\n" + code)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-c", script, *map(str, args)], capture_output=True,
+                       text=True, env=env, timeout=timeout)
+    if r.returncode != 0 and "LLVM" in r.stderr:     # the JIT could not start under the cap
+        pytest.skip("Dr.Jit cannot start under an address-space cap here")
+    return r

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import drjit as dr
 import mitsuba as mi
@@ -223,3 +224,37 @@ def test_store_larger_than_memory_is_refused(variant, pwt_file, monkeypatch):
         mi.load_dict({"type": "pwt", "filename": path})
 
 
+
+
+def test_hostile_headers_are_refused_by_the_bsdf_under_a_memory_cap(pwt_file, tmp_path):
+    """Issue 15, through the ``pwt`` BSDF in every plugin variant, in a child capped at
+    2 GiB of address space beyond its imports (RLIMIT_AS; a segfault fails the test):
+    32768 x 32768 texels with every subband pruned, and 30000 lights (once a hang in the
+    triangulation), each refused within seconds by a BTFError naming the file."""
+    from conftest import PLUGIN_VARIANTS
+    from test_fuzz import ATTACKS, _crc_seed, run_capped
+    from pwt_mitsuba.pwtfile import MAGIC
+    seeds = {"pwt": _crc_seed("pwt", pwt_file[0], MAGIC, True)}
+    cases = ["pwt-huge-texels", "pwt-30000-lights"]
+    paths = [ATTACKS[c][0](seeds, str(tmp_path)) for c in cases]
+    assert all(os.path.getsize(p) < 1 << 20 for p in paths)
+    r = run_capped("for v in sys.argv[1].split(','):\n"
+                   "    mi.set_variant(v)\n"
+                   "    pwt_mitsuba.register()\n"
+                   "    for p in sys.argv[2:]:\n"
+                   "        t = time.perf_counter()\n"
+                   "        try:\n"
+                   "            mi.load_dict({'type': 'pwt', 'filename': p})\n"
+                   "            print('LOADED', v, p)\n"
+                   "        except Exception as e:\n"
+                   "            print('REFUSED' if f'BTFError: {p}: ' in str(e) else 'OTHER', v,\n"
+                   "                  round(time.perf_counter() - t, 2), str(e).splitlines()[-1])\n",
+                   ",".join(PLUGIN_VARIANTS), *paths,
+                   imports="import time\nimport mitsuba as mi\nimport pwt_mitsuba\n")
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.splitlines()
+    assert len(lines) == len(PLUGIN_VARIANTS) * len(paths), r.stdout
+    for line, (case, p) in zip(lines, [cp for _ in PLUGIN_VARIANTS for cp in zip(cases, paths)]):
+        word, _, seconds, msg = line.split(" ", 3)
+        assert word == "REFUSED" and float(seconds) < 10, line
+        assert msg.startswith(f"BTFError: {p}: ") and ATTACKS[case][1] in msg, line

@@ -1,5 +1,6 @@
 """The .pwt container: round trip through open_btf, and clear errors on bad files."""
 
+import os
 import struct
 
 import pytest
@@ -77,3 +78,27 @@ def test_future_version_and_wrong_magic(tmp_path, pwt_file):
     with pytest.raises(BTFError, match="not a .pwt"):
         open_pwt(_write(tmp_path, b"XXXXXXXX" + bytes(data[8:])))
     assert MAGIC == bytes(pwt_file.read_bytes()[:8])
+
+
+def test_huge_texels_all_pruned_is_refused_by_open_pwt_and_pwt_info(tmp_path):
+    """Issue 15: 32768 x 32768 texels, every subband pruned (301 bytes) used to segfault.
+    Under 2 GiB of address space (RLIMIT_AS, in a child: a crash fails the test) open_pwt
+    raises BTFError naming the file and pwt-info prints one line and exits 2."""
+    from test_fuzz import ATTACKS, run_capped
+    gen, match = ATTACKS["pwt-huge-texels"]
+    p = gen(None, str(tmp_path))
+    assert os.path.getsize(p) < 1024
+    r = run_capped("try:\n"
+                   "    open_pwt(sys.argv[1])\n"
+                   "    print('OPENED')\n"
+                   "except BTFError as e:\n"
+                   "    print('BTFError', e)\n", p,
+                   imports="from pwt_mitsuba.pwtfile import open_pwt\n"
+                           "from pwt_mitsuba.errors import BTFError\n")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith(f"BTFError {p}: ") and match in r.stdout, r.stdout
+    r = run_capped("sys.exit(main(sys.argv[1:]))\n", p,
+                   imports="from encoder.cli.info import main\n")
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"error: {p}: "), r.stderr
+    assert match in r.stderr
