@@ -13,8 +13,9 @@ Besides the mutations, ``--reader attacks`` runs every hostile-input generator o
 ``tests/test_fuzz.py`` (``ATTACKS``: decompression bombs in ``.pwt`` view blocks and
 headers, huge claimed texel and direction counts, nested JSON, negative counts,
 bzip2 / LZMA zip members, huge PNG / JPEG headers in zips and folders, a FIFO in
-an image folder, zips of thousands of members), each under the same guard; every
-one must end in :class:`BTFError`.
+an image folder or as the file itself, zips of thousands of members), each under
+the same guard; every one must end in a :class:`BTFError` that names the file and
+says what its entry in ``ATTACKS`` expects.
 
 Usage::
 
@@ -51,7 +52,9 @@ sys.path[:0] = [ROOT, os.path.join(ROOT, "tests")]
 
 def _attacks(out):
     """Every hostile-input generator once, under the guard: {counts, failures}."""
+    import re
     import test_fuzz as F
+    from pwt_mitsuba.errors import BTFError
     work = tempfile.mkdtemp(prefix="fuzz-attacks-")
     try:
         with open(os.path.join(out, "seeds.pickle"), "rb") as f:
@@ -59,7 +62,7 @@ def _attacks(out):
         counts = {"inputs": 0, "ok": 0, "BTFError": 0, "failures": 0}
         failures = []
         t0 = time.perf_counter()
-        for name, (gen, _) in sorted(F.ATTACKS.items()):
+        for name, (gen, match) in sorted(F.ATTACKS.items()):
             p = gen(seeds, tempfile.mkdtemp(prefix=name + "-", dir=work))
             counts["inputs"] += 1
             try:
@@ -67,6 +70,11 @@ def _attacks(out):
                 counts[outcome] += 1
                 if outcome != "BTFError":
                     raise F.Failure(f"{p}: accepted")
+                try:                          # the message: the file, then the problem
+                    F._exercise(p)
+                except BTFError as e:
+                    if not (str(e).startswith(f"{p}: ") and re.search(match, str(e))):
+                        raise F.Failure(f"{p}: unexpected message: {e}") from None
             except F.Failure as e:
                 counts["failures"] += 1
                 failures.append({"index": name, "ops": name,
