@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+import re
 
 import drjit as dr
 import mitsuba as mi
@@ -153,10 +154,54 @@ def test_duplicate_directions_name_the_file(variant, tmp_path):
 
 
 def test_raw_store_larger_than_memory_is_refused(variant, btf_file, monkeypatch):
-    from pwt_mitsuba.plugins import memory
+    from pwt_mitsuba import limits
     path, _ = btf_file
-    monkeypatch.setattr(memory, "available_bytes", lambda: 4096)
+    monkeypatch.setattr(limits, "available_bytes", lambda: 4096)
+    out = path[:-len(".rbtf")] + ".btf"
     with pytest.raises(Exception, match=r"raw texel store .* needs .* bytes.*4096 bytes\) of "
                                         r"memory is available; convert to a factorised DFMF "
-                                        r"with `pwt-convert .* --components K`"):
+                                        r"with `pwt-convert " + re.escape(path) + " -o "
+                                        + re.escape(out) + r" --components K` \(e.g. K = 48\) "
+                                        r"and render " + re.escape(out)):
         mi.load_dict({"type": "btf", "filename": path})
+
+
+def _sphere_scene(path, store):
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 3},
+        "sensor": {"type": "perspective", "fov": 35,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, -3.2, 2.0],
+                                                              target=[0, 0, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 4}},
+        "sphere": {"type": "sphere",
+                   "bsdf": {"type": "btf", "filename": path, "store": store, "uv_scale": "3"}},
+        "sun": {"type": "directional", "direction": [-0.4, 0.5, -0.75],
+                "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.35, 0.4]}},
+    }
+
+
+def test_render_factors_equals_raw(variant, tmp_path):
+    """A DFMF rendered from its factors and from the raw store of the same file: the same
+    paths (cosine sampling does not depend on the value), values equal to half rounding."""
+    if variant == "scalar_rgb":
+        pytest.skip("the render comparison runs in the vectorised variant")
+    import numpy as np
+    from pwt_mitsuba.formats.ubo2014 import write_dfmf
+    path = str(tmp_path / "sphere.btf")
+    write_dfmf(make_btf(width=8, height=6), path, components=6, color_model=1, progress=False)
+    imgs = []
+    for store in ("factors", "raw"):
+        scene = mi.load_dict(_sphere_scene(path, store))
+        imgs.append(np.array(mi.render(scene, seed=3), dtype=np.float64)[..., :3])
+    f, r = imgs
+    assert f.shape == (16, 16, 3) and np.all(np.isfinite(f))
+    lit = r > 1e-3
+    sphere = np.any(np.abs(r - np.array([0.3, 0.35, 0.4])) > 1e-4, axis=-1)
+    assert sphere.mean() > 0.3                   # the sphere fills a good part of the frame
+    assert np.array_equal(f > 0, r > 0)          # same pixels hit, same paths
+    rel = np.abs(f - r)[lit] / r[lit]
+    assert rel.max() < 1e-3 and np.median(rel) < 2e-4, (rel.max(), np.median(rel))

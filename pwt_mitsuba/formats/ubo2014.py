@@ -414,6 +414,32 @@ class UBO2014BTF(BTF):
             self._sxv[i] = t
         return t
 
+    def factors(self) -> dict:
+        """The file's factorisations as float32 tensors (for renderers that evaluate them).
+
+        Returns a dict with ``variant`` (``"DFMF"`` or ``"FMF"``), ``color_model``
+        (0, 1 or 11; FMF: 0), ``drr`` (FMF's dynamic range reduction flag: values are
+        ``exp(x) - LOG_EPS``; 0 for DFMF), ``interleave`` (channels per factorisation:
+        1 for DFMF, 3 for FMF, whose U row ``lv * 3 + c`` belongs to channel ``c``)
+        and ``factors``: one ``(U, SxV)`` pair per factorisation (3 for DFMF, one per
+        decorrelated channel; 1 for FMF), ``U`` of shape ``[rows * interleave, K]``
+        (row ``lv = v * nL + l``) and ``SxV`` ``[W * H, K]`` (row ``xy = y * W + x``),
+        so that channel value = ``U[lv * interleave + c] . SxV[xy]``.  Read with the
+        bounded reader (NaN / Inf is a :class:`BTFError`); nothing is kept.
+        """
+        out = []
+        for i, f in enumerate(self._factors):
+            k, ss = f["k"], f["ss"]
+            rows = (f["sxv"] - f["u"]) // (k * ss)
+            u = self._read_block(f["u"], rows * k, ss, (rows, k), f"U of {f['what']}")
+            sxv = self._sxv.get(i)
+            if sxv is None:
+                sxv = self._read_block(f["sxv"], f["cols"] * k, ss, (f["cols"], k),
+                                       f"SxV of {f['what']}")
+            out.append((u, sxv))
+        return {"variant": self.variant, "color_model": self.color_model, "drr": self.drr,
+                "interleave": 1 if self.variant == "DFMF" else 3, "factors": out}
+
     def _rows(self, i, first, count):
         """``count`` rows of U of factorisation ``i`` from row ``first`` times SxV^T."""
         f = self._factors[i]

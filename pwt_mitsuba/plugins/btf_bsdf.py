@@ -25,6 +25,12 @@ Measured BTF (:monosp:`btf`)
  * - two_sided
    - |bool|
    - Show the BTF on both sides of the surface. (Default: false)
+ * - store
+   - |string|
+   - ``auto``, ``raw`` or ``factors``: the data kept for rendering (below).
+     ``auto`` takes ``factors`` for UBO2014 files and ``raw`` for the other
+     formats (zip, image folders, ``.rbtf``); ``factors`` on another format is
+     an error.  (Default: auto)
 
 The value returned by ``eval`` for view ``si.wi`` and light ``wo`` (shading
 frame; the texture's u axis is +x) is the stored BTF value, which already
@@ -34,9 +40,27 @@ paraboloid space.  Views and lights beyond the measured range are pulled onto
 its boundary; the light's cosine then scales the value so it falls to zero at
 the horizon.  Samples are cosine-weighted hemisphere directions, from the
 routine the ``pwt`` BSDF shares, so renders with the same seed trace the same
-paths.  The data is kept as half floats, texel-major with 3 channels padded to 4
-(:mod:`pwt_mitsuba.plugins.texelstore`, the same store and lookup code as the
-``pwt`` BSDF): ``n_views * n_lights * H * W * 8`` bytes.
+paths.
+
+Two stores hold the data (``store``); both read the same 4 texel corners with
+the same bilinear weights (:func:`~pwt_mitsuba.plugins.texelstore.bilinear_footprint`)
+and the same 3 x 3 direction corners:
+
+* ``raw``: every view x light image decoded into half floats, texel-major
+  with 3 channels padded to 4 (:mod:`pwt_mitsuba.plugins.texelstore`, the
+  same store and lookup code as the ``pwt`` BSDF): ``n_views * n_lights * H *
+  W * 8`` bytes (27 GB for a 400 x 400 x 151 x 151 UBO2014 capture).  A lookup
+  reads 36 corners of 2 32-bit words.  A store larger than the available
+  memory is refused from the header, with the conversion that avoids it.
+* ``factors`` (UBO2014 DFMF and FMF files): the file's U and SxV factors as
+  half floats (:mod:`pwt_mitsuba.plugins.factorstore`), about the file's size
+  (``(n_views * n_lights + H * W) * (K_0 + K_1 + K_2) * 2`` bytes for DFMF).  A
+  lookup forms the dot products: for linear colour models (0 RGB, 1 YUV, FMF
+  without dynamic range reduction) it blends the 4 SxV rows, dots them with
+  the 9 U rows and converts the blended channels, ``13 K`` multiply-adds per
+  channel; for log-YUV (11) and FMF ``drr`` it decodes each of the 36 corners
+  (as the raw store holds decoded values) before blending, ``36 K`` per
+  channel.  Both agree with the raw store to half-float rounding (tested).
 
 .. tabs::
 
@@ -46,15 +70,23 @@ paths.  The data is kept as half floats, texel-major with 3 channels padded to 4
             <string name="filename" value="corduroy.rbtf"/>
             <string name="uv_scale" value="4"/>
         </bsdf>
+        <bsdf type="btf">
+            <string name="filename" value="leather.btf"/>   <!-- DFMF: factors -->
+        </bsdf>
 
     .. code-tab:: python
 
         'type': 'btf',
         'filename': 'corduroy.rbtf',
         'uv_scale': '4'
+
+        # a UBO2014 DFMF rendered from its factors (the default) or decoded
+        {'type': 'btf', 'filename': 'leather.btf', 'store': 'raw'}
 """
 
 from __future__ import annotations
+
+import os
 
 import drjit as dr
 import mitsuba as mi
@@ -62,12 +94,17 @@ import mitsuba as mi
 from ..dirmap import DirectionMap
 from ..errors import BTFError
 from ..formats import open_btf
+from ..formats.ubo2014 import UBO2014BTF
+from ..limits import check_store
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
-from ..limits import check_store
+from .factorstore import FactorStore
 from .texelstore import TexelStore
 
-__all__ = ["make_class"]
+__all__ = ["make_class", "STORES"]
+
+#: values of the ``store`` parameter
+STORES = ("auto", "raw", "factors")
 
 
 def make_class():
@@ -79,37 +116,80 @@ def make_class():
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             self._init_common(props, "btf")
+            want = str(props.get("store", "auto")).strip().lower()
+            if want not in STORES:
+                raise BTFError(self.filename, f"btf: store must be one of "
+                                              f"{', '.join(STORES)}, not {want!r}")
             with open_btf(self.filename) as btf:
                 self.name = btf.name
+                self.format = btf.format
                 self.w, self.h = btf.width, btf.height
                 self.n_views, self.n_lights = btf.n_views, btf.n_lights
                 self.cosine_included = btf.cosine_included
-                self._check_memory()
+                factorised = isinstance(btf, UBO2014BTF)
+                if want == "factors" and not factorised:
+                    raise BTFError(self.filename, f"btf: store \"factors\" needs a UBO2014 "
+                                                  f"DFMF or FMF file; this is {btf.format}")
+                self.store_kind = "factors" if want == "auto" and factorised else want
+                if self.store_kind == "auto":
+                    self.store_kind = "raw"
+                if self.store_kind == "factors":
+                    self._check_factor_memory(btf)
+                else:
+                    self._check_memory(factorised)
                 self.views = DirectionTables(DirectionMap(btf.view_dirs, path=self.filename))
                 self.lights = DirectionTables(DirectionMap(btf.light_dirs, path=self.filename))
-                # tile (view, light) = view * n_lights + light, RGB texel-major
                 try:
-                    self.store = TexelStore.from_texel_images(
-                        (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
-                        self.h, self.w)
-                except ValueError as e:          # the texel store's checks
+                    if self.store_kind == "factors":
+                        # U rows lv = view * n_lights + light, SxV rows xy = y * W + x
+                        self.store = FactorStore(btf.factors(), self.n_views * self.n_lights,
+                                                 self.w, self.h)
+                    else:
+                        # tile (view, light) = view * n_lights + light, RGB texel-major
+                        self.store = TexelStore.from_texel_images(
+                            (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
+                            self.h, self.w)
+                except ValueError as e:          # the stores' checks
                     raise BTFError(self.filename, f"cannot build the render data: {e}") \
                         from None
             self._set_flags()
 
-        def _check_memory(self):
+        def _convert_remedy(self):
+            src = self.filename.rstrip("/")
+            out = os.path.splitext(src)[0] + ".btf"
+            if os.path.abspath(out) == os.path.abspath(src):
+                out = os.path.splitext(src)[0] + "-k.btf"
+            return (f"convert to a factorised DFMF with `pwt-convert {src} -o {out} "
+                    f"--components K` (e.g. K = 48) and render {out}, which the btf BSDF "
+                    f"renders from its factors")
+
+        def _check_memory(self, factorised: bool):
             """Refuse, from the header alone, a raw store that cannot be allocated."""
             tiles = self.n_views * self.n_lights
             texels = tiles * self.h * self.w
             # the store (4 half floats per texel) and one view's images as float32
             view_floats = self.n_lights * self.h * self.w * 3
             nbytes = texels * 8 + view_floats * 4
+            remedy = (f"leave store at \"auto\" (or \"factors\"): this {self.format} file "
+                      f"renders from its factors" if factorised else self._convert_remedy())
             check_store(self.filename, nbytes, [texels * 4, view_floats],
                         what=f"raw texel store ({self.n_views} views x {self.n_lights} lights "
-                             f"of {self.w} x {self.h} texels)",
-                        remedy=f"convert to a factorised DFMF with `pwt-convert "
-                               f"{self.filename} -o {self.filename}.btf --components K` "
-                               f"and render that")
+                             f"of {self.w} x {self.h} texels)", remedy=remedy)
+
+        def _check_factor_memory(self, btf):
+            """Refuse, from the header alone, a factor store that cannot be allocated."""
+            interleave = 1 if btf.variant == "DFMF" else 3
+            render, peak, big = FactorStore.estimate(
+                btf.components, interleave, self.n_views * self.n_lights, self.w * self.h,
+                dr.is_jit_v(mi.Float))
+            ks = "+".join(str(k) for k in btf.components)
+            src = self.filename
+            out = os.path.splitext(src)[0] + "-k.btf"
+            check_store(self.filename, peak, [big],
+                        what=f"factor store (K = {ks}, {self.n_views} views x {self.n_lights} "
+                             f"lights, {self.w} x {self.h} texels; {render} bytes to render)",
+                        remedy=f"write fewer components with `pwt-convert {src} -o {out} "
+                               f"--components K` and render {out}")
 
         # -- the BTF value ---------------------------------------------------------
         def _value(self, si, wo, active):
@@ -121,24 +201,32 @@ def make_class():
             uv = self.uvmap(si.uv)
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
-            acc = [mi.Float(0.0) for _ in range(3)]
-            rgb = [(0, 1.0), (1, 1.0), (2, 1.0)]
-            level = mi.Float(0.0)
-            for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
-                for li, wl in ((l0, b0), (l1, b1), (l2, b2)):
-                    self.store.accumulate(acc, vi * self.n_lights + li, level, u, v, wv * wl,
-                                          rgb, ok)
+            corners = [(vi * self.n_lights + li, wv * wl)
+                       for vi, wv in ((v0, a0), (v1, a1), (v2, a2))
+                       for li, wl in ((l0, b0), (l1, b1), (l2, b2))]
+            if self.store_kind == "factors":
+                acc = self.store.lookup(corners, u, v, ok)
+            else:
+                acc = [mi.Float(0.0) for _ in range(3)]
+                rgb = [(0, 1.0), (1, 1.0), (2, 1.0)]
+                level = mi.Float(0.0)
+                for tile, w in corners:
+                    self.store.accumulate(acc, tile, level, u, v, w, rgb, ok)
             result = dr.maximum(mi.Color3f(acc[0], acc[1], acc[2]), 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
         def texture_bytes(self) -> int:
-            """Render-time memory of the data: half floats, 3 channels padded to 4."""
+            """Render-time memory of the data: the raw store (half floats, 3 channels
+            padded to 4) or the factor store (half-float U and SxV records)."""
             return self.store.nbytes()
 
         def to_string(self):
+            store = ("factors (" + repr(self.store) + ")" if self.store_kind == "factors"
+                     else "raw (half-float texels, 3 channels padded to 4)")
             return (f"BTFBSDF[\n  filename = \"{self.filename}\",\n  name = \"{self.name}\",\n"
                     f"  resolution = {self.w} x {self.h},\n  views = {self.n_views},\n"
-                    f"  lights = {self.n_lights},\n  scale = {self.scale},\n"
+                    f"  lights = {self.n_lights},\n  store = {store},\n"
+                    f"  scale = {self.scale},\n"
                     f"  {self.uvmap},\n  two_sided = {self.two_sided},\n"
                     f"  texture_bytes = {self.texture_bytes()}\n]")
 

@@ -56,10 +56,52 @@ import mitsuba as mi
 from .. import compute as C
 from .common import dyn_uint, gather_u
 
-__all__ = ["TexelStore", "HalfRows", "WordParts", "widen_half"]
+__all__ = ["TexelStore", "HalfRows", "WordParts", "widen_half", "bilinear_footprint",
+           "bilinear_footprint_scalar"]
 
 #: a half's bits shifted into a float32's place read as the value times 2^-112
 _HALF_SCALE = 2.0 ** 112
+
+
+def bilinear_footprint(u, v, w, h, base=0):
+    """The 4 texels of a periodic bilinear lookup and their weights (JIT variants).
+
+    ``(u, v)`` in [0, 1)^2 on a ``w`` x ``h`` image (ints or per-lane ``UInt32``)
+    whose texel ``(x, y)`` is record ``base + y * w + x``; texel centres at
+    ``x = u * w - 0.5`` (Dr.Jit's ``Texture`` convention), wrapping at the edges.
+    Returns ``((index, weight), ...)`` for the corners (x0, y0), (x1, y0),
+    (x0, y1), (x1, y1).  Both stores of the ``btf`` BSDF (raw texels and
+    factors) and the ``pwt`` store use it, so they read the same corners with
+    the same weights.
+    """
+    x = u * mi.Float(w) - 0.5
+    y = v * mi.Float(h) - 0.5
+    xf, yf = dr.floor(x), dr.floor(y)
+    fx, fy = x - xf, y - yf
+    wi, hi = mi.Int32(w), mi.Int32(h)
+    x0, y0 = mi.Int32(xf), mi.Int32(yf)
+    x0 = dr.select(x0 < 0, x0 + wi, dr.select(x0 >= wi, x0 - wi, x0))
+    y0 = dr.select(y0 < 0, y0 + hi, dr.select(y0 >= hi, y0 - hi, y0))
+    x1 = dr.select(x0 + 1 >= wi, 0, x0 + 1)
+    y1 = dr.select(y0 + 1 >= hi, 0, y0 + 1)
+    base = mi.UInt32(base)
+    r0, r1 = base + mi.UInt32(y0) * w, base + mi.UInt32(y1) * w
+    c0, c1 = mi.UInt32(x0), mi.UInt32(x1)
+    gx, gy = 1.0 - fx, 1.0 - fy
+    return ((r0 + c0, gx * gy), (r0 + c1, fx * gy), (r1 + c0, gx * fy), (r1 + c1, fx * fy))
+
+
+def bilinear_footprint_scalar(u, v, w: int, h: int, base: int = 0):
+    """:func:`bilinear_footprint` for one lane (scalar variants): Python ints and floats."""
+    u, v = float(u), float(v)
+    x, y = u * w - 0.5, v * h - 0.5
+    xf, yf = int(dr.floor(x)), int(dr.floor(y))
+    fx, fy = x - xf, y - yf
+    x0, y0 = xf % w, yf % h
+    x1, y1 = (x0 + 1) % w, (y0 + 1) % h
+    gx, gy = 1.0 - fx, 1.0 - fy
+    return ((base + y0 * w + x0, gx * gy), (base + y0 * w + x1, fx * gy),
+            (base + y1 * w + x0, gx * fy), (base + y1 * w + x1, fx * fy))
 
 
 def widen_half(x, high: bool):
@@ -419,36 +461,14 @@ class TexelStore:
     def _footprint(self, view, level, u, v):
         """Texel indices and bilinear weights of the 4 corners (JIT variants)."""
         lvl = mi.UInt32(level)
-        w = gather_u(self.lvl_w, lvl)
-        h = gather_u(self.lvl_h, lvl)
         base = mi.UInt32(view) * self.tile_texels + gather_u(self.lvl_off, lvl)
-        x = u * mi.Float(w) - 0.5
-        y = v * mi.Float(h) - 0.5
-        xf, yf = dr.floor(x), dr.floor(y)
-        fx, fy = x - xf, y - yf
-        wi, hi = mi.Int32(w), mi.Int32(h)
-        x0, y0 = mi.Int32(xf), mi.Int32(yf)
-        x0 = dr.select(x0 < 0, x0 + wi, dr.select(x0 >= wi, x0 - wi, x0))
-        y0 = dr.select(y0 < 0, y0 + hi, dr.select(y0 >= hi, y0 - hi, y0))
-        x1 = dr.select(x0 + 1 >= wi, 0, x0 + 1)
-        y1 = dr.select(y0 + 1 >= hi, 0, y0 + 1)
-        r0, r1 = base + mi.UInt32(y0) * w, base + mi.UInt32(y1) * w
-        c0, c1 = mi.UInt32(x0), mi.UInt32(x1)
-        gx, gy = 1.0 - fx, 1.0 - fy
-        return ((r0 + c0, gx * gy), (r0 + c1, fx * gy), (r1 + c0, gx * fy), (r1 + c1, fx * fy))
+        return bilinear_footprint(u, v, gather_u(self.lvl_w, lvl), gather_u(self.lvl_h, lvl),
+                                  base)
 
     def _footprint_scalar(self, view, level, u, v):
-        view, level, u, v = int(view), int(level), float(u), float(v)
-        w, h = self.level_w[level], self.level_h[level]
-        base = view * self.tile_texels + self.level_offset[level]
-        x, y = u * w - 0.5, v * h - 0.5
-        xf, yf = int(dr.floor(x)), int(dr.floor(y))
-        fx, fy = x - xf, y - yf
-        x0, y0 = xf % w, yf % h
-        x1, y1 = (x0 + 1) % w, (y0 + 1) % h
-        gx, gy = 1.0 - fx, 1.0 - fy
-        return ((base + y0 * w + x0, gx * gy), (base + y0 * w + x1, fx * gy),
-                (base + y1 * w + x0, gx * fy), (base + y1 * w + x1, fx * fy))
+        level = int(level)
+        base = int(view) * self.tile_texels + self.level_offset[level]
+        return bilinear_footprint_scalar(u, v, self.level_w[level], self.level_h[level], base)
 
     def fetch(self, view, level, u, v, active=True):
         """The ``P`` planes of ``view`` at ``(u, v)`` in [0, 1)^2, bilinear and periodic.
