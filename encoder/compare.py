@@ -1,14 +1,17 @@
 """The main job: render a scene with the ground-truth BTF and its compressions, and compare.
 
 :func:`compare` encodes what it is not given (PWT at the default budget,
-PTM-RGB), renders the scene with the ``btf`` BSDF (ground truth) and with the
-``pwt`` BSDF for every compressed file -- same sampler, seed and spp, so the
-renders trace the same paths and their difference is the compression error --
-and writes, into the report folder:
+PTM-RGB, and the DFMF row: the input written as a UBO2014 DFMF --
+:func:`pwt_mitsuba.formats.ubo2014.write_dfmf`, float16, YUV -- with the largest
+K whose file is not larger than the (first) PWT file, :func:`encoder.rd.dfmf_components`),
+renders the scene with the ``btf`` BSDF (ground truth, and the DFMF through
+its factor store) and with the ``pwt`` BSDF for every compressed file -- same
+sampler, seed and spp, so the renders trace the same paths and their
+difference is the compression error -- and writes, into the report folder:
 
 * ``<method>.exr`` / ``<method>.png`` renders, ``<method>-error.png`` (absolute
   error, false colour, common scale) and ``<method>-flip.png`` (FLIP map);
-* ``figure.png``: GT | PWT | PTM | error maps, labelled;
+* ``figure.png``: GT | PWT | PTM | DFMF | error maps, labelled;
 * ``report.json`` and ``report.md``: per method image RMSE, PSNR, SSIM and
   FLIP against GT, BTF-space RMSE / PSNR, file bytes and ratio to PTM-RGB bytes,
   render time as a ratio to GT's (each method's second render, after a
@@ -18,6 +21,8 @@ Example
 -------
 >>> method_label("pwt", {"kind": "pwt"})
 'PWT'
+>>> method_label("dfmf", {"kind": "dfmf", "components": [6, 6, 6]})
+'DFMF K=6'
 """
 
 from __future__ import annotations
@@ -44,6 +49,9 @@ def method_label(name: str, info: dict) -> str:
     kind = info.get("kind", name)
     if kind == "pwt" and name.startswith("pwt-"):
         return "PWT " + name[4:]                     # a named PWT variant, e.g. "pwt-poly"
+    if kind == "dfmf":
+        ks = list(info.get("components") or [])
+        return "DFMF K=" + (str(ks[0]) if len(set(ks)) == 1 else ",".join(map(str, ks)))
     return {"btf": "GT", "pwt": "PWT", "ptm-rgb": "PTM-RGB", "ptm-lrgb": "PTM-LRGB",
             "pca": "PCA"}.get(kind, name.upper())
 
@@ -83,16 +91,24 @@ def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet, max_planes=
 
 def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int = 64,
             seed: int = 0, variant: str | None = None, params: dict | None = None,
-            ratio: float = 0.25, quiet: bool = False, max_planes: int | None = None) -> dict:
+            ratio: float = 0.25, quiet: bool = False, max_planes: int | None = None,
+            dfmf: bool = True, dfmf_file=None) -> dict:
     """Run the comparison (see module doc); returns the report dict.
 
     ``max_planes`` is passed to ``encode_pwt`` when the PWT file is encoded here
-    (the render budget, ``pwt-encode --max-planes``).
+    (the render budget, ``pwt-encode --max-planes``).  ``dfmf=False`` leaves the
+    DFMF row out; ``dfmf_file`` is an existing UBO2014 DFMF to use for it instead
+    of writing one (its own K and bytes are reported).
     """
     t_all = time.perf_counter()
     btf_path = os.fspath(btf_path)
     out_dir = os.fspath(out_dir)
-    inputs = _inputs(btf_path, scene, pwt_files, ptm_file, params)
+    if dfmf_file is not None:
+        if not dfmf:
+            raise BTFError(os.fspath(dfmf_file), "a DFMF file was given with the DFMF row off")
+        dfmf_file = os.fspath(dfmf_file)
+    inputs = _inputs(btf_path, scene, pwt_files, ptm_file, params) + \
+        ([dfmf_file] if dfmf_file else [])
     for p in inputs:
         protect_input(p)
     check_output_path(out_dir, inputs)       # not an input, nor around or inside one
@@ -107,7 +123,7 @@ def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int =
                 from None
     try:
         return _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant,
-                        params, ratio, quiet, max_planes, t_all)
+                        params, ratio, quiet, max_planes, t_all, dfmf, dfmf_file)
     except BaseException:
         if created:                           # a report folder this run made, still empty
             with contextlib.suppress(OSError):
@@ -129,14 +145,92 @@ def _inputs(btf_path, scene, pwt_files, ptm_file, params) -> list:
     return [os.fspath(f) for f in files if f is not None]
 
 
+def _open_dfmf(path, ref):
+    """An existing DFMF for the DFMF row, checked against the reference."""
+    from .evaluate import check_compatible
+    f = open_btf(path)
+    if getattr(f, "format", None) != "ubo2014-dfmf":
+        f.close()
+        raise BTFError(path, f"is not a UBO2014 DFMF file (it reads as "
+                             f"{getattr(f, 'format', 'another format')}); --dfmf takes a DFMF "
+                             f"written by pwt-convert or the Bonn database")
+    try:
+        check_compatible(ref, f)
+        if not ref.light_dirs.same_as(f.light_dirs):
+            raise BTFError(path, "light directions differ from the reference's")
+    except BTFError:
+        f.close()
+        raise
+    return f
+
+
+def _dfmf_method(ref, btf_path, out_dir, methods, dfmf_file, quiet):
+    """The DFMF row: (path, info dict) or (None, info dict with ``note``) when none fits."""
+    from pwt_mitsuba.formats.ubo2014 import dfmf_bytes, write_dfmf
+    from pwt_mitsuba.pwtfile import open_pwt
+    from .rd import dfmf_components
+    pwt_name, pwt_path = next((n, p) for n, p in methods if n != "ptm")
+    with open_pwt(pwt_path) as f:
+        budget = f.bytes_on_disk
+    sizes = (ref.n_views, ref.n_lights, ref.width, ref.height)
+    info = {"budget_bytes": budget, "budget_of": pwt_name}
+    if dfmf_file is not None:
+        f = _open_dfmf(dfmf_file, ref)
+        info.update(components=list(f.components), source="given",
+                    note=f"the DFMF row is the given file `{os.path.basename(dfmf_file)}` "
+                         f"(K = {','.join(map(str, f.components))}); its bytes are not matched "
+                         f"to the {budget} bytes of {method_label(pwt_name, {'kind': 'pwt'})}")
+        f.close()
+        return dfmf_file, info
+    k = dfmf_components(budget, *sizes)
+    info["components_fit"] = k
+    if getattr(ref, "format", None) == "ubo2014-dfmf" and 1 <= max(ref.components) <= k:
+        info.update(components=list(ref.components), source="input", lossless=True,
+                    note=f"the input is itself a DFMF with K = "
+                         f"{','.join(map(str, ref.components))}, not above the K = {k} that "
+                         f"fits the {budget} bytes of {method_label(pwt_name, {'kind': 'pwt'})}: "
+                         f"the DFMF row is the input file itself (lossless), not a compression")
+        _log(f"DFMF row: {info['note']}", quiet)
+        return btf_path, info
+    if k == 0:
+        one = dfmf_bytes(*sizes, 1)
+        info["note"] = (f"no DFMF row: even K = 1 takes {one} bytes, more than the {budget} "
+                        f"bytes of {method_label(pwt_name, {'kind': 'pwt'})}")
+        _log(info["note"], quiet)
+        return None, info
+    p = os.path.join(out_dir, "dfmf.btf")
+    size = dfmf_bytes(*sizes, k)
+    nxt = dfmf_bytes(*sizes, k + 1)
+    _log(f"writing DFMF K={k} (float16, YUV; {size} bytes <= {budget} bytes of the PWT"
+         + (f", K={k + 1} would take {nxt}" if nxt > size else ", the rank bound") + f") -> {p}",
+         quiet)
+    write_dfmf(ref, p, components=k, dtype="float16", color_model=1,
+               progress=False if quiet else None)
+    info.update(components=[k, k, k], source="written",
+                note=f"DFMF K={k}: the input written by `write_dfmf` (float16, YUV) with the "
+                     f"largest K whose file ({size} bytes) is not larger than the {budget} bytes "
+                     f"of {method_label(pwt_name, {'kind': 'pwt'})}"
+                     + (f" (K={k + 1}: {nxt} bytes)" if nxt > size
+                        else f" (K={k} is the rank bound)"))
+    return p, info
+
+
 def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, params, ratio,
-             quiet, max_planes, t_all):
+             quiet, max_planes, t_all, dfmf=True, dfmf_file=None):
     from .evaluate import evaluate
     ref = open_btf(btf_path)
+    if dfmf_file is not None:                 # refuse a wrong file before any encoding
+        _open_dfmf(dfmf_file, ref).close()
     methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
     ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views
     base = dict(params or {})
     runs = [("gt", "btf", btf_path)] + [(n, "pwt", p) for n, p in methods]
+    notes, dfmf_info = [], {}
+    if dfmf:
+        dfmf_path, dfmf_info = _dfmf_method(ref, btf_path, out_dir, methods, dfmf_file, quiet)
+        notes.append(dfmf_info["note"])
+        if dfmf_path is not None:
+            runs.append(("dfmf", "btf", dfmf_path))
     images, info = {}, {}
     for name, bsdf_type, path in runs:
         _log(f"rendering {name} ({bsdf_type}: {os.path.basename(path)}) at {spp} spp", quiet)
@@ -154,6 +248,18 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
                 entry["bytes"] = f.bytes_on_disk
                 _log(f"  BTF-space error of {name}", quiet)
                 ev = evaluate(ref, f)
+            entry["btf_rmse"], entry["btf_psnr"] = ev["rmse"], ev["psnr"]
+            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_rgb_bytes
+        elif name == "dfmf":
+            entry.update({k: v for k, v in dfmf_info.items() if k != "note"})
+            entry["kind"] = "dfmf"
+            entry["bytes"] = _bytes(path)
+            _log(f"  BTF-space error of {name}", quiet)
+            f = open_btf(path)
+            try:
+                ev = evaluate(ref, f)
+            finally:
+                f.close()
             entry["btf_rmse"], entry["btf_psnr"] = ev["rmse"], ev["psnr"]
             entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_rgb_bytes
         else:
@@ -179,7 +285,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         "btf": btf_path, "scene": os.fspath(scene), "spp": spp, "seed": seed,
         "variant": _variant(), "width": gt.shape[1], "height": gt.shape[0],
         "btf_size": [ref.width, ref.height], "n_views": ref.n_views, "n_lights": ref.n_lights,
-        "ptm_rgb_bytes": ptm_rgb_bytes, "methods": info,
+        "ptm_rgb_bytes": ptm_rgb_bytes, "methods": info, "notes": notes,
         "seconds_total": time.perf_counter() - t_all,
     }
     write_figure(images, info, os.path.join(out_dir, "figure.png"), err_scale)
@@ -264,6 +370,9 @@ def write_report(report: dict, out_dir) -> None:
             f"{_fmt(e.get('btf_psnr'), 2)} | {_fmt(e['image_rmse'], 5)} | "
             f"{_fmt(e['image_psnr'], 2)} | {_fmt(e['ssim'], 4)} | {_fmt(e['flip'], 4)} | "
             f"{_fmt(e['render_time_vs_gt'], 2)} |")
+    notes = report.get("notes") or []
+    if notes:
+        lines += [""] + [f"- {n}" for n in notes]
     lines += ["", "![side by side](figure.png)", ""]
     with atomic_output(os.path.join(out_dir, "report.md")) as tmp:
         with open(tmp, "w") as f:

@@ -32,11 +32,13 @@ from pwt_mitsuba.btf import BTF, FunctionBTF
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 
-__all__ = ["evaluate", "holdout_split", "holdout_evaluate", "holdout_interpolation_floor",
+__all__ = ["evaluate", "check_compatible", "holdout_split", "holdout_evaluate",
+           "holdout_interpolation_floor",
            "LightSubsetBTF"]
 
 
-def _check_compatible(ref: BTF, cmp: BTF):
+def check_compatible(ref: BTF, cmp: BTF):
+    """Refuse (:class:`BTFError`) a ``cmp`` whose image size or view directions differ."""
     if (ref.width, ref.height) != (cmp.width, cmp.height):
         raise BTFError(cmp.path, f"image size {cmp.width} x {cmp.height} differs from the "
                                  f"reference's {ref.width} x {ref.height}")
@@ -48,11 +50,15 @@ def evaluate(reference: BTF, compressed: BTF, *, lights: Directions | None = Non
              light_index=None, progress=None) -> dict:
     """Compare ``compressed`` with ``reference`` view by view.
 
+    ``compressed`` is any :class:`BTF`: an open ``.pwt`` (``bytes_on_disk``,
+    ``kind``) or a file of another format such as a UBO2014 DFMF (bytes = its
+    file size, ``kind`` = its ``format``).
+
     ``lights``/``light_index`` restrict the score to some reference lights
     (``compressed.eval_view`` evaluates them); by default all lights, and the
     light tables must agree.
     """
-    _check_compatible(reference, compressed)
+    check_compatible(reference, compressed)
     if lights is None and not reference.light_dirs.same_as(compressed.light_dirs):
         raise BTFError(compressed.path, "light directions differ from the reference's")
     sse, peak, per_view = 0.0, 0.0, []

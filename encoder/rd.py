@@ -1,11 +1,14 @@
-"""Rate-distortion curves: PWT (each wavelet and light basis) vs PTM-RGB, PTM-LRGB and PCA.
+"""Rate-distortion curves: PWT (each wavelet and light basis) vs PTM-RGB, PTM-LRGB, PCA, DFMF.
 
 :func:`rate_distortion` encodes one BTF many times -- PWT with every wavelet
 and every ``--basis`` mode (``pwt-<wavelet>``: polynomials only,
 ``pwt-<wavelet>-auto``: polynomials or principal light functions per subband)
 at several size budgets (fractions of the PTM-RGB size, 18 bytes x texels x
-views), the two fixed-size PTM baselines, and per-view PCA with several
-component counts -- and scores every file with :func:`encoder.evaluate.evaluate`
+views), the two fixed-size PTM baselines, per-view PCA with several
+component counts, and UBO2014 DFMF (the truncated SVD the Bonn BTF database
+ships, :func:`pwt_mitsuba.formats.ubo2014.write_dfmf`, float16, YUV) with, at
+each ratio, the largest K whose file fits the same budget
+(:func:`dfmf_components`) -- and scores every file with :func:`encoder.evaluate.evaluate`
 (the functions of ``pwt-eval``: RMSE and PSNR over all views x lights x texels x
 channels, bytes on disk).  :func:`plot_rd` draws the curves with
 :class:`encoder.figure.Canvas` (x = bytes / PTM-RGB bytes on a log axis,
@@ -27,7 +30,7 @@ Example
 >>> b = FunctionBTF(view, d, d, 16, 16, name="demo")
 >>> rd = rate_distortion(b, ratios=(0.5,), wavelets=("haar",), components=(1,), max_degree=2)
 >>> [p["method"] for p in rd["points"]]
-['pwt-haar', 'pwt-haar-auto', 'ptm-rgb', 'ptm-lrgb', 'pca']
+['pwt-haar', 'pwt-haar-auto', 'ptm-rgb', 'ptm-lrgb', 'pca', 'dfmf']
 >>> all(p["bytes"] > 0 and p["psnr"] > 10 for p in rd["points"])
 True
 >>> "| pwt-haar |" in rd_markdown(rd)
@@ -44,6 +47,8 @@ import time
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.formats.ubo2014 import dfmf_bytes, write_dfmf
 from pwt_mitsuba.pwtfile import open_pwt
 
 from .evaluate import evaluate
@@ -51,8 +56,8 @@ from .pca import encode_pca
 from .ptm import encode_ptm
 from .pwt_encode import Target, encode_pwt, ptm_rgb_bytes
 
-__all__ = ["rate_distortion", "plot_rd", "rd_markdown", "DEFAULT_RATIOS", "DEFAULT_COMPONENTS",
-           "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
+__all__ = ["rate_distortion", "plot_rd", "rd_markdown", "dfmf_components", "DEFAULT_RATIOS",
+           "DEFAULT_COMPONENTS", "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
 
 DEFAULT_RATIOS = (0.05, 0.1, 0.25, 0.5, 1.0)
 DEFAULT_WAVELETS = ("haar", "cdf53", "cdf97")
@@ -70,7 +75,48 @@ COLOURS = {
     "ptm-rgb": (0.10, 0.25, 0.85),
     "ptm-lrgb": (0.45, 0.65, 0.95),
     "pca": (0.55, 0.20, 0.65),
+    "dfmf": (0.0, 0.62, 0.62),
 }
+
+
+def dfmf_components(budget: int, n_views: int, n_lights: int, width: int, height: int,
+                    dtype: str = "float16") -> int:
+    """The largest K (per channel) whose DFMF file (:func:`write_dfmf` with this
+    ``dtype``, YUV) takes at most ``budget`` bytes; 0 when even K = 1 does not fit.
+
+    K stops at the rank bound min(n_views * n_lights, width * height), where
+    :func:`write_dfmf` clips it (so there ``dfmf_bytes(K + 1) == dfmf_bytes(K)``).
+    Sizes come from :func:`pwt_mitsuba.formats.ubo2014.dfmf_bytes`.
+
+    >>> k = dfmf_components(100_000, 3, 41, 32, 32)
+    >>> dfmf_bytes(3, 41, 32, 32, k) <= 100_000 < dfmf_bytes(3, 41, 32, 32, k + 1)
+    True
+    """
+    cap = min(n_views * n_lights, width * height)
+    size = lambda k: dfmf_bytes(n_views, n_lights, width, height, k, dtype)  # noqa: E731
+    one = size(1)
+    if budget < one:
+        return 0
+    step = size(2) - one if cap >= 2 else 1         # bytes per extra component (linear)
+    k = min(cap, 1 + (int(budget) - one) // max(step, 1))
+    while k > 1 and size(k) > budget:               # exact check (the estimate is exact)
+        k -= 1
+    while k < cap and size(k + 1) <= budget:
+        k += 1
+    return k
+
+
+def _score_dfmf(btf, path, setting, extra):
+    f = open_btf(path)
+    try:
+        ev = evaluate(btf, f)
+    finally:
+        f.close()
+    ptm = ev["ptm_rgb_bytes"]
+    pt = {"method": "dfmf", "setting": setting, "bytes": ev["bytes"],
+          "fraction": ev["bytes"] / ptm, "rmse": ev["rmse"], "psnr": ev["psnr"]}
+    pt.update(extra)
+    return pt
 
 
 def _score(btf, path, method, setting, extra=None):
@@ -88,7 +134,7 @@ def _score(btf, path, method, setting, extra=None):
 
 def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELETS,
                     components=DEFAULT_COMPONENTS, bases=DEFAULT_BASES, workdir=None,
-                    progress=False, log=None, **pwt_options) -> dict:
+                    progress=False, log=None, dfmf=True, **pwt_options) -> dict:
     """Encode ``btf`` with every method and setting and score each file.
 
     Parameters
@@ -103,6 +149,11 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
         ``pwt-<wavelet>-<basis>``.
     components : ints
         Per-view PCA component counts, one point each.
+    dfmf : bool
+        Also the DFMF curve: at each ratio the file of :func:`write_dfmf`
+        (float16, YUV) with K = :func:`dfmf_components` of the PWT budget
+        (``int(ratio * PTM-RGB bytes)``); a ratio whose K repeats an earlier
+        one (the rank bound) adds no point, one that fits no K is ``skipped``.
     workdir : path, optional
         Keep the encoded files there (default: a temporary folder, removed).
     log : callable, optional
@@ -171,6 +222,8 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
                 skipped.append({"method": "pca", "setting": f"K={k}", "reason": e.problem})
                 continue
             add(_score(btf, out, "pca", f"K={k}", {"encode_s": time.perf_counter() - t0}))
+        if dfmf:
+            _dfmf_curve(btf, ratios, workdir, progress, add, skipped, say)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -180,6 +233,36 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
             "ptm_rgb_bytes": ptm_rgb_bytes(btf),
             "raw_float16_bytes": 6 * texels * btf.n_lights * btf.n_views,
             "pwt_options": dict(pwt_options), "points": points, "skipped": skipped}
+
+
+def _dfmf_curve(btf, ratios, workdir, progress, add, skipped, say):
+    """One DFMF point per ratio (see :func:`rate_distortion`)."""
+    ptm = ptm_rgb_bytes(btf)
+    done = set()
+    for r in ratios:
+        budget = int(r * ptm)
+        k = dfmf_components(budget, btf.n_views, btf.n_lights, btf.width, btf.height)
+        if k == 0:
+            one = dfmf_bytes(btf.n_views, btf.n_lights, btf.width, btf.height, 1)
+            reason = f"budget {budget} bytes is below a K=1 DFMF ({one} bytes)"
+            skipped.append({"method": "dfmf", "setting": f"ratio {r:g}", "reason": reason})
+            say(f"dfmf ratio {r:g}: skipped ({reason})")
+            continue
+        if k in done:
+            continue
+        done.add(k)
+        out = os.path.join(workdir, f"dfmf-k{k}.btf")
+        t0 = time.perf_counter()
+        try:
+            write_dfmf(btf, out, components=k, dtype="float16", color_model=1,
+                       progress=None if progress else False)
+        except BTFError as e:
+            skipped.append({"method": "dfmf", "setting": f"K={k}", "reason": e.problem})
+            say(f"dfmf K={k}: skipped ({e.problem})")
+            continue
+        add(_score_dfmf(btf, out, f"K={k}", {"encode_s": time.perf_counter() - t0,
+                                             "budget_bytes": budget, "components": k,
+                                             "ratio": r}))
 
 
 def rd_markdown(rd: dict) -> str:
@@ -283,7 +366,7 @@ def plot_rd(rd: dict, path, *, width=960, height=640, title=None, inputs=()):
     """Draw the rate-distortion curves of ``rd`` to a PNG at ``path``.
 
     x = bytes / PTM-RGB bytes (log scale), y = PSNR (dB); one polyline with
-    markers per PWT wavelet and for PCA, single markers for the PTMs; grid,
+    markers per PWT wavelet, for PCA and for DFMF, single markers for the PTMs; grid,
     labelled axes, a legend and a title.
     """
     from .figure import GLYPH_H, Canvas, text_width

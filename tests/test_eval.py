@@ -109,3 +109,37 @@ def test_errors(files, tmp_path, capsys):
     write_btf(glossy_btf(size=8, n_views=3), other, dtype="float32")
     with pytest.raises(BTFError, match="image size"):
         evaluate(open_btf(ref), open_btf(other))
+
+
+def test_a_dfmf_file_as_the_compressed_side(tmp_path):
+    """evaluate() takes any BTF as the compressed side: UBO2014 DFMF files of rank K (their
+    size is exactly dfmf_bytes), whose error falls as K grows."""
+    import os
+    from pwt_mitsuba.formats.ubo2014 import dfmf_bytes, write_dfmf
+    from encoder.rd import dfmf_components
+    b = glossy_btf(size=16, n_views=3)
+    rmse = []
+    for k in (1, 2, 4, 8):
+        p = tmp_path / f"k{k}.btf"
+        write_dfmf(b, p, components=k, progress=False)
+        size = dfmf_bytes(b.n_views, b.n_lights, b.width, b.height, k)
+        assert os.path.getsize(p) == size
+        f = open_btf(p)
+        ev = evaluate(b, f)
+        f.close()
+        assert ev["bytes"] == size and ev["kind"] == "ubo2014-dfmf"
+        assert ev["ratio_vs_ptm_rgb"] == pytest.approx(size / (18 * 16 * 16 * 3))
+        rmse.append(ev["rmse"])
+        # the largest K under a budget of exactly this size is k; one byte less gives k - 1
+        assert dfmf_components(size, b.n_views, b.n_lights, 16, 16) == k
+        assert dfmf_components(size - 1, b.n_views, b.n_lights, 16, 16) == k - 1
+    assert all(a > 1.2 * c for a, c in zip(rmse, rmse[1:])), rmse
+    assert 0 < rmse[-1] < 0.02
+    # float32 scalars and per-channel K: the same formula
+    p = tmp_path / "mixed.btf"
+    write_dfmf(b, p, components=(3, 2, 1), dtype="float32", progress=False)
+    assert os.path.getsize(p) == dfmf_bytes(3, b.n_lights, 16, 16, [3, 2, 1], "float32")
+    # K clipped to the rank bound, as the writer clips it
+    assert dfmf_bytes(3, 41, 2, 2, 9) == dfmf_bytes(3, 41, 2, 2, 4)
+    with pytest.raises(BTFError, match="dtype"):
+        dfmf_bytes(3, 41, 16, 16, 1, dtype="int8")

@@ -29,8 +29,12 @@ def test_points_are_real_files(rd):
     b, res, keep, lines = rd
     ptm = 18 * 32 * 32 * 3
     assert res["ptm_rgb_bytes"] == ptm and res["n_views"] == 3 and res["n_lights"] == 41
-    assert len(res["points"]) == 2 * 2 * 2 + 2 + 2 and not res["skipped"]
-    assert len(lines) == len(res["points"])
+    # PWT 2 wavelets x 2 bases x 2 ratios, 2 PTMs, 2 PCA, DFMF at 0.5 (at 0.1 not even K = 1
+    # fits: 123 view x light rows and 1024 texels take 6888 bytes per component, plus the header)
+    assert len(res["points"]) == 2 * 2 * 2 + 2 + 2 + 1
+    assert res["skipped"] == [{"method": "dfmf", "setting": "ratio 0.1", "reason":
+                               "budget 5529 bytes is below a K=1 DFMF (8320 bytes)"}]
+    assert len(lines) == len(res["points"]) + 1
     for p in res["points"]:
         assert p["fraction"] == pytest.approx(p["bytes"] / ptm)
     # a kept file re-scores to the same numbers
@@ -59,14 +63,39 @@ def test_curves_behave(rd):
         assert lo_a["psnr"] > lo_p["psnr"] + 1.0, (lo_p, lo_a)
 
 
+def test_dfmf_curve(rd, tmp_path):
+    """At each ratio the largest K whose DFMF fits the PWT budget; error falls with K."""
+    from pwt_mitsuba.formats.ubo2014 import dfmf_bytes
+    b, res, keep, _ = rd
+    (p,) = pts(res, "dfmf")
+    k = p["components"]
+    assert p["budget_bytes"] == int(0.5 * res["ptm_rgb_bytes"]) and p["setting"] == f"K={k}"
+    assert p["bytes"] == (keep / f"dfmf-k{k}.btf").stat().st_size == dfmf_bytes(3, 41, 32, 32, k)
+    assert p["bytes"] <= p["budget_bytes"] < dfmf_bytes(3, 41, 32, 32, k + 1)
+    # its own sweep: three budgets, three K, the error falling with K
+    r2 = rate_distortion(b, ratios=(0.5, 1.0, 2.0), wavelets=(), components=(),
+                         workdir=tmp_path / "w")
+    d = pts(r2, "dfmf")
+    assert [q["components"] for q in d] == [k, 2 * k + 1, 4 * k + 3] == [3, 7, 15]
+    for q in d:
+        assert q["bytes"] <= q["budget_bytes"] < dfmf_bytes(3, 41, 32, 32, q["components"] + 1)
+    assert d[0]["rmse"] == pytest.approx(p["rmse"], rel=1e-6)      # same file, same score
+    assert d[0]["rmse"] > 1.5 * d[1]["rmse"] > 1.5 * 1.5 * d[2]["rmse"]
+    assert rate_distortion(b, ratios=(0.5,), wavelets=(), components=(), dfmf=False,
+                           workdir=tmp_path / "x")["points"][2:] == []   # only the 2 PTMs
+
+
 def test_markdown(rd):
     _, res, _, _ = rd
     md = rd_markdown(res)
     rows = [line for line in md.splitlines() if line.startswith("| ") and "---" not in line]
     assert rows[0].startswith("| method | setting | bytes | x PTM-RGB | RMSE | PSNR")
-    assert len(rows) == 1 + len(res["points"])
+    assert len(rows) == 1 + len(res["points"]) + len(res["skipped"])
     p = pts(res, "pca")[0]
     assert f"| pca | K=1 | {p['bytes']} | {p['fraction']:.4f} |" in md
+    p = pts(res, "dfmf")[0]
+    assert f"| dfmf | K={p['components']} | {p['bytes']} | {p['fraction']:.4f} |" in md
+    assert "| dfmf | ratio 0.1 | -- | -- | -- | skipped: budget 5529 bytes" in md
 
 
 def test_plot_draws_every_method(rd, tmp_path):
@@ -77,7 +106,7 @@ def test_plot_draws_every_method(rd, tmp_path):
     plot_rd(res, out, width=800, height=500)
     img = np.asarray(mi.Bitmap(str(out)))                  # the stored 8-bit values
     assert img.shape == (500, 800, 3)
-    for m in ("pwt-haar", "pwt-cdf97", "ptm-rgb", "ptm-lrgb", "pca"):
+    for m in ("pwt-haar", "pwt-cdf97", "ptm-rgb", "ptm-lrgb", "pca", "dfmf"):
         col = np.round(np.array(COLOURS[m]) * 255)
         n = int(np.all(np.abs(img.astype(float) - col) <= 1, axis=2).sum())
         assert n > 40, (m, n)                              # markers + legend swatch
@@ -98,6 +127,13 @@ def test_cli(tmp_path, capsys):
                                                     "ptm-lrgb", "pca"]
     assert res["pwt_options"]["pca_components"] == 3
     assert png.stat().st_size > 1000 and md.read_text() in capsys.readouterr().out
+    assert [s["method"] for s in res["skipped"]] == ["dfmf"]          # 16 x 16: no K fits 0.3
+    assert cli_rd.main([str(src), "-o", str(png), "--json", str(js), "--ratios", "0.3",
+                        "--wavelets", "haar", "--bases", "poly", "--components", "--max-degree",
+                        "2", "--no-dfmf", "-q"]) == 0
+    r2 = json.loads(js.read_text())
+    assert [p["method"] for p in r2["points"]] == ["pwt-haar", "ptm-rgb", "ptm-lrgb"]
+    assert r2["skipped"] == []
     assert cli_rd.main([str(tmp_path / "missing.rbtf"), "-o", str(png)]) == 2
     assert cli_rd.main([str(src), "-o", str(png), "--ratios", "-1", "-q"]) == 2
-    assert json.loads(js.read_text()) == res                   # failed runs leave files alone
+    assert json.loads(js.read_text()) == r2                    # failed runs leave files alone

@@ -1,7 +1,7 @@
-"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] --scene SCENE [--spp N] -o REPORT_DIR``
+"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] [--dfmf FILE | --no-dfmf] --scene SCENE -o DIR``
 
-Encodes what is not given (PWT at the default budget, PTM-RGB), renders the
-ground truth (``btf``), PWT and PTM with the same seed and spp, and writes
+Encodes what is not given (PWT at the default budget, PTM-RGB, DFMF at the PWT's bytes), renders
+the ground truth (``btf``), PWT, PTM and DFMF with the same seed and spp, and writes
 renders, error maps, a labelled side-by-side figure, report.md and report.json.
 """
 
@@ -20,6 +20,11 @@ def _parser():
     p.add_argument("--btf", required=True, help="ground-truth BTF (any readable format)")
     p.add_argument("--pwt", action="append", default=[], help="PWT file(s) to compare")
     p.add_argument("--ptm", help="PTM .pwt file (default: encode PTM-RGB)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--dfmf", metavar="FILE",
+                   help="UBO2014 DFMF file for the DFMF row (default: write the input as a "
+                        "float16 YUV DFMF with the largest K whose file fits the PWT's bytes)")
+    g.add_argument("--no-dfmf", action="store_true", help="no DFMF row")
     p.add_argument("--scene", required=True, help="Mitsuba scene with $btf and $bsdf_type")
     p.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
     p.add_argument("--seed", type=int, default=0)
@@ -40,7 +45,8 @@ def _main(argv):
     a = _parser().parse_args(argv)
     compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
                   seed=a.seed, variant=a.variant, params=parse_defines(a.defines),
-                  ratio=a.ratio, quiet=a.quiet, max_planes=a.max_planes)
+                  ratio=a.ratio, quiet=a.quiet, max_planes=a.max_planes,
+                  dfmf=not a.no_dfmf, dfmf_file=a.dfmf)
     if not a.quiet:
         print(open(f"{a.output}/report.md").read())
     return 0

@@ -1,7 +1,8 @@
-"""``pwt-rd INPUT -o plot.png``: rate-distortion curves of PWT vs PTM and PCA.
+"""``pwt-rd INPUT -o plot.png``: rate-distortion curves of PWT vs PTM, PCA and DFMF.
 
-Encodes INPUT with PWT (each wavelet, at several budgets), PTM-RGB, PTM-LRGB
-and per-view PCA (several K), scores every file like ``pwt-eval`` and draws
+Encodes INPUT with PWT (each wavelet, at several budgets), PTM-RGB, PTM-LRGB,
+per-view PCA (several K) and UBO2014 DFMF (float16 YUV, at each budget the
+largest K that fits it), scores every file like ``pwt-eval`` and draws
 PSNR against bytes / PTM-RGB bytes (see :mod:`encoder.rd`).
 
 Examples::
@@ -28,8 +29,9 @@ def _parser():
     from encoder.rd import DEFAULT_COMPONENTS, DEFAULT_RATIOS, DEFAULT_WAVELETS
     p = argparse.ArgumentParser(
         prog="pwt-rd",
-        description="Rate-distortion curves: PWT (each wavelet) vs PTM-RGB, PTM-LRGB and "
-                    "per-view PCA; x = bytes / PTM-RGB bytes, y = PSNR over all views x lights "
+        description="Rate-distortion curves: PWT (each wavelet) vs PTM-RGB, PTM-LRGB, "
+                    "per-view PCA and DFMF; x = bytes / PTM-RGB bytes, y = PSNR over all views "
+                    "x lights "
                     "x texels x channels.")
     p.add_argument("input", help="any BTF pwt-info reads")
     p.add_argument("-o", "--output", required=True, help="the plot (.png)")
@@ -43,6 +45,9 @@ def _parser():
     p.add_argument("--components", type=int, nargs="*", default=list(DEFAULT_COMPONENTS),
                    help="PCA components per view, one point each "
                         f"(default {' '.join(map(str, DEFAULT_COMPONENTS))})")
+    p.add_argument("--no-dfmf", action="store_true",
+                   help="no DFMF curve (default: at each ratio the float16 YUV DFMF with the "
+                        "largest K whose file fits the ratio's budget)")
     p.add_argument("--bases", nargs="+", default=["poly", "auto"], choices=("poly", "pca", "auto"),
                    help="PWT --basis modes, one curve each per wavelet (default: poly auto)")
     p.add_argument("--pca-components", type=int, default=None,
@@ -76,7 +81,8 @@ def _main(argv):
     if set(a.bases) - {"poly"} and a.pca_components is not None:
         opts["pca_components"] = a.pca_components
     rd = rate_distortion(btf, ratios=a.ratios, wavelets=a.wavelets, components=a.components,
-                         bases=a.bases, workdir=a.keep, log=log, **opts)
+                         bases=a.bases, workdir=a.keep, log=log, dfmf=not a.no_dfmf,
+                         **opts)
     plot_rd(rd, a.output, title=a.title, inputs=[a.input])
     if a.json:
         with atomic_output(a.json, inputs=[a.input]) as tmp:

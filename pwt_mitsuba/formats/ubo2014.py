@@ -662,6 +662,37 @@ def _header_bytes(btf, model, k_list) -> bytes:
     return b"".join(out)
 
 
+def dfmf_bytes(n_views: int, n_lights: int, width: int, height: int, components,
+               dtype: str = "float16", color_model=1) -> int:
+    """Exact size in bytes of the file :func:`write_dfmf` writes for these sizes.
+
+    ``components`` is K (an int, or 3 ints, one per channel), clipped like
+    :func:`write_dfmf` to min(n_views * n_lights, width * height).  The size is
+    the header plus, per channel, 1 + 3 * 4 bytes and (K + rows * K + cols * K)
+    scalars (rows = n_views * n_lights, cols = width * height).
+
+    >>> dfmf_bytes(2, 3, 4, 4, 2) - dfmf_bytes(2, 3, 4, 4, 1) == 3 * (1 + 2 * 3 + 4 * 4) * 2
+    True
+    """
+    from types import SimpleNamespace
+    if dtype not in _DTYPE_SIZES:
+        raise BTFError(None, f"unsupported dtype {dtype!r}; use float16, float32 or float64")
+    model = _parse_model(color_model, None)
+    ks = [components] * 3 if isinstance(components, int) else list(components)
+    if len(ks) != 3 or any(not isinstance(k, int) or k < 1 for k in ks):
+        raise BTFError(None, f"components must be a positive integer or 3 of them, "
+                             f"not {components!r}")
+    rows, cols = int(n_lights) * int(n_views), int(width) * int(height)
+    ks = [min(k, rows, cols) for k in ks]
+    dirs = lambda n: SimpleNamespace(theta=[0.0] * n, phi=[0.0] * n)  # noqa: E731
+    shape = SimpleNamespace(meta=None, cosine_included=False, n_views=int(n_views),
+                            n_lights=int(n_lights), width=int(width), height=int(height),
+                            view_dirs=dirs(int(n_views)), light_dirs=dirs(int(n_lights)))
+    ss = _DTYPE_SIZES[dtype]
+    return len(_header_bytes(shape, model, ks)) + sum(1 + 4 * 3 + (k + rows * k + cols * k) * ss
+                                                      for k in ks)
+
+
 def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "float16",
                power_iterations: int = 2, oversample: int = 8, seed: int = 0,
                progress=None, inputs=()) -> None:
