@@ -75,9 +75,7 @@ def load_scene(path, params: dict | None = None, variant: str | None = None):
     inputs of this process, so no output may overwrite them."""
     import mitsuba as mi
     import pwt_mitsuba
-    from pwt_mitsuba.variants import ensure_variant
-    ensure_variant(variant)
-    pwt_mitsuba.register()
+    pwt_mitsuba.register(variant)       # refuses unsupported variants, then activates it
     path = os.fspath(path)
     if not os.path.isfile(path):
         raise BTFError(path, "scene file not found")
@@ -127,11 +125,16 @@ def image_paths(path, png: bool = True, inputs=()) -> list:
 def save_image(img, path, png: bool = True, exposure: float = 1.0, inputs=()) -> list:
     """Write ``img`` as EXR at ``path`` (and a tone-mapped PNG beside it). Returns the paths.
 
+    ``img``: ``[H, W, C]``; RGB (the first 3 of more channels) or, from mono
+    variants, one luminance channel (written as a Y image, the PNG grey).
+
     Both paths are checked first: neither may be an input (``inputs`` or the registered
     ones), so nothing is written when one of them is."""
     import mitsuba as mi
     paths = image_paths(path, png, inputs)
-    rgb = img[..., :3] if img.shape[-1] > 3 else img
+    # rgb / spectral films give RGB (spectral: converted by the film); mono films give Y
+    n = img.shape[-1] if len(img.shape) == 3 else 1
+    rgb = img[..., :3] if n > 3 else (img[..., :1] if n == 2 else img)
     with atomic_output(paths[0], inputs) as tmp:
         mi.Bitmap(rgb).write(tmp, mi.Bitmap.FileFormat.OpenEXR)
     if png:

@@ -16,15 +16,21 @@ def register(variant: str | None = None) -> list:
     """Register the Mitsuba plugins (``btf``, ``pwt``) for ``variant`` or the active one.
 
     Registration is per variant: call again after each ``mi.set_variant``.
+    Every single-precision variant works (rgb, mono, spectral, polarized; see
+    :mod:`pwt_mitsuba.plugins.spectrum` for colour); others raise
+    :class:`BTFError` with one line.
     """
     from .plugins import register as _register
     return _register(variant)
 
 
 def _register_active():
+    """On import: register for the active variant when there is one the BSDFs support
+    (an unsupported one is left alone here; an explicit :func:`register` says why)."""
     try:
         import mitsuba as mi
-        if mi.variant():
+        from .variants import unsupported_reason
+        if mi.variant() and unsupported_reason(mi.variant()) is None:
             register()
     except ImportError:  # pragma: no cover - mitsuba is a dependency
         pass

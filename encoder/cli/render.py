@@ -20,7 +20,9 @@ def _parser():
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
                    help="scene parameter, e.g. -D btf=cloth.pwt -D bsdf_type=pwt")
     p.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
-    p.add_argument("--variant", help="Mitsuba variant (default: llvm_ad_rgb if available)")
+    p.add_argument("--variant", help="Mitsuba variant: any installed "
+                   "{scalar,llvm,cuda}[_ad]_{rgb,mono,spectral}[_polarized] (default: "
+                   "llvm_ad_rgb if available; mono variants write a 1-channel EXR)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     p.add_argument("-o", "--output", required=True, help="output EXR path")

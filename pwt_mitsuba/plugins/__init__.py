@@ -6,6 +6,13 @@ for the active variant and registers them; ``import pwt_mitsuba`` calls it when
 a variant is already set.  Call ``pwt_mitsuba.register()`` again after every
 ``mi.set_variant``.
 
+The BSDFs run in every single-precision variant (``scalar`` / ``llvm`` /
+``cuda``, ``rgb`` / ``mono`` / ``spectral``, polarized or not): they compute
+linear sRGB and :func:`~pwt_mitsuba.plugins.spectrum.from_rgb` converts it to
+the variant's ``Spectrum``.  :func:`register` refuses other variants
+(``*_double``) with one line (:func:`pwt_mitsuba.variants.unsupported_reason`);
+in spectral variants it also loads Mitsuba's RGB-to-spectrum table.
+
 Example
 -------
 >>> import mitsuba as mi
@@ -24,11 +31,15 @@ _done = {}
 def register(variant: str | None = None) -> list:
     """Register the plugins for ``variant`` (default: the active one); return their names."""
     import mitsuba as mi
-    from ..variants import ensure_variant
-    variant = ensure_variant(variant)
+    from ..variants import check_supported, ensure_variant
+    if variant is not None:
+        check_supported(variant)              # before switching to it
+    variant = check_supported(ensure_variant(variant))
     if variant in _done:
         return list(_done[variant])
-    from . import btf_bsdf, pwt_bsdf
+    from . import btf_bsdf, pwt_bsdf, spectrum
+    if spectrum.mode() == "spectral":
+        spectrum.coefficient_table()          # read once; a bad table is reported here
     classes = {"btf": btf_bsdf.make_class(), "pwt": pwt_bsdf.make_class()}
     for name, cls in classes.items():
         mi.register_bsdf(name, (lambda c: (lambda props: c(props)))(cls))

@@ -14,7 +14,9 @@
 * :func:`measured_bsdf_base` -- the base class both BSDFs derive from: the
   common parameters (``filename``, ``scale``, ``two_sided``, ``uv_scale`` /
   ``to_uv``), flags, and ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` /
-  ``traverse`` written once over the subclass's ``_value(si, wo, active)``.
+  ``traverse`` written once over the subclass's ``_value(si, wo, active)``
+  (linear sRGB), converted to the variant's ``Spectrum`` in one place,
+  :func:`~pwt_mitsuba.plugins.spectrum.from_rgb`.
 
 Everything here must be called after ``mi.set_variant``.
 """
@@ -28,6 +30,7 @@ import drjit as dr
 import mitsuba as mi
 
 from ..errors import BTFError
+from .spectrum import from_rgb
 
 __all__ = ["measured_bsdf_base", "resolve_filename", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped"]
@@ -292,27 +295,29 @@ def measured_bsdf_base():
             self.m_flags = flags
             self.m_components = [flags]
 
+        # _value works in linear sRGB (mi.Color3f); from_rgb turns the result into
+        # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer)
         def eval(self, ctx, si, wo, active=True):
             value, _ = self._value(si, wo, active)
-            return value
+            return from_rgb(value, si)
 
         def pdf(self, ctx, si, wo, active=True):
             return cosine_pdf(si, wo, self.two_sided, active)
 
         def eval_pdf(self, ctx, si, wo, active=True):
             value, _ = self._value(si, wo, active)
-            return value, cosine_pdf(si, wo, self.two_sided, active)
+            return from_rgb(value, si), cosine_pdf(si, wo, self.two_sided, active)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
             bs, ok = cosine_sample(si, sample2, self.two_sided, active)
             value, ok2 = self._value(si, bs.wo, ok)
-            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), 0.0)
-            return bs, weight
+            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), mi.Color3f(0.0))
+            return bs, from_rgb(weight, si)
 
         def eval_diffuse_reflectance(self, si, active=True):
             # the value at normal light (cos = 1) times pi: an albedo-like colour
             value, _ = self._value(si, mi.Vector3f(0.0, 0.0, 1.0), active)
-            return value * dr.pi
+            return from_rgb(value * dr.pi, si)
 
         def traverse(self, callback):
             callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
