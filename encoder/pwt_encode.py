@@ -179,7 +179,7 @@ class _Store:
         else:
             self.fh.seek(0, 2)
             self.index[key] = (self.fh.tell(), dr.width(arr))
-            self.fh.write(C.to_numpy(arr).tobytes())
+            self.fh.write(memoryview(C.to_numpy(arr)))      # no bytes copy of the chunk
 
     def get(self, key):
         if self.fh is None:
@@ -222,6 +222,7 @@ def _host(a, dtype="float64") -> list:
 
 _CHUNK_ELEMS = 1 << 24
 _POOL = None
+_POOL_WORKERS = max(1, min(8, os.cpu_count() or 1))
 
 #: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
 #: nice length only steer the encoder's search: the stream is plain LZMA2 that
@@ -243,8 +244,7 @@ def _pool():
     global _POOL
     if _POOL is None:
         from concurrent.futures import ThreadPoolExecutor
-        _POOL = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)),
-                                   thread_name_prefix="pwt-lzma")
+        _POOL = ThreadPoolExecutor(max_workers=_POOL_WORKERS, thread_name_prefix="pwt-lzma")
     return _POOL
 
 
@@ -878,18 +878,19 @@ class PWTEncoder:
         sub = copy.copy(self)
         sub.nv = len(views)
         nb_, ne = self.n_bands, self.n_elem
-        parts = []
-        for ci, (v0, v1) in enumerate(self.chunks):
-            mine = [v - v0 for v in views if v0 <= v < v1]
-            if not mine:
-                continue
-            parts.append(_take_blocks(self.store.get(ci), mine, ne))
-        arr = parts[0] if len(parts) == 1 else dr.concat(parts)
-        dr.eval(arr)
+        # the sample's chunks hold at most cv views each, like the parent's: its passes
+        # then need no more memory than the parent's (a 400^2 x 151^2 view is 60 MB)
         sub.store = _Store(sub.nv * ne * 4, self.spill_bytes)
-        sub.store.put(0, arr)
-        sub.chunks = [(0, sub.nv)]
-        sub.cv = sub.nv
+        sub.chunks = [(g, min(g + self.cv, sub.nv)) for g in range(0, sub.nv, self.cv)]
+        for j, (g0, g1) in enumerate(sub.chunks):
+            parts = []
+            for ci, (v0, v1) in enumerate(self.chunks):
+                mine = [v - v0 for v in views[g0:g1] if v0 <= v < v1]
+                if mine:
+                    parts.append(_take_blocks(self.store.get(ci), mine, ne))
+            arr = parts[0] if len(parts) == 1 else dr.concat(parts)
+            dr.eval(arr)
+            sub.store.put(j, arr)
         sub.E = _take_blocks(self.E, views, nb_)
         dr.eval(sub.E)
         if self.K:
@@ -953,7 +954,7 @@ class PWTEncoder:
         pcas = [pcas_flat[v * ns3:(v + 1) * ns3] for v in range(nv)]
         cum = C.Int32(self.cum)
         nbytes = (self.bits + 7) // 8
-        futures, dist = [], 0.0
+        futures, dist, coded = [], 0.0, 0
         prog = Progress(len(want), label or "pwt-encode: write",
                         enabled=self.progress and label is not None)
         pool = _pool() if blocks else None
@@ -988,6 +989,12 @@ class PWTEncoder:
                     funcs = self.functions[v][:kv[v]] if K else ()
                     payload = pwt_payload(degs[v], planes, pcas[v], funcs)
                     futures.append(pool.submit(_block, payload))
+                    del payload, planes
+                    # at most a few views' payloads wait for the coder (a 400^2 x 151^2
+                    # view's is tens of MB)
+                    while len(futures) - coded > 2 * _POOL_WORKERS:
+                        futures[coded].result()
+                        coded += 1
                     prog.update()
             if exact:
                 bl = dr.arange(C.UInt32, (v1 - v0) * self.n_bands)
@@ -1220,42 +1227,53 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
                 d0 = _solve(lambda x: enc.estimate(x)[1], budget * 0.99, lo, hi,
                             increasing=False, rtol=0.03)
                 report["plane_limit"] = enc.limit_planes(d0, max_planes)
-            if sample is not None:
-                # first, rough round on the sample's own rate model (its bytes scaled to
-                # all views; a fraction of the passes' cost), then kappa from the real
-                # LZMA bytes of the sample's blocks
-                sub = enc.subset(sample)
-                try:
+            sub = enc.subset(sample) if sample is not None else None
+            try:
+                if sub is not None:
+                    # first, rough round on the sample's own rate model (its bytes scaled
+                    # to all views; a fraction of the passes' cost), then kappa from the
+                    # real LZMA bytes of the sample's blocks
                     hdr, scale = enc.header_bytes, nv / len(sample)
-                    delta = _solve(lambda x: (sub.estimate(x, kappa)[1] - hdr) * scale + hdr,
-                                   budget * 0.99, lo, hi, increasing=False, rtol=0.03)
+
+                    def sample_bytes(x):
+                        return (sub.estimate(x, kappa)[1] - hdr) * scale + hdr
+
+                    delta = _solve(sample_bytes, budget * 0.99, lo, hi, increasing=False,
+                                   rtol=0.03)
                     enc.timings["rc_sample_solve_s"] = time.perf_counter() - t_rc
                     blks, _, _, est_v = sub.encode_all(delta, kappa, exact=False)
                     enc.timings["rc_sample_encode_s"] = time.perf_counter() - t_rc
                     kappa *= max(sum(len(b_) + 20 for b_ in blks), 1) / max(sum(est_v), 1)
+                rounds = report["rate_rounds"] = []
+                for _round in range(8):
+                    if sub is not None:
+                        # the step the sample's model gives with this round's kappa is
+                        # where the full model's search starts: each grid step the search
+                        # walks across costs a pass over every view's coefficients
+                        delta = _solve(sample_bytes, budget * 0.99, lo, hi, increasing=False,
+                                       guess=delta, rtol=0.03)
+                    delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
+                                   increasing=False, guess=delta, rtol=0.004)
+                    enc.timings[f"rc_round{_round}_solve_s"] = time.perf_counter() - t_rc
+                    blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
+                    enc.timings[f"rc_round{_round}_encode_s"] = time.perf_counter() - t_rc
+                    size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
+                    rounds.append({"delta": delta, "kappa": kappa, "bytes": size,
+                                   "estimated_bytes": enc.header_bytes + sum(est_v)})
+                    if size <= budget and (best is None or dist < best[1]):
+                        best = (delta, dist, blocks, degs, size)
+                    if best is not None and size >= 0.975 * budget:
+                        break
+                    if size <= budget and (delta <= lo * (1.0 + 1e-9) or (
+                            len(rounds) > 1 and delta == rounds[-2]["delta"])):
+                        # the finest step --bits allows, or a step the corrected model
+                        # repeats: another round would write the same file
+                        break
+                    kappa *= max(size - enc.header_bytes, 1) / max(sum(est_v), 1)
+            finally:
+                if sub is not None:
                     report["sample_stat_passes"] = sub.n_stat_passes
-                finally:
                     sub.close()
-            rounds = report["rate_rounds"] = []
-            for _round in range(8):
-                delta = _solve(lambda x: enc.estimate(x, kappa)[1], budget * 0.99, lo, hi,
-                               increasing=False, guess=delta, rtol=0.004)
-                enc.timings[f"rc_round{_round}_solve_s"] = time.perf_counter() - t_rc
-                blocks, dist, degs, est_v = enc.encode_all(delta, kappa)
-                enc.timings[f"rc_round{_round}_encode_s"] = time.perf_counter() - t_rc
-                size = enc.header_bytes + sum(len(b_) + 20 for b_ in blocks)
-                rounds.append({"delta": delta, "kappa": kappa, "bytes": size,
-                               "estimated_bytes": enc.header_bytes + sum(est_v)})
-                if size <= budget and (best is None or dist < best[1]):
-                    best = (delta, dist, blocks, degs, size)
-                if best is not None and size >= 0.975 * budget:
-                    break
-                if size <= budget and (delta <= lo * (1.0 + 1e-9)
-                                       or (len(rounds) > 1 and delta == rounds[-2]["delta"])):
-                    # the finest step --bits allows, or a step the corrected model repeats:
-                    # another round would write the same file
-                    break
-                kappa *= max(size - enc.header_bytes, 1) / max(sum(est_v), 1)
             if best is None:
                 # fall back: coarsen until it fits (all-pruned is the smallest file)
                 delta = hi

@@ -136,6 +136,47 @@ def test_ubo2014_sized_layout_streams_per_view(tmp_path):
         assert np.allclose(got, want, rtol=2e-3), (i, got, want)
 
 
+_REAL_SIZE = r"""
+import json, resource, sys, time
+import mitsuba as mi
+from pwt_mitsuba.variants import default_variant
+mi.set_variant(default_variant())
+import pwt_mitsuba
+stage, src, out = sys.argv[1], sys.argv[2], sys.argv[3]
+t = time.perf_counter()
+if stage == "encode":
+    from encoder import open_btf
+    from encoder.pwt_encode import Target, encode_pwt
+    rep = encode_pwt(open_btf(src), out, target=Target("ratio", 0.25), progress=False)
+    info = {"bytes": rep["bytes"], "budget": rep["budget_bytes"], "rmse": rep["rmse"]}
+else:
+    b = mi.load_dict({"type": stage, "filename": src})
+    info = {"texture_bytes": b.texture_bytes()}
+info.update(maxrss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+            seconds=time.perf_counter() - t)
+print(json.dumps(info))
+"""
+
+
+@pytest.mark.slow
+def test_real_size_dfmf_encodes_within_6_gib_and_loads_within_4_gib(tmp_path):
+    """The UBO2014 size end to end: a 400 x 400 texel, 151 x 151 direction DFMF (11 G values
+    decompressed) encodes at the default budget within 6 GiB peak RSS, and both BSDFs load
+    it (``btf`` from the factors, ``pwt`` the encoded file) within 4 GiB each."""
+    src, out = tmp_path / "real.btf", tmp_path / "real.pwt"
+    _dfmf_151(src, w=400, h=400, k=4)
+    enc = _run(_REAL_SIZE, "encode", src, out, timeout=5400)
+    print(f"\n400x400 151x151 encode: peak RSS {enc['maxrss'] / 2**30:.2f} GiB, "
+          f"{enc['seconds']:.0f} s, {enc['bytes']} bytes (budget {enc['budget']})")
+    assert enc["maxrss"] < 6 << 30
+    assert enc["bytes"] <= enc["budget"] and os.path.getsize(out) == enc["bytes"]
+    for stage, path in (("btf", src), ("pwt", out)):
+        r = _run(_REAL_SIZE, stage, path, "-", timeout=1800)
+        print(f"{stage} BSDF load: peak RSS {r['maxrss'] / 2**30:.2f} GiB, {r['seconds']:.0f} s,"
+              f" {r['texture_bytes']} render bytes")
+        assert r["maxrss"] < 4 << 30
+
+
 # -- fast: the checks themselves ----------------------------------------------------------------
 from pwt_mitsuba import limits as L            # noqa: E402
 from pwt_mitsuba.errors import BTFError       # noqa: E402
