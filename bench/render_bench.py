@@ -19,6 +19,14 @@ with four materials, same spp and seed:
   is negligible are dropped);
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
+``--pair`` (with ``--btf`` and ``--pwt``) renders just that pair -- ``diffuse+bitmap``,
+``btf`` on the given BTF (DFMF/FMF files render from their factors) and ``pwt`` on the
+given file, nothing encoded or evaluated -- in two scenes: the preview (only the
+sphere carries the material) and ``scenes/all_btf.xml``'s (sphere and floor both
+carry it, constant sky), at ``--width`` x ``--height``; each BSDF is loaded once
+(its load seconds are reported) and shared by both scenes.  For captures too big
+to encode here (e.g. 400 x 400 x 151 x 151: ``bench/results/render-400``).
+
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
 N x N times (written once next to the input as ``<stem>-tiled<N>.rbtf`` and
 encoded like any other).  The content stays that of the input, but the data a
@@ -64,6 +72,95 @@ def scene_dict(mi, bsdf, width=320, height=240, spp=32):
     }
 
 
+def scene_all_dict(mi, bsdf, width=320, height=240, spp=32):
+    """``scenes/all_btf.xml``: the preview's camera and sun, the material on the sphere
+    and the floor, constant sky."""
+    d = scene_dict(mi, bsdf, width, height, spp)
+    d["ground"]["bsdf"] = bsdf
+    d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": [0.35, 0.4, 0.5]}}
+    return d
+
+
+def pair_bench(a):
+    """``--pair``: diffuse+bitmap vs btf vs pwt on a given pair, preview and all-BTF scenes."""
+    import time
+    import mitsuba as mi
+    import pwt_mitsuba
+    from pwt_mitsuba.variants import ensure_variant
+    from encoder.render import render
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.formats import open_btf
+
+    variant = ensure_variant(a.variant)
+    pwt_mitsuba.register()
+    ref = open_btf(a.btf)
+    stem = os.path.join(a.data, os.path.splitext(os.path.basename(a.btf))[0])
+    tex = C.to_numpy(ref.view(0))[0] * 3.14159265         # top view, normal light
+    ensure_variant(variant)
+    tex_path = f"{stem}-albedo.exr"
+    mi.Bitmap(tex).write(tex_path)
+    uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
+    specs = {
+        "diffuse+bitmap": {"type": "diffuse", "reflectance": {
+            "type": "bitmap", "filename": tex_path,
+            "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
+        "btf": {"type": "btf", "filename": a.btf, "uv_scale": a.uv_scale},
+        "pwt": {"type": "pwt", "filename": a.pwt, "uv_scale": a.uv_scale},
+    }
+    bsdfs, load_s = {}, {}
+    for k, spec in specs.items():
+        t0 = time.perf_counter()
+        bsdfs[k] = mi.load_dict(spec)
+        load_s[k] = time.perf_counter() - t0
+        print(f"loaded {k} in {load_s[k]:.1f} s", file=sys.stderr, flush=True)
+    makers = {"preview": scene_dict, "all_btf": scene_all_dict}
+    scenes = {(sn, k): mk(mi, b, a.width, a.height, a.spp)
+              for sn, mk in makers.items() for k, b in bsdfs.items()}
+    scenes = {key: mi.load_dict(d) for key, d in scenes.items()}
+    times = {key: [] for key in scenes}
+    for sc in scenes.values():
+        render(sc, a.spp, 0)                      # compile
+    for r in range(a.rounds):
+        for key, sc in scenes.items():
+            times[key].append(render(sc, a.spp, 0)[1])
+        print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
+    med = {key: statistics.median(v) for key, v in times.items()}
+    mem = {"diffuse+bitmap": tex.size * 4, "btf": bsdfs["btf"].texture_bytes(),
+           "pwt": bsdfs["pwt"].texture_bytes()}
+    ratios = {sn: {k: med[(sn, k)] / med[(sn, "diffuse+bitmap")] for k in specs}
+              for sn in makers}
+    vs_btf = {sn: {k: med[(sn, k)] / med[(sn, "btf")] for k in specs} for sn in makers}
+    res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [a.width, a.height],
+           "btf": os.path.basename(a.btf), "pwt": os.path.basename(a.pwt),
+           "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
+           "n_lights": ref.n_lights, "load_average_1min": os.getloadavg()[0],
+           "load_seconds": load_s, "median_seconds_do_not_quote":
+               {f"{sn}/{k}": v for (sn, k), v in med.items()},
+           "time_vs_diffuse_bitmap": ratios, "time_vs_btf": vs_btf, "texture_bytes": mem,
+           "file_bytes": {"btf": os.path.getsize(a.btf), "pwt": os.path.getsize(a.pwt)},
+           "pwt_planes": len(bsdfs["pwt"].plane_ids), "pwt_mip_levels": bsdfs["pwt"].levels}
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(res, f, indent=2)
+    md = [f"Render benchmark, given pair ({variant}, {a.spp} spp, {a.width} x {a.height}; BTF "
+          f"{res['btf']} and {res['pwt']}: {ref.width} x {ref.height} texels, {ref.n_views} x "
+          f"{ref.n_lights} directions; pwt: {res['pwt_planes']} planes, "
+          f"{res['pwt_mip_levels']} mip level(s); median of {a.rounds} interleaved rounds, "
+          f"ratios measured in one run; 1-minute load average "
+          f"{res['load_average_1min']:.1f}).  preview: only the sphere carries the material; "
+          "all_btf: sphere and floor (scenes/all_btf.xml).", "",
+          "| scene | material | time vs diffuse+bitmap | time vs btf | load s "
+          "| render-time texture bytes | file bytes |",
+          "|---|---|---|---|---|---|---|"]
+    for sn in makers:
+        for k in specs:
+            md.append(f"| {sn} | {k} | {ratios[sn][k]:.2f} | {vs_btf[sn][k]:.2f} "
+                      f"| {load_s[k]:.1f} | {mem[k]} | {res['file_bytes'].get(k, '-')} |")
+    with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
 def tiled(path, n):
     """``path`` repeated ``n x n`` times in space, written once beside it (``.rbtf``)."""
     import drjit as dr
@@ -107,10 +204,20 @@ def main(argv=None):
     p.add_argument("--tile", type=int, default=1,
                    help="render the input repeated N x N times (N x the resolution)")
     p.add_argument("--data", default=os.path.join(HERE, "..", "bench-data"))
+    p.add_argument("--pair", action="store_true",
+                   help="render only the given --btf / --pwt pair, preview and all-BTF scenes")
+    p.add_argument("--width", type=int, default=320, help="film width (--pair)")
+    p.add_argument("--height", type=int, default=240, help="film height (--pair)")
     p.add_argument("--out", default=None,
                    help="JSON result (default: bench/results/render.json, or "
                         "render-tiled<N>.json with --tile)")
     a = p.parse_args(argv)
+    if a.pair:
+        if not (a.btf and a.pwt):
+            p.error("--pair needs --btf and --pwt")
+        if a.out is None:
+            a.out = os.path.join(HERE, "results", "render-pair.json")
+        return pair_bench(a)
     if a.out is None:
         name = "render.json" if a.tile <= 1 else f"render-tiled{a.tile}.json"
         a.out = os.path.join(HERE, "results", name)

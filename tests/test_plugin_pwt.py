@@ -258,3 +258,65 @@ def test_hostile_headers_are_refused_by_the_bsdf_under_a_memory_cap(pwt_file, tm
         word, _, seconds, msg = line.split(" ", 3)
         assert word == "REFUSED" and float(seconds) < 10, line
         assert msg.startswith(f"BTFError: {p}: ") and ATTACKS[case][1] in msg, line
+
+
+def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
+    """Issue 20: the store written in place (half bits on the backend, a scale per view)
+    holds the values of the former build (one host buffer of halves, one common scale)
+    at every texel, level and view: equal wherever the common scale kept them, and
+    ``mip_levels`` only stores fewer levels of the same values."""
+    import numpy as np
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.planes import view_planes
+    from pwt_mitsuba.plugins.mipmaps import mip_chain
+    from pwt_mitsuba.plugins.texelstore import TexelStore, _HalfBlocks
+    from pwt_mitsuba.pwtfile import open_pwt
+    path, _ = pwt_file
+    b = mi.load_dict({"type": "pwt", "filename": path})
+    st = b.store
+    f = open_pwt(path)
+    P, L, h, w = len(b.plane_ids), b.levels, b.h, b.w
+    chains = []
+    for i in range(b.n_views):
+        t = C.to_numpy(view_planes(f, i).array).reshape(-1, h * w)[b.plane_ids]
+        chains.append(mip_chain(C.TensorXf(C.Float(t.ravel()), shape=(P, h, w)), L, b.wavelet))
+    # the former build: every view's texel-major pyramid into one buffer, common scale
+    cp, lh, lw, off, per_tile, n = TexelStore.layout(b.n_views, P, h, w, L)
+    blocks = _HalfBlocks(n * cp)
+    for v, ch in enumerate(chains):
+        flat = np.zeros((per_tile, cp), np.float32)
+        for l in range(L):
+            flat[off[l]:off[l] + lh[l] * lw[l], :P] = \
+                C.to_numpy(ch[l].array).reshape(P, -1).T
+        blocks.add(C.Float(flat.ravel()), v * per_tile * cp)
+    bits, scale = blocks.finish()
+    old = np.asarray(bits).view(np.float16).astype(np.float32).reshape(n, cp)[:, :P] \
+        if variant != "scalar_rgb" else np.asarray(bits, np.float32).reshape(n, cp)[:, :P]
+    old = old * np.float32(scale)
+    assert st.scale == scale
+    for v in range(b.n_views):
+        for l in range(L):
+            m = lh[l] * lw[l]
+            x, y = np.meshgrid(np.arange(lw[l]), np.arange(lh[l]))
+            us, vs = ((x + 0.5) / lw[l]).ravel(), ((y + 0.5) / lh[l]).ravel()
+            if variant == "scalar_rgb":
+                sel = range(0, m, max(1, m // 16))
+                got = np.array([[float(c) for c in st.fetch(v, float(l), us[j], vs[j])]
+                                for j in sel])
+                ref = old[v * per_tile + off[l]:][list(sel)]
+            else:
+                lanes = st.fetch(mi.UInt32(v), mi.Float(float(l)), mi.Float(us), mi.Float(vs))
+                got = np.stack([np.asarray(c) for c in lanes], axis=1)
+                ref = old[v * per_tile + off[l]:v * per_tile + off[l] + m]
+            kept = np.abs(ref) >= 2.0 ** -14 * scale        # not flushed by the common scale
+            assert np.array_equal(got[kept], ref[kept]), (v, l)
+            # values the common scale flushed, kept by the view's own: below its threshold
+            assert np.all(np.abs(got[~kept]) < 2.0 ** -14 * scale), (v, l)
+    one = mi.load_dict({"type": "pwt", "filename": path, "mip_levels": 1})
+    assert one.levels == 1 and one.store.texels == b.n_views * h * w
+    assert one.texture_bytes() < b.texture_bytes()
+    if variant != "scalar_rgb":
+        for v in range(b.n_views):
+            ga = b.store.fetch(mi.UInt32(v), mi.Float(0.0), mi.Float(0.3), mi.Float(0.6))
+            gb = one.store.fetch(mi.UInt32(v), mi.Float(0.0), mi.Float(0.3), mi.Float(0.6))
+            assert [float(x[0]) for x in ga] == [float(x[0]) for x in gb]

@@ -242,3 +242,17 @@ def test_blocks_of_different_magnitude_store_like_one_conversion(variant, tiny):
             else:
                 want = want * scale
             assert got == pytest.approx(want, rel=1e-6, abs=0.0), i
+
+
+def test_half_bits_match_numpy(variant):
+    """The backend's float -> half conversion (the pwt store's build) is NumPy's, bit for
+    bit, on what the stores keep (0 and magnitudes in [2^-14, 65504], ties included)."""
+    import numpy as np
+    from pwt_mitsuba.plugins.texelstore import half_bits
+    rng = np.random.default_rng(3)
+    x = (rng.standard_normal(20000) * 10.0 ** rng.uniform(-5, 4.5, 20000)).astype(np.float32)
+    ties = (np.arange(1, 2000, dtype=np.float32) * 2.0 ** -11 + 1.0 + 2.0 ** -12)
+    x = np.concatenate([x, ties, -ties, [0.0, 2.0 ** -14, 65504.0, -65504.0]]).astype(np.float32)
+    x[(np.abs(x) < 2.0 ** -14) | (np.abs(x) > 65504.0)] = 0.0
+    got = C.to_numpy(half_bits(C.Float(x)), "uint32").astype(np.uint16)
+    assert np.array_equal(got, x.astype(np.float16).view(np.uint16))

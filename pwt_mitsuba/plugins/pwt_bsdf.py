@@ -32,6 +32,13 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
    - |float|
    - Added to the mip level (log2 of the footprint in texels); without a
      footprint it is the level itself. (Default: 0.0)
+ * - mip_levels
+   - |int|
+   - Mip levels to store (1: full resolution only).  0 (auto): all of them
+     (down to a side of 1 texel or an odd size) when that store stays within
+     3 GiB, else the most that do, at least 1, with a warning naming the
+     value that stores them all; lookups clamp to the stored levels.
+     (Default: 0)
 
 At load the plugin decodes every view's coefficient planes -- for ``pwt``
 files the inverse wavelet transform is precomputed on the polynomial
@@ -92,9 +99,10 @@ from ..planes import plane_layout, tabulated_functions, view_planes
 from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
 from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
                      measured_bsdf_base)
-from ..limits import check_store
+from ..limits import check_store, format_bytes
+from ..progress import Progress
 from .mipmaps import max_levels, mip_chain
-from .texelstore import HalfRows, TexelStore
+from .texelstore import HalfRows, TexelStore, WordParts
 
 __all__ = ["make_class"]
 
@@ -103,6 +111,13 @@ def _all_finite(x) -> bool:
     """Every value of the backend array ``x`` finite (one reduction)."""
     r = dr.all(dr.isfinite(x), axis=None)
     return bool(r[0] if hasattr(r, "__len__") else r)
+
+
+#: ``mip_levels`` = 0 (auto) stores all mip levels while the store stays within this
+MIP_AUTO_BYTES = 3 << 30
+
+#: loads of more half floats than this (about 10 s) show a progress line
+PROGRESS_HALVES = 1 << 27
 
 
 def make_class():
@@ -116,6 +131,10 @@ def make_class():
             self._init_common(props, "pwt")
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
+            self.mip_levels = int(props.get("mip_levels", 0))
+            if self.mip_levels < 0:
+                raise BTFError(self.filename, f"mip_levels {self.mip_levels} must be >= 0 "
+                                              "(0: auto)")
             with open_pwt(self.filename) as f:
                 try:
                     self._load(f)
@@ -136,9 +155,11 @@ def make_class():
             n_planes = lay["n_planes"]
             hw = self.h * self.w
             self.levels = max_levels(self.h, self.w) if self.mipmap else 1
+            if self.mip_levels:
+                self.levels = min(self.levels, self.mip_levels)
             # the smallest store (one plane) and one view's decoded planes, from the
             # header alone, before anything is allocated
-            self._check_memory(1, n_planes)
+            self._check_memory(1, n_planes, 1)
             self.views = DirectionTables(DirectionMap(f.view_dirs, path=self.filename))
             self.lights = DirectionTables(DirectionMap(f.light_dirs, path=self.filename))
             if self.kind == "pwt":
@@ -184,7 +205,13 @@ def make_class():
                 self.plane_ids = [0]
             keep = C.UInt32(self.plane_ids)
             p = len(self.plane_ids)
-            self._check_memory(p, n_planes)
+            if self.mip_levels == 0 and self.levels > 1:
+                self._auto_levels(p)
+            self._check_memory(p, n_planes, self.levels)
+            dr.flush_malloc_cache()             # pass 1's temporaries, before the store
+            halves = self.n_views * TexelStore.layout(1, p, self.h, self.w, self.levels)[5] * p
+            bar = Progress(self.n_views, f"pwt: {self.name}: views",
+                           enabled=halves > PROGRESS_HALVES)
 
             def chains():
                 """Pass 2: one view's stored planes and mip pyramid at a time."""
@@ -193,30 +220,57 @@ def make_class():
                     if not _all_finite(t.array):
                         raise BTFError(self.filename, f"view {i}: the coefficient planes have "
                                                       "non-finite (NaN/Inf) values")
-                    idx = dr.arange(C.UInt32, p * hw)
-                    sel = dr.gather(C.Float, t.array,
-                                    dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
+                    if p == n_planes:                   # every plane kept: no copy
+                        sel = t.array
+                    else:
+                        idx = dr.arange(C.UInt32, p * hw)
+                        sel = dr.gather(C.Float, t.array,
+                                        dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
+                    del t
                     yield mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)), self.levels,
                                     self.wavelet)
             # all planes of a texel side by side, read as packets: see texelstore
             self.store = TexelStore.from_chains(chains(), self.h, self.w, self.levels,
-                                                n_tiles=self.n_views, planes=p)
+                                                n_tiles=self.n_views, planes=p, progress=bar)
             self.channels = self.store.channels
 
-        def _check_memory(self, planes: int, n_planes: int):
-            """Refuse a store of ``planes`` planes (and the decode of one view's
-            ``n_planes`` planes) that cannot be allocated (see :mod:`pwt_mitsuba.limits`)."""
+        def _store_bytes(self, planes: int, levels: int) -> int:
+            """Bytes of a store of ``planes`` planes and ``levels`` mip levels (JIT layout)."""
+            _, _, _, _, _, texels = TexelStore.layout(self.n_views, planes, self.h, self.w,
+                                                      levels)
+            words = sum(part.width for part in WordParts.plan((planes + 1) // 2))
+            return texels * words * 4
+
+        def _auto_levels(self, planes: int):
+            """``mip_levels`` = 0: the most levels (at least 1) within MIP_AUTO_BYTES."""
+            full = self.levels
+            while self.levels > 1 and self._store_bytes(planes, self.levels) > MIP_AUTO_BYTES:
+                self.levels -= 1
+            if self.levels < full:
+                mi.Log(mi.LogLevel.Warn,
+                       f"pwt: {self.filename}: storing {self.levels} of {full} mip levels "
+                       f"({format_bytes(self._store_bytes(planes, self.levels))}; all "
+                       f"{full} would need "
+                       f"{format_bytes(self._store_bytes(planes, full))}): set mip_levels "
+                       f"= {full} to store them; coarser lookups use level {self.levels - 1}")
+
+        def _check_memory(self, planes: int, n_planes: int, levels: int):
+            """Refuse a store of ``planes`` planes and ``levels`` mip levels (and the
+            decode of one view's ``n_planes`` planes) that cannot be allocated (see
+            :mod:`pwt_mitsuba.limits`)."""
             _, _, _, _, per_tile, texels = TexelStore.layout(self.n_views, planes, self.h,
-                                                            self.w, self.levels)
+                                                            self.w, levels)
             channels = planes + planes % 2
             halves = texels * channels
             table = self.n_views * self.n_lights * 64      # tabulated functions, generous
-            # the store (half floats) and one view's planes and mip pyramid as float32
-            nbytes = halves * 2 + per_tile * max(channels, n_planes) * 4 + table
+            # the store (written in place) and one view: its planes, their wavelet
+            # synthesis and mip pyramid as float32, and the half words of a level
+            nbytes = (self._store_bytes(planes, levels) + 3 * self.h * self.w * n_planes * 4
+                      + per_tile * channels * 4 + table)
             check_store(self.filename, nbytes,
-                        [halves, per_tile * channels, self.h * self.w * n_planes],
+                        [halves // 2, per_tile * channels, self.h * self.w * n_planes],
                         what=f"render data ({self.n_views} views of {self.w} x {self.h} texels, "
-                             f"{planes} planes, {self.levels} mip levels)")
+                             f"{planes} planes, {levels} mip levels)")
 
         # -- light basis -------------------------------------------------------------
         def _basis(self, u, v):

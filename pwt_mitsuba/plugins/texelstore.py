@@ -27,10 +27,14 @@ variants keep the same half-rounded values in a host ``array('f')`` and
 slice it.
 
 Stores are built block by block (one view's mip pyramid, or a BTF's
-images of one view): only one block is held as float32 at a time, and the
-half bits go into one host buffer (:class:`_HalfBlocks`), so building the
-store of a 256 x 256 x 81 x 81 BTF (3.4 GB of halves) peaks near its own
-size.
+images of one view): only one block is held as float32 at a time.  A BTF's
+images go into one host buffer of half bits (:class:`_HalfBlocks`), so
+building the store of a 256 x 256 x 81 x 81 BTF (3.4 GB of halves) peaks
+near its own size.  Mip pyramids (:meth:`TexelStore.from_chains`, the
+``pwt`` BSDF) are converted to half bits on the compute backend and
+scattered straight into the final packet arrays, each tile with its own
+power-of-two scale, so nothing is held twice: building the 4.5 GB store of a
+400 x 400 x 151 x 151 file peaks at the store plus one view.
 
 Example
 -------
@@ -177,10 +181,21 @@ class _HalfBlocks:
         self.blocks.append((at, at + n, scale))
         self.pos = at + n
 
-    def finish(self):
+    def finish(self, per_block: bool = False):
         """``(storage, scale)``: ``UInt32`` words of two halves (JIT variants) or a host
-        ``array('f')`` of the half-rounded values (scalar variants)."""
+        ``array('f')`` of the half-rounded values (scalar variants).
+
+        ``per_block`` (scalar variants): keep every block's own scale, folded into
+        its values (``scale`` 1), as :meth:`TexelStore.from_chains` does on JIT variants.
+        """
         import numpy as np
+        if per_block:                                       # scalar stores, tile scales
+            bits, self.bits = self.bits, None
+            vals = bits.view(np.float16).astype(np.float32)
+            for b0, b1, sc in self.blocks:
+                if sc is not None and sc != 1.0:
+                    vals[b0:b1] *= np.float32(sc)
+            return array.array("f", vals.tobytes()), 1.0
         # all-zero blocks (scale None) take part neither in the common scale nor in
         # the rescale: their bits are zero whatever the scale
         scale = max((sc for _, _, sc in self.blocks if sc is not None), default=1.0)
@@ -199,6 +214,33 @@ class _HalfBlocks:
             dr.eval(data)
             return data, scale
         return array.array("f", bits.view(np.float16).astype(np.float32).tobytes()), scale
+
+
+def half_bits(x):
+    """float32 values -> their half-float bits (round to nearest even) in ``UInt32``.
+
+    For the values the stores keep: finite, magnitudes 0 or in [2^-14, 65504]
+    (callers flush smaller ones to zero), where this is exactly NumPy's
+    float32 -> float16 conversion.
+    """
+    b = dr.reinterpret_array(C.UInt32, x)
+    a = b & 0x7FFFFFFF
+    h = ((a + 0xFFF + ((a >> 13) & 1)) >> 13) - 0x1C000
+    return dr.select(a < 0x38800000, 0, ((b >> 16) & 0x8000) | h)
+
+
+def _chain_scale(chain) -> float | None:
+    """:func:`_block_scale` of a whole mip pyramid (list of tensors), one reduction per
+    level."""
+    big = 0.0
+    for t in chain:
+        if dr.width(t.array):
+            a = dr.abs(t.array)
+            m = dr.max(dr.select(dr.isfinite(a), a, math.inf), axis=None)
+            big = max(big, float(m[0] if hasattr(m, "__len__") else m))
+    if not math.isfinite(big):
+        raise ValueError("values to store are not all finite")
+    return 2.0 ** math.ceil(math.log2(big / _HALF_RANGE)) if big > 0 else None
 
 
 def _to_words(flat):
@@ -267,6 +309,32 @@ class WordParts:
             part.data = dr.gather(mi.UInt32, data, r * words + dr.minimum(w, words - 1))
             part.data = dr.select(w < words, part.data, 0)
             dr.eval(part.data)
+
+    @classmethod
+    def zeros(cls, records: int, words: int) -> "WordParts":
+        """All-zero parts, to be filled with :meth:`write` (no host copy)."""
+        self = cls.__new__(cls)
+        self.records, self.words = records, words
+        self.parts = cls.plan(words)
+        for part in self.parts:
+            part.data = dr.zeros(mi.UInt32, records * part.width)
+            dr.eval(part.data)
+        return self
+
+    def write(self, first, count: int, word):
+        """Records ``first .. first + count - 1`` from ``word(record, w)``: the ``UInt32``
+        words ``w`` (per lane) of records ``record`` (0-based within the range).
+
+        ``first`` may be an opaque ``UInt32`` so that one kernel serves every range.
+        """
+        for part in self.parts:
+            idx = dr.arange(mi.UInt32, count * part.width)
+            r = idx // part.width
+            j = idx - r * part.width
+            w = j + part.offset
+            val = dr.select(w < self.words, word(r, dr.minimum(w, self.words - 1)), 0)
+            dr.scatter(part.data, val, (first + r) * part.width + j)
+        dr.eval(*[part.data for part in self.parts])
 
     def nbytes(self) -> int:
         return self.records * sum(p.width for p in self.parts) * 4
@@ -362,21 +430,35 @@ class TexelStore:
     2^28 below the largest magnitude are flushed to zero.
     """
 
-    def __init__(self, blocks, n_tiles: int, planes: int, height: int, width: int, levels: int):
+    def __init__(self, blocks, n_tiles: int, planes: int, height: int, width: int, levels: int,
+                 tile_scales=None):
         """``blocks``: a :class:`_HalfBlocks` (not yet finished) of ``[tile][level][row]
         [column][channel]`` values with ``channels`` = ``planes`` rounded up to even (see
-        :meth:`layout`); use :meth:`from_chains` or :meth:`from_texel_images`."""
+        :meth:`layout`), or (with ``tile_scales``, one power of two per tile) the finished
+        storage: :class:`WordParts` (JIT variants) or an ``array('f')`` of values with
+        the tile scales applied (scalar variants); use :meth:`from_chains` or
+        :meth:`from_texel_images`."""
         self.n_tiles, self.planes, self.levels = n_tiles, planes, levels
         (self.channels, self.level_h, self.level_w, self.level_offset, self.tile_texels,
          self.texels) = self.layout(n_tiles, planes, height, width, levels)
-        if blocks.total != self.texels * self.channels:
-            raise ValueError(f"texel store: {blocks.total} values given, "
-                             f"{self.texels * self.channels} expected")
         self.jit = dr.is_jit_v(mi.Float)
-        self.data, self.scale = blocks.finish()
-        if self.jit:
-            self.data = WordParts(self.data, self.texels, self.channels // 2)
-        self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
+        self.tile_unit = None
+        if tile_scales is None:
+            if blocks.total != self.texels * self.channels:
+                raise ValueError(f"texel store: {blocks.total} values given, "
+                                 f"{self.texels * self.channels} expected")
+            self.data, self.scale = blocks.finish()
+            if self.jit:
+                self.data = WordParts(self.data, self.texels, self.channels // 2)
+            self.unit = self.scale * (_HALF_SCALE if self.jit else 1.0)
+        else:
+            self.data = blocks
+            #: per tile: stored values are the data's divided by ``tile_scales[tile]``
+            self.tile_scales = list(tile_scales)
+            self.scale = max(self.tile_scales, default=1.0)
+            self.unit = _HALF_SCALE if self.jit else 1.0
+            if self.jit:
+                self.tile_unit = mi.Float(self.tile_scales)
         self.lvl_w = dyn_uint(self.level_w)
         self.lvl_h = dyn_uint(self.level_h)
         self.lvl_off = dyn_uint(self.level_offset)
@@ -395,12 +477,16 @@ class TexelStore:
 
     @classmethod
     def from_chains(cls, chains, height: int, width: int, levels: int,
-                    n_tiles: int | None = None, planes: int | None = None):
+                    n_tiles: int | None = None, planes: int | None = None, progress=None):
         """``chains[t][l]``: the ``[P, H >> l, W >> l]`` planes of tile ``t`` at level ``l``.
 
         ``chains`` may be any iterable (e.g. a generator that decodes one view at a
         time: only one tile's pyramid is then held as float32); give ``n_tiles`` and
-        ``planes`` when it is not a sequence.
+        ``planes`` when it is not a sequence.  Each tile gets its own power-of-two
+        scale (``tile_scales``, see :class:`_HalfBlocks`), so a tile is final once
+        written: JIT variants convert it to half bits on the backend and scatter
+        them into the preallocated packet arrays, with one kernel for every tile
+        (offsets and scales opaque).  ``progress`` is called once per tile.
         """
         if n_tiles is None:
             n_tiles = len(chains)
@@ -408,27 +494,59 @@ class TexelStore:
             planes = chains[0][0].shape[0]
         cp, level_h, level_w, offset, per_tile, n = cls.layout(n_tiles, planes, height, width,
                                                                levels)
-        blocks = _HalfBlocks(n * cp)
+        jit = dr.is_jit_v(mi.Float)
+        q = cp // 2
+        if jit:
+            sink = WordParts.zeros(n, q)
+        else:
+            blocks = _HalfBlocks(n * cp)
+        scales = []
         count = 0
         for v, chain in enumerate(chains):
             if v >= n_tiles:
                 raise ValueError(f"texel store: more than {n_tiles} tiles given")
-            flat = dr.zeros(C.Float, per_tile * cp)
             for l in range(levels):
-                h, w = level_h[l], level_w[l]
-                t = chain[l]
-                if tuple(t.shape) != (planes, h, w):
-                    raise ValueError(f"tile {v} level {l}: planes of shape {tuple(t.shape)}, "
-                                     f"expected {(planes, h, w)}")
-                idx = dr.arange(C.UInt32, planes * h * w)
-                k = idx // (h * w)
-                texel = idx - k * (h * w)
-                dr.scatter(flat, t.array, (offset[l] + texel) * cp + k)
-            blocks.add(flat, v * per_tile * cp)
+                if tuple(chain[l].shape) != (planes, level_h[l], level_w[l]):
+                    raise ValueError(f"tile {v} level {l}: planes of shape "
+                                     f"{tuple(chain[l].shape)}, expected "
+                                     f"{(planes, level_h[l], level_w[l])}")
+            if jit:
+                sc = _chain_scale(chain)
+                scales.append(1.0 if sc is None else sc)
+                inv = dr.opaque(C.Float, 1.0 / scales[-1])
+                for l in range(levels):
+                    m = level_h[l] * level_w[l]
+                    vals = chain[l].array
+
+                    def word(r, w, vals=vals, m=m):
+                        r, k = C.UInt32(r), 2 * C.UInt32(w)
+                        lo = dr.gather(C.Float, vals, k * m + r) * inv
+                        hi = dr.gather(C.Float, vals, (k + 1) * m + r, k + 1 < planes) * inv
+                        lo = dr.select(dr.abs(lo) < 2.0 ** -14, 0.0, lo)
+                        hi = dr.select(dr.abs(hi) < 2.0 ** -14, 0.0, hi)
+                        return mi.UInt32(half_bits(lo) | (half_bits(hi) << 16))
+                    sink.write(dr.opaque(mi.UInt32, v * per_tile + offset[l]), m, word)
+            else:
+                flat = dr.zeros(C.Float, per_tile * cp)
+                for l in range(levels):
+                    h, w = level_h[l], level_w[l]
+                    idx = dr.arange(C.UInt32, planes * h * w)
+                    k = idx // (h * w)
+                    texel = idx - k * (h * w)
+                    dr.scatter(flat, chain[l].array, (offset[l] + texel) * cp + k)
+                blocks.add(flat, v * per_tile * cp)
+                sc = blocks.blocks[-1][2]
+                scales.append(1.0 if sc is None else sc)
             count += 1
+            if progress is not None:
+                progress()
         if count != n_tiles:
             raise ValueError(f"texel store: {count} tiles given, {n_tiles} expected")
-        return cls(blocks, n_tiles, planes, height, width, levels)
+        if jit:
+            dr.flush_malloc_cache()          # the per-tile temporaries
+            return cls(sink, n_tiles, planes, height, width, levels, tile_scales=scales)
+        data, _ = blocks.finish(per_block=True)
+        return cls(data, n_tiles, planes, height, width, levels, tile_scales=scales)
 
     @classmethod
     def from_texel_images(cls, images, n_tiles: int, planes: int, height: int, width: int):
@@ -491,6 +609,8 @@ class TexelStore:
         else:
             corners = self._footprint_scalar(view, level, u, v)
         q = self.channels // 2
+        if self.tile_unit is not None:               # each tile's own scale (from_chains)
+            weight = weight * dr.gather(mi.Float, self.tile_unit, mi.UInt32(view))
         # widened halves are value * 2^-112 / scale (see module doc and _HalfBlocks)
         coef = [None if c is None else (c[0], c[1] * self.unit) for c in coef]
         used = [coef[2 * g] is not None or (2 * g + 1 < self.planes and coef[2 * g + 1] is not None)
