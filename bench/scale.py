@@ -1,0 +1,205 @@
+"""How every capability scales to the captures users hold (issue 20): 64^2 .. 400^2 texels x 151 x 151.
+
+    python bench/scale.py [--sizes 64 128 256 400] [--tile FILE.btf] [--data bench-data]
+                          [--spp 8] [--width 160] [--height 120] [--rounds 3]
+                          [--out bench/results/scale.json]
+
+Test data: a synthetic 151 x 151 tile (``pwt-synth leather --size 32 --directions
+ubo151 --spp 4``, written as a DFMF with 48 components per channel; made once in
+``--data`` unless ``--tile`` names a DFMF), repeated to each size as a DFMF with the
+tile's own factors (:func:`encoder.synth.tiled.tile_dfmf`: exact and fast; a
+400 x 400 file is 53 MB, 44 GB decompressed).  Per size, each stage runs in its own
+process, whose peak resident set size (``ru_maxrss``) is reported:
+
+* **read**: decode every view (``BTF.view``), the baseline the encoder is timed against;
+* **encode**: ``pwt-encode`` at the default budget (``--ratio 0.25``, ``--basis auto``,
+  degree by held-out lights): seconds, values per second, file bytes, BTF RMSE over the
+  measured lights (exact);
+* **load**: the ``btf`` BSDF (the ground truth; from the factors) and the ``pwt`` BSDF
+  (the encoded file): seconds, peak RSS, render-time bytes;
+* **render**: ``scenes/all_btf.xml``'s setting (sphere and floor both carry the material,
+  constant sky plus sun) with ``diffuse`` + ``bitmap`` (the BTF's top view at normal light),
+  ``btf`` and ``pwt``; median of ``--rounds`` interleaved renders after a compile render,
+  as ratios to ``diffuse`` + ``bitmap`` measured in the same process.
+
+Times on the shared 2-core machine are noisy: the table reports each stage's seconds
+next to the read of the same size (measured in the same run), and render times only as
+ratios.  Writes ``--out`` (JSON) and the Markdown table beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+
+_STAGE = r'''
+import json, os, resource, statistics, sys, time
+stage, args = sys.argv[1], json.loads(sys.argv[2])
+out = {}
+t0 = time.perf_counter()
+if stage == "read":
+    import drjit as dr
+    from pwt_mitsuba.formats import open_btf
+    with open_btf(args["btf"]) as b:
+        for i in range(b.n_views):
+            dr.eval(b.view(i, check_finite=False))
+        out["values"] = b.n_views * b.n_lights * b.width * b.height * 3
+elif stage == "encode":
+    from pwt_mitsuba.formats import open_btf
+    from encoder.pwt_encode import Target, encode_pwt
+    with open_btf(args["btf"]) as b:
+        rep = encode_pwt(b, args["pwt"], target=Target("ratio", 0.25), max_degree="auto",
+                         progress=False)
+    out.update(bytes=rep["bytes"], budget=rep["budget_bytes"], rmse=rep["rmse"],
+               psnr=rep["psnr"], planes=rep["planes"], rounds=len(rep.get("rate_rounds", [])),
+               stat_passes=rep["stat_passes"], timings=rep["timings"])
+elif stage in ("btf", "pwt"):
+    import mitsuba as mi
+    from pwt_mitsuba.variants import ensure_variant
+    ensure_variant(args["variant"])
+    import pwt_mitsuba
+    pwt_mitsuba.register()
+    bsdf = mi.load_dict({"type": stage, "filename": args[stage]})
+    out["texture_bytes"] = bsdf.texture_bytes()
+elif stage == "render":
+    import mitsuba as mi
+    from pwt_mitsuba.variants import ensure_variant
+    variant = ensure_variant(args["variant"])
+    import pwt_mitsuba
+    pwt_mitsuba.register()
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.formats import open_btf
+    from encoder.render import render
+    sys.path.insert(0, args["bench"])
+    from render_bench import scene_all_dict
+    with open_btf(args["btf"]) as b:
+        tex = C.to_numpy(b.view(0))[0] * 3.14159265      # top view, normal light: an albedo
+    ensure_variant(variant)
+    mi.Bitmap(tex).write(args["albedo"])
+    su, sv = args["uv_scale"]
+    specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
+                 "type": "bitmap", "filename": args["albedo"],
+                 "to_uv": mi.ScalarTransform4f().scale([su, sv, 1])}},
+             "btf": {"type": "btf", "filename": args["btf"], "uv_scale": f"{su}, {sv}"},
+             "pwt": {"type": "pwt", "filename": args["pwt"], "uv_scale": f"{su}, {sv}"}}
+    # one BSDF object per material, shared by the sphere and the floor (as the XML's <ref>)
+    scenes = {k: mi.load_dict(scene_all_dict(mi, mi.load_dict(spec), args["width"],
+                                             args["height"], args["spp"]))
+              for k, spec in specs.items()}
+    for sc in scenes.values():
+        render(sc, args["spp"], 0)                       # compile
+    times = {k: [] for k in scenes}
+    for _ in range(args["rounds"]):
+        for k, sc in scenes.items():
+            times[k].append(render(sc, args["spp"], 0)[1])
+    med = {k: statistics.median(v) for k, v in times.items()}
+    out["time_vs_diffuse_bitmap"] = {k: med[k] / med["diffuse+bitmap"] for k in med}
+out["seconds"] = time.perf_counter() - t0
+out["maxrss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps(out))
+'''
+
+
+def _stage(name, **args):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+    r = subprocess.run([sys.executable, "-c", _STAGE, name, json.dumps(args)],
+                       capture_output=True, text=True, env=env)
+    if r.returncode != 0:
+        raise SystemExit(f"scale: stage {name} failed:\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _tile_source(data, quiet=False):
+    """The 32 x 32 x 151 x 151 synthetic leather tile as a K = 48 DFMF (made once)."""
+    dfmf = os.path.join(data, "leather32-ubo151.btf")
+    if os.path.exists(dfmf):
+        return dfmf
+    from encoder.synth import generate
+    from pwt_mitsuba.formats import write_btf
+    os.makedirs(data, exist_ok=True)
+    btf = generate("leather", size=32, directions="ubo151", spp=4, progress=not quiet)
+    write_btf(btf, dfmf, components=48, progress=not quiet)
+    return dfmf
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256, 400])
+    p.add_argument("--tile", help="a DFMF tile (default: the synthetic leather, made once)")
+    p.add_argument("--data", default=os.path.join(ROOT, "bench-data"))
+    p.add_argument("--spp", type=int, default=8)
+    p.add_argument("--width", type=int, default=160)
+    p.add_argument("--height", type=int, default=120)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--variant", default="llvm_ad_rgb")
+    p.add_argument("--out", default=os.path.join(HERE, "results", "scale.json"))
+    a = p.parse_args(argv)
+    from encoder.synth.tiled import tile_dfmf
+    tile = a.tile or _tile_source(a.data)
+    rows = []
+    for n in a.sizes:
+        stem = os.path.join(a.data, f"scale{n}-ubo151")
+        btf, pwt = stem + ".btf", stem + ".pwt"
+        if not os.path.exists(btf):
+            tile_dfmf(tile, btf, n, n)
+        print(f"scale: {n} x {n}", file=sys.stderr, flush=True)
+        row = {"size": n, "file_bytes": os.path.getsize(btf)}
+        row["read"] = _stage("read", btf=btf)
+        print(f"  read {row['read']['seconds']:.1f} s", file=sys.stderr, flush=True)
+        row["encode"] = _stage("encode", btf=btf, pwt=pwt)
+        print(f"  encode {row['encode']['seconds']:.1f} s", file=sys.stderr, flush=True)
+        for k in ("btf", "pwt"):
+            row[k] = _stage(k, btf=btf, pwt=pwt, variant=a.variant)
+        row["render"] = _stage("render", btf=btf, pwt=pwt, variant=a.variant, bench=HERE,
+                               albedo=stem + "-albedo.exr", uv_scale=[6, 3], spp=a.spp,
+                               width=a.width, height=a.height, rounds=a.rounds)
+        rows.append(row)
+        _write(a, rows)
+
+
+def _gib(b):
+    return f"{b / 2 ** 30:.2f}"
+
+
+def _write(a, rows):
+    res = {"sizes": a.sizes, "spp": a.spp, "film": [a.width, a.height], "rounds": a.rounds,
+           "variant": a.variant, "load_average_1min": os.getloadavg()[0], "rows": rows}
+    os.makedirs(os.path.dirname(a.out), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(res, f, indent=2)
+    md = [f"Scale benchmark (`bench/scale.py`): the synthetic leather tile (32 x 32, 151 x 151 "
+          f"UBO2014 directions, DFMF K = 48) repeated to each size as a DFMF; each stage in its "
+          f"own process (peak RSS = its `ru_maxrss`); render: `scenes/all_btf.xml`'s setting "
+          f"(sphere and floor both carry the material), {a.width} x {a.height}, {a.spp} spp, "
+          f"median of {a.rounds} interleaved renders, as a ratio to `diffuse`+`bitmap` in the "
+          f"same process, {a.variant}; 1-minute load average at the end "
+          f"{res['load_average_1min']:.1f}.", "",
+          "| texels | DFMF bytes | read s | encode s (x read) | encode M values/s | encode peak "
+          "GiB | .pwt bytes | BTF RMSE | `btf` load s / peak GiB | `pwt` load s / peak GiB | "
+          "render bytes `btf` / `pwt` | render time vs diffuse+bitmap `btf` / `pwt` |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        e, rd = r["encode"], r["read"]
+        t = r["render"]["time_vs_diffuse_bitmap"]
+        md.append(
+            f"| {r['size']}^2 | {r['file_bytes']} | {rd['seconds']:.1f} | {e['seconds']:.0f} "
+            f"({e['seconds'] / rd['seconds']:.1f} x) | {rd['values'] / e['seconds'] / 1e6:.1f} "
+            f"| {_gib(e['maxrss'])} | {e['bytes']} | {e['rmse']:.5f} "
+            f"| {r['btf']['seconds']:.1f} / {_gib(r['btf']['maxrss'])} "
+            f"| {r['pwt']['seconds']:.1f} / {_gib(r['pwt']['maxrss'])} "
+            f"| {r['btf']['texture_bytes']} / {r['pwt']['texture_bytes']} "
+            f"| {t['btf']:.2f} / {t['pwt']:.2f} |")
+    with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
+        f.write("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
