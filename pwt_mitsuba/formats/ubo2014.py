@@ -175,6 +175,32 @@ class UBO2014BTF(BTF):
 
     # -- header -------------------------------------------------------------
     def _parse(self, cur: _Cursor):
+        """The whole header: signature, meta block, directions, image size, rotations,
+        then the factorisations' layout (nothing of the factors is read)."""
+        path = cur.path
+        variant, has_rot, meta = self._signature(cur)
+        cosine = self._meta_block(cur, meta)
+        view_dirs, light_dirs = self._directions(cur)
+        width, height = self._image_size(cur, len(light_dirs))
+        if has_rot:
+            self._rotations(cur, meta)
+        rows, cols = len(light_dirs) * len(view_dirs), width * height
+        if variant == "DFMF":
+            self._parse_dfmf(cur, meta, rows, cols, 3)
+        else:
+            self._parse_fmf(cur, meta, rows, cols, 3)
+        if cur.left != 0:
+            raise BTFError(path, f"{cur.left} unexpected bytes after the end of the data "
+                                 f"(corrupt size field?)")
+        super().__init__(path=path, name=os.path.splitext(os.path.basename(path))[0],
+                         width=width, height=height, view_dirs=view_dirs,
+                         light_dirs=light_dirs, cosine_included=cosine, meta=meta)
+        self.variant = variant
+        self.format = "ubo2014-" + variant.lower()
+
+    @staticmethod
+    def _signature(cur):
+        """``(variant, has_rotations, meta)`` from the signature; the cursor ends after it."""
         path = cur.path
         head = cur.fh.read(10)
         if head.startswith(b"!DFMF08FC"):
@@ -193,8 +219,12 @@ class UBO2014BTF(BTF):
             has_rot = _META_MIN <= with_r <= cur.size
         cur.fh.seek(base + (1 if has_rot else 0))
         meta = {"signature": (head[:base + 1] if has_rot else head[:base]).decode("ascii")}
+        return variant, has_rot, meta
 
-        # meta block
+    @staticmethod
+    def _meta_block(cur, meta) -> bool:
+        """Read the meta block into ``meta``; returns the cosine flag (3 channels only)."""
+        path = cur.path
         m0 = cur.pos
         msize = cur.u32("meta block size")
         if msize < _META_MIN or m0 + msize > cur.size:
@@ -240,8 +270,13 @@ class UBO2014BTF(BTF):
         if n_channels != 3:
             raise BTFError(path, f"{n_channels} colour channels; only 3-channel (colour) "
                                  f"BTFs are supported")
+        return cosine
 
-        # direction tables (radians in the file)
+    @staticmethod
+    def _directions(cur):
+        """``(view_dirs, light_dirs)`` from the per-view tables (radians in the file); every
+        view must list the same lights."""
+        path = cur.path
         n_views = cur.u32("view count")
         if n_views == 0:
             raise BTFError(path, "the view count is 0")
@@ -273,12 +308,16 @@ class UBO2014BTF(BTF):
                                          f"tables are not supported")
             vth.append(t)
             vph.append(p)
-        n_lights = len(lights0) // 2
         try:
-            view_dirs = Directions.from_radians(vth, vph)
-            light_dirs = Directions.from_radians(lights0[0::2], lights0[1::2])
+            return (Directions.from_radians(vth, vph),
+                    Directions.from_radians(lights0[0::2], lights0[1::2]))
         except BTFError as e:
             raise BTFError(path, f"direction table: {e.problem}") from None
+
+    @staticmethod
+    def _image_size(cur, n_lights):
+        """``(width, height)``, checked so that one decoded view can be allocated."""
+        path = cur.path
         width, height = cur.unpack("II", "image size")
         if width == 0 or height == 0:
             raise BTFError(path, f"image size {width} x {height} is empty")
@@ -288,28 +327,17 @@ class UBO2014BTF(BTF):
         L.check_elements(path, f"a view of {texels}", n_lights * width * height * 3)
         L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
                       n_lights * width * height * 12)
-        if has_rot:
-            n_rot = cur.u32("rotation count")
-            cur.need(36 * n_rot, f"{n_rot} rotation matrices")
-            rot = cur.read(36 * n_rot, "rotations")
-            meta["n_rotations"] = n_rot
-            if n_rot <= 4096:
-                meta["rotations"] = [list(struct.unpack_from("<9f", rot, 36 * i))
-                                     for i in range(n_rot)]
+        return width, height
 
-        rows, cols = n_lights * n_views, width * height
-        if variant == "DFMF":
-            self._parse_dfmf(cur, meta, rows, cols, n_channels)
-        else:
-            self._parse_fmf(cur, meta, rows, cols, n_channels)
-        if cur.left != 0:
-            raise BTFError(path, f"{cur.left} unexpected bytes after the end of the data "
-                                 f"(corrupt size field?)")
-        super().__init__(path=path, name=os.path.splitext(os.path.basename(path))[0],
-                         width=width, height=height, view_dirs=view_dirs,
-                         light_dirs=light_dirs, cosine_included=cosine, meta=meta)
-        self.variant = variant
-        self.format = "ubo2014-" + variant.lower()
+    @staticmethod
+    def _rotations(cur, meta):
+        n_rot = cur.u32("rotation count")
+        cur.need(36 * n_rot, f"{n_rot} rotation matrices")
+        rot = cur.read(36 * n_rot, "rotations")
+        meta["n_rotations"] = n_rot
+        if n_rot <= 4096:
+            meta["rotations"] = [list(struct.unpack_from("<9f", rot, 36 * i))
+                                 for i in range(n_rot)]
 
     def _factor(self, cur, what, rows_expected, cols_expected, scalar_size, k):
         """Locate S, U, SxV of one factorisation; returns its layout dict."""
@@ -333,7 +361,6 @@ class UBO2014BTF(BTF):
         L.check_elements(path, f"{what}: SxV ({cols} texels x {k2} components)", cols * k2)
         L.check_alloc(path, f"{what}: SxV ({cols} texels x {k2} components, float32)",
                       cols * k2 * 4)
-        cur.need(nbytes, f"{what} ({k2} components, {scalar_size}-byte scalars)")
         s_off = cur.pos
         u_off = s_off + k2 * scalar_size
         v_off = u_off + rows * k2 * scalar_size
