@@ -4,7 +4,9 @@
 * :func:`write_btf` -- write a BTF in the format its output path names.
 
 Supported formats are listed by :func:`pwt_mitsuba.formats.registry.formats`
-and documented in ``docs/formats.md``.
+(and ``pwt-info``); their layouts are documented in ``docs/formats-ubo2003.md``
+(UBO2003/ATRIUM zip and image folders), ``docs/formats-ubo2014.md`` (DFMF/FMF)
+and ``docs/rawbtf.md`` (``.rbtf``).
 
 Example
 -------
