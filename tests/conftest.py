@@ -34,6 +34,11 @@ def analytic_view(i, views: Directions, lights: Directions, width: int, height: 
     return C.TensorXf(v, shape=(nl, height, width, 3))
 
 
+def max_abs_diff(a, b):
+    """Largest absolute difference of two tensors' values."""
+    return float(dr.max(dr.abs(a.array - b.array), axis=None)[0])
+
+
 def make_btf(width=6, height=4, rings=SMALL_RINGS, name="analytic"):
     d = Directions.from_rings(rings)
     return FunctionBTF(lambda i: analytic_view(i, d, d, width, height), d, d, width, height,

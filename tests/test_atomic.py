@@ -16,7 +16,7 @@ import threading
 import pytest
 
 from conftest import make_btf
-from test_core import _valid_file
+from test_rawbtf import _valid_file
 from test_faults import _SLOW, _env, listing, small, state
 from pwt_mitsuba import atomic
 from pwt_mitsuba import compute as C
