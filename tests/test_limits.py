@@ -52,7 +52,7 @@ import json, os, resource, sys, time
 from conftest import analytic_view
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.directions import Directions
-from encoder.pwt_encode import Target, encode_pwt
+from encoder.pwt import Target, encode_pwt
 size, out = int(sys.argv[1]), sys.argv[2]
 d = Directions.ubo81()
 b = FunctionBTF(lambda i: analytic_view(i, d, d, size, size), d, d, size, size, name="limit")
@@ -82,7 +82,7 @@ def _dfmf_151(path, w=64, h=64, k=4, seed=3):
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.btf import FunctionBTF
     from pwt_mitsuba.directions import Directions
-    from pwt_mitsuba.formats.ubo2014 import _header_bytes
+    from pwt_mitsuba.formats.dfmf_writer import _header_bytes
     d = Directions.ubo151()
     shell = FunctionBTF(lambda i: C.zeros((151, h, w, 3)), d, d, w, h, name="dome")
     rng = np.random.default_rng(seed)
@@ -146,7 +146,7 @@ stage, src, out = sys.argv[1], sys.argv[2], sys.argv[3]
 t = time.perf_counter()
 if stage == "encode":
     from encoder import open_btf
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     rep = encode_pwt(open_btf(src), out, target=Target("ratio", 0.25), progress=False)
     info = {"bytes": rep["bytes"], "budget": rep["budget_bytes"], "rmse": rep["rmse"]}
 else:

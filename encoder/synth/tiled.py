@@ -34,7 +34,8 @@ import struct
 
 from pwt_mitsuba.atomic import atomic_output
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.formats.ubo2014 import UBO2014BTF, _header_bytes
+from pwt_mitsuba.formats.dfmf_writer import _header_bytes
+from pwt_mitsuba.formats.ubo2014 import UBO2014BTF
 
 __all__ = ["tile_dfmf"]
 
