@@ -157,12 +157,7 @@ class DirectionMap:
         P = self.points
         T = self.triangles
         nt = len(T)
-        ax = C.Float([P[a][0] for a, _, _ in T])
-        ay = C.Float([P[a][1] for a, _, _ in T])
-        bx = C.Float([P[b][0] for _, b, _ in T])
-        by = C.Float([P[b][1] for _, b, _ in T])
-        cx = C.Float([P[c][0] for _, _, c in T])
-        cy = C.Float([P[c][1] for _, _, c in T])
+        ax, ay, bx, by, cx, cy = self._vertex_arrays()
         # differences of two vertex coordinates in double precision, then rounded, like
         # the plain scan this reproduces
         eyy = C.Float([P[c][1] - P[a][1] for a, _, c in T])
@@ -183,20 +178,48 @@ class DirectionMap:
             w2 = 1.0 - w0 - w1
             return dr.minimum(dr.minimum(w0, w1), w2)
 
-        def reduce(chunks, best, best_id, maxima=True):
-            """``chunks``: callables giving ``(triangle, texel, score)`` lanes.  The
-            largest score per texel first, then the lowest triangle index reaching it."""
-            for chunk in chunks if maxima else ():
-                t, texel, m = chunk()
-                dr.scatter_reduce(dr.ReduceOp.Max, best, m, texel, m == m)   # NaN never wins
-                dr.eval(best)
-            for chunk in chunks if best_id is not None else ():
-                t, texel, m = chunk()
-                tie = (m == m) & (m == dr.gather(C.Float, best, texel))
-                dr.scatter_reduce(dr.ReduceOp.Min, best_id, t, texel, tie)
-                dr.eval(best_id)
+        inside = self._row_chunks(score)
+        _reduce(inside, best, None)
+        # texels outside the hull (no triangle covers their centre)
+        miss = dr.compress(best < 0.0)
+        nm = dr.width(miss)
+        if nm and nt * nm <= _EXACT_OUTSIDE:
+            # every triangle, as the definition says
+            per = max(1, _CHUNK // nm)
+            chunks = []
+            for t0 in range(0, nt, per):
+                def chunk(t0=t0):
+                    k = min(per, nt - t0)
+                    lane = dr.arange(C.UInt32, nm * k)
+                    t = lane // nm + t0
+                    texel = dr.gather(C.UInt32, miss, lane % nm)
+                    return t, texel, score(t, texel % r, texel // r)
+                chunks.append(chunk)
+            # the maxima of both candidate sets first, then the lowest index reaching them
+            _reduce(chunks, best, None)
+            _reduce(inside + chunks, best, best_id, maxima=False)
+        else:
+            _reduce(inside, best, best_id, maxima=False)
+            if nm:
+                self._outside_near_hull(miss, score, best, best_id)
+        best_id = dr.select(best_id == 0xFFFFFFFF, 0, best_id)
+        dr.eval(best_id)
+        return [int(x) for x in best_id]
 
-        # rows of each triangle's bounding box (texel-centre coordinates, one texel margin)
+    def _vertex_arrays(self):
+        """The triangles' vertex coordinates ``(ax, ay, bx, by, cx, cy)``, float32 arrays."""
+        P, T = self.points, self.triangles
+        return tuple(C.Float([P[tri[k]][j] for tri in T]) for k in range(3) for j in range(2))
+
+    def _row_chunks(self, score):
+        """Candidate (triangle, texel) lanes of the map, as chunks: each triangle's
+        bounding-box rows (texel-centre coordinates, one texel margin), each row's span
+        widened by a texel; ``score(t, x, y)`` scores a lane."""
+        r = self.res
+        P = self.points
+        T = self.triangles
+        ax, ay, bx, by, cx, cy = self._vertex_arrays()
+
         def tx(x):                                           # continuous texel coordinate
             return (x + 1.0) * 0.5 * r - 0.5
         rows = []
@@ -257,37 +280,10 @@ class DirectionMap:
                     xx = dr.gather(C.UInt32, rows_x, row) + lane - dr.gather(C.UInt32, first, row)
                     return tt, yy * r + xx, score(tt, xx, yy)
                 chunks.append(chunk)
-            inside = chunks
-            reduce(chunks, best, None)
-        else:
-            inside = []
-        # texels outside the hull (no triangle covers their centre)
-        miss = dr.compress(best < 0.0)
-        nm = dr.width(miss)
-        if nm and nt * nm <= _EXACT_OUTSIDE:
-            # every triangle, as the definition says
-            per = max(1, _CHUNK // nm)
-            chunks = []
-            for t0 in range(0, nt, per):
-                def chunk(t0=t0):
-                    k = min(per, nt - t0)
-                    lane = dr.arange(C.UInt32, nm * k)
-                    t = lane // nm + t0
-                    texel = dr.gather(C.UInt32, miss, lane % nm)
-                    return t, texel, score(t, texel % r, texel // r)
-                chunks.append(chunk)
-            # the maxima of both candidate sets first, then the lowest index reaching them
-            reduce(chunks, best, None)
-            reduce(inside + chunks, best, best_id, maxima=False)
-        else:
-            reduce(inside, best, best_id, maxima=False)
-            if nm:
-                self._outside_near_hull(miss, score, reduce, best, best_id)
-        best_id = dr.select(best_id == 0xFFFFFFFF, 0, best_id)
-        dr.eval(best_id)
-        return [int(x) for x in best_id]
+            return chunks
+        return []
 
-    def _outside_near_hull(self, miss, score, reduce, best, best_id):
+    def _outside_near_hull(self, miss, score, best, best_id):
         """Large sets: texels ``miss`` outside the hull take the triangle containing their
         centre pulled radially onto the hull (:meth:`clamp`), found among the hull
         triangles near the centre's angle and their neighbours."""
@@ -333,7 +329,7 @@ class DirectionMap:
                 t = dr.gather(C.UInt32, table, kb * width + j)
                 return t, slot, score(t, px, py)
             chunks.append(chunk)
-        reduce(chunks, inner, inner_id)
+        _reduce(chunks, inner, inner_id)
         dr.scatter(best, inner, miss)
         dr.scatter(best_id, inner_id, miss)
 
@@ -420,3 +416,17 @@ class DirectionMap:
             "res": self.res,
             "n_angles": self.n_angles,
         }
+
+
+def _reduce(chunks, best, best_id, maxima=True):
+    """``chunks``: callables giving ``(triangle, texel, score)`` lanes.  The
+    largest score per texel first, then the lowest triangle index reaching it."""
+    for chunk in chunks if maxima else ():
+        t, texel, m = chunk()
+        dr.scatter_reduce(dr.ReduceOp.Max, best, m, texel, m == m)   # NaN never wins
+        dr.eval(best)
+    for chunk in chunks if best_id is not None else ():
+        t, texel, m = chunk()
+        tie = (m == m) & (m == dr.gather(C.Float, best, texel))
+        dr.scatter_reduce(dr.ReduceOp.Min, best_id, t, texel, tie)
+        dr.eval(best_id)
