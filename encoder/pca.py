@@ -7,8 +7,9 @@ light.  The eigen-images are the top eigenvectors of the small
 found by subspace iteration whose tiny Rayleigh-Ritz problems go to
 :func:`pwt_mitsuba.linalg.eigh`.  Images are stored as bytes with a float scale
 and bias each, weights as float32 (exact weights are refitted to the
-quantised images).  Unmeasured lights get inverse-distance weights of the three
-nearest measured lights (see :meth:`pwt_mitsuba.pwtfile.PWTBTF.eval_view`).
+quantised images).  Unmeasured lights interpolate the weights barycentrically
+over the Delaunay triangulation of the measured lights (see
+:meth:`pwt_mitsuba.pwtfile.PWTBTF.eval_view`).
 
 Example
 -------
@@ -33,7 +34,9 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import linalg
 from pwt_mitsuba.btf import BTF
+from pwt_mitsuba.container import view_bytes
 from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.kinds import PCAKind
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import pca_block, pca_header, write_pwt
 
@@ -41,10 +44,10 @@ __all__ = ["encode_pca", "pca_view_block", "pca_bytes", "top_eigvecs"]
 
 
 def pca_bytes(btf: BTF, components: int) -> int:
-    """Payload size of a K-component per-view PCA (without the file header)."""
-    hw3 = btf.width * btf.height * 3
-    k = components
-    return btf.n_views * (20 + 4 + 8 * (k + 1) + 4 * btf.n_lights * k + (k + 1) * hw3)
+    """Payload size of a K-component per-view PCA (without the file header): per view,
+    its block and view table entry."""
+    block = PCAKind.block_bytes(components, btf.n_lights, btf.width * btf.height)
+    return btf.n_views * view_bytes(block)
 
 
 def top_eigvecs(G, n, k, iters=12, start=None):

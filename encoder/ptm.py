@@ -27,7 +27,8 @@ Example
 >>> b = FunctionBTF(lambda i: C.full((15, 4, 4, 3), 0.5), d, d, 4, 4)
 >>> p = os.path.join(tempfile.mkdtemp(), "x.pwt")
 >>> r = encode_ptm(b, p, progress=False)
->>> r["bytes"] - r["header_bytes"] == 15 * (48 + 18 * 16) + 15 * 20
+>>> from pwt_mitsuba.container import view_bytes
+>>> r["bytes"] - r["header_bytes"] == 15 * view_bytes(48 + 18 * 16)
 True
 """
 
@@ -40,6 +41,7 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.atomic import atomic_output
 from pwt_mitsuba.btf import BTF
+from pwt_mitsuba.container import fixed_bytes
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import header_bytes, ptm_block, ptm_header, write_pwt
@@ -149,7 +151,7 @@ def encode_ptm(btf: BTF, path, *, kind="ptm-rgb", progress=True, inputs=()) -> d
             yield b
 
     size = write_pwt(path, hdr, blocks(), inputs=[btf.path, *inputs])
-    hb = 8 + 8 + len(header_bytes(hdr)) + 4 + 4
+    hb = fixed_bytes(len(header_bytes(hdr)))       # the container without its views
     return {"path": os.fspath(path), "kind": kind, "bytes": size, "header_bytes": hb,
             "ptm_rgb_bytes": 18 * btf.width * btf.height * btf.n_views}
 

@@ -13,7 +13,11 @@ Layout (little-endian)::
 
 :class:`ContainerReader` validates everything against the file length before
 anything is allocated and returns checked blocks; :func:`write_container`
-streams blocks into a file that appears only when complete.
+streams blocks into a file that appears only when complete.  The sizes of
+the layout's parts are named here once (:data:`PREFIX_BYTES`,
+:data:`CRC_BYTES`, :data:`VIEW_ENTRY_BYTES`) and added up by
+:func:`fixed_bytes`, :func:`view_bytes` and :func:`file_bytes`; nothing else
+should re-derive them.
 
 Example
 -------
@@ -23,6 +27,8 @@ Example
 >>> r = ContainerReader(p, b"EXAMPLE\\x00", 1, "example file")
 >>> r.header_bytes, r.read_table(2), r.block(1)
 (b'{}', 2, b'cde')
+>>> os.path.getsize(p) == file_bytes(2, [2, 3]) == fixed_bytes(2) + view_bytes(2) + view_bytes(3)
+True
 """
 
 from __future__ import annotations
@@ -33,11 +39,46 @@ import zlib
 
 from .atomic import atomic_output
 from .errors import BTFError
-from .limits import MAX_DIRECTIONS, MAX_HEADER_BYTES, check_directions, check_regular_file
+from .limits import (
+    MAX_DIRECTIONS,
+    MAX_HEADER_BYTES,
+    check_directions,
+    check_regular_file,
+)
 
-__all__ = ["ContainerReader", "write_container", "ENTRY"]
+__all__ = ["ContainerReader", "write_container", "ENTRY", "PREFIX_BYTES", "CRC_BYTES",
+           "VIEW_ENTRY_BYTES", "fixed_bytes", "view_bytes", "file_bytes", "table_offset"]
 
+#: one view table entry: u64 offset, u64 stored length, u32 CRC-32 of the block
 ENTRY = struct.Struct("<QQI")
+#: bytes of a view table entry (20)
+VIEW_ENTRY_BYTES = ENTRY.size
+#: bytes before the header: 8-byte signature, u32 version, u32 header length (16)
+PREFIX_BYTES = 16
+#: bytes of a CRC-32 field (the header's, the view table's)
+CRC_BYTES = 4
+
+
+def table_offset(header_len: int) -> int:
+    """File offset of the view table after a header of ``header_len`` bytes."""
+    return PREFIX_BYTES + header_len + CRC_BYTES
+
+
+def fixed_bytes(header_len: int) -> int:
+    """Bytes of a container that do not grow with its views: signature, version,
+    header length, the ``header_len`` header bytes and the two CRC fields."""
+    return table_offset(header_len) + CRC_BYTES
+
+
+def view_bytes(block_len: int) -> int:
+    """Bytes one view adds to a container: its block and its view table entry."""
+    return block_len + VIEW_ENTRY_BYTES
+
+
+def file_bytes(header_len: int, block_lens) -> int:
+    """Size of a container file with a ``header_len``-byte header and blocks of
+    ``block_lens`` bytes (what :func:`write_container` writes)."""
+    return fixed_bytes(header_len) + sum(view_bytes(n) for n in block_lens)
 
 
 class ContainerReader:
@@ -86,11 +127,11 @@ class ContainerReader:
         if hlen > MAX_HEADER_BYTES:
             raise BTFError(self.path, f"header length field {hlen} is more than the "
                                       f"{MAX_HEADER_BYTES} bytes a header may have")
-        if hlen > self.size - 20:
+        if table_offset(hlen) > self.size:
             raise BTFError(self.path, f"file is truncated (header length {hlen}, file size "
                                       f"{self.size})")
         self.header_bytes = self._read(hlen, "header")
-        (hcrc,) = struct.unpack("<I", self._read(4, "header checksum"))
+        (hcrc,) = struct.unpack("<I", self._read(CRC_BYTES, "header checksum"))
         if zlib.crc32(self.header_bytes) != hcrc:
             raise BTFError(self.path, "header checksum mismatch (file is corrupt)")
 
@@ -98,10 +139,10 @@ class ContainerReader:
         """Read and check the view table of ``n_views`` entries; returns ``n_views``."""
         check_directions(self.path, "view table", n_views, MAX_DIRECTIONS)
         tsize = n_views * ENTRY.size
-        if self.fh.tell() + tsize + 4 > self.size:
+        if self.fh.tell() + tsize + CRC_BYTES > self.size:
             raise BTFError(self.path, "file is truncated (in the view table)")
         table = self._read(tsize, "view table")
-        (tcrc,) = struct.unpack("<I", self._read(4, "view table checksum"))
+        (tcrc,) = struct.unpack("<I", self._read(CRC_BYTES, "view table checksum"))
         if zlib.crc32(table) != tcrc:
             raise BTFError(self.path, "view table checksum mismatch (file is corrupt)")
         start = self.fh.tell()
@@ -146,7 +187,7 @@ def write_container(path, magic: bytes, version: int, header_bytes: bytes, block
             f.write(header_bytes)
             f.write(struct.pack("<I", zlib.crc32(header_bytes)))
             table_pos = f.tell()
-            f.write(b"\0" * (n_views * ENTRY.size + 4))
+            f.write(b"\0" * (n_views * VIEW_ENTRY_BYTES + CRC_BYTES))
             entries = []
             for blk in blocks:
                 entries.append((f.tell(), len(blk), zlib.crc32(blk)))

@@ -17,20 +17,21 @@ reconstructed: the inverse transform precomputed on the polynomial
 coefficients) as a compute-backend tensor ``[n_planes, H, W]``, which is what
 the ``pwt`` plugin turns into mipmapped textures.
 
+Every function here asks the file's kind (:mod:`pwt_mitsuba.kinds`, ``f.spec``):
+a new kind only has to implement ``plane_layout``, ``view_planes`` and
+``tabulated_functions`` there.
+
 Example
 -------
->>> spec_names = ("pwt", "ptm-rgb", "ptm-lrgb", "pca")
->>> all(k in spec_names for k in ("pwt", "pca"))
-True
+>>> from pwt_mitsuba.kinds import PTMRGBKind
+>>> PTMRGBKind().plane_layout()["n_planes"]
+18
 """
 
 from __future__ import annotations
 
 import struct
 
-import drjit as dr
-
-from . import compute as C
 from .errors import BTFError
 
 __all__ = ["view_planes", "plane_layout", "tabulated_functions", "pca_weights"]
@@ -45,22 +46,7 @@ def plane_layout(f) -> dict:
     function 0 is the mean (b_0 = 1); for ``pwt`` the ``n_basis`` polynomials
     come first, then the file's ``pca_max`` tabulated functions (per view).
     """
-    if f.kind == "pwt":
-        return {"kind": "pwt", "n_basis": f.n_funcs, "n_colour": 3, "n_planes": 3 * f.n_funcs}
-    if f.kind == "ptm-rgb":
-        return {"kind": "ptm-rgb", "n_basis": 6, "n_colour": 3, "n_planes": 18}
-    if f.kind == "ptm-lrgb":
-        return {"kind": "ptm-lrgb", "n_basis": 6, "n_colour": 1, "n_planes": 9}
-    if f.kind == "pca":
-        k = f.components
-        return {"kind": "pca", "n_basis": k + 1, "n_colour": 3, "n_planes": 3 * (k + 1)}
-    raise BTFError(f.path, f"unknown kind {f.kind!r}")
-
-
-def _u8(blob, offset, count):
-    import numpy as np
-    return C.Float(np.frombuffer(blob, dtype=np.uint8, offset=offset, count=count)
-                   .astype(np.float32))
+    return f.spec.plane_layout()
 
 
 def view_planes(f, i: int):
@@ -68,57 +54,8 @@ def view_planes(f, i: int):
 
     Plane order: basis function major, colour channel minor (``k * n_colour + j``).
     """
-    hw = f.width * f.height
-    lay = plane_layout(f)
-    if f.kind == "pwt":
-        c = f.coefficients(i)                                # [nb, 3, H, W]
-        return C.TensorXf(c.array, shape=(lay["n_planes"], f.height, f.width))
-    blob = f._block(i)
     try:
-        if f.kind in ("ptm-rgb", "ptm-lrgb"):
-            sc = struct.unpack_from("<6f", blob, 0)
-            bi = struct.unpack_from("<6i", blob, 24)
-            scale, bias = C.Float(sc), C.Float([float(b) for b in bi])
-            if f.kind == "ptm-rgb":
-                raw = _u8(blob, 48, 18 * hw)                 # [3][hw][6]
-                p = dr.arange(C.UInt32, 18 * hw)             # plane-major output [6][3][hw]
-                k = p // (3 * hw)
-                r = p - k * (3 * hw)
-                ch = r // hw
-                t = r - ch * hw
-                v = dr.gather(C.Float, raw, (ch * hw + t) * 6 + k)
-                out = (v - dr.gather(C.Float, bias, k)) * dr.gather(C.Float, scale, k)
-                return C.TensorXf(out, shape=(18, f.height, f.width))
-            (rgb_scale,) = struct.unpack_from("<f", blob, 48)
-            lum = _u8(blob, 52, 6 * hw)                      # [hw][6]
-            rgb = _u8(blob, 52 + 6 * hw, 3 * hw)             # [hw][3]
-            p = dr.arange(C.UInt32, 6 * hw)
-            k = p // hw
-            t = p - k * hw
-            L = (dr.gather(C.Float, lum, t * 6 + k) - dr.gather(C.Float, bias, k)) \
-                * dr.gather(C.Float, scale, k)
-            p3 = dr.arange(C.UInt32, 3 * hw)
-            ch = p3 // hw
-            t3 = p3 - ch * hw
-            R = dr.gather(C.Float, rgb, t3 * 3 + ch) * (rgb_scale / 255.0)
-            out = dr.zeros(C.Float, 9 * hw)
-            dr.scatter(out, L, p)
-            dr.scatter(out, R, 6 * hw + p3)
-            return C.TensorXf(out, shape=(9, f.height, f.width))
-        # pca: mean + K eigen-images, u8 [K+1][row][column][rgb] with scale/bias per image
-        (k,) = struct.unpack_from("<I", blob, 0)
-        sc = struct.unpack_from(f"<{k + 1}f", blob, 4)
-        bi = struct.unpack_from(f"<{k + 1}f", blob, 4 + 4 * (k + 1))
-        off = 4 + 8 * (k + 1) + 4 * f.n_lights * k
-        raw = _u8(blob, off, (k + 1) * hw * 3)
-        p = dr.arange(C.UInt32, (k + 1) * 3 * hw)           # [K+1][3][hw]
-        j = p // (3 * hw)
-        r = p - j * (3 * hw)
-        ch = r // hw
-        t = r - ch * hw
-        v = dr.gather(C.Float, raw, (j * hw + t) * 3 + ch)
-        out = v * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
-        return C.TensorXf(out, shape=(3 * (k + 1), f.height, f.width))
+        return f.spec.view_planes(f, i)
     except (struct.error, ValueError) as e:
         raise BTFError(f.path, f"view {i} block is malformed ({e})") from None
 
@@ -130,17 +67,9 @@ def tabulated_functions(f, i: int) -> tuple:
     the view's principal light functions, padded with zeros to the file's
     ``pca_max``; other kinds: ``(0, [])``.
     """
-    if f.kind == "pca":
-        return f.components, pca_weights(f, i)
-    if f.kind == "pwt" and f.pca_max:
-        k, funcs = f.pca_functions(i)
-        K, L = f.pca_max, f.n_lights
-        return K, [funcs[t * L + l] if t < k else 0.0 for l in range(L) for t in range(K)]
-    return 0, []
+    return f.spec.tabulated_functions(f, i)
 
 
 def pca_weights(f, i: int) -> list:
     """PCA only: the per-light weights of view ``i``, flat ``[light][K]``."""
-    blob = f._block(i)
-    (k,) = struct.unpack_from("<I", blob, 0)
-    return list(struct.unpack_from(f"<{f.n_lights * k}f", blob, 4 + 8 * (k + 1)))
+    return f.spec.weights(f._block(i))

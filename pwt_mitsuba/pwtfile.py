@@ -62,6 +62,20 @@ from .container import ContainerReader, write_container
 from .directions import Directions
 from .errors import BTFError
 from .formats.registry import Format, register
+from .kinds import (
+    KINDS,
+    LZMA_FILTERS,
+    OPPONENT,
+    PCA_SCALE,
+    PTMLRGBKind,
+    PTMRGBKind,
+    PWTKind,
+    kind_class,
+    monomial_exponents,
+    monomial_rows,
+    n_monomials,
+    ptm_rows,
+)
 
 __all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "header_bytes", "pwt_header",
            "ptm_header", "pca_header", "ptm_block", "pca_block", "pwt_block",
@@ -71,39 +85,10 @@ __all__ = ["MAGIC", "VERSION", "KINDS", "PWTBTF", "open_pwt", "write_pwt", "head
 MAGIC = b"PWTFILE\x00"
 #: newest format version; version 1 ``pwt`` blocks have no tabulated light bases
 VERSION = 2
-#: tabulated light functions are stored as int16 = round(value * PCA_SCALE)
-PCA_SCALE = 32767.0
-KINDS = ("pwt", "ptm-rgb", "ptm-lrgb", "pca")
 
-#: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
-OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
-            (1 / math.sqrt(2), 0.0, -1 / math.sqrt(2)),
-            (1 / math.sqrt(6), -2 / math.sqrt(6), 1 / math.sqrt(6)))
-
-#: the LZMA2 raw stream settings of ``pwt`` view blocks
-LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0}]
-
-
-# -- polynomial bases -------------------------------------------------------------
-def n_monomials(degree: int) -> int:
-    """Number of bivariate monomials of total degree <= ``degree``."""
-    return (degree + 1) * (degree + 2) // 2 if degree >= 0 else 0
-
-
-def monomial_exponents(degree: int) -> list:
-    """Graded order of monomials u**i v**j: degree 0, then 1 (u, v), 2 (u2, uv, v2) ..."""
-    return [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
-
-
-def monomial_rows(dirs: Directions, degree: int) -> list:
-    """Design matrix (list of rows) of graded monomials in paraboloid (u, v)."""
-    ex = monomial_exponents(degree)
-    return [[u ** i * v ** j for i, j in ex] for u, v in dirs.paraboloid()]
-
-
-def ptm_rows(dirs: Directions) -> list:
-    """Malzbender's PTM design matrix: (lu^2, lv^2, lu lv, lu, lv, 1) with (lu, lv) = (x, y)."""
-    return [[x * x, y * y, x * y, x, y, 1.0] for x, y, _ in dirs.xyz()]
+# the light bases (n_monomials, monomial_exponents, monomial_rows, ptm_rows), OPPONENT,
+# LZMA_FILTERS, PCA_SCALE and KINDS live in :mod:`pwt_mitsuba.kinds`; they are
+# re-exported here
 
 
 # -- headers and blocks (writers) -------------------------------------------------
@@ -149,13 +134,11 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
 def ptm_header(*, name, width, height, view_dirs, light_dirs, kind="ptm-rgb",
                cosine_included=True, meta=None):
     """Header of a ``ptm-rgb`` / ``ptm-lrgb`` file."""
-    if kind not in ("ptm-rgb", "ptm-lrgb"):
+    spec = {c.name: c for c in (PTMRGBKind, PTMLRGBKind)}.get(kind)
+    if spec is None:
         raise BTFError(None, f"unknown PTM kind {kind!r}")
     h = _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta)
-    h.update({"light_coords": "ptm-xy", "codec": "none",
-              "layout": "f32 scale[6], i32 bias[6], "
-                        + ("u8 coefficients[channel][row][column][6]" if kind == "ptm-rgb"
-                           else "f32 rgb_scale, u8 luminance[row][column][6], u8 rgb[row][column][3]")})
+    h.update({"light_coords": "ptm-xy", "codec": "none", "layout": spec.layout})
     return h
 
 
@@ -254,21 +237,6 @@ def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
 
 
 # -- reader -----------------------------------------------------------------------
-def _colour_to_rgb(opp, n, hw):
-    """[n, 3 (opponent), hw] flat -> [n, hw, 3] RGB flat."""
-    p = dr.arange(C.UInt32, n * hw * 3)
-    c = p % 3
-    q = p // 3
-    k = q // hw
-    t = q - k * hw
-    out = C.Float(0.0)
-    for j in range(3):
-        v = dr.gather(C.Float, opp, (k * 3 + j) * hw + t)
-        w = dr.select(c == 0, OPPONENT[j][0], dr.select(c == 1, OPPONENT[j][1], OPPONENT[j][2]))
-        out = out + w * v
-    return out
-
-
 class PWTBTF(BTF):
     """A compressed BTF read from a ``.pwt`` file (any kind)."""
 
@@ -290,8 +258,7 @@ class PWTBTF(BTF):
         if not isinstance(h, dict):
             raise BTFError(path, f"header must be a JSON object, not {type(h).__name__}")
         kind = h.get("kind")
-        if kind not in KINDS:
-            raise BTFError(path, f"unknown .pwt kind {kind!r} (known: {', '.join(KINDS)})")
+        spec_class = kind_class(path, kind)
         for key in ("width", "height", "view_dirs", "light_dirs"):
             if key not in h:
                 raise BTFError(path, f"header has no field {key}")
@@ -317,86 +284,29 @@ class PWTBTF(BTF):
         L.check_elements(path, f"a view of {texels}", self.n_lights * width * height * 3)
         L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
                       self.n_lights * width * height * 12)
+        self.spec = spec_class(path, self._c.version, self.n_lights, width, height)
         try:
-            self._setup_kind(h)
+            self.spec.parse(h)
         except BTFError as e:
             raise BTFError(path, e.problem) from None
         except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
         self._c.read_table(self.n_views)
-
-    def _setup_kind(self, h):
-        from . import wavelets
-        path = self.path
-        hw = self.width * self.height
-
-        def num(key, default=None):
-            if key not in h and default is not None:
-                return float(default)
-            return L.check_number(path, key, h[key])
-
-        if self.kind == "pwt":
-            self.wavelet = h["wavelet"]
-            if not isinstance(self.wavelet, str):
-                raise ValueError(f"wavelet must be a string, not {self.wavelet!r}")
-            # before anything computes 4 ** depth or 1 << depth
-            self.depth = L.check_int(path, "depth", h["depth"], 0, 30)
-            self.max_degree = L.check_int(path, "max_degree", h["max_degree"], 0, 64)
-            if not isinstance(h["basis"], list) or not isinstance(h["shells"], list) or \
-                    not isinstance(h["subband_scale"], list) or \
-                    not all(isinstance(r, list) for r in h["basis"]):
-                raise ValueError("basis, shells and subband_scale must be lists")
-            self.shells = [L.check_int(path, f"shells[{d}]", x, 0, n_monomials(d) - n_monomials(d - 1))
-                           for d, x in enumerate(h["shells"])]
-            self.basis = [[L.check_number(path, f"basis[{t}][{k}]", x) for k, x in enumerate(r)]
-                          for t, r in enumerate(h["basis"])]
-            self.step = num("step")
-            self.subband_scale = [L.check_number(path, f"subband_scale[{s}]", x)
-                                  for s, x in enumerate(h["subband_scale"])]
-            self.bits = L.check_int(path, "bits", h["bits"], 1, 32)
-            self.n_basis = sum(self.shells)
-            pmax = min(255, self.n_lights)
-            self.pca_max = L.check_int(path, "pca_max", h.get("pca_max", 0), 0, pmax) \
-                if self._c.version >= 2 else 0
-            self.pca_scale = num("pca_scale", PCA_SCALE)
-            if not (math.isfinite(self.pca_scale) and self.pca_scale > 0):
-                raise ValueError(f"pca_scale {self.pca_scale} is not positive")
-            if not math.isfinite(self.step):
-                raise ValueError(f"step {self.step} is not finite")
-            self.n_funcs = self.n_basis + self.pca_max
-            wavelets.check_shape(self.height, self.width, self.depth)
-            ns = 4 ** self.depth
-            if len(self.subband_scale) != ns:
-                raise ValueError(f"{len(self.subband_scale)} subband scales for {ns} subbands")
-            if len(self.shells) != self.max_degree + 1:
-                raise ValueError("shells do not match max_degree")
-            if len(self.basis) != n_monomials(self.max_degree) or \
-                    any(len(r) != self.n_basis for r in self.basis):
-                raise ValueError("basis matrix does not match max_degree and shells")
-            what = f"{self.n_funcs} x 3 coefficient images of {hw} texels"
-            L.check_elements(path, what, self.n_funcs * 3 * hw)
-            L.check_alloc(path, what + " (float32)", self.n_funcs * 3 * hw * 4)
-            self.cum = [0]
-            for s in self.shells:
-                self.cum.append(self.cum[-1] + s)
-            # the largest payload a view block may decompress to (every band stored)
-            self.max_payload = (2 * 3 * ns + 1 + 2 * self.pca_max * self.n_lights
-                                + (self.bits + 7) // 8 * self.n_funcs * 3 * hw)
-        elif self.kind == "ptm-rgb":
-            self.fixed_size = 48 + 18 * hw
-        elif self.kind == "ptm-lrgb":
-            self.fixed_size = 52 + 9 * hw
-        elif self.kind == "pca":
-            k = L.check_int(path, "components", h["components"], 0, self.n_lights)
-            self.components = k
-            self.fixed_size = 4 + 8 * (k + 1) + 4 * self.n_lights * k + (k + 1) * hw * 3
-            what = f"{k + 1} eigen-images of {hw} texels"
-            L.check_elements(path, what, (k + 1) * hw * 3)
-            L.check_alloc(path, what + " (float32)", (k + 1) * hw * 12)
         self._basis_cache = {}
         self._tab_cache = {}
         self._last_block = None
         self._dmap = None
+
+    def __getattr__(self, name):
+        # the kind's header fields (depth, basis, components, ...) read as the file's own
+        spec = self.__dict__.get("spec")
+        if spec is None or name.startswith("__"):
+            raise AttributeError(name)
+        try:
+            return getattr(spec, name)
+        except AttributeError:
+            raise AttributeError(f"{type(self).__name__} of kind {self.kind!r} has no "
+                                 f"attribute {name!r}") from None
 
     def light_map(self):
         """The :class:`~pwt_mitsuba.dirmap.DirectionMap` of the measured lights (cached)."""
@@ -417,13 +327,7 @@ class PWTBTF(BTF):
         tables, functions and coefficients of a view are usually read one after another."""
         if self._last_block is not None and self._last_block[0] == i:
             return self._last_block[1]
-        blob = self._c.block(i)
-        if self.kind == "pwt":
-            blob = L.lzma_bounded(self.path, f"view {i} block", blob, self.max_payload,
-                                  format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
-        elif len(blob) != self.fixed_size:
-            raise BTFError(self.path, f"view {i} block holds {len(blob)} bytes, expected "
-                                      f"{self.fixed_size}")
+        blob = self.spec.check_block(i, self._c.block(i))
         self._last_block = (i, blob)
         return blob
 
@@ -433,13 +337,7 @@ class PWTBTF(BTF):
         key = (dirs.theta, dirs.phi)
         rows = self._basis_cache.get(key)
         if rows is None:
-            if self.kind == "pwt":
-                A = monomial_rows(dirs, self.max_degree)
-                T = self.basis
-                rows = [[math.fsum(a[t] * T[t][k] for t in range(len(a)))
-                         for k in range(self.n_basis)] for a in A]
-            else:
-                rows = ptm_rows(dirs)
+            rows = self.spec.poly_rows(dirs)
             if len(self._basis_cache) > 8:
                 self._basis_cache.clear()
             self._basis_cache[key] = rows
@@ -459,11 +357,7 @@ class PWTBTF(BTF):
         ``pca_max`` tabulated functions interpolated barycentrically (zero
         columns past the view's own count).
         """
-        rows = self._poly_rows(dirs)
-        if view is not None and self.kind == "pwt" and self.pca_max:
-            k, funcs = _tables if _tables is not None else self.pca_functions(view)
-            extra = self._table_rows(dirs, k, funcs, self.pca_max)
-            rows = [a + b for a, b in zip(rows, extra)]
+        rows = self.spec.light_rows(self, dirs, view, _tables)
         return C.tensor([x for r in rows for x in r], (len(dirs), len(rows[0])))
 
     # -- decoding ---------------------------------------------------------------
@@ -483,11 +377,7 @@ class PWTBTF(BTF):
             raise IndexError(f"view index {i} out of range [0, {self.n_views})")
         blob = self._block(i)
         try:
-            if self.kind == "pwt":
-                return self._eval_pwt(i, blob, lights)
-            if self.kind in ("ptm-rgb", "ptm-lrgb"):
-                return self._eval_ptm(blob, lights)
-            return self._eval_pca(blob, lights)
+            return self.spec.eval_view(self, i, blob, lights)
         except BTFError:
             raise
         except (struct.error, ValueError, IndexError) as e:
@@ -500,9 +390,12 @@ class PWTBTF(BTF):
         (``OPPONENT``), one image per light basis function: the ``n_basis``
         polynomials, then the ``pca_max`` tabulated functions of the view.
         """
-        if self.kind != "pwt":
-            raise BTFError(self.path, f"coefficients() needs a pwt file, this is {self.kind}")
+        self._pwt_only("coefficients()")
         return self._pwt_coefficients(i, self._block(i))
+
+    def _pwt_only(self, what):
+        if not isinstance(self.spec, PWTKind):
+            raise BTFError(self.path, f"{what} needs a pwt file, this is {self.kind}")
 
     def _pwt_tables(self, i, blob):
         """Parse a ``pwt`` block's tables: (degrees, pca counts, K, functions, body)."""
@@ -584,8 +477,7 @@ class PWTBTF(BTF):
         """PWT only: ``(plane, subband)`` of every band view ``i`` stores, in storage
         order; plane ``k * 3 + ch`` is light function k in opponent channel ch, subband
         an index into :func:`pwt_mitsuba.wavelets.subband_paths`."""
-        if self.kind != "pwt":
-            raise BTFError(self.path, f"stored_bands() needs a pwt file, this is {self.kind}")
+        self._pwt_only("stored_bands()")
         degs, pca, _, _, _ = self._pwt_tables(i, self._block(i))
         ns = 4 ** self.depth
         return [divmod(b, ns) for b in self._band_ids(i, degs, pca)]
@@ -621,8 +513,7 @@ class PWTBTF(BTF):
         The wavelet synthesis is invertible, so these are exactly the non-zero planes
         of :meth:`coefficients`, found without reconstructing them.
         """
-        if self.kind != "pwt":
-            raise BTFError(self.path, f"nonzero_planes() needs a pwt file, this is {self.kind}")
+        self._pwt_only("nonzero_planes()")
         band_ids, q = self._pwt_quantised(i, self._block(i))
         if q is None:
             return []
@@ -653,95 +544,10 @@ class PWTBTF(BTF):
         img = wavelets.wp_reconstruct(coeffs, self.wavelet)
         return C.TensorXf(img.array, shape=(self.n_funcs, 3, self.height, self.width))
 
-    def _eval_pwt(self, i, blob, lights):
-        c = self._pwt_coefficients(i, blob)
-        hw = self.height * self.width
-        _, _, k, funcs, _ = self._pwt_tables(i, blob)
-        Q = self.light_matrix(lights, i, _tables=(k, funcs))            # [n, n_funcs]
-        flat = C.TensorXf(c.array, shape=(self.n_funcs, 3 * hw))
-        y = dr.matmul(Q, flat)                                          # [n, 3*hw] opponent
-        rgb = _colour_to_rgb(y.array, len(lights), hw)
-        return C.TensorXf(rgb, shape=(len(lights), self.height, self.width, 3))
-
-    def _eval_ptm(self, blob, lights):
-        import numpy as np
-        hw = self.height * self.width
-        sc = struct.unpack_from("<6f", blob, 0)
-        bi = struct.unpack_from("<6i", blob, 24)
-        Q = self.light_matrix(lights)                                   # [n, 6]
-        n = len(lights)
-        if self.kind == "ptm-rgb":
-            raw = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=48).astype(np.float32))
-            k = dr.arange(C.UInt32, 18 * hw) % 6
-            coef = (raw - dr.gather(C.Float, C.Float(bi), k)) * dr.gather(C.Float, C.Float(sc), k)
-            # [3][hw][6] -> [6, 3*hw]
-            p = dr.arange(C.UInt32, 18 * hw)
-            kk = p // (3 * hw)
-            t = p - kk * (3 * hw)
-            cm = dr.gather(C.Float, coef, t * 6 + kk)
-            y = dr.matmul(Q, C.TensorXf(cm, shape=(6, 3 * hw)))         # [n, 3(ch) * hw]
-            p = dr.arange(C.UInt32, n * hw * 3)
-            c = p % 3
-            q = p // 3
-            l = q // hw
-            tt = q - l * hw
-            out = dr.gather(C.Float, y.array, l * (3 * hw) + c * hw + tt)
-            return C.TensorXf(out, shape=(n, self.height, self.width, 3))
-        (rgb_scale,) = struct.unpack_from("<f", blob, 48)
-        lum = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=52, count=6 * hw)
-                      .astype(np.float32))
-        rgb = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=52 + 6 * hw, count=3 * hw)
-                      .astype(np.float32)) * (rgb_scale / 255.0)
-        k = dr.arange(C.UInt32, 6 * hw) % 6
-        coef = (lum - dr.gather(C.Float, C.Float(bi), k)) * dr.gather(C.Float, C.Float(sc), k)
-        p = dr.arange(C.UInt32, 6 * hw)
-        kk = p // hw
-        cm = dr.gather(C.Float, coef, (p - kk * hw) * 6 + kk)
-        L = dr.matmul(Q, C.TensorXf(cm, shape=(6, hw)))                 # [n, hw]
-        p = dr.arange(C.UInt32, n * hw * 3)
-        q = p // 3
-        out = dr.gather(C.Float, L.array, q) * dr.gather(C.Float, rgb, p % (3 * hw))
-        return C.TensorXf(out, shape=(n, self.height, self.width, 3))
-
-    def _pca_weights(self, W, lights):
-        """Weights [n, K] at ``lights``: exact at measured lights, else interpolated
-        barycentrically over the Delaunay triangulation of the measured lights (the
-        interpolation the ``pwt`` plugin uses)."""
-        k = self.components
-        rows = self._table_rows(lights, k, [W[j * k + c] for c in range(k)
-                                            for j in range(self.n_lights)], k)
-        return C.tensor([x for r in rows for x in r], (len(lights), k))
-
-    def _eval_pca(self, blob, lights):
-        import numpy as np
-        hw3 = self.height * self.width * 3
-        (k,) = struct.unpack_from("<I", blob, 0)
-        if k != self.components:
-            raise ValueError(f"block has {k} components, header says {self.components}")
-        sc = struct.unpack_from(f"<{k + 1}f", blob, 4)
-        bi = struct.unpack_from(f"<{k + 1}f", blob, 4 + 4 * (k + 1))
-        off = 4 + 8 * (k + 1)
-        W = struct.unpack_from(f"<{self.n_lights * k}f", blob, off)
-        off += 4 * self.n_lights * k
-        raw = C.Float(np.frombuffer(blob, dtype=np.uint8, offset=off).astype(np.float32))
-        j = dr.arange(C.UInt32, (k + 1) * hw3) // hw3
-        img = raw * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
-        n = len(lights)
-        mean = dr.gather(C.Float, img, dr.arange(C.UInt32, n * hw3) % hw3)
-        if k == 0:
-            return C.TensorXf(mean, shape=(n, self.height, self.width, 3))
-        E = C.TensorXf(dr.gather(C.Float, img, hw3 + dr.arange(C.UInt32, k * hw3)),
-                       shape=(k, hw3))
-        y = dr.matmul(self._pca_weights(W, lights), E)
-        return C.TensorXf(y.array + mean, shape=(n, self.height, self.width, 3))
-
     def summary(self) -> dict:
         s = super().summary()
         s.update({"kind": self.kind, "bytes": self.bytes_on_disk})
-        if self.kind == "pwt":
-            s.update({"wavelet": self.wavelet, "depth": self.depth,
-                      "max_degree": self.max_degree, "bits": self.bits,
-                      "pca_max": self.pca_max, "format_version": self._c.version})
+        s.update(self.spec.summary_fields(self._c.version))
         return s
 
     def close(self):

@@ -88,19 +88,22 @@ cosine-weighted routine shared with the ``btf`` BSDF.
 
 from __future__ import annotations
 
-
 import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
 from ..dirmap import DirectionMap
 from ..errors import BTFError
-from ..planes import plane_layout, tabulated_functions, view_planes
-from ..pwtfile import OPPONENT, monomial_exponents, open_pwt
-from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
-                     measured_bsdf_base)
 from ..limits import check_store, format_bytes
+from ..planes import plane_layout, tabulated_functions, view_planes
 from ..progress import Progress
+from ..pwtfile import open_pwt
+from .common import (
+    DirectionTables,
+    light_paraboloid_clamped,
+    local_directions,
+    measured_bsdf_base,
+)
 from .mipmaps import max_levels, mip_chain
 from .texelstore import HalfRows, TexelStore, WordParts
 
@@ -145,6 +148,9 @@ def make_class():
         # -- loading -----------------------------------------------------------------
         def _load(self, f):
             self.kind = f.kind
+            # everything kind-specific (the planes, the light basis at a lookup, how the
+            # views combine) is asked of the kind: pwt_mitsuba.kinds
+            self.spec = f.spec
             self.name = f.name
             self.w, self.h = f.width, f.height
             self.n_views, self.n_lights = f.n_views, f.n_lights
@@ -162,17 +168,8 @@ def make_class():
             self._check_memory(1, n_planes, 1)
             self.views = DirectionTables(DirectionMap(f.view_dirs, path=self.filename))
             self.lights = DirectionTables(DirectionMap(f.light_dirs, path=self.filename))
-            if self.kind == "pwt":
-                self.wavelet = f.wavelet
-                self.exponents = monomial_exponents(f.max_degree)
-                self.T = f.basis
-                self.n_poly = f.n_basis
-                flat = [float(c) for row in self.T for c in row]
-                if flat and not _all_finite(C.Float(flat)):
-                    raise BTFError(self.filename, "the light basis (orthonormalisation "
-                                                  "matrix) has non-finite (NaN/Inf) entries")
-            else:
-                self.wavelet = "haar"
+            self.spec.check_render(self.filename)
+            self.wavelet = self.spec.render_wavelet
             # pass 1 (no planes kept): the tabulated light functions (pca eigen-image
             # weights, pwt principal functions) and which planes are non-zero in some view
             self.K = 0
@@ -184,22 +181,13 @@ def make_class():
                     raise BTFError(self.filename, f"view {i}: the tabulated light functions "
                                                   "have non-finite (NaN/Inf) values")
                 w.extend(wi)
-                if self.kind == "pwt":                   # from the quantised bands, cheap
-                    nz = f.nonzero_planes(i)
-                else:
-                    t = view_planes(f, i)
-                    if not _all_finite(t.array):
-                        raise BTFError(self.filename, f"view {i}: the coefficient planes have "
-                                                      "non-finite (NaN/Inf) values")
-                    m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)
-                    nz = [k for k, x in enumerate(m.array) if float(x) > 0.0]
-                for k in nz:
+                for k in self.spec.nonzero_planes(f, i):
                     used[k] = True
             # [view * n_lights + light][K], half floats like the planes
             self.table = (HalfRows(C.Float(w), self.n_views * self.n_lights, self.K)
                           if self.K else None)
-            if self.kind == "ptm-lrgb":
-                used[6:9] = [True, True, True]
+            for k in self.spec.always_stored:
+                used[k] = True
             self.plane_ids = [k for k in range(n_planes) if used[k]]
             if not self.plane_ids:
                 self.plane_ids = [0]
@@ -274,29 +262,8 @@ def make_class():
 
         # -- light basis -------------------------------------------------------------
         def _basis(self, u, v):
-            """Polynomial light basis values at clamped paraboloid light coordinates."""
-            if self.kind == "pwt":
-                powu, powv = [mi.Float(1.0)], [mi.Float(1.0)]
-                dmax = max(i + j for i, j in self.exponents)
-                for _ in range(dmax):
-                    powu.append(powu[-1] * u)
-                    powv.append(powv[-1] * v)
-                mono = [powu[i] * powv[j] for i, j in self.exponents]
-                out = []
-                for k in range(self.n_poly):
-                    acc = mi.Float(0.0)
-                    for t, m in enumerate(mono):
-                        c = self.T[t][k]
-                        if c != 0.0:
-                            acc = dr.fma(m, c, acc)
-                    out.append(acc)
-                return out
-            if self.kind in ("ptm-rgb", "ptm-lrgb"):
-                # back to the unit vector's (x, y) for Malzbender's basis
-                r2 = u * u + v * v
-                x, y = 2 * u / (1 + r2), 2 * v / (1 + r2)
-                return [x * x, y * y, x * y, x, y, mi.Float(1.0)]
-            return [mi.Float(1.0)]                   # pca: the mean image
+            """The kind's light basis values at clamped paraboloid light coordinates."""
+            return self.spec.render_basis(u, v)
 
         def _tabulated(self, view, lw):
             """The view's K tabulated functions at the light (barycentric weights ``lw``)."""
@@ -319,19 +286,12 @@ def make_class():
             return dr.clip(dr.round(lod), 0.0, float(self.levels - 1))
 
         def _coefficients(self, b):
-            """Per stored plane: (accumulator, light-basis factor), or None.
+            """Per stored plane: (accumulator, light-basis factor), from the kind.
 
             Accumulators: the file's 3 colour channels; for ``ptm-lrgb``
             luminance, then the 3 RGB planes.
             """
-            nc = self.n_colour
-            out = []
-            for k in self.plane_ids:
-                if self.kind == "ptm-lrgb":
-                    out.append((0, b[k]) if k < 6 else (k - 5, 1.0))
-                else:
-                    out.append((k % nc, b[k // nc]))
-            return out
+            return self.spec.plane_factors(self.plane_ids, b)
 
         def _value(self, si, wo, active):
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
@@ -344,24 +304,13 @@ def make_class():
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             b = self._basis(lu, lv)
             lw = self.lights.weights(lu, lv, clamped=True) if self.K else None
-            if self.kind == "ptm-lrgb":
-                # luminance polynomial times RGB, per view (not linear across views)
-                result = mi.Color3f(0.0)
-                coef = self._coefficients(b)
-                for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
-                    acc = [mi.Float(0.0) for _ in range(4)]
-                    self.store.accumulate(acc, vi, level, u, v, 1.0, coef, ok)
-                    result += wv * acc[0] * mi.Color3f(acc[1], acc[2], acc[3])
-            else:
-                # linear in the planes: the three views sum into the same accumulators
-                acc = [mi.Float(0.0) for _ in range(3)]
-                for vi, wv in ((v0, a0), (v1, a1), (v2, a2)):
-                    bv = b + self._tabulated(vi, lw) if self.K else b
-                    self.store.accumulate(acc, vi, level, u, v, wv, self._coefficients(bv), ok)
-                if self.kind == "pwt":
-                    acc = [OPPONENT[0][ch] * acc[0] + OPPONENT[1][ch] * acc[1]
-                           + OPPONENT[2][ch] * acc[2] for ch in range(3)]
-                result = mi.Color3f(acc[0], acc[1], acc[2])
+
+            def accumulate(acc, vi, wv, bv):
+                self.store.accumulate(acc, vi, level, u, v, wv, self._coefficients(bv), ok)
+
+            tabulated = (lambda vi: self._tabulated(vi, lw)) if self.K else None
+            result = self.spec.texel_value(((v0, a0), (v1, a1), (v2, a2)), b, accumulate,
+                                           tabulated)
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 

@@ -1,0 +1,102 @@
+"""Kind ``pca``: per-view PCA (mean and K eigen-images, K weights per light)."""
+
+from __future__ import annotations
+
+import struct
+
+import drjit as dr
+
+from .. import compute as C
+from .. import limits as L
+from .base import Kind, _u8
+
+
+class PCAKind(Kind):
+    """``pca``: per view a mean and K eigen-images (8 bit) with K weights per light
+    (tabulated light functions, interpolated barycentrically between the lights)."""
+
+    name = "pca"
+
+    def parse(self, h):
+        hw = self.width * self.height
+        k = L.check_int(self.path, "components", h["components"], 0, self.n_lights)
+        self.components = k
+        super().parse(h)
+        what = f"{k + 1} eigen-images of {hw} texels"
+        L.check_elements(self.path, what, (k + 1) * hw * 3)
+        L.check_alloc(self.path, what + " (float32)", (k + 1) * hw * 12)
+
+    def block_size(self):
+        return self.block_bytes(self.components, self.n_lights, self.width * self.height)
+
+    @staticmethod
+    def block_bytes(components: int, n_lights: int, texels: int) -> int:
+        """Bytes of a view block: u32 K, K+1 scales and biases, the weights, the images."""
+        k = components
+        return 4 + 8 * (k + 1) + 4 * n_lights * k + (k + 1) * texels * 3
+
+    def n_basis_planes(self):
+        return self.components + 1, 3
+
+    def _scale_bias(self, blob):
+        (k,) = struct.unpack_from("<I", blob, 0)
+        return (k, struct.unpack_from(f"<{k + 1}f", blob, 4),
+                struct.unpack_from(f"<{k + 1}f", blob, 4 + 4 * (k + 1)))
+
+    def weights(self, blob) -> list:
+        """The per-light weights of a block, flat ``[light][K]``."""
+        (k,) = struct.unpack_from("<I", blob, 0)
+        return list(struct.unpack_from(f"<{self.n_lights * k}f", blob, 4 + 8 * (k + 1)))
+
+    def _weights_at(self, f, W, lights):
+        """Weights [n, K] at ``lights``: exact at measured lights, else interpolated
+        barycentrically over the Delaunay triangulation of the measured lights (the
+        interpolation the ``pwt`` plugin uses)."""
+        k = self.components
+        rows = f._table_rows(lights, k, [W[j * k + c] for c in range(k)
+                                         for j in range(self.n_lights)], k)
+        return C.tensor([x for r in rows for x in r], (len(lights), k))
+
+    def eval_view(self, f, i, blob, lights):
+        hw3 = self.height * self.width * 3
+        k, sc, bi = self._scale_bias(blob)
+        if k != self.components:
+            raise ValueError(f"block has {k} components, header says {self.components}")
+        off = 4 + 8 * (k + 1)
+        W = struct.unpack_from(f"<{self.n_lights * k}f", blob, off)
+        off += 4 * self.n_lights * k
+        raw = _u8(blob, off)
+        j = dr.arange(C.UInt32, (k + 1) * hw3) // hw3
+        img = raw * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
+        n = len(lights)
+        mean = dr.gather(C.Float, img, dr.arange(C.UInt32, n * hw3) % hw3)
+        if k == 0:
+            return C.TensorXf(mean, shape=(n, self.height, self.width, 3))
+        E = C.TensorXf(dr.gather(C.Float, img, hw3 + dr.arange(C.UInt32, k * hw3)),
+                       shape=(k, hw3))
+        y = dr.matmul(self._weights_at(f, W, lights), E)
+        return C.TensorXf(y.array + mean, shape=(n, self.height, self.width, 3))
+
+    def view_planes(self, f, i):
+        """Mean + K eigen-images, u8 [K+1][row][column][rgb] with scale/bias per image."""
+        hw = self.width * self.height
+        blob = f._block(i)
+        k, sc, bi = self._scale_bias(blob)
+        off = 4 + 8 * (k + 1) + 4 * self.n_lights * k
+        raw = _u8(blob, off, (k + 1) * hw * 3)
+        p = dr.arange(C.UInt32, (k + 1) * 3 * hw)                       # [K+1][3][hw]
+        j = p // (3 * hw)
+        r = p - j * (3 * hw)
+        ch = r // hw
+        t = r - ch * hw
+        v = dr.gather(C.Float, raw, (j * hw + t) * 3 + ch)
+        out = v * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
+        return C.TensorXf(out, shape=(3 * (k + 1), self.height, self.width))
+
+    def tabulated_functions(self, f, i):
+        """The per-light weights of the eigen-images."""
+        return self.components, self.weights(f._block(i))
+
+    def render_basis(self, u, v):
+        import mitsuba as mi
+        return [mi.Float(1.0)]                          # the mean image
