@@ -44,7 +44,7 @@ def main(argv=None):
     from encoder_goals import dataset
     from encoder.evaluate import evaluate
     from encoder import metrics
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     from encoder.render import load_scene, render
     from pwt_mitsuba.atomic import atomic_output
     from pwt_mitsuba.formats import open_btf

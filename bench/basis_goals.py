@@ -2,7 +2,7 @@
 
 For each built-in material at 64 x 64 texels and UBO 81 x 81 directions (the
 cached BTFs of :mod:`bench.encoder_goals`, generated on first use), this script
-encodes with :func:`encoder.pwt_encode.encode_pwt` and scores with the functions
+encodes with :func:`encoder.pwt.encode_pwt` and scores with the functions
 ``pwt-eval`` uses (the file on disk, all views x lights x texels x channels):
 
 * budgets of 25 % and 50 % of the PTM-RGB bytes, for
@@ -78,7 +78,7 @@ def holdout(ref_path, pwt_path):
 
 def measure(material, path, work, log):
     from encoder.pca import encode_pca
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     from encoder.evaluate import holdout_interpolation_floor
     out = {"material": material, "glossy": material in GLOSSY, "input": os.path.relpath(path, ROOT)}
     out["holdout_floor"] = holdout_interpolation_floor(open_btf(path), HOLDOUT)["rmse"]

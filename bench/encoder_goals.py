@@ -105,7 +105,7 @@ def _psnr(peak, mse):
 def measure(material, path, work, log):
     from encoder.pca import encode_pca
     from encoder.ptm import encode_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     out = {"material": material, "input": os.path.relpath(path, ROOT),
            "load_average_1min": os.getloadavg()[0]}
     read_time(path)                                   # warm-up (file cache, kernels)

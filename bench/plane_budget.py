@@ -45,7 +45,7 @@ def main(argv=None):
     from encoder.compare import compare
     from encoder.degree import select_max_degree
     from encoder.ptm import encode_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     from pwt_mitsuba.formats import open_btf
 
     os.makedirs(a.data, exist_ok=True)

@@ -63,7 +63,7 @@ def _log(msg, quiet):
 
 def _encode_missing(btf, out_dir, pwt_files, ptm_file, ratio, quiet, max_planes=None):
     from .ptm import encode_ptm
-    from .pwt_encode import Target, encode_pwt
+    from .pwt import Target, encode_pwt
     methods = []
     if not pwt_files:
         from .degree import select_max_degree

@@ -143,7 +143,7 @@ def holdout_split(n_lights: int, fraction: float):
 def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=False) -> dict:
     """Encode ``reference`` without a fraction of its lights like ``template`` (.pwt) does,
     then score only the held-out lights."""
-    from .pwt_encode import Target, encode_pwt
+    from .pwt import Target, encode_pwt
     from .ptm import encode_ptm
     from .pca import encode_pca
     from pwt_mitsuba.pwtfile import open_pwt

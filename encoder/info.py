@@ -84,7 +84,7 @@ def render_planes(btf, bases=None) -> dict:
     ``max_degree`` (-1: none) and ``principal``; the lookup cost grows with
     ``planes`` (``pwt-encode --max-planes`` caps it).
     """
-    from .pwt_encode import channel_maxima, count_planes
+    from .pwt import channel_maxima, count_planes
     bases = bases if bases is not None else subband_bases(btf)
     labels = [x for vb in bases for group in vb["bases"].values() for x in group]
     dmax, tmax = channel_maxima(

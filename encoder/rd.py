@@ -54,7 +54,7 @@ from pwt_mitsuba.pwtfile import open_pwt
 from .evaluate import evaluate
 from .pca import encode_pca
 from .ptm import encode_ptm
-from .pwt_encode import Target, encode_pwt, ptm_rgb_bytes
+from .pwt import Target, encode_pwt, ptm_rgb_bytes
 
 __all__ = ["rate_distortion", "plot_rd", "rd_markdown", "dfmf_components", "DEFAULT_RATIOS",
            "DEFAULT_COMPONENTS", "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
@@ -159,7 +159,7 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
     log : callable, optional
         Called with one line of text per finished point.
     **pwt_options
-        Passed to :func:`encoder.pwt_encode.encode_pwt` (``depth``,
+        Passed to :func:`encoder.pwt.encode_pwt` (``depth``,
         ``max_degree``, ``bits``).
 
     Returns

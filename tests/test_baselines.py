@@ -7,7 +7,7 @@ from pwt_mitsuba.formats import open_btf
 from encoder.evaluate import evaluate, holdout_evaluate
 from encoder.pca import encode_pca
 from encoder.ptm import encode_ptm, export_hp_ptm
-from encoder.pwt_encode import Target, encode_pwt
+from encoder.pwt import Target, encode_pwt
 from test_encode import glossy_btf
 
 

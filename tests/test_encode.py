@@ -12,7 +12,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import open_pwt
 from encoder.evaluate import evaluate
 from encoder.fit import light_basis
-from encoder.pwt_encode import Target, encode_pwt, ptm_rgb_bytes
+from encoder.pwt import Target, encode_pwt, ptm_rgb_bytes
 
 RINGS = ((0.0, 1, 0.0), (20.0, 6, 0.0), (40.0, 10, 0.0), (60.0, 12, 15.0), (75.0, 12, 0.0))
 
@@ -99,21 +99,23 @@ def test_quantisation_error_within_bound(tmp_path):
                      max_degree=4, basis="poly", progress=False)
     f = open_pwt(out)
     # exact coefficients of view 0, from the encoder's own fit, in the wavelet domain
-    from encoder.pwt_encode import PWTEncoder
+    from encoder.pwt import PWTEncoder
     enc = PWTEncoder(b, wavelet="haar", depth=2, max_degree=4, basis="poly", progress=False)
     enc.analyse()
-    cw = C.to_numpy(enc.store.get(0))[:enc.n_elem].reshape(enc.nb * 3, enc.ns, -1)
+    lay = enc.layout
+    cw = C.to_numpy(enc.store.get(0))[:lay.view_elements].reshape(lay.n_poly * 3,
+                                                                   lay.n_subbands, -1)
     from pwt_mitsuba import wavelets as W
-    dec = f.coefficients(0)                                # [nb, 3, H, W] opponent
-    dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(enc.nb * 3, 16, 16, 1)),
-                                   "haar", 2)).reshape(enc.nb * 3, enc.ns, -1)
+    dec = f.coefficients(0)                                # [n_poly, 3, H, W] opponent
+    dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(lay.n_poly * 3, 16, 16, 1)),
+                                   "haar", 2)).reshape(lay.n_poly * 3, lay.n_subbands, -1)
     degs = f.degrees(0)
     steps = [f.step * m for m in f.subband_scale]
     checked = 0
-    for s in range(enc.ns):
+    for s in range(lay.n_subbands):
         for ch in range(3):
             d = degs[s * 3 + ch]
-            for k in range(enc.cum[d + 1] if d >= 0 else 0):
+            for k in range(lay.poly_cum[d + 1] if d >= 0 else 0):
                 e = np.abs(cw[k * 3 + ch, s] - dw[k * 3 + ch, s]).max()
                 assert e <= 0.5 * steps[s] * (1 + 1e-3) + 1e-6
                 checked += 1
@@ -184,51 +186,3 @@ def test_cli_encode_and_eval(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli_encode.main([str(src), "-o", str(tmp_path / "x.pwt"), "--psnr", "30", "--size", "100"])
     assert cli_eval.main([str(src), str(tmp_path / "missing.pwt")]) == 2
-
-
-# -- rate control internals --------------------------------------------------------
-def _analysed(**kw):
-    from encoder.pwt_encode import PWTEncoder
-    enc = PWTEncoder(glossy_btf(size=16, n_views=7), depth=1, max_degree=3, progress=False,
-                     **kw)
-    enc.analyse()
-    return enc
-
-
-def test_rate_model_is_measured_at_grid_steps_and_interpolated_between():
-    import math
-    from encoder.pwt_encode import STEP_GRID
-    enc = _analysed()
-    g = math.floor(math.log(enc.maxabs / 40.0) / STEP_GRID)
-    q0, b0 = (C.to_numpy(a) for a in enc._stats(math.exp(g * STEP_GRID)))
-    q1, b1 = (C.to_numpy(a) for a in enc._stats(math.exp((g + 1) * STEP_GRID)))
-    passes = enc.n_stat_passes
-    qm, bm = (C.to_numpy(a) for a in enc._stats(math.exp((g + 0.5) * STEP_GRID)))
-    assert enc.n_stat_passes == passes == 2            # the midpoint costs no pass
-    assert b0.sum() > b1.sum() > 0                      # coarser step, fewer bits
-    assert np.allclose(bm, 0.5 * (b0 + b1), rtol=1e-5, atol=1e-4)
-    pos = (q0 > 0) & (q1 > 0)
-    assert np.allclose(qm[pos], np.sqrt(q0[pos] * q1[pos]), rtol=1e-4)
-    # a step at which every integer is 0: the error is the band energy, no bits, no pass
-    qz, bz = (C.to_numpy(a) for a in enc._stats(math.exp(
-        math.ceil(math.log(4 * enc.maxabs) / STEP_GRID) * STEP_GRID)))
-    assert enc.n_stat_passes == passes and not bz.any()
-    # (rounding to nearest never leaves more error than the coefficient itself)
-    assert (qz >= q0 * (1 - 1e-5)).all() and qz.sum() > q0.sum()
-
-
-def test_a_subset_of_views_has_the_full_model_of_those_views():
-    enc = _analysed(basis="auto", pca_components=3)
-    views = [0, 2, 5]
-    sub = enc.subset(views)
-    try:
-        delta = enc.maxabs / 30.0
-        _, _, kv, _, _, r_full = enc._choose(delta, *enc._stats(delta), 1.0)
-        _, _, kv_s, _, _, r_sub = sub._choose(delta, *sub._stats(delta), 1.0)
-        assert kv_s == [kv[v] for v in views]
-        assert r_sub == pytest.approx([r_full[v] for v in views], rel=1e-6)
-        # the same blocks as the full encoder's for those views
-        full = enc.encode_all(delta, 1.0, views=views, exact=False)[0]
-        assert sub.encode_all(delta, 1.0, exact=False)[0] == full
-    finally:
-        sub.close()

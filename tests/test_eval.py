@@ -11,7 +11,7 @@ from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, write_btf
 from encoder.evaluate import evaluate, holdout_evaluate, holdout_split
-from encoder.pwt_encode import Target, encode_pwt
+from encoder.pwt import Target, encode_pwt
 from encoder.cli import evaluate as cli_eval
 from test_encode import glossy_btf
 

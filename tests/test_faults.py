@@ -73,7 +73,7 @@ class Failing(FunctionBTF):
 def _encode(kind):
     def run(btf, path):
         if kind == "pwt":
-            from encoder.pwt_encode import Target, encode_pwt
+            from encoder.pwt import Target, encode_pwt
             encode_pwt(btf, path, target=Target("ratio", 0.5), depth=1, max_degree=2,
                        progress=False)
         elif kind == "pca":
@@ -474,7 +474,7 @@ def test_one_view_or_one_light_round_trips(tmp_path, shape):
 def test_one_view_or_one_light_encodes(tmp_path):
     from encoder.pca import encode_pca
     from encoder.ptm import encode_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     one_light = _one(3, 1)
     with pytest.raises(BTFError, match="a PTM needs at least 6 lights, the table has 1"):
         encode_ptm(one_light, str(tmp_path / "p.pwt"), progress=False)

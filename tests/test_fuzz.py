@@ -150,7 +150,7 @@ def build_seeds(folder) -> dict:
     """Write one small valid input per reader into ``folder``; returns {reader: Seed}."""
     from encoder.pca import encode_pca
     from encoder.ptm import encode_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     from pwt_mitsuba.formats.ubo2014 import write_dfmf
     os.makedirs(folder, exist_ok=True)
     b = _seed_btf()

@@ -10,7 +10,7 @@ import mitsuba as mi
 import pytest
 
 from conftest import channel as _c, make_btf, make_si as _si
-from encoder.pwt_encode import Target, encode_pwt
+from encoder.pwt import Target, encode_pwt
 from pwt_mitsuba.formats import open_btf
 
 @pytest.fixture(scope="module")

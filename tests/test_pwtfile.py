@@ -8,7 +8,7 @@ import pytest
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.pwtfile import MAGIC, VERSION, open_pwt
-from encoder.pwt_encode import Target, encode_pwt
+from encoder.pwt import Target, encode_pwt
 from test_encode import glossy_btf
 
 

@@ -53,7 +53,7 @@ def _use(variant):
 
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     d = tmp_path_factory.mktemp("variants")
     b = make_btf(width=8, height=8)
     btf, pwt = str(d / "small.rbtf"), str(d / "small.pwt")

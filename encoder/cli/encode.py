@@ -82,7 +82,7 @@ def _degree(value):
 def _main(argv):
     from encoder.pca import encode_pca
     from encoder.ptm import encode_ptm, export_hp_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     a = _parser().parse_args(argv)
     check_output_path(a.output, inputs=[a.input])
     btf = open_btf(a.input)

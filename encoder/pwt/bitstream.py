@@ -1,0 +1,244 @@
+"""The bitstream: view payloads, the LZMA pool, the header and the exact distortion.
+
+:func:`encode_all` writes, at one step, the LZMA2 block of every view (its
+kept bands' quantised integers, zig-zag coded and split into byte planes,
+:func:`pwt_mitsuba.pwtfile.pwt_payload`) and measures the exact distortion by
+inverse wavelet transform of every light function's error image.  LZMA runs
+on a thread pool (it releases the GIL) while the distortion's kernels run.
+"""
+
+from __future__ import annotations
+
+import lzma
+import os
+from dataclasses import dataclass
+
+import drjit as dr
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba import wavelets
+from pwt_mitsuba.progress import Progress
+from pwt_mitsuba.pwtfile import LZMA_FILTERS, header_bytes, pwt_header, pwt_payload
+
+from .allocation import choose
+from .store import host
+
+__all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "kept_bands", "header",
+           "header_size", "blocks_bytes", "lzma_block"]
+
+#: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
+#: nice length only steer the encoder's search: the stream is plain LZMA2 that
+#: :data:`pwt_mitsuba.pwtfile.LZMA_FILTERS` (same dictionary, same lc/lp/pb)
+#: decodes.  On quantised coefficient planes, hash-chain-3 with nice length 8
+#: and depth 1 is ~4x faster than preset 6, and 25 % faster than binary-tree-2
+#: (nice length 16, depth 4) with 1.5-2.6 % fewer bytes (leather, corduroy).
+ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mode=lzma.MODE_NORMAL, mf=lzma.MF_HC3, nice_len=8,
+                       depth=1)]
+#: bytes a view's block adds to the file besides its own: its view-table entry
+VIEW_ENTRY_BYTES = 20
+POOL_WORKERS = max(1, min(8, os.cpu_count() or 1))
+_POOL = None
+
+
+def lzma_block(payload: bytes) -> bytes:
+    """One PWT view block (see :func:`pwt_mitsuba.pwtfile.pwt_block`), fast search."""
+    return lzma.compress(payload, format=lzma.FORMAT_RAW, filters=ENCODE_FILTERS)
+
+
+def lzma_pool():
+    """A shared thread pool for LZMA (which releases the GIL)."""
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(max_workers=POOL_WORKERS, thread_name_prefix="pwt-lzma")
+    return _POOL
+
+
+def blocks_bytes(blocks) -> int:
+    """Bytes the view blocks take in the file (each with its view-table entry)."""
+    return sum(len(b) + VIEW_ENTRY_BYTES for b in blocks)
+
+
+@dataclass(frozen=True)
+class ViewChoice:
+    """One view's light basis per (subband, channel): polynomial degree (-1: none)
+    and principal-function count (0: none)."""
+
+    degrees: list
+    principal_counts: list
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """What :func:`encode_all` returns."""
+
+    blocks: list | None           # LZMA blocks of the requested views (None: not coded)
+    distortion: float | None      # exact total squared error (None: not measured)
+    choices: list                 # ViewChoice of every view the model sees
+    estimated_bytes: list         # the model's bytes per requested view (calibration)
+
+
+def kept_bands(layout, degrees, principal_counts):
+    """Stored bands of a view in file order ([subband][channel][function])."""
+    ns = layout.n_subbands
+    out = []
+    for s in range(ns):
+        for ch in range(3):
+            d, t = degrees[s * 3 + ch], principal_counts[s * 3 + ch]
+            ks = (range(layout.n_span, layout.n_span + t) if t else
+                  range(layout.poly_cum[d + 1] if d >= 0 else 0))
+            for k in ks:
+                out.append(layout.band(k, ch, s))
+    return out
+
+
+def quantise(enc, cw, delta):
+    """``(integers, step, band)`` of a chunk's coefficients at step ``delta``."""
+    lay = enc.layout
+    band = dr.arange(C.UInt32, dr.width(cw)) // lay.subband_texels
+    step = (dr.gather(C.Float, enc.step_multipliers_array, band % lay.n_subbands)
+            * dr.opaque(C.Float, delta))
+    q = dr.round(cw / step)
+    return q, step, band
+
+
+def _view_planes(layout, zigzag, bands, view_in_chunk, nbytes) -> bytes:
+    """A view's kept bands' zig-zag integers as ``nbytes`` byte planes."""
+    import numpy as np
+    if not bands:
+        return b""
+    texels = layout.subband_texels
+    p = dr.arange(C.UInt32, len(bands) * texels)
+    j = p // texels
+    src = (dr.gather(C.UInt32, C.UInt32(bands), j) * texels + (p - j * texels)
+           + view_in_chunk * layout.view_elements)
+    u = C.to_numpy(dr.gather(C.UInt32, zigzag, src), "uint32")
+    return b"".join(((u >> np.uint32(8 * i)) & np.uint32(255)).astype(np.uint8).tobytes()
+                    for i in range(nbytes))
+
+
+def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
+    """Exact squared error of every view of a chunk (host list).
+
+    The error of every light function's coefficient image (the polynomials
+    and the completion ``W``; a band coded with principal functions
+    contributes ``M`` times their dequantised coefficients), inverse
+    transformed.
+    """
+    lay = enc.layout
+    ns, texels, na, K = lay.n_subbands, lay.subband_texels, lay.n_span, lay.n_principal
+    ns3 = ns * 3
+    bl = dr.arange(C.UInt32, (v1 - v0) * lay.n_bands)
+    vl = bl // lay.n_bands
+    b = bl - vl * lay.n_bands
+    k = b // (3 * ns)
+    ch = (b // ns) % 3
+    s = b % ns
+    g = (vl + v0) * ns3 + s * 3 + ch
+    dg = dr.gather(C.Int32, allocation.degrees, g)
+    pc = dr.gather(C.Int32, allocation.principal_counts, g)
+    cum = C.Int32(lay.poly_cum)
+    kept = (pc == 0) & (C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1)))
+    kept |= (pc > 0) & (k >= na) & (C.Int32(k) - na < pc)
+    mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
+    deq = q * step * mask
+    # error of the span functions (first n_span) of every band of the chunk
+    per_v = na * 3 * ns * texels
+    e = dr.arange(C.UInt32, (v1 - v0) * per_v)
+    ve = e // per_v
+    off = e - ve * per_v                      # within the view's span part
+    src = ve * lay.view_elements + off
+    err = dr.gather(C.Float, cw, src) - dr.gather(C.Float, deq, src)
+    if K:
+        ka = off // (3 * ns * texels)
+        rest = off - ka * (3 * ns * texels)   # (ch, s, texel) offset
+        for t in range(K):
+            m = dr.gather(C.Float, enc.analysis.principal_projection, ((ve + v0) * na + ka) * K + t)
+            dq = dr.gather(C.Float, deq, ve * lay.view_elements + (na + t) * 3 * ns * texels
+                           + rest)
+            err -= m * dq
+    img = wavelets.wp_reconstruct(
+        C.TensorXf(err, shape=((v1 - v0) * na * 3, ns, lay.subband_height,
+                               lay.subband_width, 1)), enc.wavelet)
+    dv = dr.block_sum(img.array * img.array, per_v)
+    dr.eval(dv)
+    return host(dv)
+
+
+def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=True,
+               blocks=True) -> Encoded:
+    """Encode at step ``delta`` with the rate model scaled by ``kappa`` under ``caps``.
+
+    ``views`` restricts the work to some views (rate calibration on a
+    sample); ``exact=False`` skips the distortion, ``blocks=False`` the
+    entropy coding.  ``label`` names the progress line (``None``: none).
+    """
+    allocation = choose(enc, delta, enc.rate_model.stats(delta), kappa, caps)
+    lay = enc.layout
+    ns3 = lay.n_subbands * 3
+    n_views = enc.n_model_views
+    want = list(range(n_views)) if views is None else sorted(set(int(v) for v in views))
+    wanted = set(want)
+    degs_flat = host(allocation.degrees, "int32")
+    pcas_flat = host(allocation.principal_counts, "int32")
+    choices = [ViewChoice(degs_flat[v * ns3:(v + 1) * ns3], pcas_flat[v * ns3:(v + 1) * ns3])
+               for v in range(n_views)]
+    nbytes = (enc.bits + 7) // 8
+    futures, dist, coded = [], 0.0, 0
+    prog = Progress(len(want), label or "pwt-encode: write",
+                    enabled=enc.progress and label is not None)
+    pool = lzma_pool() if blocks else None
+    for ci, (v0, v1) in enumerate(enc.chunks):
+        if not any(v0 <= v < v1 for v in want):
+            continue
+        cw = enc.store.get(ci)
+        q, step, band = quantise(enc, cw, delta)
+        # entropy coding first: LZMA (on the pool) runs while the exact distortion's
+        # kernels do
+        if blocks:
+            qi = C.Int32(q)
+            zigzag = C.UInt32((qi << 1) ^ (qi >> 31))
+            dr.eval(zigzag)
+            for v in range(v0, v1):
+                if v not in wanted:
+                    continue
+                c = choices[v]
+                planes = _view_planes(lay, zigzag, kept_bands(lay, c.degrees, c.principal_counts),
+                                      v - v0, nbytes)
+                funcs = (enc.analysis.principal_functions[v][:allocation.principal_per_view[v]]
+                         if lay.n_principal else ())
+                payload = pwt_payload(c.degrees, planes, c.principal_counts, funcs)
+                futures.append(pool.submit(lzma_block, payload))
+                del payload, planes
+                # at most a few views' payloads wait for the coder (a 400^2 x 151^2
+                # view's is tens of MB)
+                while len(futures) - coded > 2 * POOL_WORKERS:
+                    futures[coded].result()
+                    coded += 1
+                prog.update()
+        if exact:
+            dv = _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1)
+            dist += sum(x for j, x in enumerate(dv) if v0 + j in wanted)
+    return Encoded(blocks=[f.result() for f in futures] if blocks else None,
+                   distortion=dist + enc.analysis.fit_residual_total if exact else None,
+                   choices=choices,
+                   estimated_bytes=[allocation.bytes_per_view[v] for v in want])
+
+
+def header(enc, delta) -> dict:
+    """The ``.pwt`` header of ``enc``'s file at step ``delta``."""
+    btf = enc.btf
+    T = [[float(f"{x:.12g}") for x in r] for r in enc.poly_basis.T]
+    return pwt_header(name=btf.name, width=btf.width, height=btf.height,
+                      view_dirs=btf.view_dirs, light_dirs=btf.light_dirs,
+                      wavelet=enc.wavelet, depth=enc.depth, max_degree=enc.max_degree,
+                      basis=T, shells=enc.poly_basis.shells, step=delta,
+                      subband_scale=enc.step_multipliers, bits=enc.bits,
+                      pca_max=enc.layout.n_principal, basis_mode=enc.basis_mode,
+                      cosine_included=btf.cosine_included,
+                      meta=dict(btf.meta, encoder="pwt-encode"))
+
+
+def header_size(enc) -> int:
+    """Bytes of the file besides the view blocks and their table entries."""
+    return 8 + 8 + len(header_bytes(header(enc, 1.0))) + 4 + 4 + 16

@@ -1,0 +1,176 @@
+"""The state of one encoding: options, band layout, store, analysis and rate model.
+
+:class:`PWTEncoder` ties the stages together for :func:`encoder.pwt.encode_pwt`:
+:meth:`~PWTEncoder.analyse` (phase 1, :mod:`encoder.pwt.analysis`), then the
+rate control's queries -- :meth:`~PWTEncoder.estimate` (the rate model and
+the allocation), :meth:`~PWTEncoder.limit_planes`,
+:meth:`~PWTEncoder.encode_all` (the bitstream) -- and
+:meth:`~PWTEncoder.subset`, an encoder that sees only some views (the rate
+control's sample).  Views are processed in chunks of ``views_per_chunk``
+views whose coefficients are concatenated, so rate control runs a handful of
+kernels per step, not a handful per view.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba import wavelets
+from pwt_mitsuba.btf import BTF
+from pwt_mitsuba.errors import BTFError
+
+from ..fit import light_basis
+from . import allocation, analysis, bitstream
+from .layout import CHUNK_ELEMENTS, BandLayout, chunk_ranges
+from .options import resolve_options
+from .ratemodel import RateModel
+from .store import CoefficientStore, take_blocks
+
+__all__ = ["PWTEncoder", "Estimate"]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The rate model's total distortion and file bytes at one step."""
+
+    distortion: float
+    bytes: float
+
+
+class PWTEncoder:
+    """Streaming PWT encoder of one BTF (see the module docstring).
+
+    Options as :func:`encoder.pwt.encode_pwt`'s (checked by
+    :func:`encoder.pwt.options.resolve_options`).
+    """
+
+    def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, max_degree=6, bits=16,
+                 basis="auto", pca_components=None, spill_bytes=1 << 30, progress=True):
+        options = resolve_options(btf, wavelet=wavelet, depth=depth, max_degree=max_degree,
+                                  bits=bits, basis=basis, pca_components=pca_components,
+                                  spill_bytes=spill_bytes, progress=progress)
+        self.btf = btf
+        self.options = options
+        self.wavelet = options.wavelet
+        self.depth = options.depth
+        self.bits = options.bits
+        self.max_degree = options.max_degree
+        self.basis_mode = options.basis_mode
+        self.progress = options.progress
+        self.spill_bytes = options.spill_bytes
+        self.poly_basis = light_basis(btf.light_dirs, self.max_degree)
+        if self.poly_basis.n_basis > btf.n_lights:
+            raise BTFError(btf.path, f"degree {self.max_degree} needs "
+                                     f"{self.poly_basis.n_basis} basis functions but there "
+                                     f"are {btf.n_lights} lights; lower --max-degree")
+        self.layout = BandLayout(n_poly=self.poly_basis.n_basis,
+                                 n_principal=options.n_principal,
+                                 n_subbands=4 ** self.depth,
+                                 subband_height=btf.height >> self.depth,
+                                 subband_width=btf.width >> self.depth,
+                                 poly_cum=tuple(self.poly_basis.cum))
+        self.n_model_views = btf.n_views        # views the rate model sees (a subset: fewer)
+        self.views_per_chunk = max(1, min(btf.n_views,
+                                          CHUNK_ELEMENTS // self.layout.view_elements))
+        self.chunks = chunk_ranges(btf.n_views, self.views_per_chunk)
+        self.synthesis_weights = wavelets.synthesis_weights(self.wavelet, self.depth)
+        # quantiser step multiplier per subband: the pixel-domain error is uniform
+        self.step_multipliers = [1.0 / math.sqrt(w) for w in self.synthesis_weights]
+        self.step_multipliers_array = C.Float(self.step_multipliers)
+        self.synthesis_weights_array = C.Float(self.synthesis_weights)
+        self.timings = {}
+        self.header_bytes = bitstream.header_size(self)
+        self.store = None
+        self.analysis = None
+        self.rate_model = None
+
+    # -- phase 1 ----------------------------------------------------------------------
+    def analyse(self):
+        """Read, fit, transform and measure every view (:func:`encoder.pwt.analysis.analyse`)."""
+        self.analysis, self.store = analysis.analyse(self)
+        self.rate_model = self._rate_model()
+
+    def _rate_model(self):
+        return RateModel(self.layout, self.store, self.chunks, self.step_multipliers_array,
+                         self.analysis.band_energy, self.analysis.max_scaled_coefficient)
+
+    @property
+    def n_stat_passes(self) -> int:
+        """Passes over all coefficients by the rate model so far."""
+        return self.rate_model.n_stat_passes if self.rate_model is not None else 0
+
+    # -- phase 2: queries of the rate control -------------------------------------------
+    def choose(self, delta, kappa=1.0, caps=None) -> allocation.Allocation:
+        """The rate-distortion choice at step ``delta`` (:func:`encoder.pwt.allocation.choose`)."""
+        return allocation.choose(self, delta, self.rate_model.stats(delta), kappa, caps)
+
+    def estimate(self, delta, kappa=1.0, caps=None) -> Estimate:
+        """Total distortion and file bytes estimated at step ``delta``."""
+        a = self.choose(delta, kappa, caps)
+        return Estimate(a.distortion, a.bytes + self.header_bytes)
+
+    def planes_of(self, caps) -> int:
+        """Coefficient planes the ``pwt`` BSDF stores at most under per-channel ``caps``."""
+        return allocation.count_planes(self.layout.poly_cum, caps)
+
+    def limit_planes(self, delta, max_planes, kappa=1.0) -> allocation.PlaneLimit:
+        """Caps for at most ``max_planes`` planes (:func:`encoder.pwt.allocation.limit_planes`)."""
+        return allocation.limit_planes(self, delta, max_planes, kappa)
+
+    def encode_all(self, delta, kappa, caps=None, label=None, *, views=None, exact=True,
+                   blocks=True) -> bitstream.Encoded:
+        """Blocks and exact distortion at step ``delta`` (:func:`encoder.pwt.bitstream.encode_all`)."""
+        return bitstream.encode_all(self, delta, kappa, caps, label, views=views, exact=exact,
+                                    blocks=blocks)
+
+    def header(self, delta) -> dict:
+        return bitstream.header(self, delta)
+
+    def subset(self, views) -> "PWTEncoder":
+        """An analysed encoder that sees only ``views`` (their coefficients copied).
+
+        Its rate model runs over that fraction of the coefficients: the rate
+        control's first, rough round and the rate calibration use a sample of
+        the views.  :meth:`close` it when done.
+        """
+        views = sorted(set(int(v) for v in views))
+        lay = self.layout
+        sub = copy.copy(self)
+        sub.n_model_views = len(views)
+        # the sample's chunks hold at most views_per_chunk views each, like the parent's:
+        # its passes then need no more memory than the parent's (a 400^2 x 151^2 view is 60 MB)
+        sub.store = CoefficientStore(sub.n_model_views * lay.view_elements * 4, self.spill_bytes)
+        sub.chunks = chunk_ranges(sub.n_model_views, self.views_per_chunk)
+        for j, (g0, g1) in enumerate(sub.chunks):
+            parts = []
+            for ci, (v0, v1) in enumerate(self.chunks):
+                mine = [v - v0 for v in views[g0:g1] if v0 <= v < v1]
+                if mine:
+                    parts.append(take_blocks(self.store.get(ci), mine, lay.view_elements))
+            arr = parts[0] if len(parts) == 1 else dr.concat(parts)
+            dr.eval(arr)
+            sub.store.put(j, arr)
+        a = self.analysis
+        band_energy = take_blocks(a.band_energy, views, lay.n_bands)
+        dr.eval(band_energy)
+        projection, functions = a.principal_projection, a.principal_functions
+        if lay.n_principal:
+            projection = take_blocks(a.principal_projection, views, lay.n_span * lay.n_principal)
+            dr.eval(projection)
+            functions = [a.principal_functions[v] for v in views]
+        sub.analysis = dataclasses.replace(
+            a, band_energy=band_energy, principal_projection=projection,
+            principal_functions=functions, fit_residual=[a.fit_residual[v] for v in views])
+        sub.rate_model = sub._rate_model()
+        return sub
+
+    def close(self):
+        """Release the coefficient store (and its spill file)."""
+        if self.store is not None:
+            self.store.close()

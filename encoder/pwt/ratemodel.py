@@ -1,0 +1,161 @@
+"""The rate model: per-band quantisation error and estimated bits at a quantiser step.
+
+For a global step ``delta`` (per subband ``delta * step_multiplier``), every
+band that can be stored (polynomials and principal functions; the completion
+functions are never stored) gets its quantisation error and an estimate of
+its bits: the empirical entropy of its quantised magnitudes (magnitudes
+beyond 63 escaped at ~2 log2|q| + 2 bits) plus a sign bit per non-zero
+integer.  The statistics are measured at the grid steps
+``exp(g * STEP_GRID)`` (memoised: the rate control revisits them) and
+interpolated in between (:meth:`RateModel.stats`), so a search costs a few
+passes over the coefficients, not one per trial.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+
+from pwt_mitsuba import compute as C
+
+__all__ = ["STEP_GRID", "MAGNITUDE_BINS", "BandStats", "RateModel"]
+
+#: rate control measures the per-band statistics at steps exp(g * STEP_GRID), g integer
+STEP_GRID = math.log(2.0) / 2.0
+#: magnitudes 1..63 binned, larger escaped
+MAGNITUDE_BINS = 64
+_MEMO_SIZE = 24
+
+
+@dataclass(frozen=True)
+class BandStats:
+    """Per band of every view the model sees (``[view][band]``, backend arrays)."""
+
+    quantisation_error: object     # squared error of the quantised band
+    bits: object                   # estimated bits of the band's integers (0: never stored)
+
+
+class RateModel:
+    """Band statistics of a coefficient store at any step (see the module docstring)."""
+
+    def __init__(self, layout, store, chunks, step_multipliers, band_energy,
+                 max_scaled_coefficient):
+        self.layout = layout
+        self.store = store
+        self.chunks = chunks
+        self.step_multipliers = step_multipliers    # C.Float per subband
+        self.band_energy = band_energy
+        self.max_scaled_coefficient = max_scaled_coefficient
+        self.memo = {}
+        self.n_stat_passes = 0          # passes over all coefficients
+
+    def chunk_stats(self, chunk, delta) -> BandStats:
+        """:class:`BandStats` of the views of store chunk ``chunk`` at step ``delta``."""
+        lay = self.layout
+        texels, n_elem = lay.subband_texels, lay.view_elements
+        cw = self.store.get(chunk)
+        views = dr.width(cw) // n_elem
+        n_bands = views * lay.n_bands
+        # candidate elements: per view, [0, n_poly*3*ns*hw) and [n_span*3*ns*hw, n_elem)
+        lo_n = lay.n_poly * 3 * lay.n_subbands * texels
+        gap = lay.n_principal * 3 * lay.n_subbands * texels
+        per_v = n_elem - gap
+        e = dr.arange(C.UInt32, views * per_v)
+        ve = e // per_v
+        off = e - ve * per_v
+        src = ve * n_elem + off + dr.select(off >= lo_n, gap, 0)
+        x = dr.gather(C.Float, cw, src)
+        sel = e // texels                              # candidate band, compact numbering
+        step = dr.gather(C.Float, self.step_multipliers,
+                         (src // texels) % lay.n_subbands) * dr.opaque(C.Float, delta)
+        q = dr.round(x / step)
+        err = x - q * step
+        a = dr.abs(q)
+        nz = a > 0.0
+        esc = a > float(MAGNITUDE_BINS - 1)
+        n_sel = dr.width(e) // texels
+        # one pass: per-band sums by packet-local reduction (a band is hw consecutive
+        # lanes), the magnitude histogram of the non-zero integers by atomics
+        qerr_s = dr.zeros(C.Float, n_sel)
+        nnz = dr.zeros(C.Float, n_sel)
+        escb = dr.zeros(C.Float, n_sel)
+        hist = dr.zeros(C.Float, n_sel * MAGNITUDE_BINS)
+        dr.scatter_add(qerr_s, err * err, sel, mode=dr.ReduceMode.Local)
+        dr.scatter_add(nnz, 1.0, sel, active=nz, mode=dr.ReduceMode.Local)
+        dr.scatter_add(escb, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, sel, active=esc,
+                       mode=dr.ReduceMode.Direct)
+        dr.scatter_add(hist, 1.0, sel * MAGNITUDE_BINS + dr.select(esc, 0, C.UInt32(a)),
+                       active=nz, mode=dr.ReduceMode.Direct)
+        dr.eval(qerr_s, nnz, escb, hist)
+        inv = 1.0 / texels
+        ent = dr.select(hist > 0, -hist * dr.log2(hist * inv), 0.0)
+        n0 = texels - nnz
+        # bits: entropy of the magnitudes (bin 0 = escape), a sign bit per non-zero
+        # integer, escaped magnitudes' own bits
+        bits_s = (dr.block_sum(ent, MAGNITUDE_BINS)
+                  + dr.select(n0 > 0, -n0 * dr.log2(n0 * inv), 0.0) + nnz + escb)
+        # back to the full band numbering (completion bands: 0)
+        j = dr.arange(C.UInt32, n_sel)
+        dst = dr.gather(C.UInt32, src, j * texels) // texels
+        qerr = dr.zeros(C.Float, n_bands)
+        bits = dr.zeros(C.Float, n_bands)
+        dr.scatter(qerr, qerr_s, dst)
+        dr.scatter(bits, bits_s, dst)
+        dr.eval(qerr, bits)
+        return BandStats(qerr, bits)
+
+    def grid_stats(self, g) -> BandStats:
+        """:meth:`chunk_stats` of every view at the grid step ``exp(g * STEP_GRID)``."""
+        hit = self.memo.get(g)
+        if hit is not None:
+            return hit
+        delta = math.exp(g * STEP_GRID)
+        if delta * 0.5 > self.max_scaled_coefficient:      # every coefficient quantises to 0
+            out = self.zero_stats()
+        else:
+            parts = [self.chunk_stats(ci, delta) for ci in range(len(self.chunks))]
+            if len(parts) == 1:
+                out = parts[0]
+            else:
+                out = BandStats(dr.concat([p.quantisation_error for p in parts]),
+                                dr.concat([p.bits for p in parts]))
+            self.n_stat_passes += 1
+        if len(self.memo) >= _MEMO_SIZE:
+            self.memo.pop(next(iter(self.memo)))
+        self.memo[g] = out
+        return out
+
+    def zero_stats(self) -> BandStats:
+        """Stats of a step at which every coefficient quantises to 0: error = energy."""
+        lay = self.layout
+        n = dr.width(self.band_energy)
+        band = dr.arange(C.UInt32, n) % lay.n_bands
+        k = band // (3 * lay.n_subbands)
+        storable = (k < lay.n_poly) | (k >= lay.n_span)
+        return BandStats(dr.select(storable, self.band_energy, 0.0), dr.zeros(C.Float, n))
+
+    def stats(self, delta) -> BandStats:
+        """Per band of every view at step ``delta``, interpolated between grid steps.
+
+        Bits linearly and the error geometrically in ``log delta`` (rate and
+        log distortion are nearly linear in it).
+        """
+        x = math.log(delta) / STEP_GRID
+        if abs(x - round(x)) < 1e-9:             # a grid step (up to rounding)
+            x = float(round(x))
+        g0 = math.floor(x)
+        t = x - g0
+        s0 = self.grid_stats(g0)
+        if t < 1e-9:
+            return s0
+        s1 = self.grid_stats(g0 + 1)
+        q0, b0, q1, b1 = s0.quantisation_error, s0.bits, s1.quantisation_error, s1.bits
+        tt = dr.opaque(C.Float, t)
+        bits = b0 + (b1 - b0) * tt
+        pos = (q0 > 0) & (q1 > 0)
+        geo = dr.exp2(dr.log2(dr.select(pos, q0, 1.0)) * (1.0 - tt)
+                      + dr.log2(dr.select(pos, q1, 1.0)) * tt)
+        qerr = dr.select(pos, geo, q0 + (q1 - q0) * tt)
+        return BandStats(qerr, bits)

@@ -1,0 +1,44 @@
+"""encoder.pwt.ratemodel: band statistics measured at grid steps, interpolated between."""
+
+import math
+
+import numpy as np
+
+from pwt_mitsuba import compute as C
+from encoder.pwt import PWTEncoder
+from encoder.pwt.ratemodel import STEP_GRID
+from test_encode import glossy_btf
+
+
+def analysed(**kw):
+    enc = PWTEncoder(glossy_btf(size=16, n_views=7), depth=1, max_degree=3, progress=False,
+                     **kw)
+    enc.analyse()
+    return enc
+
+
+def test_rate_model_is_measured_at_grid_steps_and_interpolated_between():
+    enc = analysed()
+    model = enc.rate_model
+
+    def stats(delta):
+        s = model.stats(delta)
+        return C.to_numpy(s.quantisation_error), C.to_numpy(s.bits)
+
+    g = math.floor(math.log(enc.analysis.max_scaled_coefficient / 40.0) / STEP_GRID)
+    q0, b0 = stats(math.exp(g * STEP_GRID))
+    q1, b1 = stats(math.exp((g + 1) * STEP_GRID))
+    passes = enc.n_stat_passes
+    qm, bm = stats(math.exp((g + 0.5) * STEP_GRID))
+    assert enc.n_stat_passes == passes == 2            # the midpoint costs no pass
+    assert b0.sum() > b1.sum() > 0                      # coarser step, fewer bits
+    assert np.allclose(bm, 0.5 * (b0 + b1), rtol=1e-5, atol=1e-4)
+    pos = (q0 > 0) & (q1 > 0)
+    assert np.allclose(qm[pos], np.sqrt(q0[pos] * q1[pos]), rtol=1e-4)
+    # a step at which every integer is 0: the error is the band energy, no bits, no pass
+    qz, bz = stats(math.exp(math.ceil(math.log(4 * enc.analysis.max_scaled_coefficient)
+                                      / STEP_GRID) * STEP_GRID))
+    assert enc.n_stat_passes == passes and not bz.any()
+    # (rounding to nearest never leaves more error than the coefficient itself)
+    assert (qz >= q0 * (1 - 1e-5)).all() and qz.sum() > q0.sum()
+    enc.close()
