@@ -143,7 +143,11 @@ def main(argv=None):
     a = p.parse_args(argv)
     from encoder.synth.tiled import tile_dfmf
     tile = a.tile or _tile_source(a.data)
+    # rows of earlier runs (other sizes) are kept: a size rerun replaces its own row
     rows = []
+    if os.path.exists(a.out):
+        with open(a.out) as f:
+            rows = [r for r in json.load(f).get("rows", []) if r["size"] not in a.sizes]
     for n in a.sizes:
         stem = os.path.join(a.data, f"scale{n}-ubo151")
         btf, pwt = stem + ".btf", stem + ".pwt"
@@ -160,7 +164,8 @@ def main(argv=None):
         row["render"] = _stage("render", btf=btf, pwt=pwt, variant=a.variant, bench=HERE,
                                albedo=stem + "-albedo.exr", uv_scale=[6, 3], spp=a.spp,
                                width=a.width, height=a.height, rounds=a.rounds)
-        rows.append(row)
+        row["load_average_1min"] = os.getloadavg()[0]
+        rows = sorted([r for r in rows if r["size"] != n] + [row], key=lambda r: r["size"])
         _write(a, rows)
 
 
@@ -169,8 +174,8 @@ def _gib(b):
 
 
 def _write(a, rows):
-    res = {"sizes": a.sizes, "spp": a.spp, "film": [a.width, a.height], "rounds": a.rounds,
-           "variant": a.variant, "load_average_1min": os.getloadavg()[0], "rows": rows}
+    res = {"spp": a.spp, "film": [a.width, a.height], "rounds": a.rounds,
+           "variant": a.variant, "rows": rows}
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     with open(a.out, "w") as f:
         json.dump(res, f, indent=2)
@@ -179,12 +184,12 @@ def _write(a, rows):
           f"own process (peak RSS = its `ru_maxrss`); render: `scenes/all_btf.xml`'s setting "
           f"(sphere and floor both carry the material), {a.width} x {a.height}, {a.spp} spp, "
           f"median of {a.rounds} interleaved renders, as a ratio to `diffuse`+`bitmap` in the "
-          f"same process, {a.variant}; 1-minute load average at the end "
-          f"{res['load_average_1min']:.1f}.", "",
+          f"same process, {a.variant}; load = the 1-minute load average when the row ended "
+          f"(2 cores: above 2 the stages shared the CPUs with other work).", "",
           "| texels | DFMF bytes | read s | encode s (x read) | encode M values/s | encode peak "
           "GiB | .pwt bytes | BTF RMSE | `btf` load s / peak GiB | `pwt` load s / peak GiB | "
-          "render bytes `btf` / `pwt` | render time vs diffuse+bitmap `btf` / `pwt` |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+          "render bytes `btf` / `pwt` | render time vs diffuse+bitmap `btf` / `pwt` | load |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e, rd = r["encode"], r["read"]
         t = r["render"]["time_vs_diffuse_bitmap"]
@@ -195,7 +200,7 @@ def _write(a, rows):
             f"| {r['btf']['seconds']:.1f} / {_gib(r['btf']['maxrss'])} "
             f"| {r['pwt']['seconds']:.1f} / {_gib(r['pwt']['maxrss'])} "
             f"| {r['btf']['texture_bytes']} / {r['pwt']['texture_bytes']} "
-            f"| {t['btf']:.2f} / {t['pwt']:.2f} |")
+            f"| {t['btf']:.2f} / {t['pwt']:.2f} | {r.get('load_average_1min', 0):.1f} |")
     with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))
