@@ -192,7 +192,7 @@ def tiled(path, n):
     return out
 
 
-def main(argv=None):
+def _arguments(argv):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--btf", help="ground-truth BTF (default: the demo's built-in one)")
     p.add_argument("--pwt", help="PWT file (default: encode at --ratio)")
@@ -212,23 +212,18 @@ def main(argv=None):
                    help="JSON result (default: bench/results/render.json, or "
                         "render-tiled<N>.json with --tile)")
     a = p.parse_args(argv)
-    if a.pair:
-        if not (a.btf and a.pwt):
-            p.error("--pair needs --btf and --pwt")
-        if a.out is None:
-            a.out = os.path.join(HERE, "results", "render-pair.json")
-        return pair_bench(a)
-    if a.out is None:
-        name = "render.json" if a.tile <= 1 else f"render-tiled{a.tile}.json"
-        a.out = os.path.join(HERE, "results", name)
+    return p, a
 
+
+def _inputs(a):
+    """The BTF, every file the benchmark renders (encoded once into ``--data``) and the
+    baseline's albedo texture: ``(variant, ref, paths, tex)``."""
     import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant
     from encoder.demo import default_btf
     from encoder.ptm import encode_ptm
     from encoder.pwt_encode import Target, encode_pwt
-    from encoder.render import render
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
 
@@ -258,18 +253,46 @@ def main(argv=None):
     tex_path = f"{stem}-albedo.exr"
     mi.Bitmap(tex).write(tex_path)
 
+    paths = {"btf": btf_path, "pwt": pwt_path, "pwt-poly": poly_path,
+             "pwt-16planes": capped_path, "pwt-autoplanes": autoplanes_path, "ptm": ptm_path,
+             "albedo": tex_path}
+    return variant, ref, paths, tex
+
+
+def _materials(mi, a, paths):
+    """Every material the benchmark renders, as Mitsuba dicts."""
     uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
-    mats = {
+    return {
         "diffuse+bitmap": {"type": "diffuse", "reflectance": {
-            "type": "bitmap", "filename": tex_path,
+            "type": "bitmap", "filename": paths["albedo"],
             "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
-        "btf": {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale},
-        "pwt": {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale},
-        "pwt-poly": {"type": "pwt", "filename": poly_path, "uv_scale": a.uv_scale},
-        "pwt-16planes": {"type": "pwt", "filename": capped_path, "uv_scale": a.uv_scale},
-        "pwt-autoplanes": {"type": "pwt", "filename": autoplanes_path, "uv_scale": a.uv_scale},
-        "ptm": {"type": "pwt", "filename": ptm_path, "uv_scale": a.uv_scale},
+        "btf": {"type": "btf", "filename": paths["btf"], "uv_scale": a.uv_scale},
+        "pwt": {"type": "pwt", "filename": paths["pwt"], "uv_scale": a.uv_scale},
+        "pwt-poly": {"type": "pwt", "filename": paths["pwt-poly"], "uv_scale": a.uv_scale},
+        "pwt-16planes": {"type": "pwt", "filename": paths["pwt-16planes"], "uv_scale": a.uv_scale},
+        "pwt-autoplanes": {"type": "pwt", "filename": paths["pwt-autoplanes"], "uv_scale": a.uv_scale},
+        "ptm": {"type": "pwt", "filename": paths["ptm"], "uv_scale": a.uv_scale},
     }
+
+
+def main(argv=None):
+    p, a = _arguments(argv)
+    if a.pair:
+        if not (a.btf and a.pwt):
+            p.error("--pair needs --btf and --pwt")
+        if a.out is None:
+            a.out = os.path.join(HERE, "results", "render-pair.json")
+        return pair_bench(a)
+    if a.out is None:
+        name = "render.json" if a.tile <= 1 else f"render-tiled{a.tile}.json"
+        a.out = os.path.join(HERE, "results", name)
+
+    import mitsuba as mi
+    from encoder.render import render
+    from pwt_mitsuba.formats import open_btf
+    variant, ref, paths, tex = _inputs(a)
+    mats = _materials(mi, a, paths)
+    btf_path = paths["btf"]
     scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
     times = {k: [] for k in scenes}
     for k, sc in scenes.items():
@@ -284,18 +307,14 @@ def main(argv=None):
     for k in ("btf", "pwt", "pwt-poly", "pwt-16planes", "pwt-autoplanes", "ptm"):
         mem[k] = next(s.bsdf() for s in scenes[k].shapes()
                       if hasattr(s.bsdf(), "texture_bytes")).texture_bytes()
-    files = {"btf": os.path.getsize(btf_path), "pwt": os.path.getsize(pwt_path),
-             "pwt-poly": os.path.getsize(poly_path), "pwt-16planes": os.path.getsize(capped_path),
-             "pwt-autoplanes": os.path.getsize(autoplanes_path),
-             "ptm": os.path.getsize(ptm_path)}
+    files = {k: os.path.getsize(path) for k, path in paths.items() if k != "albedo"}
     from encoder.evaluate import evaluate
-    paths = {"pwt": pwt_path, "pwt-poly": poly_path, "pwt-16planes": capped_path,
-             "pwt-autoplanes": autoplanes_path, "ptm": ptm_path}
+    compressed = [k for k in paths if k not in ("btf", "albedo")]
     btf_rmse = {"btf": 0.0}
-    for k, path in paths.items():
-        btf_rmse[k] = evaluate(ref, open_btf(path))["rmse"]
+    for k in compressed:
+        btf_rmse[k] = evaluate(ref, open_btf(paths[k]))["rmse"]
     planes = {k: len(next(s.bsdf() for s in scenes[k].shapes()
-                          if hasattr(s.bsdf(), "texture_bytes")).plane_ids) for k in paths}
+                          if hasattr(s.bsdf(), "texture_bytes")).plane_ids) for k in compressed}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
            "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height], "tile": a.tile,
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
@@ -305,18 +324,27 @@ def main(argv=None):
            "time_vs_btf": {k: med[k] / med["btf"] for k in med},
            "texture_bytes": mem, "file_bytes": files, "btf_rmse": btf_rmse,
            "planes": planes}
+    _write(a, res, list(mats))
+
+
+def _write(a, res, names):
+    """``--out`` (JSON) and the Markdown table (rows ``names``) beside it."""
+    mem, files, planes, btf_rmse = (res[k] for k in ("texture_bytes", "file_bytes", "planes",
+                                                     "btf_rmse"))
+    w, h = res["btf_size"]
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     with open(a.out, "w") as f:
         json.dump(res, f, indent=2)
-    md = [f"Render benchmark ({variant}, {a.spp} spp, 320 x 240, preview sphere; BTF "
-          f"{ref.width} x {ref.height} texels"
-          f"{f' (the input tiled {a.tile} x {a.tile})' if a.tile > 1 else ''}, {ref.n_views} x {ref.n_lights} directions; "
+    md = [f"Render benchmark ({res['variant']}, {a.spp} spp, 320 x 240, preview sphere; BTF "
+          f"{w} x {h} texels"
+          f"{f' (the input tiled {a.tile} x {a.tile})' if a.tile > 1 else ''}, "
+          f"{res['n_views']} x {res['n_lights']} directions; "
           f"median of {a.rounds} interleaved rounds, ratios measured in one run; 1-minute load "
           f"average {res['load_average_1min']:.1f}):", "",
           "| material | time vs diffuse+bitmap | time vs btf | render-time texture bytes "
           "| file bytes | planes | BTF RMSE |",
           "|---|---|---|---|---|---|---|"]
-    for k in mats:
+    for k in names:
         rm = btf_rmse.get(k)
         md.append(f"| {k} | {res['time_vs_diffuse_bitmap'][k]:.2f} | {res['time_vs_btf'][k]:.2f} "
                   f"| {mem[k]} | {files.get(k, '-')} | {planes.get(k, '-')} "
