@@ -223,7 +223,7 @@ def _inputs(a):
     from pwt_mitsuba.variants import ensure_variant
     from encoder.demo import default_btf
     from encoder.ptm import encode_ptm
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
 

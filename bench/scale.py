@@ -53,7 +53,7 @@ if stage == "read":
         out["values"] = b.n_views * b.n_lights * b.width * b.height * 3
 elif stage == "encode":
     from pwt_mitsuba.formats import open_btf
-    from encoder.pwt_encode import Target, encode_pwt
+    from encoder.pwt import Target, encode_pwt
     with open_btf(args["btf"]) as b:
         rep = encode_pwt(b, args["pwt"], target=Target("ratio", 0.25), max_degree="auto",
                          progress=False)
