@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from pwt_mitsuba import compute as C
+from pwt_mitsuba.container import VIEW_ENTRY_BYTES
 
 from .store import host
 
@@ -36,7 +37,7 @@ LAMBDA = 4.0 * math.log(2.0) / 3.0
 #: bytes charged per stored band (LZMA bookkeeping)
 BAND_OVERHEAD = 0.25
 #: view-table entry + LZMA stream end, per view
-VIEW_OVERHEAD = 20 + 16
+VIEW_OVERHEAD = VIEW_ENTRY_BYTES + 16
 #: ``--max-planes auto``: planes are dropped while the distortion grows by at most this fraction
 AUTO_PLANES_LOSS = 0.01
 

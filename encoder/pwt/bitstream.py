@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import drjit as dr
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba import wavelets
+from pwt_mitsuba import container, wavelets
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import LZMA_FILTERS, header_bytes, pwt_header, pwt_payload
 
@@ -34,8 +34,10 @@ __all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "kept_bands"
 #: (nice length 16, depth 4) with 1.5-2.6 % fewer bytes (leather, corduroy).
 ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mode=lzma.MODE_NORMAL, mf=lzma.MF_HC3, nice_len=8,
                        depth=1)]
-#: bytes a view's block adds to the file besides its own: its view-table entry
-VIEW_ENTRY_BYTES = 20
+#: bytes the rate control counts beyond the container's fixed part (signature, version,
+#: header length, header, two CRCs): a margin; it steers the size-target search, so the
+#: files the encoder writes depend on it
+HEADER_MARGIN_BYTES = 16
 POOL_WORKERS = max(1, min(8, os.cpu_count() or 1))
 _POOL = None
 
@@ -56,7 +58,7 @@ def lzma_pool():
 
 def blocks_bytes(blocks) -> int:
     """Bytes the view blocks take in the file (each with its view-table entry)."""
-    return sum(len(b) + VIEW_ENTRY_BYTES for b in blocks)
+    return sum(container.view_bytes(len(b)) for b in blocks)
 
 
 @dataclass(frozen=True)
@@ -240,5 +242,5 @@ def header(enc, delta) -> dict:
 
 
 def header_size(enc) -> int:
-    """Bytes of the file besides the view blocks and their table entries."""
-    return 8 + 8 + len(header_bytes(header(enc, 1.0))) + 4 + 4 + 16
+    """Bytes the rate control counts for the file besides the views' blocks and entries."""
+    return container.fixed_bytes(len(header_bytes(header(enc, 1.0)))) + HEADER_MARGIN_BYTES
