@@ -1,6 +1,6 @@
 <!-- Every surface carries the material: a BTF-covered sphere on a BTF-covered floor,
      constant sky + sun (the preview scene's camera and sun).
-     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance). -->
+     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance), filter_type (bilinear | stochastic). -->
 <scene version="3.0.0">
     <default name="btf" value="material.rbtf"/>
     <default name="bsdf_type" value="btf"/>
@@ -9,6 +9,7 @@
     <default name="width" value="320"/>
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
+    <default name="filter_type" value="bilinear"/>
 
     <integrator type="path">
         <integer name="max_depth" value="4"/>
@@ -32,6 +33,7 @@
     <bsdf type="$bsdf_type" id="material">
         <string name="filename" value="$btf"/>
         <string name="uv_scale" value="$uv_scale"/>
+        <string name="filter_type" value="$filter_type"/>
     </bsdf>
 
     <shape type="sphere">

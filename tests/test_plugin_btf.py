@@ -103,17 +103,43 @@ def test_continuous_towards_horizon(variant, btf_file):
     assert prev < 1e-3
 
 
-def test_chi2_sampling(variant, btf_file):
+@pytest.mark.parametrize("filter_type", ["bilinear", "stochastic"])
+def test_chi2_sampling(variant, btf_file, filter_type):
     if variant == "scalar_rgb":
         pytest.skip("chi2 runs in the vectorised variant")
     from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
     path, _ = btf_file
-    extra = {"type": "btf", "filename": path}
+    extra = {"type": "btf", "filename": path, "filter_type": filter_type}
     for wi in ((0.0, 0.0, 1.0), (0.6, 0.1, 0.79)):
         sample_func, pdf_func = BSDFAdapter("btf", extra, wi=list(wi))
         chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func,
                              pdf_func=pdf_func, sample_dim=3)
         assert chi2.run(), chi2.messages
+    _sample_weight_is_eval_over_pdf(extra)
+
+
+def _sample_weight_is_eval_over_pdf(spec):
+    """``sample``'s weight is ``eval / pdf`` at the sampled direction, lane by lane (also
+    with stochastic filtering: the choices hash the same inputs in both calls)."""
+    bsdf = mi.load_dict(spec)
+    n = 4096
+    s = mi.PCG32(n)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = mi.Point2f(s.next_float32() * 4, s.next_float32() * 4)
+    si.wi = mi.warp.square_to_cosine_hemisphere(mi.Point2f(s.next_float32(), s.next_float32()))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    si.p = mi.Point3f(s.next_float32(), s.next_float32(), 0.0)
+    ctx = mi.BSDFContext()
+    bs, weight = bsdf.sample(ctx, si, s.next_float32(),
+                             mi.Point2f(s.next_float32(), s.next_float32()))
+    val, pdf = bsdf.eval_pdf(ctx, si, bs.wo)
+    ok = pdf > 1e-3
+    assert dr.count(ok)[0] > n // 2
+    assert dr.all(dr.abs(pdf - bs.pdf) <= 1e-5 * pdf)
+    for c in range(3):
+        want = val[c] / dr.maximum(pdf, 1e-12)
+        assert dr.all(dr.select(ok, dr.abs(weight[c] - want) <= 1e-4 * dr.abs(want) + 1e-6,
+                                True))
 
 
 def test_xml_and_errors(variant, btf_file, tmp_path):

@@ -135,16 +135,20 @@ def test_finite_and_continuous(variant, pwt_file):
     assert prev < 1e-3
 
 
-def test_chi2_and_gradient(variant, pwt_file):
+@pytest.mark.parametrize("filter_type", ["bilinear", "stochastic"])
+def test_chi2_and_gradient(variant, pwt_file, filter_type):
     if variant == "scalar_rgb":
         pytest.skip("vectorised variant only")
     from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+    from test_plugin_btf import _sample_weight_is_eval_over_pdf
     path, b = pwt_file
-    sample_func, pdf_func = BSDFAdapter("pwt", {"type": "pwt", "filename": path}, wi=[0.3, 0.2, 0.93])
+    spec = {"type": "pwt", "filename": path, "filter_type": filter_type}
+    sample_func, pdf_func = BSDFAdapter("pwt", spec, wi=[0.3, 0.2, 0.93])
     chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func, pdf_func=pdf_func,
                          sample_dim=3)
     assert chi2.run(), chi2.messages
-    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    _sample_weight_is_eval_over_pdf(spec)
+    bsdf = mi.load_dict(spec)
     params = mi.traverse(bsdf)
     dr.enable_grad(params["scale"])
     params.update()

@@ -1,4 +1,4 @@
-"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] [--dfmf FILE | --no-dfmf] --scene SCENE -o DIR``
+"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] [--dfmf FILE | --no-dfmf] [--filter-type T] --scene SCENE -o DIR``
 
 Encodes what is not given (PWT at the default budget, PTM-RGB, DFMF at the PWT's bytes), renders
 the ground truth (``btf``), PWT, PTM and DFMF with the same seed and spp, and writes
@@ -34,6 +34,10 @@ def _parser():
     p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget of the PWT encoded when --pwt is not given "
                         "(see pwt-encode --max-planes)")
+    p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default=None,
+                   help="the BSDFs' filter_type (a scene parameter; default: the scene's, "
+                        "bilinear in scenes/); every method renders with it, so with "
+                        "stochastic the ground truth and the files make the same choices")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
                    help="extra scene parameter (e.g. -D width=640)")
     p.add_argument("-o", "--output", required=True, help="report folder")
@@ -43,8 +47,11 @@ def _parser():
 
 def _main(argv):
     a = _parser().parse_args(argv)
+    params = parse_defines(a.defines)
+    if a.filter_type is not None:
+        params["filter_type"] = a.filter_type
     compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
-                  seed=a.seed, variant=a.variant, params=parse_defines(a.defines),
+                  seed=a.seed, variant=a.variant, params=params,
                   ratio=a.ratio, quiet=a.quiet, max_planes=a.max_planes,
                   dfmf=not a.no_dfmf, dfmf_file=a.dfmf)
     if not a.quiet:

@@ -1,4 +1,4 @@
-"""``pwt-render SCENE.xml [-D key=value ...] [--spp N] [--variant V] [--seed S] -o out.exr``
+"""``pwt-render SCENE.xml [-D key=value ...] [--spp N] [--variant V] [--seed S] [--filter-type T] -o out.exr``
 
 Like the ``mitsuba`` command, with the ``btf`` and ``pwt`` plugins registered:
 writes an EXR and a tone-mapped PNG beside it, and prints the render time.
@@ -24,6 +24,9 @@ def _parser():
                    "{scalar,llvm,cuda}[_ad]_{rgb,mono,spectral}[_polarized] (default: "
                    "llvm_ad_rgb if available; mono variants write a 1-channel EXR)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default=None,
+                   help="the BSDFs' filter_type, passed as the scene parameter filter_type "
+                        "(-D filter_type=...; the scenes in scenes/ default to bilinear)")
     p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     p.add_argument("-o", "--output", required=True, help="output EXR path")
     return p
@@ -34,6 +37,8 @@ def _main(argv):
     if a.spp is not None and a.spp <= 0:
         raise SystemExit("pwt-render: --spp must be positive")
     params = parse_defines(a.defines)
+    if a.filter_type is not None:
+        params["filter_type"] = a.filter_type
     inputs = scene_inputs(a.scene, params)         # the scene and the files it names
     image_paths(a.output, inputs=inputs)           # refused before the render, not after
     scene = load_scene(a.scene, params, a.variant)

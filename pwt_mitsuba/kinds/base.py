@@ -75,6 +75,11 @@ class Kind:
     always_stored = ()
     #: the wavelet of the renderer's mip pyramid (a partial reconstruction for ``pwt``)
     render_wavelet = "haar"
+    #: ``filter_type`` stochastic: groups of accumulators that :meth:`texel_value`
+    #: multiplies together (``None``: the value is linear in the planes); each group
+    #: then reads its own randomly chosen texel, so the expectation of the product
+    #: is the product of the bilinear values
+    stochastic_groups = None
 
     def __init__(self, path=None, version: int = 2, n_lights: int = 0, width: int = 1,
                  height: int = 1):

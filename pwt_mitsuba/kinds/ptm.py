@@ -85,6 +85,8 @@ class PTMLRGBKind(_PTMKind):
     layout = "f32 scale[6], i32 bias[6], f32 rgb_scale, u8 luminance[row][column][6], " \
              "u8 rgb[row][column][3]"
     always_stored = (6, 7, 8)
+    #: luminance (accumulator 0) times RGB (1-3): independent texels when stochastic
+    stochastic_groups = ((0,), (1, 2, 3))
 
     def block_size(self):
         return 52 + 9 * self.width * self.height

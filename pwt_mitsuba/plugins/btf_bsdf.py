@@ -25,6 +25,10 @@ Measured BTF (:monosp:`btf`)
  * - two_sided
    - |bool|
    - Show the BTF on both sides of the surface. (Default: false)
+ * - filter_type
+   - |string|
+   - ``bilinear`` or ``stochastic``: how the 3 x 3 direction corners and the
+     4 texels are combined (below). (Default: bilinear)
  * - store
    - |string|
    - ``auto``, ``raw`` or ``factors``: the data kept for rendering (below).
@@ -41,6 +45,24 @@ its boundary; the light's cosine then scales the value so it falls to zero at
 the horizon.  Samples are cosine-weighted hemisphere directions, from the
 routine the ``pwt`` BSDF shares, so renders with the same seed trace the same
 paths.
+
+``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
+Salvi and Fajardo 2024, "Filtering After Shading With Stochastic Texture
+Filtering") replaces each blend by one corner chosen with its weight: one view
+by its barycentric weight, one light by its barycentric weight and one texel
+by its bilinear weights (column and row independently), so a lookup reads 1
+image texel instead of 36 (``factors``: 1 U row and 1 SxV row instead of 9 +
+4).  The estimate's expectation over the choices is the bilinear value (for
+``factors`` with log-YUV / ``drr`` too: bilinear mode blends decoded
+corners).  The random numbers are a hash of the lookup's inputs (the float
+bits of ``si.p``, ``si.wi``, ``wo`` and ``si.uv``,
+:func:`~pwt_mitsuba.plugins.common.lookup_random`), shared with the ``pwt``
+BSDF: for the same lookup both choose the same view, light and texel, so a
+difference of the two renders still isolates the compression error, and
+``eval``, ``sample`` and ``pdf`` see the same value for the same direction.
+Each estimate is clamped at 0, as the blended value is in ``bilinear`` mode;
+that clamp biases only lookups with a negative corner value (see
+``docs/plugins.md``).
 
 Two stores hold the data (``store``); both read the same 4 texel corners with
 the same bilinear weights (:func:`~pwt_mitsuba.plugins.texelstore.bilinear_footprint`)
@@ -96,8 +118,8 @@ from ..errors import BTFError
 from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
 from ..limits import check_store
-from .common import (DirectionTables, light_paraboloid_clamped, local_directions,
-                     measured_bsdf_base)
+from .common import (DirectionTables, choose, filter_type, light_paraboloid_clamped,
+                     local_directions, lookup_random, measured_bsdf_base)
 from .factorstore import FactorStore
 from .texelstore import TexelStore
 
@@ -116,6 +138,7 @@ def make_class():
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             self._init_common(props, "btf")
+            self.filter_type = filter_type(props, "btf", self.filename)
             want = str(props.get("store", "auto")).strip().lower()
             if want not in STORES:
                 raise BTFError(self.filename, f"btf: store must be one of "
@@ -201,17 +224,26 @@ def make_class():
             uv = self.uvmap(si.uv)
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
-            corners = [(vi * self.n_lights + li, wv * wl)
-                       for vi, wv in ((v0, a0), (v1, a1), (v2, a2))
-                       for li, wl in ((l0, b0), (l1, b1), (l2, b2))]
+            rnd = None
+            if self.filter_type == "stochastic":
+                # one view, one light, one texel, each by its weight (common.lookup_random)
+                r = lookup_random(si, wo)
+                vi = choose((v0, v1, v2), (a0, a1, a2), r[0])
+                li = choose((l0, l1, l2), (b0, b1, b2), r[1])
+                corners = [(vi * self.n_lights + li, 1.0)]
+                rnd = (r[2], r[3])
+            else:
+                corners = [(vi * self.n_lights + li, wv * wl)
+                           for vi, wv in ((v0, a0), (v1, a1), (v2, a2))
+                           for li, wl in ((l0, b0), (l1, b1), (l2, b2))]
             if self.store_kind == "factors":
-                acc = self.store.lookup(corners, u, v, ok)
+                acc = self.store.lookup(corners, u, v, ok, rnd)
             else:
                 acc = [mi.Float(0.0) for _ in range(3)]
                 rgb = [(0, 1.0), (1, 1.0), (2, 1.0)]
                 level = mi.Float(0.0)
                 for tile, w in corners:
-                    self.store.accumulate(acc, tile, level, u, v, w, rgb, ok)
+                    self.store.accumulate(acc, tile, level, u, v, w, rgb, ok, rnd)
             result = dr.maximum(mi.Color3f(acc[0], acc[1], acc[2]), 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
@@ -226,6 +258,7 @@ def make_class():
             return (f"BTFBSDF[\n  filename = \"{self.filename}\",\n  name = \"{self.name}\",\n"
                     f"  resolution = {self.w} x {self.h},\n  views = {self.n_views},\n"
                     f"  lights = {self.n_lights},\n  store = {store},\n"
+                    f"  filter_type = {self.filter_type},\n"
                     f"  scale = {self.scale},\n"
                     f"  {self.uvmap},\n  two_sided = {self.two_sided},\n"
                     f"  texture_bytes = {self.texture_bytes()}\n]")

@@ -11,6 +11,10 @@
   gatherable arrays, and the per-lane barycentric weights of a direction;
 * :class:`UVMap` -- ``to_uv`` / ``uv_scale`` handling;
 * :func:`dyn_float` / :func:`dyn_uint` -- gatherable arrays in any variant;
+* :func:`filter_type` / :func:`lookup_random` / :func:`choose` -- the
+  ``filter_type`` parameter and stochastic filtering: the one hash of a lookup's
+  inputs (so the ``btf`` and ``pwt`` BSDFs make the same choices for the same
+  lookup) and the selection of one corner by its weight;
 * :func:`measured_bsdf_base` -- the base class both BSDFs derive from: the
   common parameters (``filename``, ``scale``, ``two_sided``, ``uv_scale`` /
   ``to_uv``), flags, and ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` /
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 
 import drjit as dr
 import mitsuba as mi
@@ -33,7 +38,108 @@ from ..errors import BTFError
 from .spectrum import from_rgb
 
 __all__ = ["measured_bsdf_base", "resolve_filename", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
-           "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped"]
+           "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped",
+           "FILTER_TYPES", "filter_type", "lookup_random", "hash_words", "choose"]
+
+#: values of the ``filter_type`` parameter (both BSDFs)
+FILTER_TYPES = ("bilinear", "stochastic")
+
+
+def filter_type(props, plugin: str, path=None) -> str:
+    """The ``filter_type`` parameter (default ``bilinear``); :class:`BTFError` otherwise."""
+    val = str(props.get("filter_type", "bilinear")).strip().lower()
+    if val not in FILTER_TYPES:
+        raise BTFError(path, f"{plugin}: filter_type must be one of "
+                             f"{', '.join(FILTER_TYPES)}, not {val!r}")
+    return val
+
+
+# -- stochastic filtering: one hash of the lookup's inputs -------------------------
+# xxHash32's primes; the mixing is xxHash32's short-input path (a round per 32-bit
+# word, then its avalanche), evaluated in uint32 arithmetic in every variant
+_P1, _P2, _P3, _P4, _P5 = 0x9E3779B1, 0x85EBCA77, 0xC2B2AE3D, 0x27D4EB2F, 0x165667B1
+_M32 = 0xFFFFFFFF
+
+
+def _jit() -> bool:
+    return dr.is_jit_v(mi.Float)
+
+
+def _wrap(x):
+    """uint32 wrap-around (JIT ``UInt32`` wraps by itself; scalar variants use ints)."""
+    return x if _jit() else x & _M32
+
+
+def _rotl(x, r: int):
+    return _wrap(x << r) | (x >> (32 - r))
+
+
+def _avalanche(h):
+    h = h ^ (h >> 15)
+    h = _wrap(h * _P2)
+    h = h ^ (h >> 13)
+    h = _wrap(h * _P3)
+    return h ^ (h >> 16)
+
+
+def _float_bits(x):
+    """The IEEE bits of float32 values ``x`` (``UInt32`` per lane, or an int)."""
+    if _jit():
+        return dr.reinterpret_array(mi.UInt32, dr.detach(mi.Float(x)))
+    return struct.unpack("<I", struct.pack("<f", float(x)))[0]
+
+
+def hash_words(words, salt: int = 0):
+    """xxHash32-style hash of 32-bit words (``UInt32`` per lane, or ints) with seed ``salt``."""
+    h = (salt + _P5 + 4 * len(words)) & _M32
+    for w in words:
+        h = _wrap(h + _wrap(w * _P3))
+        h = _wrap(_rotl(h, 17) * _P4)
+    return _avalanche(h)
+
+
+def lookup_random(si, wo, count: int = 4, salt: int = 0):
+    """``count`` uniform numbers in [0, 1) per lane, a hash of the lookup's inputs.
+
+    The float bits of ``si.p``, ``si.wi``, ``wo`` and ``si.uv`` (as the BSDF
+    receives them: local ``wi`` / ``wo``, the mesh's uv) are hashed once
+    (:func:`hash_words`); number ``k`` is the avalanche of that hash plus ``(k + 1)
+    * 0x9E3779B1``, its top 24 bits over 2^24.  Both BSDFs call this one function,
+    so for the same lookup the ground truth and a compressed file choose the same
+    view, light and texel, and a difference of renders isolates the compression
+    error.  ``si.p`` enters only the hash: lanes that differ only in ``si.p`` filter
+    the same inputs with independent choices.
+    """
+    words = [_float_bits(c) for c in (si.p.x, si.p.y, si.p.z, si.wi.x, si.wi.y, si.wi.z,
+                                        wo.x, wo.y, wo.z, si.uv.x, si.uv.y)]
+    h = hash_words(words, salt)
+    out = []
+    for k in range(count):
+        r = _avalanche(_wrap(h + (((k + 1) * _P1) & _M32)))
+        out.append(mi.Float(r >> 8) * (1.0 / (1 << 24)))
+    return out
+
+
+def choose(indices, weights, rnd):
+    """One of ``indices`` picked with probability ``weights`` (non-negative, sum 1) by
+    the uniform number ``rnd``; the chosen corner's estimate weighs 1 (weight /
+    probability).
+
+    ``rnd`` is scaled by the weights' sum, so rounding slack in the sum never
+    selects a corner of zero weight.
+    """
+    cdfs, c = [], None
+    for w in weights:
+        c = w if c is None else c + w
+        cdfs.append(c)
+    r = rnd * cdfs[-1]
+    chosen = indices[-1]
+    for k in range(len(indices) - 2, -1, -1):
+        if _jit():
+            chosen = dr.select(r < cdfs[k], mi.UInt32(indices[k]), mi.UInt32(chosen))
+        elif float(r) < float(cdfs[k]):
+            chosen = indices[k]
+    return chosen
 
 
 def dyn_float(values):

@@ -65,7 +65,8 @@ import mitsuba as mi
 
 from ..formats.ubo2014 import LOG_EPS, YUV_TO_RGB
 from .texelstore import (_HALF_SCALE, HalfRows, WordParts, bilinear_footprint,
-                         bilinear_footprint_scalar, widen_half)
+                         bilinear_footprint_scalar, stochastic_footprint,
+                         stochastic_footprint_scalar, widen_half)
 
 __all__ = ["FactorStore"]
 
@@ -183,20 +184,26 @@ class FactorStore:
             acc = self._fma(a[j], b[j], acc)
         return acc
 
-    def _texels(self, u, v):
+    def _texels(self, u, v, rnd=None):
+        if rnd is not None:                     # filter_type stochastic: one texel
+            if self.jit:
+                return stochastic_footprint(u, v, self.width, self.height, 0, rnd)
+            return stochastic_footprint_scalar(u, v, self.width, self.height, 0, rnd)
         if self.jit:
             return bilinear_footprint(u, v, self.width, self.height)
         return bilinear_footprint_scalar(u, v, self.width, self.height)
 
     # -- the value ---------------------------------------------------------------
-    def lookup(self, corners, u, v, active=True):
+    def lookup(self, corners, u, v, active=True, rnd=None):
         """``[R, G, B]`` at texture position ``(u, v)`` in [0, 1)^2 (bilinear, periodic).
 
         ``corners``: ``(lv, weight)`` pairs of (view, light) records, ``lv = view *
-        n_lights + light`` (the 3 x 3 direction corners with ``w_view * w_light``).
-        Not clamped.
+        n_lights + light`` (the 3 x 3 direction corners with ``w_view * w_light``, or
+        one chosen corner with weight 1).  ``rnd = (rx, ry)`` (``filter_type``
+        stochastic): one texel chosen by its bilinear weight, so one U row and one
+        SxV row are read.  Not clamped.
         """
-        texels = self._texels(u, v)
+        texels = self._texels(u, v, rnd)
         if self.linear:
             return self._linear(corners, texels, active)
         return self._per_corner(corners, texels, active)

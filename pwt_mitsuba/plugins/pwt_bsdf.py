@@ -24,6 +24,11 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
  * - two_sided
    - |bool|
    - Show the BTF on both sides of the surface. (Default: false)
+ * - filter_type
+   - |string|
+   - ``bilinear`` or ``stochastic``: how the 3 views, the 4 texels and the
+     tabulated light functions' 3 lights are combined (below).
+     (Default: bilinear)
  * - mipmap
    - |bool|
    - Select a mip level from the ray footprint (``si.duv_dx``, ``si.duv_dy``)
@@ -67,6 +72,22 @@ lookup costs.  A lookup:
   3.9's ``path`` integrator passes no uv footprint to BSDFs, so there the
   level is ``mip_bias`` alone (0: full resolution).
 
+``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
+Salvi and Fajardo 2024) replaces each blend by one corner chosen with its
+weight: one view by its barycentric weight, one texel by its bilinear weights
+and, for tabulated light functions, one light by its barycentric weight, so a
+lookup reads 1 texel record instead of 12 (and 1 row of tabulated functions
+instead of 9).  The value is linear in the planes and in the tabulated
+functions, so the expectation over the choices is the bilinear value; for
+``ptm-lrgb`` (luminance polynomial times RGB at a texel) the two factors read
+independently chosen texels, so the expectation of the product is again the
+product of the bilinear values.  The random numbers are the hash of the
+lookup's inputs that the ``btf`` BSDF uses
+(:func:`~pwt_mitsuba.plugins.common.lookup_random`: the float bits of
+``si.p``, ``si.wi``, ``wo``, ``si.uv``), so a ``pwt`` render and the ground
+truth make the same choices and their difference isolates the compression
+error.  Each estimate is clamped at 0 (see ``docs/plugins.md``).
+
 ``eval`` returns the BTF value (cosine included), ``sample`` / ``pdf`` use the
 cosine-weighted routine shared with the ``btf`` BSDF.
 
@@ -100,8 +121,11 @@ from ..progress import Progress
 from ..pwtfile import open_pwt
 from .common import (
     DirectionTables,
+    choose,
+    filter_type,
     light_paraboloid_clamped,
     local_directions,
+    lookup_random,
     measured_bsdf_base,
 )
 from .mipmaps import max_levels, mip_chain
@@ -132,6 +156,7 @@ def make_class():
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             self._init_common(props, "pwt")
+            self.filter_type = filter_type(props, "pwt", self.filename)
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
             self.mip_levels = int(props.get("mip_levels", 0))
@@ -266,10 +291,10 @@ def make_class():
             return self.spec.render_basis(u, v)
 
         def _tabulated(self, view, lw):
-            """The view's K tabulated functions at the light (barycentric weights ``lw``)."""
-            (l0, l1, l2), (w0, w1, w2) = lw
+            """The view's K tabulated functions at the light: ``lw`` = ``(light, weight)``
+            pairs (the 3 barycentric corners, or one chosen light with weight 1)."""
             row = view * self.n_lights
-            return self.table.blend(((row + l0, w0), (row + l1, w1), (row + l2, w2)))
+            return self.table.blend([(row + li, wl) for li, wl in lw])
 
         # -- the BTF value ---------------------------------------------------------
         def _level(self, si):
@@ -303,14 +328,35 @@ def make_class():
             level = self._level(si) if self.mipmap else mi.Float(0.0)
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             b = self._basis(lu, lv)
-            lw = self.lights.weights(lu, lv, clamped=True) if self.K else None
+            lw = None
+            if self.K:
+                (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
+                lw = [(l0, b0), (l1, b1), (l2, b2)]
+            views = ((v0, a0), (v1, a1), (v2, a2))
+            groups = self.spec.stochastic_groups
+            rnd = None
+            if self.filter_type == "stochastic":
+                # the btf BSDF's choices (common.lookup_random): r0 view, r1 light, then
+                # (r2, r3) the texel; kinds whose value multiplies accumulators read one
+                # texel per factor (r4, r5, ...)
+                r = lookup_random(si, wo, 2 + 2 * max(1, len(groups or ())))
+                views = ((choose((v0, v1, v2), (a0, a1, a2), r[0]), 1.0),)
+                if lw is not None:
+                    lw = [(choose((l0, l1, l2), (b0, b1, b2), r[1]), 1.0)]
+                rnd = [(r[2 + 2 * g], r[3 + 2 * g]) for g in range(max(1, len(groups or ())))]
 
             def accumulate(acc, vi, wv, bv):
-                self.store.accumulate(acc, vi, level, u, v, wv, self._coefficients(bv), ok)
+                coef = self._coefficients(bv)
+                if rnd is None or not groups:
+                    self.store.accumulate(acc, vi, level, u, v, wv, coef, ok,
+                                          None if rnd is None else rnd[0])
+                    return
+                for g, accs in enumerate(groups):    # one texel per factor of a product
+                    sub = [c if c is not None and c[0] in accs else None for c in coef]
+                    self.store.accumulate(acc, vi, level, u, v, wv, sub, ok, rnd[g])
 
             tabulated = (lambda vi: self._tabulated(vi, lw)) if self.K else None
-            result = self.spec.texel_value(((v0, a0), (v1, a1), (v2, a2)), b, accumulate,
-                                           tabulated)
+            result = self.spec.texel_value(views, b, accumulate, tabulated)
             result = dr.maximum(result, 0.0) * (fac * self.scale)
             return dr.select(ok, result, 0.0), ok
 
@@ -326,6 +372,7 @@ def make_class():
                     f"  tabulated_functions = {self.K},\n"
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
                     f" (stored channels {self.channels}),\n"
+                    f"  filter_type = {self.filter_type},\n"
                     f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
                     f"  scale = {self.scale},\n  {self.uvmap},\n"
                     f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"

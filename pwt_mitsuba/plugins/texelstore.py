@@ -61,7 +61,7 @@ from .. import compute as C
 from .common import dyn_uint, gather_u
 
 __all__ = ["TexelStore", "HalfRows", "WordParts", "widen_half", "bilinear_footprint",
-           "bilinear_footprint_scalar"]
+           "bilinear_footprint_scalar", "stochastic_footprint", "stochastic_footprint_scalar"]
 
 #: a half's bits shifted into a float32's place read as the value times 2^-112
 _HALF_SCALE = 2.0 ** 112
@@ -106,6 +106,36 @@ def bilinear_footprint_scalar(u, v, w: int, h: int, base: int = 0):
     gx, gy = 1.0 - fx, 1.0 - fy
     return ((base + y0 * w + x0, gx * gy), (base + y0 * w + x1, fx * gy),
             (base + y1 * w + x0, gx * fy), (base + y1 * w + x1, fx * fy))
+
+
+def stochastic_footprint(u, v, w, h, base, rnd):
+    """One corner of :func:`bilinear_footprint`, chosen with its bilinear weight (JIT).
+
+    ``rnd = (rx, ry)``: uniform numbers in [0, 1); the column is x1 with
+    probability fx (else x0), the row y1 with probability fy, so corner (x, y)
+    is chosen with exactly its bilinear weight and the estimate weighs 1 (the
+    expectation is the bilinear value).  Returns ``((index, 1.0),)``.
+    """
+    rx, ry = rnd
+    x = u * mi.Float(w) - 0.5
+    y = v * mi.Float(h) - 0.5
+    xf, yf = dr.floor(x), dr.floor(y)
+    wi, hi = mi.Int32(w), mi.Int32(h)
+    xs = mi.Int32(xf) + dr.select(rx < x - xf, 1, 0)
+    ys = mi.Int32(yf) + dr.select(ry < y - yf, 1, 0)
+    xs = dr.select(xs < 0, xs + wi, dr.select(xs >= wi, xs - wi, xs))
+    ys = dr.select(ys < 0, ys + hi, dr.select(ys >= hi, ys - hi, ys))
+    return ((mi.UInt32(base) + mi.UInt32(ys) * w + mi.UInt32(xs), 1.0),)
+
+
+def stochastic_footprint_scalar(u, v, w: int, h: int, base: int, rnd):
+    """:func:`stochastic_footprint` for one lane (scalar variants)."""
+    rx, ry = (float(r) for r in rnd)
+    x, y = float(u) * w - 0.5, float(v) * h - 0.5
+    xf, yf = int(dr.floor(x)), int(dr.floor(y))
+    xs = (xf + (1 if rx < x - xf else 0)) % w
+    ys = (yf + (1 if ry < y - yf else 0)) % h
+    return ((base + ys * w + xs, 1.0),)
 
 
 def widen_half(x, high: bool):
@@ -576,17 +606,23 @@ class TexelStore:
         """Render-time bytes of the store (half floats, with the packet padding)."""
         return self.data.nbytes() if self.jit else self.texels * self.channels * 2
 
-    def _footprint(self, view, level, u, v):
-        """Texel indices and bilinear weights of the 4 corners (JIT variants)."""
+    def _footprint(self, view, level, u, v, rnd=None):
+        """Texel indices and bilinear weights of the 4 corners (JIT variants); with
+        ``rnd`` one corner chosen by its weight (:func:`stochastic_footprint`)."""
         lvl = mi.UInt32(level)
         base = mi.UInt32(view) * self.tile_texels + gather_u(self.lvl_off, lvl)
-        return bilinear_footprint(u, v, gather_u(self.lvl_w, lvl), gather_u(self.lvl_h, lvl),
-                                  base)
+        w, h = gather_u(self.lvl_w, lvl), gather_u(self.lvl_h, lvl)
+        if rnd is not None:
+            return stochastic_footprint(u, v, w, h, base, rnd)
+        return bilinear_footprint(u, v, w, h, base)
 
-    def _footprint_scalar(self, view, level, u, v):
+    def _footprint_scalar(self, view, level, u, v, rnd=None):
         level = int(level)
         base = int(view) * self.tile_texels + self.level_offset[level]
-        return bilinear_footprint_scalar(u, v, self.level_w[level], self.level_h[level], base)
+        w, h = self.level_w[level], self.level_h[level]
+        if rnd is not None:
+            return stochastic_footprint_scalar(u, v, w, h, base, rnd)
+        return bilinear_footprint_scalar(u, v, w, h, base)
 
     def fetch(self, view, level, u, v, active=True):
         """The ``P`` planes of ``view`` at ``(u, v)`` in [0, 1)^2, bilinear and periodic.
@@ -597,17 +633,19 @@ class TexelStore:
         return self.accumulate(out, view, level, u, v, 1.0,
                                [(k, 1.0) for k in range(self.planes)], active)
 
-    def accumulate(self, acc, view, level, u, v, weight, coef, active=True):
+    def accumulate(self, acc, view, level, u, v, weight, coef, active=True, rnd=None):
         """``acc[i] += weight * sum of coef_k * plane_k(u, v)`` over planes ``k`` with ``coef[k] = (i, coef_k)``.
 
         ``coef[k]`` is ``None`` for a plane that does not contribute.  Each
         corner's dot product is formed as its planes arrive, so only ``len(acc)``
-        sums stay live rather than 4 x ``P`` plane values.  Returns ``acc``.
+        sums stay live rather than 4 x ``P`` plane values.  ``rnd = (rx, ry)``
+        (``filter_type`` stochastic): one texel chosen by its bilinear weight
+        instead of the 4 (:func:`stochastic_footprint`).  Returns ``acc``.
         """
         if self.jit:
-            corners = self._footprint(view, level, u, v)
+            corners = self._footprint(view, level, u, v, rnd)
         else:
-            corners = self._footprint_scalar(view, level, u, v)
+            corners = self._footprint_scalar(view, level, u, v, rnd)
         q = self.channels // 2
         if self.tile_unit is not None:               # each tile's own scale (from_chains)
             weight = weight * dr.gather(mi.Float, self.tile_unit, mi.UInt32(view))
