@@ -27,6 +27,9 @@ carry it, constant sky), at ``--width`` x ``--height``; each BSDF is loaded once
 (its load seconds are reported) and shared by both scenes.  For captures too big
 to encode here (e.g. 400 x 400 x 151 x 151: ``bench/results/render-400``).
 
+``--filter-type`` sets the ``btf`` and ``pwt`` materials' ``filter_type`` (default
+``bilinear``; ``bench/filtering.py`` compares both modes, with equal-time errors).
+
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
 N x N times (written once next to the input as ``<stem>-tiled<N>.rbtf`` and
 encoded like any other).  The content stays that of the input, but the data a
@@ -104,8 +107,10 @@ def pair_bench(a):
         "diffuse+bitmap": {"type": "diffuse", "reflectance": {
             "type": "bitmap", "filename": tex_path,
             "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
-        "btf": {"type": "btf", "filename": a.btf, "uv_scale": a.uv_scale},
-        "pwt": {"type": "pwt", "filename": a.pwt, "uv_scale": a.uv_scale},
+        "btf": {"type": "btf", "filename": a.btf, "uv_scale": a.uv_scale,
+                "filter_type": a.filter_type},
+        "pwt": {"type": "pwt", "filename": a.pwt, "uv_scale": a.uv_scale,
+                "filter_type": a.filter_type},
     }
     bsdfs, load_s = {}, {}
     for k, spec in specs.items():
@@ -131,6 +136,7 @@ def pair_bench(a):
               for sn in makers}
     vs_btf = {sn: {k: med[(sn, k)] / med[(sn, "btf")] for k in specs} for sn in makers}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [a.width, a.height],
+           "filter_type": a.filter_type,
            "btf": os.path.basename(a.btf), "pwt": os.path.basename(a.pwt),
            "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
            "n_lights": ref.n_lights, "load_average_1min": os.getloadavg()[0],
@@ -208,6 +214,9 @@ def _arguments(argv):
                    help="render only the given --btf / --pwt pair, preview and all-BTF scenes")
     p.add_argument("--width", type=int, default=320, help="film width (--pair)")
     p.add_argument("--height", type=int, default=240, help="film height (--pair)")
+    p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default="bilinear",
+                   help="filter_type of the btf and pwt materials (bench/filtering.py "
+                        "compares both)")
     p.add_argument("--out", default=None,
                    help="JSON result (default: bench/results/render.json, or "
                         "render-tiled<N>.json with --tile)")
@@ -262,7 +271,7 @@ def _inputs(a):
 def _materials(mi, a, paths):
     """Every material the benchmark renders, as Mitsuba dicts."""
     uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
-    return {
+    mats = {
         "diffuse+bitmap": {"type": "diffuse", "reflectance": {
             "type": "bitmap", "filename": paths["albedo"],
             "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
@@ -273,6 +282,10 @@ def _materials(mi, a, paths):
         "pwt-autoplanes": {"type": "pwt", "filename": paths["pwt-autoplanes"], "uv_scale": a.uv_scale},
         "ptm": {"type": "pwt", "filename": paths["ptm"], "uv_scale": a.uv_scale},
     }
+    for k, spec in mats.items():
+        if spec["type"] in ("btf", "pwt"):
+            spec["filter_type"] = a.filter_type
+    return mats
 
 
 def main(argv=None):
@@ -316,6 +329,7 @@ def main(argv=None):
     planes = {k: len(next(s.bsdf() for s in scenes[k].shapes()
                           if hasattr(s.bsdf(), "texture_bytes")).plane_ids) for k in compressed}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
+           "filter_type": a.filter_type,
            "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height], "tile": a.tile,
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
            "load_average_1min": os.getloadavg()[0],
