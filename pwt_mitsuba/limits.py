@@ -63,7 +63,7 @@ from .errors import BTFError
 __all__ = ["MAX_ELEMENTS", "MAX_VIEW_BYTES", "MAX_DIRECTIONS", "MAX_HEADER_BYTES",
            "MAX_JSON_DEPTH", "MAX_IMAGE_PIXELS", "check_alloc", "check_elements",
            "check_int", "check_directions", "check_regular_file", "zlib_bounded",
-           "lzma_bounded", "load_json", "json_depth", "check_number", "json_directions",
+           "lzma_bounded", "load_json", "json_depth", "check_number", "json_directions", "json_direction_tables", "check_view",
            "available_bytes", "check_store", "format_bytes"]
 
 MAX_ELEMENTS = (1 << 32) - 1
@@ -251,6 +251,26 @@ def json_directions(path, field: str, obj) -> tuple:
         raise BTFError(path, f"direction table has {len(out[0])} thetas but "
                              f"{len(out[1])} phis (header field {field})")
     return out[0], out[1]
+
+
+def json_direction_tables(path, header: dict):
+    """The ``view_dirs`` and ``light_dirs`` tables of a JSON header, checked
+    (:func:`json_directions`): ``(views, lights)`` as :class:`~pwt_mitsuba.directions.Directions`."""
+    from .directions import Directions
+    try:
+        return tuple(Directions(*json_directions(path, f, header[f]))
+                     for f in ("view_dirs", "light_dirs"))
+    except BTFError as e:
+        raise BTFError(path, e.problem) from None
+
+
+def check_view(path, n_lights: int, width: int, height: int, what: str = "texels"):
+    """One decoded view -- float32 RGB ``[n_lights, height, width, 3]`` -- within Dr.Jit's
+    element limit and the decode limit (:func:`check_elements`, :func:`check_alloc`);
+    ``what`` names the image elements in the message (texels, pixels of a member)."""
+    desc = f"{n_lights} lights x {width} x {height} {what}"
+    check_elements(path, f"a view of {desc}", n_lights * width * height * 3)
+    check_alloc(path, f"one decoded view ({desc}, float32 RGB)", n_lights * width * height * 12)
 
 
 

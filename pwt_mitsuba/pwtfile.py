@@ -270,20 +270,13 @@ class PWTBTF(BTF):
                 not isinstance(cos_inc, bool):
             raise BTFError(path, "header is malformed: field name must be a string, meta an "
                                  "object, cosine_included true or false")
-        try:
-            views = Directions(*L.json_directions(path, "view_dirs", h["view_dirs"]))
-            lights = Directions(*L.json_directions(path, "light_dirs", h["light_dirs"]))
-        except BTFError as e:
-            raise BTFError(path, e.problem) from None
+        views, lights = L.json_direction_tables(path, h)
         super().__init__(path=path, name=name, width=width, height=height,
                          view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
                          meta=dict(meta))
         self.header = h
         self.kind = kind
-        texels = f"{self.n_lights} lights x {width} x {height} texels"
-        L.check_elements(path, f"a view of {texels}", self.n_lights * width * height * 3)
-        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
-                      self.n_lights * width * height * 12)
+        L.check_view(path, self.n_lights, width, height)
         self.spec = spec_class(path, self._c.version, self.n_lights, width, height)
         try:
             self.spec.parse(h)

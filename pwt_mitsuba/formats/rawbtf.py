@@ -40,7 +40,6 @@ from .. import compute as C
 from .. import limits as L
 from ..btf import BTF
 from ..container import ContainerReader, write_container
-from ..directions import Directions
 from ..errors import BTFError
 from .registry import Format, register
 
@@ -99,15 +98,8 @@ class RawBTF(BTF):
                 not isinstance(cos_inc, bool) or not isinstance(shuffle, bool):
             raise BTFError(path, "header is malformed: name must be a string, meta an "
                                  "object, cosine_included and shuffle true or false")
-        try:
-            views = Directions(*L.json_directions(path, "view_dirs", h["view_dirs"]))
-            lights = Directions(*L.json_directions(path, "light_dirs", h["light_dirs"]))
-        except BTFError as e:
-            raise BTFError(path, e.problem) from None
-        texels = f"{len(lights)} lights x {width} x {height} texels"
-        L.check_elements(path, f"a view of {texels}", len(lights) * width * height * 3)
-        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
-                      len(lights) * width * height * 12)
+        views, lights = L.json_direction_tables(path, h)
+        L.check_view(path, len(lights), width, height)
         super().__init__(path=path, name=name, width=width, height=height,
                          view_dirs=views, light_dirs=lights, cosine_included=cos_inc,
                          meta=dict(meta))

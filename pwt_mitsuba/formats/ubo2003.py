@@ -195,9 +195,8 @@ class UBOImageSet(BTF):
                 if first is None:
                     first = (m, info)
                     px = info.width * info.height
-                    L.check_alloc(path, f"one decoded view ({n_lights} lights x "
-                                        f"{info.width} x {info.height} pixels of {m!r}, "
-                                        f"float32 RGB)", n_lights * px * 12)
+                    L.check_view(path, n_lights, info.width, info.height,
+                                 what=f"pixels of {m!r}")
                     max_bytes = _MAX_BYTES_PER_PIXEL * px + _HEADER_SLACK
                     if size > max_bytes:
                         raise BTFError(path, f"member {m!r} is {size} bytes, more than any "

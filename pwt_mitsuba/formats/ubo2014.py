@@ -318,10 +318,7 @@ class UBO2014BTF(BTF):
             raise BTFError(path, f"image size {width} x {height} is empty")
         # one decoded view, float32 [nL, H, W, 3] (and each channel's [nL, W * H]
         # product): checked here, before anything is read or allocated
-        texels = f"{n_lights} lights x {width} x {height} texels"
-        L.check_elements(path, f"a view of {texels}", n_lights * width * height * 3)
-        L.check_alloc(path, f"one decoded view ({texels}, float32 RGB)",
-                      n_lights * width * height * 12)
+        L.check_view(path, n_lights, width, height)
         return width, height
 
     @staticmethod
