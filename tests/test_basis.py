@@ -229,19 +229,29 @@ def test_plugin_matches_decoder_with_tabulated_bases(variant, mixed_file):
     vd = b.view_dirs.xyz()
     # measured lights, and unmeasured ones (barycentric interpolation of the tables)
     probe = Directions((12.0, 33.0, 51.0, 68.0), (40.0, 170.0, 250.0, 330.0))
-    worst, peak = 0.0, 0.0
+    points, want = [], []              # (uv, wi, wo) and the decoder's value per channel
     for vi in (0, 3, 6):
         for lights, rec in ((b.light_dirs, dec.view(vi).array),
                             (probe, dec.eval_view(vi, probe).array)):
             ld = lights.xyz()
             for li in range(0, len(lights), max(1, len(lights) // 8)):
                 for x, y in ((0, 0), (5, 3)):
-                    val = bsdf.eval(ctx, _si(((x + 0.5) / 8, (y + 0.5) / 8), vd[vi]),
-                                    mi.Vector3f(*ld[li]))
-                    for c in range(3):
-                        want = max(float(rec[((li * 8 + y) * 8 + x) * 3 + c]), 0.0)
-                        worst = max(worst, abs(_c(val, c) - want))
-                        peak = max(peak, want)
+                    points.append((((x + 0.5) / 8, (y + 0.5) / 8), vd[vi], ld[li]))
+                    want.append([max(float(rec[((li * 8 + y) * 8 + x) * 3 + c]), 0.0)
+                                 for c in range(3)])
+    if dr.is_jit_v(mi.Float):
+        # every point as one lane of a single evaluation: one kernel, not one per point
+        n = len(points)
+        col = lambda k, j: [p[k][j] for p in points]  # noqa: E731
+        si = _si(mi.Point2f(col(0, 0), col(0, 1)),
+                 mi.Vector3f(col(1, 0), col(1, 1), col(1, 2)), n)
+        val = bsdf.eval(ctx, si, mi.Vector3f(col(2, 0), col(2, 1), col(2, 2)))
+        got = [[float(val[c][k]) for c in range(3)] for k in range(n)]
+    else:
+        got = [[_c(bsdf.eval(ctx, _si(uv, wi), mi.Vector3f(*wo)), c) for c in range(3)]
+               for uv, wi, wo in points]
+    worst = max(abs(g - w) for gs, ws in zip(got, want) for g, w in zip(gs, ws))
+    peak = max(w for ws in want for w in ws)
     assert peak > 0.1 and worst < 3e-3 * max(1.0, peak), worst
     assert "tabulated_functions = 4" in str(bsdf)
 
