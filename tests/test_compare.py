@@ -207,8 +207,10 @@ def test_dfmf_input_within_the_budget_is_the_input_itself(glossy, glossy_report,
 def test_cli_no_dfmf_and_refusals(glossy, glossy_report, tmp_path, capsys):
     from encoder.cli import compare as cli
     out, _ = glossy_report
-    common = ["--btf", glossy, "--scene", os.path.join(SCENES, "preview.xml"), "--spp", "2",
-              "-D", "width=16", "-D", "height=12", "--pwt", str(out / "pwt.pwt"),
+    # the image size and spp of glossy_report: its render kernels are reused, not recompiled
+    common = ["--btf", glossy, "--scene", os.path.join(SCENES, "preview.xml"), "--spp", "4",
+              "-D", f"width={TINY_IMAGE['width']}", "-D", f"height={TINY_IMAGE['height']}",
+              "--pwt", str(out / "pwt.pwt"),
               "--ptm", str(out / "ptm.pwt"), "-q"]
     with pytest.raises(SystemExit) as e:
         cli.main(common + ["--no-dfmf", "-o", str(tmp_path / "a")])
