@@ -1,6 +1,6 @@
 # pwt-mitsuba -- the two quick-start commands and a few more.
 #   make demo       build the built-in default BTF and run the main job on it
-#   make test       the default test suite (fast)
+#   make test       the default test suite (fast; two pytest-xdist workers)
 #   make test-slow  the slow tests
 # Each target creates or refreshes .venv first (scripts/bootstrap.sh).
 VENV ?= .venv
@@ -16,7 +16,7 @@ demo: venv
 	$(PY) -m encoder.cli.demo -o $(OUT)
 
 test: venv
-	$(PY) -m pytest -q -m "not slow" --doctest-modules pwt_mitsuba encoder tests
+	$(PY) -m pytest -q -n 2 -m "not slow" --doctest-modules pwt_mitsuba encoder tests
 
 test-slow: venv
 	$(PY) -m pytest -q -m slow tests
