@@ -76,6 +76,24 @@ def make_si(uv, wi, n=None):
     return si
 
 
+def eval_points(bsdf, points):
+    """``bsdf.eval`` at ``points`` = [(uv, wi, wo), ...] -> [[r, g, b], ...] (Python floats).
+
+    On JIT variants every point is one lane of a single evaluation: one kernel, not one per
+    point (a point's Python-float directions would be compiled into its kernel as literals).
+    """
+    import mitsuba as mi
+    ctx = mi.BSDFContext()
+    if not dr.is_jit_v(mi.Float):
+        return [[channel(bsdf.eval(ctx, make_si(uv, wi), mi.Vector3f(*wo)), c) for c in range(3)]
+                for uv, wi, wo in points]
+    n = len(points)
+    col = lambda k, j: [p[k][j] for p in points]  # noqa: E731
+    si = make_si(mi.Point2f(col(0, 0), col(0, 1)), mi.Vector3f(col(1, 0), col(1, 1), col(1, 2)), n)
+    val = bsdf.eval(ctx, si, mi.Vector3f(col(2, 0), col(2, 1), col(2, 2)))
+    return [[float(val[c][k]) for c in range(3)] for k in range(n)]
+
+
 def channel(v, k) -> float:
     """Channel ``k`` of a colour from a one-lane evaluation, as a Python float."""
     x = v[k]

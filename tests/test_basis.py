@@ -16,7 +16,7 @@ import os
 import drjit as dr
 import pytest
 
-from conftest import channel as _c, make_si as _si
+from conftest import channel as _c, eval_points, make_si as _si
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.dirmap import DirectionMap
@@ -225,7 +225,6 @@ def test_plugin_matches_decoder_with_tabulated_bases(variant, mixed_file):
     path, b = mixed_file
     dec = open_pwt(path)
     bsdf = mi.load_dict({"type": "pwt", "filename": path})
-    ctx = mi.BSDFContext()
     vd = b.view_dirs.xyz()
     # measured lights, and unmeasured ones (barycentric interpolation of the tables)
     probe = Directions((12.0, 33.0, 51.0, 68.0), (40.0, 170.0, 250.0, 330.0))
@@ -239,17 +238,7 @@ def test_plugin_matches_decoder_with_tabulated_bases(variant, mixed_file):
                     points.append((((x + 0.5) / 8, (y + 0.5) / 8), vd[vi], ld[li]))
                     want.append([max(float(rec[((li * 8 + y) * 8 + x) * 3 + c]), 0.0)
                                  for c in range(3)])
-    if dr.is_jit_v(mi.Float):
-        # every point as one lane of a single evaluation: one kernel, not one per point
-        n = len(points)
-        col = lambda k, j: [p[k][j] for p in points]  # noqa: E731
-        si = _si(mi.Point2f(col(0, 0), col(0, 1)),
-                 mi.Vector3f(col(1, 0), col(1, 1), col(1, 2)), n)
-        val = bsdf.eval(ctx, si, mi.Vector3f(col(2, 0), col(2, 1), col(2, 2)))
-        got = [[float(val[c][k]) for c in range(3)] for k in range(n)]
-    else:
-        got = [[_c(bsdf.eval(ctx, _si(uv, wi), mi.Vector3f(*wo)), c) for c in range(3)]
-               for uv, wi, wo in points]
+    got = eval_points(bsdf, points)
     worst = max(abs(g - w) for gs, ws in zip(got, want) for g, w in zip(gs, ws))
     peak = max(w for ws in want for w in ws)
     assert peak > 0.1 and worst < 3e-3 * max(1.0, peak), worst

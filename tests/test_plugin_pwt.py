@@ -9,7 +9,7 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-from conftest import channel as _c, make_btf, make_si as _si
+from conftest import channel as _c, eval_points, make_btf, make_si as _si
 from encoder.pwt import Target, encode_pwt
 from pwt_mitsuba.formats import open_btf
 
@@ -42,19 +42,17 @@ def test_baselines_match_decoder(variant, baseline_files, kind):
     path = files[kind]
     dec = open_btf(path)
     bsdf = mi.load_dict({"type": "pwt", "filename": path})
-    ctx = mi.BSDFContext()
     d = b.view_dirs.xyz()
-    worst, peak = 0.0, 0.0
+    points, want = [], []
     for vi in (0, 5):
         rec = dec.view(vi).array
         for li in range(9):
             for x, y in ((1, 1), (6, 3)):
-                val = bsdf.eval(ctx, _si(((x + 0.5) / 8, (y + 0.5) / 8), d[vi]),
-                                mi.Vector3f(*d[li]))
-                for c in range(3):
-                    want = float(rec[((li * 8 + y) * 8 + x) * 3 + c])
-                    worst = max(worst, abs(_c(val, c) - want))
-                    peak = max(peak, abs(want))
+                points.append((((x + 0.5) / 8, (y + 0.5) / 8), d[vi], d[li]))
+                want.append([float(rec[((li * 8 + y) * 8 + x) * 3 + c]) for c in range(3)])
+    got = eval_points(bsdf, points)
+    worst = max(abs(g - w) for gs, ws in zip(got, want) for g, w in zip(gs, ws))
+    peak = max(abs(w) for ws in want for w in ws)
     assert peak > 0.1 and worst < 2e-3 * max(1.0, peak), (kind, worst)
 
 
@@ -62,17 +60,16 @@ def test_matches_decoder_at_measured_directions(variant, pwt_file):
     path, b = pwt_file
     dec = open_btf(path)
     bsdf = mi.load_dict({"type": "pwt", "filename": path})
-    ctx = mi.BSDFContext()
     d = b.view_dirs.xyz()
-    worst = 0.0
+    points, want = [], []
     for vi in (0, 4, 8):
         rec = dec.view(vi).array
         for li in range(9):
             for x, y in ((0, 0), (3, 5), (7, 2)):
-                val = bsdf.eval(ctx, _si(((x + 0.5) / 8, (y + 0.5) / 8), d[vi]),
-                                mi.Vector3f(*d[li]))
-                for c in range(3):
-                    worst = max(worst, abs(_c(val, c) - float(rec[((li * 8 + y) * 8 + x) * 3 + c])))
+                points.append((((x + 0.5) / 8, (y + 0.5) / 8), d[vi], d[li]))
+                want.append([float(rec[((li * 8 + y) * 8 + x) * 3 + c]) for c in range(3)])
+    got = eval_points(bsdf, points)
+    worst = max(abs(g - w) for gs, ws in zip(got, want) for g, w in zip(gs, ws))
     # half-float storage of the coefficient planes: ~1e-3 relative on values ~0.5
     assert worst < 2e-3
 
