@@ -103,7 +103,7 @@ elif stage == "render":
     out["time_vs_diffuse_bitmap"] = {k: med[k] / med["diffuse+bitmap"] for k in med}
 out["seconds"] = time.perf_counter() - t0
 out["maxrss"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-print(json.dumps(out))
+print("scale-result " + json.dumps(out), flush=True)
 '''
 
 
@@ -113,7 +113,11 @@ def _stage(name, **args):
                        capture_output=True, text=True, env=env)
     if r.returncode != 0:
         raise SystemExit(f"scale: stage {name} failed:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    # the result line (plugins may log to stdout before and after it, without newlines)
+    tail = r.stdout.rsplit("scale-result ", 1)
+    if len(tail) != 2:
+        raise SystemExit(f"scale: stage {name} printed no result:\n{r.stdout[-2000:]}")
+    return json.loads(tail[1].splitlines()[0])
 
 
 def _tile_source(data, quiet=False):
