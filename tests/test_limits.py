@@ -142,6 +142,7 @@ import mitsuba as mi
 from pwt_mitsuba.variants import default_variant
 mi.set_variant(default_variant())
 import pwt_mitsuba
+pwt_mitsuba.register()
 stage, src, out = sys.argv[1], sys.argv[2], sys.argv[3]
 t = time.perf_counter()
 if stage == "encode":
