@@ -1,13 +1,18 @@
-"""Shared fixtures: small analytic BTFs for format and tool tests, and plugin test helpers."""
+"""Shared fixtures: small analytic BTFs for format and tool tests, plugin test helpers, and
+the bytes of ``.rbtf`` / ``.pwt`` containers taken apart and put together again."""
 
 from __future__ import annotations
 
 import math
+import struct
+import zlib
 
 import drjit as dr
 import pytest
 
 from pwt_mitsuba import compute as C
+from pwt_mitsuba.container import (ENTRY, PREFIX_BYTES, VIEW_ENTRY_BYTES, fixed_bytes,
+                                   table_offset)
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.directions import Directions
 
@@ -98,3 +103,36 @@ def channel(v, k) -> float:
     """Channel ``k`` of a colour from a one-lane evaluation, as a Python float."""
     x = v[k]
     return float(x[0]) if hasattr(x, "__len__") else float(x)
+
+
+def split_container(data: bytes, n_views):
+    """The parts of the container bytes ``data`` (``.rbtf`` / ``.pwt``, layout in
+    :mod:`pwt_mitsuba.container`), for tests that rewrite a valid file; nothing is checked.
+
+    ``n_views``: the number of views, or a function of the header bytes returning it (the
+    format's header decides).  Returns ``(magic, version, header_bytes, blocks)``;
+    :func:`join_container` puts them together again.
+    """
+    # the u32 version and u32 header length are the last fields before the header
+    version, hlen = struct.unpack_from("<II", data, PREFIX_BYTES - 8)
+    header = data[PREFIX_BYTES:PREFIX_BYTES + hlen]
+    nv = n_views(header) if callable(n_views) else n_views
+    t0 = table_offset(hlen)
+    blocks = []
+    for i in range(nv):
+        off, n, _ = ENTRY.unpack_from(data, t0 + i * VIEW_ENTRY_BYTES)
+        blocks.append(data[off:off + n])
+    return data[:PREFIX_BYTES - 8], version, header, blocks
+
+
+def join_container(magic: bytes, version: int, header: bytes, blocks) -> bytes:
+    """The container bytes :func:`pwt_mitsuba.container.write_container` writes for these
+    parts (CRCs and view table computed), in memory."""
+    off = fixed_bytes(len(header)) + len(blocks) * VIEW_ENTRY_BYTES
+    table = b""
+    for b in blocks:
+        table += ENTRY.pack(off, len(b), zlib.crc32(b))
+        off += len(b)
+    return b"".join([magic, struct.pack("<II", version, len(header)), header,
+                     struct.pack("<I", zlib.crc32(header)), table,
+                     struct.pack("<I", zlib.crc32(table)), *blocks])

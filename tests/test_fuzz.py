@@ -58,9 +58,11 @@ from dataclasses import dataclass, field
 
 import pytest
 
+from conftest import join_container, split_container
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import pwtfile
 from pwt_mitsuba.btf import FunctionBTF
+from pwt_mitsuba.container import VIEW_ENTRY_BYTES, table_offset
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, write_btf
@@ -136,9 +138,10 @@ def _seed_btf(width=8, height=8, n_views=2, n_lights=7, value=None):
 
 def _crc_seed(name, path, magic, zlib_header):
     data = open(path, "rb").read()
-    (hlen,) = struct.unpack_from("<I", data, 12)
-    return Seed(name, data, hot=((8, 16 + hlen + 4 + 20 * 4),), container="crc", magic=magic,
-                zlib_header=zlib_header)
+    hlen = len(split_container(data, 0)[2])
+    # hot: version, header length, header, its CRC and the first 4 view table entries
+    return Seed(name, data, hot=((8, table_offset(hlen) + 4 * VIEW_ENTRY_BYTES),),
+                container="crc", magic=magic, zlib_header=zlib_header)
 
 
 def _members_of_zip(path):
@@ -302,29 +305,18 @@ def _json_op(h, op, x, y, z):
 
 def _parse_crc(seed, data):
     """Header dict, header text and view blocks of a ``.rbtf`` / ``.pwt`` seed."""
-    (version, hlen) = struct.unpack_from("<II", data, 8)
-    hb = data[16:16 + hlen]
-    text = zlib.decompress(hb) if seed.zlib_header else hb
-    h = json.loads(text.decode("utf-8"))
-    nv = len(h["view_dirs"]["theta"])
-    t0 = 16 + hlen + 4
-    blocks = []
-    for i in range(nv):
-        off, n, _ = struct.unpack_from("<QQI", data, t0 + 20 * i)
-        blocks.append(data[off:off + n])
-    return version, h, text, blocks
+    def text_of(hb):
+        return zlib.decompress(hb) if seed.zlib_header else hb
+
+    _, version, hb, blocks = split_container(
+        data, lambda hb: len(json.loads(text_of(hb).decode("utf-8"))["view_dirs"]["theta"]))
+    text = text_of(hb)
+    return version, json.loads(text.decode("utf-8")), text, blocks
 
 
 def _build_crc(seed, version, text, blocks):
     hb = zlib.compress(text, 9) if seed.zlib_header else text
-    out = [seed.magic, struct.pack("<II", version, len(hb)), hb, struct.pack("<I", zlib.crc32(hb))]
-    off = 16 + len(hb) + 4 + 20 * len(blocks) + 4
-    table = b""
-    for b in blocks:
-        table += struct.pack("<QQI", off, len(b), zlib.crc32(b))
-        off += len(b)
-    out += [table, struct.pack("<I", zlib.crc32(table))] + list(blocks)
-    return b"".join(out)
+    return join_container(seed.magic, version, hb, list(blocks))
 
 
 _RAW = {"blk-flip": "flip", "blk-trunc": "trunc", "blk-byte": "byte", "blk-u32": "u32",

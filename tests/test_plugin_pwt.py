@@ -9,7 +9,8 @@ import drjit as dr
 import mitsuba as mi
 import pytest
 
-from conftest import channel as _c, eval_points, make_btf, make_si as _si
+from conftest import (channel as _c, eval_points, join_container, make_btf, make_si as _si,
+                      split_container)
 from encoder.pwt import Target, encode_pwt
 from pwt_mitsuba.formats import open_btf
 
@@ -175,34 +176,24 @@ def _rewrite_header(path, out, edit):
     """Copy the ``.pwt`` ``path`` to ``out`` with its JSON header changed by ``edit(h)``
     (CRCs recomputed, as tests/test_fuzz.py does)."""
     import json
-    import struct
     import zlib
-    data = open(path, "rb").read()
-    version, hlen = struct.unpack_from("<II", data, 8)
-    hb = data[16:16 + hlen]
-    try:
-        text, packed = zlib.decompress(hb), True
-    except zlib.error:
-        text, packed = hb, False
+
+    def decode(hb):
+        try:
+            return zlib.decompress(hb), True
+        except zlib.error:
+            return hb, False
+
+    magic, version, hb, blocks = split_container(
+        open(path, "rb").read(),
+        lambda hb: len(json.loads(decode(hb)[0].decode("utf-8"))["view_dirs"]["theta"]))
+    text, packed = decode(hb)
     h = json.loads(text.decode("utf-8"))
-    nv = len(h["view_dirs"]["theta"])
-    t0 = 16 + hlen + 4
-    blocks = []
-    for i in range(nv):
-        off, n, _ = struct.unpack_from("<QQI", data, t0 + 20 * i)
-        blocks.append(data[off:off + n])
     edit(h)
     text = json.dumps(h).encode("utf-8")
     hb = zlib.compress(text, 9) if packed else text
-    parts = [data[:8], struct.pack("<II", version, len(hb)), hb, struct.pack("<I", zlib.crc32(hb))]
-    off = 16 + len(hb) + 4 + 20 * len(blocks) + 4
-    table = b""
-    for b in blocks:
-        table += struct.pack("<QQI", off, len(b), zlib.crc32(b))
-        off += len(b)
-    parts += [table, struct.pack("<I", zlib.crc32(table))] + blocks
     with open(out, "wb") as f:
-        f.write(b"".join(parts))
+        f.write(join_container(magic, version, hb, blocks))
     return str(out)
 
 
