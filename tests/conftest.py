@@ -4,7 +4,10 @@ the bytes of ``.rbtf`` / ``.pwt`` containers taken apart and put together again.
 from __future__ import annotations
 
 import math
+import os
 import struct
+import subprocess
+import sys
 import zlib
 
 import drjit as dr
@@ -17,6 +20,9 @@ from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.directions import Directions
 
 SMALL_RINGS = ((0.0, 1, 0.0), (30.0, 4, 0.0), (60.0, 4, 45.0))
+
+#: the repository root
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def analytic_view(i, views: Directions, lights: Directions, width: int, height: int):
@@ -136,3 +142,53 @@ def join_container(magic: bytes, version: int, header: bytes, blocks) -> bytes:
     return b"".join([magic, struct.pack("<II", version, len(header)), header,
                      struct.pack("<I", zlib.crc32(header)), table,
                      struct.pack("<I", zlib.crc32(table)), *blocks])
+
+
+def subprocess_env():
+    """The environment for a child Python: this one with the repository root first on
+    ``PYTHONPATH``."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
+
+
+#: a child Python running ``main(sys.argv[2:])`` of the module ``sys.argv[1]`` with every
+#: raw-BTF view read announced on stderr (``VIEW i``) and slowed by 0.3 s
+SLOW_READS = r"""
+import sys, time
+from pwt_mitsuba.formats import rawbtf
+orig = rawbtf.RawBTF._read_view
+def slow(self, i):
+    print(f"VIEW {i}", file=sys.stderr, flush=True)
+    time.sleep(0.3)
+    return orig(self, i)
+rawbtf.RawBTF._read_view = slow
+import importlib
+m = importlib.import_module(sys.argv[1])
+sys.exit(m.main(sys.argv[2:]))
+"""
+
+
+def interrupt_slow_writer(module, args, sig, at_view, cwd, on_view=None):
+    """Run the command ``module`` (``main(args)``, reading a ``.rbtf`` input) in a real
+    process whose view reads are slowed (:data:`SLOW_READS`), and send it the signal
+    ``sig`` when it starts reading view ``at_view`` -- after ``on_view()`` when given (a
+    check of the half-written output, say).  The child is killed if anything goes wrong.
+
+    Returns ``(returncode, stderr)``: the child's exit status and all it wrote to stderr.
+    """
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_READS, module, *map(str, args)],
+                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            env=subprocess_env(), cwd=str(cwd))
+    seen = []
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if line.strip() == f"VIEW {at_view}":
+                if on_view is not None:
+                    on_view()
+                proc.send_signal(sig)
+                break
+        _, rest = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return proc.returncode, "".join(seen) + (rest or "")

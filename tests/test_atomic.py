@@ -15,9 +15,9 @@ import threading
 
 import pytest
 
-from conftest import make_btf
+from conftest import interrupt_slow_writer, make_btf, subprocess_env
 from test_rawbtf import _valid_file
-from test_faults import _SLOW, _env, listing, small, state
+from test_faults import listing, small, state
 from pwt_mitsuba import atomic
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.atomic import atomic_output, check_output_path, protect_input
@@ -293,24 +293,13 @@ def test_sigterm_sighup_in_a_real_process_leave_no_temporary(tmp_path, sig, out)
     src = str(tmp_path / "in.rbtf")
     write_btf(small(), src)
     st = state(src)
-    proc = subprocess.Popen([sys.executable, "-c", _SLOW, "encoder.cli.convert", src, "-o",
-                             str(tmp_path / out), "-q"],
-                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=_env(), cwd=str(tmp_path))
-    seen = []
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if line.strip() == "VIEW 2":
-                assert any(".tmp-" in n for n in os.listdir(tmp_path))   # mid-write
-                proc.send_signal(sig)
-                break
-        _, rest = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    err = "".join(seen) + (rest or "")
-    assert proc.returncode == 128 + sig, err
+
+    def mid_write():
+        assert any(".tmp-" in n for n in os.listdir(tmp_path))
+
+    rc, err = interrupt_slow_writer("encoder.cli.convert", [src, "-o", tmp_path / out, "-q"],
+                                    sig, 2, tmp_path, on_view=mid_write)
+    assert rc == 128 + sig, err
     assert f"terminated by {signal.Signals(sig).name}; no partial output was left" in err
     assert listing(tmp_path) == ["in.rbtf"] and state(src) == st
 
@@ -331,7 +320,7 @@ with atomic_output(sys.argv[1]) as tmp:
 def test_sigterm_inside_the_with_block(tmp_path):
     out = str(tmp_path / "x.txt")
     proc = subprocess.Popen([sys.executable, "-c", _HOLD, out, "default", "30"],
-                            stdout=subprocess.PIPE, text=True, env=_env())
+                            stdout=subprocess.PIPE, text=True, env=subprocess_env())
     try:
         assert proc.stdout.readline().strip() == "IN"
         proc.send_signal(signal.SIGTERM)
@@ -343,7 +332,7 @@ def test_sigterm_inside_the_with_block(tmp_path):
     assert os.listdir(tmp_path) == []
     # an ignored SIGTERM stays ignored: the write completes
     proc = subprocess.Popen([sys.executable, "-c", _HOLD, out, "ignore", "1"],
-                            stdout=subprocess.PIPE, text=True, env=_env())
+                            stdout=subprocess.PIPE, text=True, env=subprocess_env())
     assert proc.stdout.readline().strip() == "IN"
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=30) == 0
@@ -356,12 +345,12 @@ def test_exit_sweeps_abandoned_temporaries(tmp_path):
     code = ("import sys; from pwt_mitsuba.atomic import atomic_output\n"
             "cm = atomic_output(sys.argv[1]); tmp = cm.__enter__(); print(tmp, flush=True)\n")
     r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "y.bin")],
-                       capture_output=True, text=True, env=_env(), timeout=60)
+                       capture_output=True, text=True, env=subprocess_env(), timeout=60)
     assert r.returncode == 0 and ".y.bin.tmp-" in r.stdout, r.stderr
     assert os.listdir(tmp_path) == []
     code = ("import os, signal; from pwt_mitsuba.atomic import install_signal_handlers\n"
             "install_signal_handlers(); os.kill(os.getpid(), signal.SIGTERM)\n")
-    r = subprocess.run([sys.executable, "-c", code], env=_env(), timeout=60)
+    r = subprocess.run([sys.executable, "-c", code], env=subprocess_env(), timeout=60)
     assert r.returncode == -signal.SIGTERM
 
 

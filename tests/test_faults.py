@@ -30,7 +30,7 @@ import zlib
 import numpy as np
 import pytest
 
-from conftest import make_btf
+from conftest import interrupt_slow_writer, make_btf, subprocess_env
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.btf import FunctionBTF, TensorBTF
 from pwt_mitsuba.directions import Directions
@@ -38,7 +38,6 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, rawbtf, write_btf
 from pwt_mitsuba.sanitize import SanitizedBTF
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RINGS = ((0.0, 1, 0.0), (40.0, 6, 0.0))          # 7 directions: enough lights for a PTM
 
 
@@ -166,25 +165,6 @@ def test_read_error_at_view_k_names_the_input_and_never_touches_it(tmp_path, k):
     assert state(src) == st
 
 
-_SLOW = r"""
-import sys, time
-from pwt_mitsuba.formats import rawbtf
-orig = rawbtf.RawBTF._read_view
-def slow(self, i):
-    print(f"VIEW {i}", file=sys.stderr, flush=True)
-    time.sleep(0.3)
-    return orig(self, i)
-rawbtf.RawBTF._read_view = slow
-import importlib
-m = importlib.import_module(sys.argv[1])
-sys.exit(m.main(sys.argv[2:]))
-"""
-
-
-def _env():
-    return dict(os.environ, PYTHONPATH=os.pathsep.join([ROOT, os.environ.get("PYTHONPATH", "")]))
-
-
 @pytest.mark.parametrize("module,out,extra,k", [
     ("encoder.cli.convert", "o.zip", ["--image-format", "png"], 1),
     ("encoder.cli.convert", "o.btf", ["--components", "2"], 6),
@@ -195,24 +175,10 @@ def test_sigint_in_a_real_process_leaves_no_output(tmp_path, module, out, extra,
     src = str(tmp_path / "in.rbtf")
     write_btf(small(), src)
     st = state(src)
-    proc = subprocess.Popen([sys.executable, "-c", _SLOW, module, src, "-o",
-                             str(tmp_path / out), "--quiet" if "encode" in module else "-q",
-                             *extra],
-                            stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                            env=_env(), cwd=str(tmp_path))
-    seen = []
-    try:
-        for line in proc.stderr:
-            seen.append(line)
-            if line.strip() == f"VIEW {k}":
-                proc.send_signal(signal.SIGINT)
-                break
-        _, rest = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    err = "".join(seen) + (rest or "")
-    assert proc.returncode == 130, err
+    rc, err = interrupt_slow_writer(module, [src, "-o", tmp_path / out,
+                                             "--quiet" if "encode" in module else "-q", *extra],
+                                    signal.SIGINT, k, tmp_path)
+    assert rc == 130, err
     assert "interrupted; no partial output was left" in err
     assert listing(tmp_path) == ["in.rbtf"] and state(src) == st
 
@@ -278,7 +244,7 @@ def test_file_size_limit_in_a_real_process(tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
     r = subprocess.run([sys.executable, "-m", "encoder.cli.convert", src, "-o",
                         str(tmp_path / "big.zip"), "--image-format", "png", "-q"],
-                       capture_output=True, text=True, env=_env(), preexec_fn=limit,
+                       capture_output=True, text=True, env=subprocess_env(), preexec_fn=limit,
                        timeout=120)
     assert r.returncode == 2, r.stderr
     assert "big.zip: cannot write output: File too large" in r.stderr
