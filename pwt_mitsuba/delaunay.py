@@ -20,7 +20,9 @@ walk or cavity turns out degenerate (collinear cavity edges from
 near-coincident points) are triangulated by that plain scan instead, when
 they are small enough (:data:`SCAN_FALLBACK_MAX`).
 
-Direction sets are limited to :data:`MAX_DIRECTIONS`, checked before any work.
+Direction sets are limited to :data:`~pwt_mitsuba.limits.MAX_DIRECTIONS`, the
+limit the readers enforce, checked before any work (:func:`delaunay` takes a larger
+``limit`` for measurements).
 
 Example
 -------
@@ -36,12 +38,13 @@ from __future__ import annotations
 
 import math
 
+from .limits import MAX_DIRECTIONS
+
 __all__ = ["delaunay", "convex_hull", "barycentric", "find_duplicate", "MAX_DIRECTIONS"]
 
-#: the most directions (views or lights) a direction set may have: triangulating
-#: 30 000 directions and building their paraboloid map takes a few seconds on
-#: one core (UBO2014 has 151, UBO2003 81)
-MAX_DIRECTIONS = 30000
+# MAX_DIRECTIONS (from limits.py, re-exported): the most directions (views or lights) a
+# direction set may have, as for the readers (UBO2014 has 151, UBO2003 81); triangulating
+# even 30 000 directions and building their paraboloid map takes a few seconds on one core
 
 #: degenerate inputs up to this size fall back to the quadratic scan
 SCAN_FALLBACK_MAX = 3000
@@ -68,10 +71,10 @@ def _orient(a, b, c):
     return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 
 
-def check_count(n: int, what: str = "direction set") -> None:
-    """Raise ``ValueError`` when ``n`` exceeds :data:`MAX_DIRECTIONS`."""
-    if n > MAX_DIRECTIONS:
-        raise ValueError(f"{what} has {n} directions; at most {MAX_DIRECTIONS} are supported")
+def check_count(n: int, what: str = "direction set", limit: int = MAX_DIRECTIONS) -> None:
+    """Raise ``ValueError`` when ``n`` exceeds ``limit`` (:data:`MAX_DIRECTIONS`)."""
+    if n > limit:
+        raise ValueError(f"{what} has {n} directions; at most {limit} are supported")
 
 
 def find_duplicate(points, digits: int = 9):
@@ -96,10 +99,10 @@ def find_duplicate(points, digits: int = 9):
     return best
 
 
-def _prepare(points):
+def _prepare(points, limit=MAX_DIRECTIONS):
     pts = [(float(x), float(y)) for x, y in points]
     n = len(pts)
-    check_count(n)
+    check_count(n, limit=limit)
     if n < 3:
         raise ValueError("a triangulation needs at least 3 directions")
     dup = find_duplicate(pts)
@@ -265,14 +268,15 @@ def _delaunay_walk(pts, n, span, sup) -> list:
     return _finish([tuple(V[t]) for t in range(len(V)) if alive[t]], n)
 
 
-def delaunay(points) -> list:
+def delaunay(points, *, limit: int = MAX_DIRECTIONS) -> list:
     """Triangulate 2-D points; returns a sorted list of counter-clockwise index triples
     (each with its largest index last).
 
-    Raises ``ValueError`` for fewer than three points, more than
-    :data:`MAX_DIRECTIONS`, duplicates, or points that are all collinear.
+    Raises ``ValueError`` for fewer than three points, more than ``limit``
+    (:data:`MAX_DIRECTIONS`, the readers' limit; a benchmark may pass more),
+    duplicates, or points that are all collinear.
     """
-    pts, n, span, sup = _prepare(points)
+    pts, n, span, sup = _prepare(points, limit)
     try:
         return _delaunay_walk(pts, n, span, sup)
     except _Degenerate:

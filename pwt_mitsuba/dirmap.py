@@ -12,7 +12,7 @@ plugins need to interpolate between measured directions inside a kernel:
   passes 2^26, the triangle containing the centre pulled radially onto the
   hull).  Built by rasterising each triangle's rows, so the work is the map's
   area plus the triangles' heights, not texels x triangles;
-* at most :data:`~pwt_mitsuba.delaunay.MAX_DIRECTIONS` directions, checked
+* at most :data:`~pwt_mitsuba.limits.MAX_DIRECTIONS` directions, checked
   first (duplicates and the limit raise :class:`BTFError` naming ``path``);
 * a table of the hull's radius around its centroid (``n_angles`` entries),
   used to pull a direction outside the measured range (grazing, below the
@@ -42,9 +42,10 @@ import math
 import drjit as dr
 
 from . import compute as C
-from .delaunay import MAX_DIRECTIONS, convex_hull, delaunay, find_duplicate
+from .delaunay import convex_hull, delaunay, find_duplicate
 from .directions import Directions
 from .errors import BTFError
+from .limits import MAX_DIRECTIONS
 
 __all__ = ["DirectionMap", "MAX_DIRECTIONS"]
 

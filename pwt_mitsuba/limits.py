@@ -20,7 +20,9 @@ The limits and why:
 ``MAX_DIRECTIONS`` (4096)
     views or lights one file may list: the largest measured sets are UBO2014's
     151 (22801 images); 4096 is 27 x that and keeps every per-direction table
-    and interpolation structure small.
+    and interpolation structure small.  The triangulation
+    (:mod:`~pwt_mitsuba.delaunay`, :class:`~pwt_mitsuba.dirmap.DirectionMap`)
+    accepts the same number.
 ``MAX_HEADER_BYTES`` (16 MiB)
     a JSON header (``.pwt`` after zlib, ``.rbtf``); real headers are a few
     kilobytes to a few hundred (4096 directions take ~200 KB).
