@@ -26,7 +26,7 @@ from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import monomial_rows
 
-from .fit import light_basis
+from .fit import light_basis, rows_tensor
 
 __all__ = ["select_max_degree", "holdout_split_dirs"]
 
@@ -41,10 +41,6 @@ def holdout_split_dirs(lights: Directions, fraction: float = 0.2):
 
 def _subset(d: Directions, idx):
     return Directions(tuple(d.theta[i] for i in idx), tuple(d.phi[i] for i in idx))
-
-
-def _tensor(rows):
-    return C.tensor([x for r in rows for x in r], (len(rows), len(rows[0])))
 
 
 def select_max_degree(btf, candidates=(1, 2, 3, 4, 5, 6), *, fraction: float = 0.2,
@@ -69,10 +65,10 @@ def select_max_degree(btf, candidates=(1, 2, 3, 4, 5, 6), *, fraction: float = 0
             continue
         if b.n_basis >= len(kept):       # interpolating: no degrees of freedom left
             continue
-        Q = _tensor(b.Q)                                         # [kept, nb]
+        Q = rows_tensor(b.Q)                                    # [kept, nb]
         A = monomial_rows(hd, d)
-        Qh = _tensor([[math.fsum(a[t] * b.T[t][k] for t in range(len(a)))
-                       for k in range(b.n_basis)] for a in A])   # [held, nb]
+        Qh = rows_tensor([[math.fsum(a[t] * b.T[t][k] for t in range(len(a)))
+                           for k in range(b.n_basis)] for a in A])   # [held, nb]
         cand.append((d, Q, Qh))
     if not cand:
         raise BTFError(btf.path, "no candidate degree fits the light table")

@@ -43,7 +43,7 @@ from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import monomial_exponents, monomial_rows, n_monomials, ptm_rows
 
-__all__ = ["LightBasis", "light_basis", "ptm_pinv", "ptm_design", "fit_view"]
+__all__ = ["LightBasis", "light_basis", "ptm_pinv", "ptm_design", "fit_view", "rows_tensor"]
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,13 @@ class LightBasis:
         return _tensor(self.Q)
 
 
-def _tensor(rows):
+def rows_tensor(rows):
+    """A matrix given as a list of equally long rows (Python floats) as a tensor
+    ``[len(rows), len(rows[0])]``."""
     return C.tensor([x for r in rows for x in r], (len(rows), len(rows[0])))
+
+
+_tensor = rows_tensor   # the old private name
 
 
 @lru_cache(maxsize=32)
