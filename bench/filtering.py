@@ -27,7 +27,6 @@ its standard error).  Writes JSON and Markdown (``--out``, ``.md`` beside it).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -223,9 +222,7 @@ def main(argv=None):
 
 
 def _write(a, res):
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
+    from tables import table_lines, write_report
     md = [f"filter_type benchmark ({res['variant']}, {a.spp} spp, {a.width} x {a.height}, "
           f"path depth 4; median of {a.rounds} interleaved rounds, ratios measured in one "
           f"run; 1-minute load average {res['load_average_1min']:.1f}).  preview: only the "
@@ -236,10 +233,8 @@ def _write(a, res):
         w, h = run["btf_size"]
         md += [f"BTF {w} x {h} texels (the built-in BTF tiled {run['tile']} x {run['tile']}), "
                f"{run['n_views']} x {run['n_lights']} directions; pwt: {run['pwt_planes']} "
-               "planes.", "",
-               "| scene | material | filter_type | time vs diffuse+bitmap | RMSE vs bilinear "
-               "(equal spp) | stochastic spp in bilinear's time | RMSE vs bilinear (equal "
-               "time) |", "|---|---|---|---|---|---|---|"]
+               "planes.", ""]
+        rows = []
         for sn, ratios in run["time_vs_diffuse_bitmap"].items():
             for k, r in ratios.items():
                 mat, _, mode = k.partition("/")
@@ -251,16 +246,18 @@ def _write(a, res):
                     cols = ("1", str(a.spp), "1")
                 else:
                     cols = ("-", "-", "-")
-                md.append(f"| {sn} | {mat} | {mode or '-'} | {r:.2f} | " + " | ".join(cols) + " |")
-        md += ["", "| material | valid lookups | stochastic estimates clamped to 0 | "
-               "relative bias (stochastic - bilinear) |", "|---|---|---|---|"]
-        for mat, c in run["clamping"].items():
-            md.append(f"| {mat} | {c['lookups']} | {100 * c['zero_estimates_share']:.4f} % | "
-                      f"{c['relative_bias']:+.2e} +- {c['relative_bias_stderr']:.1e} |")
+                rows.append([sn, mat, mode or "-", f"{r:.2f}", *cols])
+        md += table_lines(["scene", "material", "filter_type", "time vs diffuse+bitmap",
+                           "RMSE vs bilinear (equal spp)", "stochastic spp in bilinear's time",
+                           "RMSE vs bilinear (equal time)"], rows)
+        md += [""] + table_lines(
+            ["material", "valid lookups", "stochastic estimates clamped to 0",
+             "relative bias (stochastic - bilinear)"],
+            [[mat, c["lookups"], f"{100 * c['zero_estimates_share']:.4f} %",
+              f"{c['relative_bias']:+.2e} +- {c['relative_bias_stderr']:.1e}"]
+             for mat, c in run["clamping"].items()])
         md.append("")
-    with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_report(a.out, res, md)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)                  # bench/tables.py
 
 _STAGE = r'''
 import json, os, resource, statistics, sys, time
@@ -178,36 +179,34 @@ def _gib(b):
 
 
 def _write(a, rows):
+    from tables import write_table
     res = {"spp": a.spp, "film": [a.width, a.height], "rounds": a.rounds,
            "variant": a.variant, "rows": rows}
-    os.makedirs(os.path.dirname(a.out), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(res, f, indent=2)
-    md = [f"Scale benchmark (`bench/scale.py`): the synthetic leather tile (32 x 32, 151 x 151 "
-          f"UBO2014 directions, DFMF K = 48) repeated to each size as a DFMF; each stage in its "
-          f"own process (peak RSS = its `ru_maxrss`); render: `scenes/all_btf.xml`'s setting "
-          f"(sphere and floor both carry the material), {a.width} x {a.height}, {a.spp} spp, "
-          f"median of {a.rounds} interleaved renders, as a ratio to `diffuse`+`bitmap` in the "
-          f"same process, {a.variant}; load = the 1-minute load average when the row ended "
-          f"(2 cores: above 2 the stages shared the CPUs with other work).", "",
-          "| texels | DFMF bytes | read s | encode s (x read) | encode M values/s | encode peak "
-          "GiB | .pwt bytes | BTF RMSE | `btf` load s / peak GiB | `pwt` load s / peak GiB | "
-          "render bytes `btf` / `pwt` | render time vs diffuse+bitmap `btf` / `pwt` | load |",
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    title = (f"Scale benchmark (`bench/scale.py`): the synthetic leather tile (32 x 32, 151 x 151 "
+             f"UBO2014 directions, DFMF K = 48) repeated to each size as a DFMF; each stage in "
+             f"its own process (peak RSS = its `ru_maxrss`); render: `scenes/all_btf.xml`'s "
+             f"setting (sphere and floor both carry the material), {a.width} x {a.height}, "
+             f"{a.spp} spp, median of {a.rounds} interleaved renders, as a ratio to "
+             f"`diffuse`+`bitmap` in the same process, {a.variant}; load = the 1-minute load "
+             f"average when the row ended (2 cores: above 2 the stages shared the CPUs with "
+             f"other work).")
+    columns = ["texels", "DFMF bytes", "read s", "encode s (x read)", "encode M values/s",
+               "encode peak GiB", ".pwt bytes", "BTF RMSE", "`btf` load s / peak GiB",
+               "`pwt` load s / peak GiB", "render bytes `btf` / `pwt`",
+               "render time vs diffuse+bitmap `btf` / `pwt`", "load"]
+    table = []
     for r in rows:
         e, rd = r["encode"], r["read"]
         t = r["render"]["time_vs_diffuse_bitmap"]
-        md.append(
-            f"| {r['size']}^2 | {r['file_bytes']} | {rd['seconds']:.1f} | {e['seconds']:.0f} "
-            f"({e['seconds'] / rd['seconds']:.1f} x) | {rd['values'] / e['seconds'] / 1e6:.1f} "
-            f"| {_gib(e['maxrss'])} | {e['bytes']} | {e['rmse']:.5f} "
-            f"| {r['btf']['seconds']:.1f} / {_gib(r['btf']['maxrss'])} "
-            f"| {r['pwt']['seconds']:.1f} / {_gib(r['pwt']['maxrss'])} "
-            f"| {r['btf']['texture_bytes']} / {r['pwt']['texture_bytes']} "
-            f"| {t['btf']:.2f} / {t['pwt']:.2f} | {r.get('load_average_1min', 0):.1f} |")
-    with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
-        f.write("\n".join(md) + "\n")
-    print("\n".join(md))
+        table.append([
+            f"{r['size']}^2", r["file_bytes"], f"{rd['seconds']:.1f}",
+            f"{e['seconds']:.0f} ({e['seconds'] / rd['seconds']:.1f} x)",
+            f"{rd['values'] / e['seconds'] / 1e6:.1f}", _gib(e["maxrss"]), e["bytes"],
+            f"{e['rmse']:.5f}", f"{r['btf']['seconds']:.1f} / {_gib(r['btf']['maxrss'])}",
+            f"{r['pwt']['seconds']:.1f} / {_gib(r['pwt']['maxrss'])}",
+            f"{r['btf']['texture_bytes']} / {r['pwt']['texture_bytes']}",
+            f"{t['btf']:.2f} / {t['pwt']:.2f}", f"{r.get('load_average_1min', 0):.1f}"])
+    write_table(a.out, res, title, columns, table)
 
 
 if __name__ == "__main__":
