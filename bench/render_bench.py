@@ -28,7 +28,9 @@ carry it, constant sky), at ``--width`` x ``--height``; each BSDF is loaded once
 to encode here (e.g. 400 x 400 x 151 x 151: ``bench/results/render-400``).
 
 ``--filter-type`` sets the ``btf`` and ``pwt`` materials' ``filter_type`` (default
-``bilinear``; ``bench/filtering.py`` compares both modes, with equal-time errors).
+``bilinear``; ``bench/filtering.py`` compares both modes, with equal-time errors);
+``--sampling`` their ``sampling`` (default ``cosine``; ``bench/sampling.py`` compares
+both).
 
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
 N x N times (written once next to the input as ``<stem>-tiled<N>.rbtf`` and
@@ -108,9 +110,9 @@ def pair_bench(a):
             "type": "bitmap", "filename": tex_path,
             "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
         "btf": {"type": "btf", "filename": a.btf, "uv_scale": a.uv_scale,
-                "filter_type": a.filter_type},
+                "filter_type": a.filter_type, "sampling": a.sampling},
         "pwt": {"type": "pwt", "filename": a.pwt, "uv_scale": a.uv_scale,
-                "filter_type": a.filter_type},
+                "filter_type": a.filter_type, "sampling": a.sampling},
     }
     bsdfs, load_s = {}, {}
     for k, spec in specs.items():
@@ -136,7 +138,7 @@ def pair_bench(a):
               for sn in makers}
     vs_btf = {sn: {k: med[(sn, k)] / med[(sn, "btf")] for k in specs} for sn in makers}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [a.width, a.height],
-           "filter_type": a.filter_type,
+           "filter_type": a.filter_type, "sampling": a.sampling,
            "btf": os.path.basename(a.btf), "pwt": os.path.basename(a.pwt),
            "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
            "n_lights": ref.n_lights, "load_average_1min": os.getloadavg()[0],
@@ -217,6 +219,9 @@ def _arguments(argv):
     p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default="bilinear",
                    help="filter_type of the btf and pwt materials (bench/filtering.py "
                         "compares both)")
+    p.add_argument("--sampling", choices=("cosine", "btf"), default="cosine",
+                   help="sampling of the btf and pwt materials (bench/sampling.py compares "
+                        "both)")
     p.add_argument("--out", default=None,
                    help="JSON result (default: bench/results/render.json, or "
                         "render-tiled<N>.json with --tile)")
@@ -285,6 +290,7 @@ def _materials(mi, a, paths):
     for k, spec in mats.items():
         if spec["type"] in ("btf", "pwt"):
             spec["filter_type"] = a.filter_type
+            spec["sampling"] = a.sampling
     return mats
 
 
@@ -329,7 +335,7 @@ def main(argv=None):
     planes = {k: len(next(s.bsdf() for s in scenes[k].shapes()
                           if hasattr(s.bsdf(), "texture_bytes")).plane_ids) for k in compressed}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [320, 240],
-           "filter_type": a.filter_type,
+           "filter_type": a.filter_type, "sampling": a.sampling,
            "btf": os.path.basename(btf_path), "btf_size": [ref.width, ref.height], "tile": a.tile,
            "n_views": ref.n_views, "n_lights": ref.n_lights, "ratio": a.ratio,
            "load_average_1min": os.getloadavg()[0],

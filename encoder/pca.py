@@ -39,6 +39,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.kinds import PCAKind
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import pca_block, pca_header, write_pwt
+from pwt_mitsuba.sampling import light_table
 
 __all__ = ["encode_pca", "pca_view_block", "pca_bytes", "top_eigvecs"]
 
@@ -144,7 +145,8 @@ def encode_pca(btf: BTF, path, *, components=4, progress=True, inputs=()) -> dic
         raise BTFError(path, f"--components {k} must lie in [0, {btf.n_lights}]")
     hdr = pca_header(name=btf.name, width=btf.width, height=btf.height,
                      view_dirs=btf.view_dirs, light_dirs=btf.light_dirs, components=k,
-                     cosine_included=btf.cosine_included, meta=dict(btf.meta, encoder="pca"))
+                     cosine_included=btf.cosine_included, meta=dict(btf.meta, encoder="pca"),
+                     sampling=light_table(btf, progress=progress))
     prog = Progress(btf.n_views, "pwt-encode: pca", enabled=progress)
 
     def blocks():

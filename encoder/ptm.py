@@ -45,6 +45,7 @@ from pwt_mitsuba.container import fixed_bytes
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import header_bytes, ptm_block, ptm_header, write_pwt
+from pwt_mitsuba.sampling import light_table
 
 from .fit import fit_view, ptm_design, ptm_pinv
 
@@ -141,7 +142,8 @@ def encode_ptm(btf: BTF, path, *, kind="ptm-rgb", progress=True, inputs=()) -> d
         raise BTFError(path, f"unknown PTM kind {kind!r}; use ptm-rgb or ptm-lrgb")
     hdr = ptm_header(name=btf.name, width=btf.width, height=btf.height,
                      view_dirs=btf.view_dirs, light_dirs=btf.light_dirs, kind=kind,
-                     cosine_included=btf.cosine_included, meta=dict(btf.meta, encoder=kind))
+                     cosine_included=btf.cosine_included, meta=dict(btf.meta, encoder=kind),
+                     sampling=light_table(btf, progress=progress))
     prog = Progress(btf.n_views, f"pwt-encode: {kind}", enabled=progress)
 
     def blocks():

@@ -99,6 +99,16 @@ class BTF(abc.ABC):
             raise BTFError(self.path, describe_nonfinite(self, i, t))
         return t
 
+    def texels(self, i: int, index: list):
+        """Texels ``index`` (flat ``y * width + x``) of view ``i``: a float32 tensor
+        ``[n_lights, len(index), 3]``, checked like :meth:`view`.
+
+        This default decodes the view; readers that can read a few texels for less
+        (UBO2014 factors) override it.  Used by :mod:`pwt_mitsuba.sampling`.
+        """
+        from .sampling import gather_texels
+        return gather_texels(self.view(i), index)
+
     def views(self):
         """Iterate over ``(index, tensor)`` for every view, decoding one at a time."""
         for i in range(self.n_views):

@@ -92,15 +92,20 @@ VERSION = 2
 
 
 # -- headers and blocks (writers) -------------------------------------------------
-def _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta):
-    return {"kind": kind, "name": name, "width": int(width), "height": int(height),
-            "channels": 3, "view_dirs": view_dirs.to_json(), "light_dirs": light_dirs.to_json(),
-            "cosine_included": bool(cosine_included), "meta": dict(meta or {})}
+def _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                 sampling=None):
+    h = {"kind": kind, "name": name, "width": int(width), "height": int(height),
+         "channels": 3, "view_dirs": view_dirs.to_json(), "light_dirs": light_dirs.to_json(),
+         "cosine_included": bool(cosine_included), "meta": dict(meta or {})}
+    if sampling is not None:
+        # the light-sampling table of the raw data (pwt_mitsuba.sampling.SamplingTable)
+        h["sampling"] = sampling.to_json()
+    return h
 
 
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
                basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
-               cosine_included=True, meta=None):
+               cosine_included=True, meta=None, sampling=None):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
@@ -108,9 +113,12 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     ``shells[d]`` is the number of basis functions of degree d;
     coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``;
     ``pca_max`` is the most tabulated (principal) light functions a view stores;
-    ``basis_mode`` records the encoder's ``--basis`` (informative).
+    ``basis_mode`` records the encoder's ``--basis`` (informative);
+    ``sampling`` (every kind) is the :class:`~pwt_mitsuba.sampling.SamplingTable` of
+    the raw data, for ``sampling="btf"``.
     """
-    h = _base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h = _base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                     sampling)
     h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
               "light_coords": "paraboloid", "colour": "opponent",
               "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],
@@ -132,20 +140,22 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
 
 
 def ptm_header(*, name, width, height, view_dirs, light_dirs, kind="ptm-rgb",
-               cosine_included=True, meta=None):
+               cosine_included=True, meta=None, sampling=None):
     """Header of a ``ptm-rgb`` / ``ptm-lrgb`` file."""
     spec = {c.name: c for c in (PTMRGBKind, PTMLRGBKind)}.get(kind)
     if spec is None:
         raise BTFError(None, f"unknown PTM kind {kind!r}")
-    h = _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h = _base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                     sampling)
     h.update({"light_coords": "ptm-xy", "codec": "none", "layout": spec.layout})
     return h
 
 
 def pca_header(*, name, width, height, view_dirs, light_dirs, components,
-               cosine_included=True, meta=None):
+               cosine_included=True, meta=None, sampling=None):
     """Header of a per-view ``pca`` file with ``components`` eigen-images per view."""
-    h = _base_header("pca", name, width, height, view_dirs, light_dirs, cosine_included, meta)
+    h = _base_header("pca", name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                     sampling)
     h.update({"components": int(components), "codec": "none",
               "layout": "u32 K, f32 scale[K+1], f32 bias[K+1], f32 weights[light][K], "
                         "u8 images[K+1][row][column][rgb] (image 0 = mean)"})
@@ -289,6 +299,16 @@ class PWTBTF(BTF):
         self._tab_cache = {}
         self._last_block = None
         self._dmap = None
+
+    def sampling_table(self):
+        """The header's light-sampling table (:class:`~pwt_mitsuba.sampling.SamplingTable`,
+        computed by the encoder from the raw data), or None in files written without
+        one; a malformed table is a :class:`BTFError`."""
+        obj = self.header.get("sampling")
+        if obj is None:
+            return None
+        from .sampling import SamplingTable
+        return SamplingTable.from_json(self.path, obj, self.n_views, self.n_lights)
 
     def __getattr__(self, name):
         # the kind's header fields (depth, basis, components, ...) read as the file's own

@@ -1,5 +1,5 @@
 <!-- Draped cloth: a sheet (meshes/cloth.ply, made by make_assets.py) draped over a sphere,
-     sky + sun.  Parameters: btf, bsdf_type, uv_scale, spp, width, height, sun, filter_type. -->
+     sky + sun.  Parameters: btf, bsdf_type, uv_scale, spp, width, height, sun, filter_type, sampling. -->
 <scene version="3.0.0">
     <default name="btf" value="material.rbtf"/>
     <default name="bsdf_type" value="btf"/>
@@ -9,6 +9,7 @@
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
     <default name="filter_type" value="bilinear"/>
+    <default name="sampling" value="cosine"/>
 
     <integrator type="path">
         <integer name="max_depth" value="4"/>
@@ -35,6 +36,7 @@
             <string name="filename" value="$btf"/>
             <string name="uv_scale" value="$uv_scale"/>
             <string name="filter_type" value="$filter_type"/>
+            <string name="sampling" value="$sampling"/>
             <boolean name="two_sided" value="true"/>
         </bsdf>
     </shape>

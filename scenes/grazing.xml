@@ -1,6 +1,6 @@
 <!-- A flat BTF sample seen from above at 30 degrees, lit by a grazing sun (80 degrees from the
      normal): shows self-shadowing and parallax, the effects BTFs exist for.
-     Parameters: btf, bsdf_type, uv_scale, spp, width, height, sun, filter_type. -->
+     Parameters: btf, bsdf_type, uv_scale, spp, width, height, sun, filter_type, sampling. -->
 <scene version="3.0.0">
     <default name="btf" value="material.rbtf"/>
     <default name="bsdf_type" value="btf"/>
@@ -10,6 +10,7 @@
     <default name="height" value="240"/>
     <default name="sun" value="6"/>
     <default name="filter_type" value="bilinear"/>
+    <default name="sampling" value="cosine"/>
 
     <integrator type="path">
         <integer name="max_depth" value="3"/>
@@ -35,6 +36,7 @@
             <string name="filename" value="$btf"/>
             <string name="uv_scale" value="$uv_scale"/>
             <string name="filter_type" value="$filter_type"/>
+            <string name="sampling" value="$sampling"/>
         </bsdf>
     </shape>
 

@@ -1,4 +1,4 @@
-"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] [--dfmf FILE | --no-dfmf] [--filter-type T] --scene SCENE -o DIR``
+"""``pwt-compare --btf INPUT [--pwt FILE ...] [--ptm FILE] [--dfmf FILE | --no-dfmf] [--filter-type T] [--sampling S] --scene SCENE -o DIR``
 
 Encodes what is not given (PWT at the default budget, PTM-RGB, DFMF at the PWT's bytes), renders
 the ground truth (``btf``), PWT, PTM and DFMF with the same seed and spp, and writes
@@ -38,6 +38,10 @@ def _parser():
                    help="the BSDFs' filter_type (a scene parameter; default: the scene's, "
                         "bilinear in scenes/); every method renders with it, so with "
                         "stochastic the ground truth and the files make the same choices")
+    p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
+                   help="the BSDFs' sampling (a scene parameter; default: the scene's, cosine "
+                        "in scenes/); with btf the ground truth and the files sample the same "
+                        "directions (the files store the table of the raw data)")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",
                    help="extra scene parameter (e.g. -D width=640)")
     p.add_argument("-o", "--output", required=True, help="report folder")
@@ -50,6 +54,8 @@ def _main(argv):
     params = parse_defines(a.defines)
     if a.filter_type is not None:
         params["filter_type"] = a.filter_type
+    if a.sampling is not None:
+        params["sampling"] = a.sampling
     compare(a.btf, a.scene, a.output, pwt_files=a.pwt, ptm_file=a.ptm, spp=a.spp,
                   seed=a.seed, variant=a.variant, params=params,
                   ratio=a.ratio, quiet=a.quiet, max_planes=a.max_planes,

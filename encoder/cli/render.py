@@ -1,4 +1,4 @@
-"""``pwt-render SCENE.xml [-D key=value ...] [--spp N] [--variant V] [--seed S] [--filter-type T] -o out.exr``
+"""``pwt-render SCENE.xml [-D key=value ...] [--spp N] [--variant V] [--seed S] [--filter-type T] [--sampling S] -o out.exr``
 
 Like the ``mitsuba`` command, with the ``btf`` and ``pwt`` plugins registered:
 writes an EXR and a tone-mapped PNG beside it, and prints the render time.
@@ -27,6 +27,9 @@ def _parser():
     p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default=None,
                    help="the BSDFs' filter_type, passed as the scene parameter filter_type "
                         "(-D filter_type=...; the scenes in scenes/ default to bilinear)")
+    p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
+                   help="the BSDFs' sampling, passed as the scene parameter sampling "
+                        "(-D sampling=...; the scenes in scenes/ default to cosine)")
     p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     p.add_argument("-o", "--output", required=True, help="output EXR path")
     return p
@@ -39,6 +42,8 @@ def _main(argv):
     params = parse_defines(a.defines)
     if a.filter_type is not None:
         params["filter_type"] = a.filter_type
+    if a.sampling is not None:
+        params["sampling"] = a.sampling
     inputs = scene_inputs(a.scene, params)         # the scene and the files it names
     image_paths(a.output, inputs=inputs)           # refused before the render, not after
     scene = load_scene(a.scene, params, a.variant)

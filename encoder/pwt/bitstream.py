@@ -238,7 +238,7 @@ def header(enc, delta) -> dict:
                       subband_scale=enc.step_multipliers, bits=enc.bits,
                       pca_max=enc.layout.n_principal, basis_mode=enc.basis_mode,
                       cosine_included=btf.cosine_included,
-                      meta=dict(btf.meta, encoder="pwt-encode"))
+                      meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling)
 
 
 def header_size(enc) -> int:

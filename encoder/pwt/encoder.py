@@ -24,6 +24,7 @@ from pwt_mitsuba import compute as C
 from pwt_mitsuba import wavelets
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.sampling import light_table
 
 from ..fit import light_basis
 from . import allocation, analysis, bitstream
@@ -85,6 +86,8 @@ class PWTEncoder:
         self.step_multipliers_array = C.Float(self.step_multipliers)
         self.synthesis_weights_array = C.Float(self.synthesis_weights)
         self.timings = {}
+        # the light-sampling table of the raw data, stored in the header (sampling="btf")
+        self.sampling = light_table(btf, progress=progress)
         self.header_bytes = bitstream.header_size(self)
         self.store = None
         self.analysis = None

@@ -459,27 +459,63 @@ class UBO2014BTF(BTF):
         return {"variant": self.variant, "color_model": self.color_model, "drr": self.drr,
                 "interleave": 1 if self.variant == "DFMF" else 3, "factors": out}
 
-    def _rows(self, i, first, count):
-        """``count`` rows of U of factorisation ``i`` from row ``first`` times SxV^T."""
+    def _rows(self, i, first, count, sxv=None):
+        """``count`` rows of U of factorisation ``i`` from row ``first`` times SxV^T
+        (``sxv``: rows of SxV, default all of them)."""
         f = self._factors[i]
         k, ss = f["k"], f["ss"]
         u = self._read_block(f["u"] + first * k * ss, count * k, ss, (count, k),
                              f"U of {f['what']} (rows {first}..{first + count - 1})")
-        return dr.matmul(u, self._sxv_of(i), Bt=True)  # [count, cols]
+        return dr.matmul(u, self._sxv_of(i) if sxv is None else sxv, Bt=True)  # [count, cols]
 
     def _read_view(self, v):
-        nl, cols = self.n_lights, self.width * self.height
-        if self.variant == "DFMF":
-            c0, c1, c2 = (self._rows(c, v * nl, nl) for c in range(3))
-            rgb = _decode_colors(self.color_model, c0, c1, c2)
-            t = dr.stack(rgb, axis=-1)  # [nl, cols, 3]
-        else:
-            x = self._rows(0, v * nl * 3, nl * 3)  # row l * 3 + c
-            if self.drr:
-                x = dr.exp(x) - LOG_EPS
-            t = dr.transpose(dr.reshape(C.TensorXf, x, (nl, 3, cols)), (0, 2, 1))
-        t = dr.reshape(C.TensorXf, t, (nl, self.height, self.width, 3))
+        t = self._decode(v, None, self.width * self.height)
+        t = dr.reshape(C.TensorXf, t, (self.n_lights, self.height, self.width, 3))
         dr.eval(t)
+        return t
+
+    def _decode(self, v, sxv, cols):
+        """View ``v`` at ``cols`` texels (``sxv``: their SxV rows per factorisation, or
+        None for all texels): a tensor ``[n_lights, cols, 3]``."""
+        nl = self.n_lights
+        if self.variant == "DFMF":
+            c0, c1, c2 = (self._rows(c, v * nl, nl, None if sxv is None else sxv[c])
+                          for c in range(3))
+            rgb = _decode_colors(self.color_model, c0, c1, c2)
+            return dr.stack(rgb, axis=-1)  # [nl, cols, 3]
+        x = self._rows(0, v * nl * 3, nl * 3, None if sxv is None else sxv[0])  # row l*3+c
+        if self.drr:
+            x = dr.exp(x) - LOG_EPS
+        return dr.transpose(dr.reshape(C.TensorXf, x, (nl, 3, cols)), (0, 2, 1))
+
+    def texels(self, i: int, index: list):
+        """Texels ``index`` of view ``i`` from the factors: the U rows of the view times
+        the SxV rows of those texels only (:meth:`BTF.texels`)."""
+        i = int(i)
+        if not 0 <= i < self.n_views:
+            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        key = tuple(index)
+        if getattr(self, "_subset", (None,))[0] != key:
+            rows = C.UInt32(list(index))
+            subs = []
+            for j, f in enumerate(self._factors):
+                full = self._sxv.get(j)
+                if full is None:       # read, gather, drop: the subset is all that stays
+                    full = self._read_block(f["sxv"], f["cols"] * f["k"], f["ss"],
+                                            (f["cols"], f["k"]), f"SxV of {f['what']}")
+                k = f["k"]
+                lane = dr.arange(C.UInt32, len(index) * k)
+                sub = dr.gather(C.Float, full.array, dr.gather(C.UInt32, rows, lane // k) * k
+                                + lane % k)
+                subs.append(C.TensorXf(sub, shape=(len(index), k)))
+                del full
+            dr.eval(subs)
+            self._subset = (key, subs)
+        t = self._decode(i, self._subset[1], len(index))
+        dr.eval(t)
+        if not C.all_finite(t):
+            raise BTFError(self.path, f"view {i}: the factors decode to non-finite (NaN/Inf) "
+                                      f"values")
         return t
 
     def close(self):

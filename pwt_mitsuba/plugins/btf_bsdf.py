@@ -29,6 +29,14 @@ Measured BTF (:monosp:`btf`)
    - |string|
    - ``bilinear`` or ``stochastic``: how the 3 x 3 direction corners and the
      4 texels are combined (below). (Default: bilinear)
+ * - sampling
+   - |string|
+   - ``cosine`` or ``btf``: how ``sample`` draws light directions -- cosine-weighted,
+     or from the captured reflectance (below). (Default: cosine)
+ * - sampling_cosine
+   - |float|
+   - With ``sampling`` ``btf``: the fraction of samples drawn cosine-weighted, in
+     (0, 1] (a defensive share that keeps every direction reachable). (Default: 0.1)
  * - store
    - |string|
    - ``auto``, ``raw`` or ``factors``: the data kept for rendering (below).
@@ -42,9 +50,24 @@ includes cos(theta_light): bilinear in space (periodic), and barycentric over
 3 views x 3 lights of the Delaunay triangulation of the measured directions in
 paraboloid space.  Views and lights beyond the measured range are pulled onto
 its boundary; the light's cosine then scales the value so it falls to zero at
-the horizon.  Samples are cosine-weighted hemisphere directions, from the
-routine the ``pwt`` BSDF shares, so renders with the same seed trace the same
-paths.
+the horizon.  Samples (``sampling`` ``cosine``) are cosine-weighted hemisphere
+directions, from the routine the ``pwt`` BSDF shares, so renders with the same
+seed trace the same paths.
+
+``sampling`` ``btf`` draws light directions from the captured reflectance
+(:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
+of texels at every measured light (8-bit log scale), interpolated over the lights
+exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
+a piecewise-constant density on a 64 x 64 grid over the square that
+``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
+sampled exactly cosine-weighted), sampled by two binary searches; a lookup mixes
+its three views' densities with their barycentric weights, and
+``sampling_cosine`` of the samples are cosine-weighted.  ``pdf`` is that mixture's exact density.  The ``btf`` BSDF
+computes the table from its file; ``pwt-encode`` computes it from the raw input
+and stores it in the ``.pwt`` (every kind), so a compressed file and its ground
+truth sample the same directions for the same lookup (a ``.pwt`` written without
+a table gets one from its decoded views, with a warning).  The table is texel
+averaged: it follows the lobe's direction and width, not per-texel changes of it.
 
 ``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
 Salvi and Fajardo 2024, "Filtering After Shading With Stochastic Texture
@@ -91,6 +114,7 @@ and the same 3 x 3 direction corners:
         <bsdf type="btf">
             <string name="filename" value="corduroy.rbtf"/>
             <string name="uv_scale" value="4"/>
+            <string name="sampling" value="btf"/>   <!-- glossy captures -->
         </bsdf>
         <bsdf type="btf">
             <string name="filename" value="leather.btf"/>   <!-- DFMF: factors -->
@@ -100,7 +124,8 @@ and the same 3 x 3 direction corners:
 
         'type': 'btf',
         'filename': 'corduroy.rbtf',
-        'uv_scale': '4'
+        'uv_scale': '4',
+        'sampling': 'btf'
 
         # a UBO2014 DFMF rendered from its factors (the default) or decoded
         {'type': 'btf', 'filename': 'leather.btf', 'store': 'raw'}
@@ -118,6 +143,7 @@ from ..errors import BTFError
 from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
 from ..limits import check_store
+from ..sampling import SamplingTable, gather_texels, light_table, row_of, texel_subset
 from .common import (DirectionTables, choose, filter_type, light_paraboloid_clamped,
                      local_directions, lookup_random, measured_bsdf_base)
 from .factorstore import FactorStore
@@ -139,6 +165,7 @@ def make_class():
             mi.BSDF.__init__(self, props)
             self._init_common(props, "btf")
             self.filter_type = filter_type(props, "btf", self.filename)
+            self._init_sampling(props, "btf")
             want = str(props.get("store", "auto")).strip().lower()
             if want not in STORES:
                 raise BTFError(self.filename, f"btf: store must be one of "
@@ -161,7 +188,9 @@ def make_class():
                 else:
                     self._check_memory(factorised)
                 self.views = DirectionTables(DirectionMap(btf.view_dirs, path=self.filename))
-                self.lights = DirectionTables(DirectionMap(btf.light_dirs, path=self.filename))
+                light_map = DirectionMap(btf.light_dirs, path=self.filename)
+                self.lights = DirectionTables(light_map)
+                rows = []                  # the sampling table, with the raw store's decode
                 try:
                     if self.store_kind == "factors":
                         # U rows lv = view * n_lights + light, SxV rows xy = y * W + x
@@ -170,12 +199,28 @@ def make_class():
                     else:
                         # tile (view, light) = view * n_lights + light, RGB texel-major
                         self.store = TexelStore.from_texel_images(
-                            (t for _, t in btf.views()), self.n_views * self.n_lights, 3,
+                            self._views_and_rows(btf, rows), self.n_views * self.n_lights, 3,
                             self.h, self.w)
                 except ValueError as e:          # the stores' checks
                     raise BTFError(self.filename, f"cannot build the render data: {e}") \
                         from None
+                if self.sampling == "btf":
+                    # the encoder's table (pwt_mitsuba.sampling) from the same data: the
+                    # pwt BSDF of a file encoded from this one samples the same directions
+                    table = (SamplingTable(rows, self.n_views, self.n_lights, self.filename)
+                             if self.store_kind == "raw" else light_table(btf, progress=False))
+                    self._make_sampler(table, light_map)
             self._set_flags()
+
+        def _views_and_rows(self, btf, rows):
+            """The views for the raw store; with ``sampling="btf"`` each view's sampling
+            table row is appended to ``rows`` on the way (the same texels as
+            :meth:`~pwt_mitsuba.btf.BTF.texels`)."""
+            idx = texel_subset(self.h, self.w)
+            for i, t in btf.views():
+                if self.sampling == "btf":
+                    rows.extend(row_of(btf, i, gather_texels(t, idx)))
+                yield t
 
         def _convert_remedy(self):
             src = self.filename.rstrip("/")
@@ -215,10 +260,10 @@ def make_class():
                                f"--components K` and render {out}")
 
         # -- the BTF value ---------------------------------------------------------
-        def _value(self, si, wo, active):
+        def _value(self, si, wo, active, corners=None):
+            # corners: the view corners of si.wi when the caller has them (_view_corners)
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
-            d = 1.0 + dr.maximum(wi.z, 0.0)
-            (v0, v1, v2), (a0, a1, a2) = self.views.weights(wi.x / d, wi.y / d)
+            (v0, v1, v2), (a0, a1, a2) = self._view_corners(wi) if corners is None else corners
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
             uv = self.uvmap(si.uv)
@@ -259,6 +304,7 @@ def make_class():
                     f"  resolution = {self.w} x {self.h},\n  views = {self.n_views},\n"
                     f"  lights = {self.n_lights},\n  store = {store},\n"
                     f"  filter_type = {self.filter_type},\n"
+                    f"  sampling = {self.sampling} (sampling_cosine = {self.sampling_cosine:g}),\n"
                     f"  scale = {self.scale},\n"
                     f"  {self.uvmap},\n  two_sided = {self.two_sided},\n"
                     f"  texture_bytes = {self.texture_bytes()}\n]")

@@ -15,6 +15,11 @@
   ``filter_type`` parameter and stochastic filtering: the one hash of a lookup's
   inputs (so the ``btf`` and ``pwt`` BSDFs make the same choices for the same
   lookup) and the selection of one corner by its weight;
+* :func:`sampling_options` / :class:`LightSampler` -- the ``sampling``
+  parameter: ``cosine`` (cosine-weighted hemisphere) or ``btf``, directions
+  drawn from the captured reflectance (:mod:`pwt_mitsuba.sampling`'s table,
+  the three views' distributions mixed with their barycentric weights, plus a
+  cosine-weighted fraction that keeps every direction reachable);
 * :func:`measured_bsdf_base` -- the base class both BSDFs derive from: the
   common parameters (``filename``, ``scale``, ``two_sided``, ``uv_scale`` /
   ``to_uv``), flags, and ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` /
@@ -39,7 +44,9 @@ from .spectrum import from_rgb
 
 __all__ = ["measured_bsdf_base", "resolve_filename", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped",
-           "FILTER_TYPES", "filter_type", "lookup_random", "hash_words", "choose"]
+           "FILTER_TYPES", "filter_type", "lookup_random", "hash_words", "choose",
+           "SAMPLINGS", "DEFAULT_SAMPLING", "DEFAULT_COSINE_FRACTION", "sampling_options",
+           "LightSampler"]
 
 #: values of the ``filter_type`` parameter (both BSDFs)
 FILTER_TYPES = ("bilinear", "stochastic")
@@ -52,6 +59,28 @@ def filter_type(props, plugin: str, path=None) -> str:
         raise BTFError(path, f"{plugin}: filter_type must be one of "
                              f"{', '.join(FILTER_TYPES)}, not {val!r}")
     return val
+
+
+#: values of the ``sampling`` parameter (both BSDFs)
+SAMPLINGS = ("cosine", "btf")
+#: the ``sampling`` parameter's default
+DEFAULT_SAMPLING = "cosine"
+#: the ``sampling_cosine`` parameter's default: the fraction of ``btf`` samples drawn
+#: cosine-weighted
+DEFAULT_COSINE_FRACTION = 0.1
+
+
+def sampling_options(props, plugin: str, path=None) -> tuple:
+    """``(sampling, sampling_cosine)`` from the properties; :class:`BTFError` otherwise."""
+    val = str(props.get("sampling", DEFAULT_SAMPLING)).strip().lower()
+    if val not in SAMPLINGS:
+        raise BTFError(path, f"{plugin}: sampling must be one of {', '.join(SAMPLINGS)}, "
+                             f"not {val!r}")
+    frac = float(props.get("sampling_cosine", DEFAULT_COSINE_FRACTION))
+    if not 0.0 < frac <= 1.0:
+        raise BTFError(path, f"{plugin}: sampling_cosine must be in (0, 1], not {frac:g} "
+                             f"(a positive fraction keeps every direction reachable)")
+    return val, frac
 
 
 # -- stochastic filtering: one hash of the lookup's inputs -------------------------
@@ -308,6 +337,84 @@ def light_paraboloid_clamped(tables: DirectionTables, wo, cosine_included: bool)
     return uc, vc, factor
 
 
+class LightSampler:
+    """``sampling="btf"``: light directions drawn from a :class:`~pwt_mitsuba.sampling.SamplingTable`.
+
+    Per view a piecewise-constant density q over the unit square's cells
+    (:meth:`~pwt_mitsuba.sampling.SamplingTable.distribution`), mapped onto the
+    hemisphere by ``square_to_cosine_hemisphere`` (q cos(theta) / pi per
+    steradian; a Lambertian BTF has a constant q).  A lookup at view corners
+    ``(v_k, a_k)`` samples
+
+        p(wo) = cos(theta_o) / pi (c + (1 - c) sum_k a_k q_{v_k}(wo)),
+
+    ``c`` = ``sampling_cosine``: ``sample1 < c`` draws the cosine-weighted
+    direction; otherwise ``sample1`` rescaled picks a view by its weight, and
+    ``sample2`` picks that view's row (t) and cell (s) by binary searches of the
+    cumulative tables (``log2(res)`` steps each) and a uniform point in the cell.
+    :meth:`pdf` is that mixture's exact density (three table reads).  Both BSDFs
+    build it from the same table with this code, so for the same lookup they
+    sample the same directions.
+    """
+
+    def __init__(self, table, light_map, cosine_included: bool, cosine_fraction: float):
+        from .. import compute as C
+        d = table.distribution(light_map, cosine_included)
+        self.res = int(d["res"])
+        if self.res & (self.res - 1):
+            raise ValueError(f"the sampling grid's side {self.res} must be a power of 2")
+        self.steps = [1 << k for k in range(self.res.bit_length() - 2, -1, -1)]
+        # the compute backend's arrays become the variant's (host lists for scalar ones)
+        self.pdf_t, self.rows, self.cols = (
+            mi.Float(C.to_numpy(d[k])) if _jit() else [float(x) for x in d[k]]
+            for k in ("pdf", "rows", "cols"))
+        self.n_views = table.n_views
+        self.c = float(cosine_fraction)
+
+    def _cell(self, st):
+        r = self.res
+        i = mi.UInt32(dr.clip(mi.Int32(dr.floor(st.x * r)), 0, r - 1))
+        j = mi.UInt32(dr.clip(mi.Int32(dr.floor(st.y * r)), 0, r - 1))
+        return j * r + i
+
+    def pdf(self, views, wo, active=True):
+        """Density of :meth:`sample` at local ``wo`` (upper hemisphere) for view corners
+        ``views`` = ``((i0, i1, i2), (a0, a1, a2))``."""
+        (v0, v1, v2), (a0, a1, a2) = views
+        cell = self._cell(mi.warp.cosine_hemisphere_to_square(wo))
+        g = self.res * self.res
+        mix = (a0 * gather_f(self.pdf_t, v0 * g + cell) + a1 * gather_f(self.pdf_t, v1 * g + cell)
+               + a2 * gather_f(self.pdf_t, v2 * g + cell))
+        cos = dr.maximum(wo.z, 0.0) * dr.inv_pi
+        return dr.select(active & (wo.z > 0), cos * (self.c + (1.0 - self.c) * mix), 0.0)
+
+    def _search(self, table, base, u):
+        """Index ``k`` in ``[0, res)`` with ``table[base + k - 1] <= u < table[base + k]``
+        (a cumulative distribution ending at 1), and ``u`` rescaled into that entry."""
+        lo = mi.UInt32(0) if _jit() else 0
+        for step in self.steps:
+            below = gather_f(table, base + lo + (step - 1)) <= u
+            lo = dr.select(below, lo + step, lo)
+        k = dr.minimum(lo, self.res - 1)
+        hi = gather_f(table, base + k)
+        prev = dr.select(k > 0, gather_f(table, base + dr.maximum(k, 1) - 1), 0.0)
+        f = dr.clip((u - prev) / dr.maximum(hi - prev, 1e-30), 0.0, 0.99999994)
+        return k, f
+
+    def sample(self, views, sample1, sample2, active=True):
+        """A local direction in the upper hemisphere and its density :meth:`pdf`."""
+        (v0, v1, v2), (a0, a1, a2) = views
+        use_cos = sample1 < self.c
+        s = dr.clip((sample1 - self.c) / (1.0 - self.c), 0.0, 1.0) if self.c < 1.0 else sample1
+        view = choose((v0, v1, v2), (a0, a1, a2), s)
+        r = self.res
+        j, fy = self._search(self.rows, view * r, sample2.y)
+        i, fx = self._search(self.cols, (view * r + j) * r, sample2.x)
+        st = mi.Point2f((mi.Float(i) + fx) * (1.0 / r), (mi.Float(j) + fy) * (1.0 / r))
+        wo = mi.warp.square_to_cosine_hemisphere(dr.select(use_cos, sample2, st))
+        return wo, self.pdf(views, wo, active)
+
+
 class UVMap:
     """Texture-coordinate transform from ``to_uv`` (a transform) or ``uv_scale``.
 
@@ -393,6 +500,18 @@ def measured_bsdf_base():
             self.two_sided = bool(props.get("two_sided", False))
             self.uvmap = UVMap(props, plugin)
 
+        def _init_sampling(self, props, plugin: str):
+            """The ``sampling`` / ``sampling_cosine`` parameters (before ``_load``)."""
+            self.sampling, self.sampling_cosine = sampling_options(props, plugin, self.filename)
+            self.sampler = None
+
+        def _make_sampler(self, table, light_map):
+            """``sampling="btf"``: the sampler of ``table`` (a SamplingTable)."""
+            if self.sampling == "btf":
+                self.sampler_table = table
+                self.sampler = LightSampler(table, light_map, self.cosine_included,
+                                            self.sampling_cosine)
+
         def _set_flags(self):
             flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
                      | mi.BSDFFlags.SpatiallyVarying)
@@ -401,24 +520,64 @@ def measured_bsdf_base():
             self.m_flags = flags
             self.m_components = [flags]
 
+        def _view_corners(self, wi):
+            """Barycentric view corners of the local view ``wi`` (upper hemisphere)."""
+            d = 1.0 + dr.maximum(wi.z, 0.0)
+            return self.views.weights(wi.x / d, wi.y / d)
+
         # _value works in linear sRGB (mi.Color3f); from_rgb turns the result into
         # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer)
         def eval(self, ctx, si, wo, active=True):
             value, _ = self._value(si, wo, active)
             return from_rgb(value, si)
 
-        def pdf(self, ctx, si, wo, active=True):
-            return cosine_pdf(si, wo, self.two_sided, active)
-
         def eval_pdf(self, ctx, si, wo, active=True):
-            value, _ = self._value(si, wo, active)
-            return from_rgb(value, si), cosine_pdf(si, wo, self.two_sided, active)
+            if self.sampler is None:
+                value, _ = self._value(si, wo, active)
+                return from_rgb(value, si), cosine_pdf(si, wo, self.two_sided, active)
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            corners = self._view_corners(wi)              # shared by value and density
+            value, _ = self._value(si, wo, active, corners)
+            return from_rgb(value, si), dr.select(ok, self.sampler.pdf(corners, wo_l, ok), 0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            if self.sampler is None:
+                return cosine_pdf(si, wo, self.two_sided, active)
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            return dr.select(ok, self.sampler.pdf(self._view_corners(wi), wo_l, ok), 0.0)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
-            bs, ok = cosine_sample(si, sample2, self.two_sided, active)
-            value, ok2 = self._value(si, bs.wo, ok)
+            corners = None
+            if self.sampler is None:
+                bs, ok = cosine_sample(si, sample2, self.two_sided, active)
+            else:
+                bs, ok, corners = self._sample_btf(si, sample1, sample2, active)
+            value, ok2 = self._value(si, bs.wo, ok, corners)
             weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), mi.Color3f(0.0))
             return bs, from_rgb(weight, si)
+
+        def _sample_btf(self, si, sample1, sample2, active):
+            """``sampling="btf"``: a direction from the LightSampler on the side of ``si.wi``;
+            returns ``(bs, active, view corners)``."""
+            cos_i = mi.Frame3f.cos_theta(si.wi)
+            wi = mi.Vector3f(si.wi)
+            if self.two_sided:
+                flip = cos_i < 0
+                wi.z = dr.abs(wi.z)          # as local_directions mirrors it
+                active = active & (cos_i != 0)
+            else:
+                active = active & (cos_i > 0)
+            corners = self._view_corners(wi)
+            wo, pdf = self.sampler.sample(corners, sample1, sample2, active)
+            if self.two_sided:
+                wo.z = dr.select(flip, -wo.z, wo.z)
+            bs = dr.zeros(mi.BSDFSample3f)
+            bs.wo = wo
+            bs.pdf = dr.select(active, pdf, 0.0)
+            bs.eta = 1.0
+            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
+            bs.sampled_component = mi.UInt32(0)
+            return bs, active & (bs.pdf > 0), corners
 
         def eval_diffuse_reflectance(self, si, active=True):
             # the value at normal light (cos = 1) times pi: an albedo-like colour

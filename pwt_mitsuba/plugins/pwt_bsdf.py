@@ -29,6 +29,14 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
    - ``bilinear`` or ``stochastic``: how the 3 views, the 4 texels and the
      tabulated light functions' 3 lights are combined (below).
      (Default: bilinear)
+ * - sampling
+   - |string|
+   - ``cosine`` or ``btf``: how ``sample`` draws light directions -- cosine-weighted,
+     or from the captured reflectance (below). (Default: cosine)
+ * - sampling_cosine
+   - |float|
+   - With ``sampling`` ``btf``: the fraction of samples drawn cosine-weighted, in
+     (0, 1] (a defensive share that keeps every direction reachable). (Default: 0.1)
  * - mipmap
    - |bool|
    - Select a mip level from the ray footprint (``si.duv_dx``, ``si.duv_dy``)
@@ -88,8 +96,23 @@ lookup's inputs that the ``btf`` BSDF uses
 truth make the same choices and their difference isolates the compression
 error.  Each estimate is clamped at 0 (see ``docs/plugins.md``).
 
-``eval`` returns the BTF value (cosine included), ``sample`` / ``pdf`` use the
-cosine-weighted routine shared with the ``btf`` BSDF.
+``eval`` returns the BTF value (cosine included); ``sample`` / ``pdf`` use the
+routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``).
+
+``sampling`` ``btf`` draws light directions from the captured reflectance
+(:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
+of texels at every measured light (8-bit log scale), interpolated over the lights
+exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
+a piecewise-constant density on a 64 x 64 grid over the square that
+``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
+sampled exactly cosine-weighted), sampled by two binary searches; a lookup mixes
+its three views' densities with their barycentric weights, and
+``sampling_cosine`` of the samples are cosine-weighted.  ``pdf`` is that mixture's exact density.  The ``btf`` BSDF
+computes the table from its file; ``pwt-encode`` computes it from the raw input
+and stores it in the ``.pwt`` (every kind), so a compressed file and its ground
+truth sample the same directions for the same lookup (a ``.pwt`` written without
+a table gets one from its decoded views, with a warning).  The table is texel
+averaged: it follows the lobe's direction and width, not per-texel changes of it.
 
 .. tabs::
 
@@ -119,6 +142,7 @@ from ..limits import check_store, format_bytes
 from ..planes import plane_layout, tabulated_functions, view_planes
 from ..progress import Progress
 from ..pwtfile import open_pwt
+from ..sampling import light_table
 from .common import (
     DirectionTables,
     choose,
@@ -157,6 +181,7 @@ def make_class():
             mi.BSDF.__init__(self, props)
             self._init_common(props, "pwt")
             self.filter_type = filter_type(props, "pwt", self.filename)
+            self._init_sampling(props, "pwt")
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
             self.mip_levels = int(props.get("mip_levels", 0))
@@ -192,8 +217,11 @@ def make_class():
             # header alone, before anything is allocated
             self._check_memory(1, n_planes, 1)
             self.views = DirectionTables(DirectionMap(f.view_dirs, path=self.filename))
-            self.lights = DirectionTables(DirectionMap(f.light_dirs, path=self.filename))
+            light_map = DirectionMap(f.light_dirs, path=self.filename)
+            self.lights = DirectionTables(light_map)
             self.spec.check_render(self.filename)
+            if self.sampling == "btf":
+                self._make_sampler(self._sampling_table(f), light_map)
             self.wavelet = self.spec.render_wavelet
             # pass 1 (no planes kept): the tabulated light functions (pca eigen-image
             # weights, pwt principal functions) and which planes are non-zero in some view
@@ -246,6 +274,19 @@ def make_class():
             self.store = TexelStore.from_chains(chains(), self.h, self.w, self.levels,
                                                 n_tiles=self.n_views, planes=p, progress=bar)
             self.channels = self.store.channels
+
+        def _sampling_table(self, f):
+            """The file's sampling table (the encoder's, from the raw data); files
+            written without one get it from their own decoded views, with a warning
+            (the ground truth then samples slightly different directions)."""
+            table = f.sampling_table()
+            if table is None:
+                mi.Log(mi.LogLevel.Warn,
+                       f"pwt: {self.filename}: the file has no sampling table (written by an "
+                       f"older pwt-encode); computing it from the decoded views. Re-encode "
+                       f"it so that the btf BSDF of its source samples the same directions")
+                table = light_table(f, progress=False)
+            return table
 
         def _store_bytes(self, planes: int, levels: int) -> int:
             """Bytes of a store of ``planes`` planes and ``levels`` mip levels (JIT layout)."""
@@ -318,10 +359,10 @@ def make_class():
             """
             return self.spec.plane_factors(self.plane_ids, b)
 
-        def _value(self, si, wo, active):
+        def _value(self, si, wo, active, corners=None):
+            # corners: the view corners of si.wi when the caller has them (_view_corners)
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
-            d = 1.0 + dr.maximum(wi.z, 0.0)
-            (v0, v1, v2), (a0, a1, a2) = self.views.weights(wi.x / d, wi.y / d)
+            (v0, v1, v2), (a0, a1, a2) = self._view_corners(wi) if corners is None else corners
             uv = self.uvmap(si.uv)
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
@@ -373,6 +414,7 @@ def make_class():
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
                     f" (stored channels {self.channels}),\n"
                     f"  filter_type = {self.filter_type},\n"
+                    f"  sampling = {self.sampling} (sampling_cosine = {self.sampling_cosine:g}),\n"
                     f"  mip_levels = {self.levels},\n  mip_bias = {self.mip_bias},\n"
                     f"  scale = {self.scale},\n  {self.uvmap},\n"
                     f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"
