@@ -262,3 +262,31 @@ def test_file_without_table_still_samples(variant, tmp_path, materials):
     # computed from the decoded views
     with open_pwt(old) as f:
         assert b.sampler_table.q == light_table(f, progress=False).q
+
+
+@needs_llvm
+@pytest.mark.parametrize("kind", ["btf", "pwt"])
+def test_render_cli_sampling(materials, tmp_path, kind, capsys):
+    """``pwt-render --sampling btf`` on the all-BTF scene: the same image as cosine sampling
+    on average (both unbiased), far less noise on the glossy material."""
+    import os
+    from encoder.cli import render
+    from conftest import ROOT
+    raw, pwt = materials["glazed_tiles"]
+    imgs = {}
+    for mode in ("cosine", "btf"):
+        out = tmp_path / f"{kind}-{mode}.exr"
+        with pytest.raises(SystemExit) as e:
+            render.main([os.path.join(ROOT, "scenes", "all_btf.xml"), "-D",
+                         f"btf={raw if kind == 'btf' else pwt}", "-D", f"bsdf_type={kind}",
+                         "-D", "width=48", "-D", "height=36", "--spp", "32",
+                         "--variant", "llvm_ad_rgb", "--sampling", mode, "-o", str(out)])
+        assert e.value.code == 0
+        mi.set_variant("llvm_ad_rgb")
+        import numpy as np                      # the EXR as a host array (I/O boundary)
+        imgs[mode] = np.array(mi.Bitmap(str(out)), dtype=np.float64)
+    cos, btf = imgs["cosine"], imgs["btf"]
+    assert abs(float(btf.mean()) - float(cos.mean())) <= 0.03 * float(cos.mean())
+    # noise: the pixel-to-pixel roughness of the two renders (same scene, same spp)
+    rough = {m: float(((x[1:, :] - x[:-1, :]) ** 2).mean()) for m, x in imgs.items()}
+    assert rough["btf"] < 0.7 * rough["cosine"], rough
