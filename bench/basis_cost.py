@@ -71,7 +71,8 @@ def main(argv=None):
             runs = {"gt": ("btf", ref)}
             runs.update({n: ("pwt", pth) for n, pth in paths.items()})
             scenes = {n: load_scene(os.path.join(ROOT, "scenes", f"{s}.xml"),
-                                    {"btf": pth, "bsdf_type": t}) for n, (t, pth) in runs.items()}
+                                    {"btf": pth, "bsdf_type": t, "sampling": "cosine"})
+                      for n, (t, pth) in runs.items()}       # cosine: as the README's table
             imgs = {n: render(sc, a.spp, 0)[0] for n, sc in scenes.items()}   # warm-up
             times = {n: [] for n in scenes}
             for _ in range(a.rounds):

@@ -88,7 +88,9 @@ def main(argv=None):
             rep = compare(btf_path, os.path.join(ROOT, "scenes", f"{s}.xml"), out,
                           pwt_files=[("pwt-auto", pwt["auto"]), ("pwt-poly", pwt["poly"])],
                           ptm_file=ptm, spp=a.spp,
-                          params={"width": a.width, "height": a.height}, quiet=True)
+                          params={"width": a.width, "height": a.height,
+                                  "sampling": "cosine"},       # as the README's table
+                          quiet=True)
             keep = os.path.join(a.out, "compare", name)
             os.makedirs(keep, exist_ok=True)
             for f in ("figure.png", "report.md", "report.json"):

@@ -88,7 +88,7 @@ def main():
         if only:
             ref = {k: v for k, v in ref.items() if k in got}
         diff = [k for k in ref if ref[k] != got.get(k)]
-        print(f"{len(ref) - len(diff)}/{len(ref)} identical" + ("" if not diff else f"; DIFFER: " + str([(k, got.get(k, "")[:16]) for k in diff])))
+        print(f"{len(ref) - len(diff)}/{len(ref)} identical" + ("" if not diff else "; DIFFER: " + str([(k, got.get(k, "")[:16]) for k in diff])))
         sys.exit(1 if diff else 0)
 
 

@@ -148,10 +148,12 @@ def run_tile(a, tile):
                  "to_uv": mi.ScalarTransform4f().scale([uv[0], uv[-1], 1])}},
              "python-constant": {"type": "python_constant"}}
     for m in MODES:
+        # sampling pinned to cosine: the README's numbers were measured so (bench/sampling.py
+        # compares the sampling modes)
         specs[f"btf/{m}"] = {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale,
-                             "filter_type": m}
+                             "filter_type": m, "sampling": "cosine"}
         specs[f"pwt/{m}"] = {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale,
-                             "filter_type": m}
+                             "filter_type": m, "sampling": "cosine"}
     bsdfs = {k: mi.load_dict(v) for k, v in specs.items()}
     makers = {"preview": scene_dict, "all_btf": scene_all_dict}
     scenes = {(sn, k): mi.load_dict(mk(mi, b, a.width, a.height, a.spp))

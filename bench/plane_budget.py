@@ -76,7 +76,9 @@ def main(argv=None):
             rep = compare(btf_path, os.path.join(ROOT, "scenes", f"{s}.xml"), out,
                           pwt_files=[("pwt-auto", full), ("pwt-capped", capped)],
                           ptm_file=ptm, spp=a.spp,
-                          params={"width": a.width, "height": a.height}, quiet=True)
+                          params={"width": a.width, "height": a.height,
+                                  "sampling": "cosine"},       # as the README's table
+                          quiet=True)
             M = rep["methods"]
             keys = ("bytes", "btf_rmse", "image_rmse", "flip", "render_time_vs_gt")
             rows.append({"material": m, "scene": s, "degree": degree, "planes": planes,

@@ -29,8 +29,8 @@ to encode here (e.g. 400 x 400 x 151 x 151: ``bench/results/render-400``).
 
 ``--filter-type`` sets the ``btf`` and ``pwt`` materials' ``filter_type`` (default
 ``bilinear``; ``bench/filtering.py`` compares both modes, with equal-time errors);
-``--sampling`` their ``sampling`` (default ``cosine``; ``bench/sampling.py`` compares
-both).
+``--sampling`` their ``sampling`` (default ``cosine``, as the README's rows were
+measured, although the plugins' default is ``btf``; ``bench/sampling.py`` compares both).
 
 ``--tile N`` renders a BTF of N x the resolution instead: the input repeated
 N x N times (written once next to the input as ``<stem>-tiled<N>.rbtf`` and

@@ -11,7 +11,10 @@ defaults, 25 % of PTM-RGB's bytes, which stores the sampling table of the raw da
 two scenes render with the ``--bsdf`` material (``pwt`` by default; ``btf``, the ground
 truth, samples the same directions): ``scenes/all_btf.xml`` (sphere and floor both carry
 the material, constant sky plus sun) and ``scenes/cloth.xml`` (a draped cloth, two-sided,
-on a diffuse floor), at ``--width`` x ``--height``.
+on a diffuse floor), and ``cloth_nosun``, ``cloth.xml`` without its sun (a directional,
+delta light: the noise of what it lights -- texture variation inside a pixel, the sunlit
+floor seen in the material -- is the same for every BSDF sampling, so this row shows
+what sampling changes), at ``--width`` x ``--height``.
 
 For each of ``sampling`` = ``cosine`` and ``btf``:
 
@@ -25,7 +28,11 @@ For each of ``sampling`` = ``cosine`` and ``btf``:
   their mean squared difference and subtracted (``ref_variance`` in the JSON; raw MSEs are
   kept too);
 * MSE at equal time: ``btf`` rendered at the spp it reaches in ``cosine``'s time
-  (``floor(spp x time_cosine / time_btf)``, at least 1), same rounds and reference.
+  (``floor(spp x time_cosine / time_btf)``, at least 1), same rounds and reference;
+* the equal-spp MSE ratio also over the pixels whose samples all see a surface carrying
+  the material (Mitsuba's ``aov`` integrator, ``shape_index``): in ``cloth.xml`` the
+  diffuse floor fills most of the frame, and its noise does not depend on the material's
+  sampling.
 
 The table gives per material and scene the MSE ratio btf / cosine at equal spp and at
 equal time and the time-per-sample ratio.  Writes JSON and Markdown (``--out`` with
@@ -36,7 +43,6 @@ the most glossy material (``glazed_tiles``) when it is measured.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
@@ -45,9 +51,13 @@ import sys
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
+sys.path.insert(0, HERE)
 
 MODES = ("cosine", "btf")
-SCENES = {"all_btf": "all_btf.xml", "cloth": "cloth.xml"}
+#: scene name -> (file in scenes/, extra parameters); cloth_nosun: cloth.xml without its
+#: sun (a delta light, whose lighting no BSDF sampling changes)
+SCENES = {"all_btf": ("all_btf.xml", {}), "cloth": ("cloth.xml", {}),
+          "cloth_nosun": ("cloth.xml", {"sun": 0})}
 #: the materials the README calls glossy (a lobe much narrower than the hemisphere)
 GLOSSY = ("glazed_tiles", "brushed_metal")
 
@@ -77,11 +87,13 @@ def _mse(a, b):
     return float(np.mean(d * d))
 
 
-def _scene(path, bsdf, material_file, mode, a):
+def _scene(scene, bsdf, material_file, mode, a):
     from encoder.render import load_scene
+    path, extra = scene
     return load_scene(os.path.join(ROOT, "scenes", path),
-                      {"btf": material_file, "bsdf_type": bsdf, "sampling": mode,
-                       "width": a.width, "height": a.height, "spp": a.spp}, a.variant)
+                      dict({"btf": material_file, "bsdf_type": bsdf, "sampling": mode,
+                            "width": a.width, "height": a.height, "spp": a.spp}, **extra),
+                      a.variant)
 
 
 def measure(a, material, scene_name):
@@ -107,6 +119,9 @@ def measure(a, material, scene_name):
     med = {m: statistics.median(times[m]) for m in MODES}
     eq_spp = max(1, int(math.floor(a.spp * med["cosine"] / med["btf"])))
     eq = [np.array(render(scenes["btf"], eq_spp, 100 + r)[0]) for r in range(a.rounds)]
+    mask = _material_mask(scenes["cosine"])
+    masked = {m: statistics.mean(_mse(x[mask], ref[mask]) for x in imgs[m]) -
+              _mse(ref_a[mask], ref_b[mask]) / 4.0 for m in MODES} if mask.any() else None
     raw_mse = {m: statistics.mean(_mse(x, ref) for x in imgs[m]) for m in MODES}
     raw_eq = statistics.mean(_mse(x, ref) for x in eq)
     mse = {m: raw_mse[m] - ref_var for m in MODES}
@@ -116,12 +131,28 @@ def measure(a, material, scene_name):
            "equal_spp_ratio": mse["btf"] / mse["cosine"],
            "equal_time_ratio": mse_eq / mse["cosine"], "equal_time_spp": eq_spp,
            "time_per_sample_ratio": med["btf"] / med["cosine"],
+           "material_pixels": int(mask.sum()), "pixels": int(mask.size),
+           "material_mse": masked,
+           "material_equal_spp_ratio": masked["btf"] / masked["cosine"] if masked else None,
            "raw_mse": dict(raw_mse, btf_equal_time=raw_eq), "ref_variance": ref_var,
            "reference_mean": float(ref.mean()),
            "median_seconds_do_not_quote": med}
     if material == "glazed_tiles":
         _figure(a, scene_name, ref, imgs["cosine"][0], imgs["btf"][0])
     return row
+
+
+def _material_mask(scene):
+    """Pixels whose every sample hits a shape carrying the material (Mitsuba's ``aov``
+    integrator, ``shape_index``: 1 + the shape's index in ``scene.shapes()``)."""
+    import numpy as np
+    import mitsuba as mi
+    ids = [i + 1 for i, sh in enumerate(scene.shapes())
+           if type(sh.bsdf()).__name__ in ("BTFBSDF", "PWTBSDF")]
+    aov = mi.load_dict({"type": "aov", "aovs": "s:shape_index"})
+    idx = np.array(mi.render(scene, integrator=aov, spp=16))[..., -1]
+    whole = np.abs(idx - np.round(idx)) < 1e-4          # no edge blends two shapes
+    return whole & np.isin(np.round(idx), ids)
 
 
 def _figure(a, scene_name, ref, cos, btf):
@@ -135,26 +166,28 @@ def _figure(a, scene_name, ref, cos, btf):
     mi.Bitmap((x * 255 + 0.5).astype(np.uint8)).write(path)
 
 
-def write_tables(res, out):
-    with open(out, "w") as f:
-        json.dump(res, f, indent=1)
-    lines = [f"# `sampling`: cosine vs btf ({res['bsdf']} BSDF, {res['film'][0]} x "
+def write_tables(res, out, echo=True):
+    """The JSON result and its Markdown table (:func:`tables.write_table`)."""
+    from tables import write_table
+    title = (f"`sampling`: cosine vs btf ({res['bsdf']} BSDF, {res['film'][0]} x "
              f"{res['film'][1]}, {res['spp']} spp, reference {res['ref_spp']} spp x 2, "
-             f"{res['rounds']} rounds, {res['variant']}, load {res['load_average_1min']:.1f})",
-             "",
-             "MSE ratios btf / cosine to a converged reference (its variance subtracted); "
-             "time per sample btf / cosine (medians of interleaved rounds).",
-             "",
-             "| material | scene | MSE ratio, equal spp | MSE ratio, equal time (btf spp) "
-             "| time per sample |",
-             "|---|---|---|---|---|"]
+             f"{res['rounds']} rounds, {res['variant']}, 1-minute load "
+             f"{res['load_average_1min']:.1f}). MSE ratios btf / cosine to a converged "
+             f"reference (its variance subtracted); time per sample btf / cosine (medians of "
+             f"interleaved rounds, measured in one run).")
+    rows = []
     for r in res["rows"]:
         g = " (glossy)" if r["material"] in GLOSSY else ""
-        lines.append(f"| {r['material']}{g} | {r['scene']} | {r['equal_spp_ratio']:.3f} | "
-                     f"{r['equal_time_ratio']:.3f} ({r['equal_time_spp']}) | "
-                     f"{r['time_per_sample_ratio']:.2f} |")
-    with open(os.path.splitext(out)[0] + ".md", "w") as f:
-        f.write("\n".join(lines) + "\n")
+        mat = r.get("material_equal_spp_ratio")
+        share = r.get("material_pixels", 0) / max(r.get("pixels", 1), 1)
+        rows.append([f"{r['material']}{g}", r["scene"], f"{r['equal_spp_ratio']:.3f}",
+                     "-" if mat is None else f"{mat:.3f} ({100 * share:.0f} %)",
+                     f"{r['equal_time_ratio']:.3f} ({r['equal_time_spp']})",
+                     f"{r['time_per_sample_ratio']:.2f}"])
+    return write_table(out, res, title, ["material", "scene", "MSE ratio, equal spp",
+                                         "on the material's pixels (their share)",
+                                         "MSE ratio, equal time (btf spp)", "time per sample"],
+                       rows, echo=echo)
 
 
 def main(argv=None):
@@ -189,7 +222,6 @@ def main(argv=None):
            "rounds": a.rounds, "film": [a.width, a.height], "size": a.size,
            "load_average_1min": os.getloadavg()[0], "rows": rows}
     write_tables(res, a.out)
-    print(open(os.path.splitext(a.out)[0] + ".md").read())
     return 0
 
 

@@ -88,8 +88,11 @@ elif stage == "render":
     specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
                  "type": "bitmap", "filename": args["albedo"],
                  "to_uv": mi.ScalarTransform4f().scale([su, sv, 1])}},
-             "btf": {"type": "btf", "filename": args["btf"], "uv_scale": f"{su}, {sv}"},
-             "pwt": {"type": "pwt", "filename": args["pwt"], "uv_scale": f"{su}, {sv}"}}
+             # sampling pinned to cosine, as the README's rows were measured
+             "btf": {"type": "btf", "filename": args["btf"], "uv_scale": f"{su}, {sv}",
+                     "sampling": "cosine"},
+             "pwt": {"type": "pwt", "filename": args["pwt"], "uv_scale": f"{su}, {sv}",
+                     "sampling": "cosine"}}
     # one BSDF object per material, shared by the sphere and the floor (as the XML's <ref>)
     scenes = {k: mi.load_dict(scene_all_dict(mi, mi.load_dict(spec), args["width"],
                                              args["height"], args["spp"]))

@@ -287,7 +287,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         "btf_size": [ref.width, ref.height], "n_views": ref.n_views, "n_lights": ref.n_lights,
         "ptm_rgb_bytes": ptm_rgb_bytes, "methods": info, "notes": notes,
         "filter_type": base.get("filter_type", "bilinear"),
-        "sampling": base.get("sampling", "cosine"),
+        "sampling": base.get("sampling", "btf"),
         "seconds_total": time.perf_counter() - t_all,
     }
     write_figure(images, info, os.path.join(out_dir, "figure.png"), err_scale)

@@ -9,7 +9,7 @@
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
     <default name="filter_type" value="bilinear"/>
-    <default name="sampling" value="cosine"/>
+    <default name="sampling" value="btf"/>
 
     <integrator type="path">
         <integer name="max_depth" value="4"/>

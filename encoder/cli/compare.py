@@ -39,7 +39,7 @@ def _parser():
                         "bilinear in scenes/); every method renders with it, so with "
                         "stochastic the ground truth and the files make the same choices")
     p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
-                   help="the BSDFs' sampling (a scene parameter; default: the scene's, cosine "
+                   help="the BSDFs' sampling (a scene parameter; default: the scene's, btf "
                         "in scenes/); with btf the ground truth and the files sample the same "
                         "directions (the files store the table of the raw data)")
     p.add_argument("-D", dest="defines", action="append", default=[], metavar="KEY=VALUE",

@@ -29,7 +29,7 @@ def _parser():
                         "(-D filter_type=...; the scenes in scenes/ default to bilinear)")
     p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
                    help="the BSDFs' sampling, passed as the scene parameter sampling "
-                        "(-D sampling=...; the scenes in scenes/ default to cosine)")
+                        "(-D sampling=...; the scenes in scenes/ default to btf)")
     p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     p.add_argument("-o", "--output", required=True, help="output EXR path")
     return p

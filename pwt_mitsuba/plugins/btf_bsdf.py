@@ -31,8 +31,8 @@ Measured BTF (:monosp:`btf`)
      4 texels are combined (below). (Default: bilinear)
  * - sampling
    - |string|
-   - ``cosine`` or ``btf``: how ``sample`` draws light directions -- cosine-weighted,
-     or from the captured reflectance (below). (Default: cosine)
+   - ``btf`` or ``cosine``: how ``sample`` draws light directions -- from the
+     captured reflectance (below), or cosine-weighted. (Default: btf)
  * - sampling_cosine
    - |float|
    - With ``sampling`` ``btf``: the fraction of samples drawn cosine-weighted, in
@@ -50,9 +50,9 @@ includes cos(theta_light): bilinear in space (periodic), and barycentric over
 3 views x 3 lights of the Delaunay triangulation of the measured directions in
 paraboloid space.  Views and lights beyond the measured range are pulled onto
 its boundary; the light's cosine then scales the value so it falls to zero at
-the horizon.  Samples (``sampling`` ``cosine``) are cosine-weighted hemisphere
-directions, from the routine the ``pwt`` BSDF shares, so renders with the same
-seed trace the same paths.
+the horizon.  Samples come from routines the ``pwt`` BSDF shares (``sampling``
+``btf``, below, or ``cosine``: cosine-weighted hemisphere directions), so renders
+with the same seed trace the same paths.
 
 ``sampling`` ``btf`` draws light directions from the captured reflectance
 (:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
@@ -114,7 +114,7 @@ and the same 3 x 3 direction corners:
         <bsdf type="btf">
             <string name="filename" value="corduroy.rbtf"/>
             <string name="uv_scale" value="4"/>
-            <string name="sampling" value="btf"/>   <!-- glossy captures -->
+            <string name="sampling" value="cosine"/>   <!-- the default is btf -->
         </bsdf>
         <bsdf type="btf">
             <string name="filename" value="leather.btf"/>   <!-- DFMF: factors -->
@@ -125,7 +125,7 @@ and the same 3 x 3 direction corners:
         'type': 'btf',
         'filename': 'corduroy.rbtf',
         'uv_scale': '4',
-        'sampling': 'btf'
+        'sampling': 'cosine'    # the default is btf
 
         # a UBO2014 DFMF rendered from its factors (the default) or decoded
         {'type': 'btf', 'filename': 'leather.btf', 'store': 'raw'}

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+from array import array
 
 import drjit as dr
 import mitsuba as mi
@@ -64,7 +65,7 @@ def filter_type(props, plugin: str, path=None) -> str:
 #: values of the ``sampling`` parameter (both BSDFs)
 SAMPLINGS = ("cosine", "btf")
 #: the ``sampling`` parameter's default
-DEFAULT_SAMPLING = "cosine"
+DEFAULT_SAMPLING = "btf"
 #: the ``sampling_cosine`` parameter's default: the fraction of ``btf`` samples drawn
 #: cosine-weighted
 DEFAULT_COSINE_FRACTION = 0.1
@@ -186,8 +187,9 @@ def dyn_uint(values):
 
 
 def gather_f(table, index):
-    """``table[index]`` per lane (JIT variants) or for one lane (scalar variants)."""
-    if isinstance(table, list):
+    """``table[index]`` per lane (JIT variants) or for one lane (scalar variants: a list or
+    an ``array``)."""
+    if isinstance(table, (list, array)):
         return table[int(index)]
     return dr.gather(mi.Float, table, index)
 
@@ -364,9 +366,10 @@ class LightSampler:
         if self.res & (self.res - 1):
             raise ValueError(f"the sampling grid's side {self.res} must be a power of 2")
         self.steps = [1 << k for k in range(self.res.bit_length() - 2, -1, -1)]
-        # the compute backend's arrays become the variant's (host lists for scalar ones)
+        # the compute backend's arrays become the variant's (for scalar variants compact
+        # host arrays of float32, indexed like the lists gather_f reads)
         self.pdf_t, self.rows, self.cols = (
-            mi.Float(C.to_numpy(d[k])) if _jit() else [float(x) for x in d[k]]
+            mi.Float(C.to_numpy(d[k])) if _jit() else array("f", C.to_numpy(d[k]).tobytes())
             for k in ("pdf", "rows", "cols"))
         self.n_views = table.n_views
         self.c = float(cosine_fraction)

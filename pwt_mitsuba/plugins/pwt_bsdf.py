@@ -31,8 +31,8 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
      (Default: bilinear)
  * - sampling
    - |string|
-   - ``cosine`` or ``btf``: how ``sample`` draws light directions -- cosine-weighted,
-     or from the captured reflectance (below). (Default: cosine)
+   - ``btf`` or ``cosine``: how ``sample`` draws light directions -- from the
+     captured reflectance (below), or cosine-weighted. (Default: btf)
  * - sampling_cosine
    - |float|
    - With ``sampling`` ``btf``: the fraction of samples drawn cosine-weighted, in
