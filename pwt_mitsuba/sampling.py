@@ -9,10 +9,15 @@ compression sample the same directions for the same lookup:
 * :func:`texel_subset` -- a fixed regular grid of at most ``SUBSET_SIDE`` x
   ``SUBSET_SIDE`` texels of the image;
 * :func:`luminance_row` -- per measured light of one view, the mean luminance
-  (Rec. 709 weights of linear sRGB) of those texels, clamped at 0, relative to
-  the view's largest, on a logarithmic scale of 8 bits: ``q = round(255 + 16
-  log2(mean / largest))`` clamped to [0, 255], 0 meaning zero (so 255 is the
-  largest, one step is a factor 2^(1/16), 4.4 %, and the range reaches 2^-16).
+  (Rec. 709 weights of linear sRGB) of those texels, clamped at 0, divided by
+  the light's cos(theta) when the data includes it (:func:`light_divisors`: a
+  BRDF-like ratio, constant for a Lambertian material, so the coarse scale below
+  costs a diffuse capture nothing), relative to the view's largest, on a
+  logarithmic scale of 6 bits: ``q = round(63 + 4
+  log2(mean / largest))`` clamped to [0, 63], 0 meaning zero (so 63 is the
+  largest, one step is a factor 2^(1/4), 19 %, and the range reaches 2^-15.75;
+  a density off by at most half a step costs about 1 % of variance, and 6 bits
+  halve the table's bytes against 8).
   :class:`SamplingTable` holds ``n_views x n_lights`` of them; integers are
   what the ``.pwt`` header stores (``sampling.q``), so the table survives the
   file bit for bit;
@@ -42,7 +47,7 @@ Example
 >>> b = FunctionBTF(lambda i: C.full((5, 2, 3, 3), 0.5), d, d, 3, 2)
 >>> t = light_table(b, progress=False)
 >>> t.n_views, t.n_lights, t.row(0)
-(5, 5, [255, 255, 255, 255, 255])
+(5, 5, [63, 63, 63, 63, 63])
 """
 
 from __future__ import annotations
@@ -56,22 +61,25 @@ from .errors import BTFError
 from .progress import Progress
 
 __all__ = ["SUBSET_SIDE", "GRID_RES", "Q_MAX", "Q_STEPS", "DEFINITION", "LUMINANCE", "SamplingTable", "texel_subset",
-           "gather_texels", "luminance_row", "light_table", "cell_directions"]
+           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions", "table_bytes"]
 
 #: the texel subset is a regular grid of at most this many texels per side
 SUBSET_SIDE = 32
 #: nodes per side of the sampling grid over the unit square
 GRID_RES = 64
-#: a view's largest table entry (8-bit logarithmic scale)
-Q_MAX = 255
+#: the smallest cos(theta_light) a table entry is divided by
+MIN_COS = 0.05
+#: a view's largest table entry (6-bit logarithmic scale)
+Q_MAX = 63
 #: table steps per octave
-Q_STEPS = 16
+Q_STEPS = 4
 #: luminance of linear sRGB (Rec. 709)
 LUMINANCE = (0.2126, 0.7152, 0.0722)
 #: the header's ``sampling.definition``: names the computation in the module doc (mean
-#: Rec. 709 luminance of :func:`texel_subset`'s texels, clamped at 0, 8-bit log scale of
-#: 16 steps per octave below the view's largest); checked on reading
-DEFINITION = "mean-luminance-32x32-log8-v1"
+#: Rec. 709 luminance of :func:`texel_subset`'s texels, clamped at 0, over the light's
+#: cos(theta) when the data includes it (:func:`light_divisors`), 6-bit log scale of
+#: 4 steps per octave below the view's largest); checked on reading
+DEFINITION = "mean-luminance-over-cos-32x32-log6-v1"
 
 
 def texel_subset(height: int, width: int, side: int = SUBSET_SIDE) -> list:
@@ -98,14 +106,25 @@ def gather_texels(view, index: list):
     return C.TensorXf(dr.gather(C.Float, view.array, src), shape=(nl, s, c))
 
 
-def luminance_row(texels) -> list:
-    """One view's table row from its subset texels ``[n_lights, S, 3]`` (see module doc)."""
+def light_divisors(lights, cosine_included: bool) -> list:
+    """What a light's mean luminance is divided by in the table: cos(theta_light) (at least
+    :data:`MIN_COS`) for data that includes it, else 1."""
+    if not cosine_included:
+        return [1.0] * len(lights)
+    return [max(math.cos(math.radians(t)), MIN_COS) for t in lights.theta]
+
+
+def luminance_row(texels, divisors=None) -> list:
+    """One view's table row from its subset texels ``[n_lights, S, 3]`` (see module doc);
+    ``divisors``: per light (:func:`light_divisors`; default 1)."""
     nl, s, _ = texels.shape
     a = texels.array
     lane = dr.arange(C.UInt32, nl * s) * 3
     y = (LUMINANCE[0] * dr.gather(C.Float, a, lane) + LUMINANCE[1] * dr.gather(C.Float, a, lane + 1)
          + LUMINANCE[2] * dr.gather(C.Float, a, lane + 2))
     mean = dr.maximum(dr.block_reduce(dr.ReduceOp.Add, y, s) * (1.0 / s), 0.0)
+    if divisors is not None:
+        mean = mean / C.Float(divisors)
     dr.eval(mean)
     top = float(dr.max(mean)[0]) if nl else 0.0
     if not math.isfinite(top):
@@ -162,11 +181,15 @@ class SamplingTable:
         cell reachable and every view's integral positive.
         """
         cells, factor = cell_directions(light_map, cosine_included, res)
+        # a table entry is a light's value over its divisor: the value a lookup
+        # interpolates is entry x divisor (light_divisors)
+        div = light_divisors(light_map.dirs, cosine_included)
         g = res * res
         idx, wts = [], []
         for k in range(3):
             idx.append(C.UInt32([n[0][k] for n in cells]))
-            wts.append(C.Float([n[1][k] * f for n, f in zip(cells, factor)]))   # / cos
+            wts.append(C.Float([n[1][k] * div[n[0][k]] * f                   # / cos
+                                for n, f in zip(cells, factor)]))
         qi = C.Float(self.q)
         q = dr.select(qi > 0, dr.exp2((qi - Q_MAX) * (1.0 / Q_STEPS)), 0.0)
         lane = dr.arange(C.UInt32, self.n_views * g)
@@ -265,6 +288,16 @@ def _cosine_hemisphere(s: float, t: float):
     return px, py, math.sqrt(max(1.0 - (px * px + py * py), 0.0))
 
 
+def table_bytes(table) -> int:
+    """Bytes ``table`` adds to a ``.pwt`` header (its JSON, zlib-compressed as the header
+    is; 0 for None) -- an estimate within a few bytes of the header's growth."""
+    if table is None:
+        return 0
+    import json
+    import zlib
+    return len(zlib.compress(json.dumps({"sampling": table.to_json()}).encode(), 9))
+
+
 def light_table(btf, progress: bool = True) -> SamplingTable:
     """The sampling table of ``btf`` (module doc), one view at a time.
 
@@ -273,18 +306,19 @@ def light_table(btf, progress: bool = True) -> SamplingTable:
     """
     idx = texel_subset(btf.height, btf.width)
     bar = Progress(btf.n_views, f"sampling table: {btf.name}: views", enabled=progress)
+    div = light_divisors(btf.light_dirs, btf.cosine_included)
     q = []
     for i in range(btf.n_views):
-        q.extend(row_of(btf, i, btf.texels(i, idx)))
+        q.extend(row_of(btf, i, btf.texels(i, idx), div))
         bar.update()
     return SamplingTable(q, btf.n_views, btf.n_lights, btf.path)
 
 
-def row_of(btf, view: int, texels) -> list:
+def row_of(btf, view: int, texels, divisors=None) -> list:
     """:func:`luminance_row` of ``texels``, a :class:`BTFError` naming the file and view
     for non-finite values."""
     try:
-        return luminance_row(texels)
+        return luminance_row(texels, divisors)
     except ValueError:
         raise BTFError(btf.path, f"view {view}: non-finite values in the texels of the "
                                  f"sampling table") from None

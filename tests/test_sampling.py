@@ -12,6 +12,7 @@ import mitsuba as mi
 import pytest
 
 from conftest import join_container, make_btf, split_container
+from encoder.pwt import Target, encode_pwt
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
@@ -31,7 +32,6 @@ VIEWS = ((0.0, 0.0, 1.0), (0.6, 0.1, 0.79), (0.97, 0.0, 0.243))
 @pytest.fixture(scope="module")
 def materials(tmp_path_factory):
     """A glossy and a diffuse built-in material (8 x 8 texels, ubo81), raw and encoded."""
-    from encoder.pwt import encode_pwt
     from encoder.synth import generate
     d = tmp_path_factory.mktemp("sampling")
     out = {}
@@ -39,8 +39,8 @@ def materials(tmp_path_factory):
         raw = str(d / f"{name}.rbtf")
         write_btf(generate(name, size=8, directions="ubo81", spp=4, progress=False), raw)
         pwt = str(d / f"{name}.pwt")
-        with open_btf(raw) as b:
-            encode_pwt(b, pwt, progress=False)
+        with open_btf(raw) as b:        # a quality target: the table is always stored
+            encode_pwt(b, pwt, target=Target("psnr", 40.0), progress=False)
         out[name] = (raw, pwt)
     return out
 
@@ -57,7 +57,7 @@ def test_luminance_row_log_scale():
     # lights of luminance 1, 1/2, 1/4 and 0 (grey texels)
     vals = [1.0, 0.5, 0.25, 0.0]
     t = C.TensorXf(C.Float([v for v in vals for _ in range(2 * 3)]), shape=(4, 2, 3))
-    assert luminance_row(t) == [Q_MAX, Q_MAX - 16, Q_MAX - 32, 0]
+    assert luminance_row(t) == [Q_MAX, Q_MAX - 4, Q_MAX - 8, 0]
     with pytest.raises(ValueError):
         luminance_row(C.TensorXf(C.Float([math.nan] * 6), shape=(1, 2, 3)))
 
@@ -68,10 +68,9 @@ def test_table_is_the_same_from_every_source(tmp_path):
     raw, dfmf, pwt = (str(tmp_path / n) for n in ("a.rbtf", "a.btf", "a.pwt"))
     write_btf(b, raw, dtype="float32")
     write_dfmf(b, dfmf, components=9, dtype="float32", progress=False)
-    from encoder.pwt import encode_pwt
     with open_btf(raw) as r:
         t_raw = light_table(r, progress=False)
-        encode_pwt(r, pwt, progress=False)
+        encode_pwt(r, pwt, target=Target("psnr", 40.0), progress=False)
     with open_pwt(pwt) as f:
         assert f.sampling_table().q == t_raw.q
     with open_btf(dfmf) as f:
@@ -95,6 +94,25 @@ def test_every_encoder_stores_the_table(tmp_path, small_btf):
             assert f.sampling_table().q == want
 
 
+def test_small_size_budgets_leave_the_table_out(tmp_path, small_btf):
+    """A size target stores the table only while it takes at most 1 % of the budget."""
+    from encoder.pwt.pipeline import SAMPLING_TABLE_SHARE
+    from pwt_mitsuba.sampling import table_bytes
+    n = table_bytes(light_table(small_btf, progress=False))
+    ptm = 18 * small_btf.width * small_btf.height * small_btf.n_views
+    small, big = str(tmp_path / "small.pwt"), str(tmp_path / "big.pwt")
+    rep = encode_pwt(small_btf, small, target=Target("ratio", 0.5), progress=False)
+    assert n > SAMPLING_TABLE_SHARE * 0.5 * ptm                  # so it is left out
+    assert rep["sampling_table"].startswith("omitted") and str(n) in rep["sampling_table"]
+    with open_pwt(small) as f:
+        assert f.sampling_table() is None
+    budget = int(2 * n / SAMPLING_TABLE_SHARE)
+    rep = encode_pwt(small_btf, big, target=Target("size", budget), progress=False)
+    assert rep["sampling_table"] == f"stored: {n} bytes"
+    with open_pwt(big) as f:
+        assert f.sampling_table().q == light_table(small_btf, progress=False).q
+
+
 def _rewrite_header(src, dst, edit):
     data = open(src, "rb").read()
     with open_pwt(src) as f:
@@ -108,7 +126,7 @@ def _rewrite_header(src, dst, edit):
 
 @pytest.mark.parametrize("edit, problem", [
     (lambda h: h["sampling"]["q"].pop(), "entries"),
-    (lambda h: h["sampling"]["q"].__setitem__(0, 256), "integers in"),
+    (lambda h: h["sampling"]["q"].__setitem__(0, 64), "integers in"),
     (lambda h: h["sampling"]["q"].__setitem__(0, 1.5), "integers in"),
     (lambda h: h["sampling"].__setitem__("definition", "other"), "unknown definition"),
     (lambda h: h.__setitem__("sampling", [1, 2]), "object with a list"),
@@ -158,7 +176,18 @@ def test_chi2(materials, kind, name):
     raw, pwt = materials[name]
     spec = {"type": kind, "filename": raw if kind == "btf" else pwt, "sampling": "btf"}
     for wi in VIEWS:
-        sample_func, pdf_func = BSDFAdapter(kind, spec, wi=list(wi))
+        _, pdf_func = BSDFAdapter(kind, spec, wi=list(wi))
+
+        def sample_func(sample, wi=wi):
+            # Mitsuba's adapter drops samples of zero weight; the directions do not depend
+            # on the value here (a lossy file's value clamped to 0 somewhere would drop its
+            # samples there), so every sample with a density counts
+            n = dr.width(sample)
+            si = dr.zeros(mi.SurfaceInteraction3f, n)
+            si.wi, si.uv = mi.Vector3f(*wi), mi.Point2f(0.5, 0.5)
+            bs, _ = mi.load_dict(spec).sample(mi.BSDFContext(), si, sample[0],
+                                              mi.Vector2f(sample[1], sample[2]))
+            return bs.wo, dr.select(bs.pdf > 0, mi.Float(1.0), 0.0)
         # ires 32: the glossy lobe at grazing views is too narrow for the default
         # quadrature of the density over a histogram cell (4 x 4 points)
         chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func,

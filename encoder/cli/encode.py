@@ -124,6 +124,8 @@ def _main(argv):
             u = rep["basis_use"]
             line += (f"; subbands: {u['poly']} polynomial, {u['pca']} principal functions, "
                      f"{u['pruned']} pruned")
+        if str(rep.get("sampling_table", "")).startswith("omitted"):
+            line += f"; sampling table {rep['sampling_table']}"
         print(line)
     return 0
 

@@ -93,6 +93,11 @@ class PWTEncoder:
         self.analysis = None
         self.rate_model = None
 
+    def drop_sampling_table(self):
+        """Leave the sampling table out of the header (a budget too small for it)."""
+        self.sampling = None
+        self.header_bytes = bitstream.header_size(self)
+
     # -- phase 1 ----------------------------------------------------------------------
     def analyse(self):
         """Read, fit, transform and measure every view (:func:`encoder.pwt.analysis.analyse`)."""

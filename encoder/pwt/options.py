@@ -51,6 +51,11 @@ class Target:
     def is_size(self) -> bool:
         return self.kind in ("size", "ratio")
 
+    def budget(self, btf) -> int:
+        """The size budget in bytes of a size target for ``btf`` (``size`` or ``ratio`` x
+        PTM-RGB bytes)."""
+        return int(self.value if self.kind == "size" else self.value * ptm_rgb_bytes(btf))
+
 
 @dataclass(frozen=True)
 class EncoderOptions:

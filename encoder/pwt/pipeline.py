@@ -7,13 +7,14 @@ import time
 
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.pwtfile import write_pwt
+from pwt_mitsuba.sampling import table_bytes
 
 from .allocation import channel_maxima
 from .encoder import PWTEncoder
 from .options import Target, check_max_planes, default_pca_components, ptm_rgb_bytes
 from .ratecontrol import RateResult, quality, rate_control
 
-__all__ = ["encode_pwt"]
+__all__ = ["encode_pwt", "SAMPLING_TABLE_SHARE"]
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
@@ -56,9 +57,11 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,
                      basis=basis, pca_components=pca_components, spill_bytes=spill_bytes,
                      progress=progress)
+    table_note = _sampling_table_choice(enc, target)
     try:
         enc.analyse()
         result, report = rate_control(enc, target, max_planes, path)
+        report["sampling_table"] = table_note
         size = write_pwt(path, enc.header(result.delta), result.blocks,
                          inputs=[btf.path, *inputs])
         report.update(_file_report(enc, result, size, path, degree_selection))
@@ -68,6 +71,23 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         return report
     finally:
         enc.close()
+
+
+#: a size-targeted file stores the sampling table only while it takes at most this share
+#: of the budget
+SAMPLING_TABLE_SHARE = 0.01
+
+
+def _sampling_table_choice(enc, target) -> str:
+    """Keep the light-sampling table in the header (``sampling="btf"``), or, for a size
+    target it would take more than :data:`SAMPLING_TABLE_SHARE` of, leave it out (the
+    ``pwt`` BSDF then computes it from the decoded views).  Returns the report's note."""
+    n = table_bytes(enc.sampling)
+    if target.is_size and n > SAMPLING_TABLE_SHARE * target.budget(enc.btf):
+        enc.drop_sampling_table()
+        return (f"omitted: {n} bytes, more than {100 * SAMPLING_TABLE_SHARE:g} % of the "
+                f"{target.budget(enc.btf)}-byte budget")
+    return f"stored: {n} bytes"
 
 
 def _max_degree(btf, max_degree, basis):

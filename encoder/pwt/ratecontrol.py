@@ -26,7 +26,7 @@ from pwt_mitsuba.errors import BTFError
 
 from .allocation import PlaneCaps
 from .bitstream import blocks_bytes
-from .options import Target, ptm_rgb_bytes
+from .options import Target
 from .ratemodel import STEP_GRID
 
 __all__ = ["RateResult", "solve_step", "search_range", "meet_size", "meet_quality", "quality",
@@ -228,7 +228,7 @@ def meet_size(enc, target: Target, max_planes, report: dict, path, t_start) -> R
     """The best file within the size budget (see the module docstring)."""
     btf = enc.btf
     lo, hi = search_range(enc)
-    budget = int(target.value if target.kind == "size" else target.value * ptm_rgb_bytes(btf))
+    budget = target.budget(btf)
     report["budget_bytes"] = budget
     n_views = btf.n_views
     sample = list(range(0, n_views, max(2, n_views // 16))) if n_views >= 16 else None

@@ -56,7 +56,7 @@ with the same seed trace the same paths.
 
 ``sampling`` ``btf`` draws light directions from the captured reflectance
 (:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
-of texels at every measured light (8-bit log scale), interpolated over the lights
+of texels at every measured light (6-bit log scale), interpolated over the lights
 exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
 a piecewise-constant density on a 64 x 64 grid over the square that
 ``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
@@ -143,7 +143,8 @@ from ..errors import BTFError
 from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
 from ..limits import check_store
-from ..sampling import SamplingTable, gather_texels, light_table, row_of, texel_subset
+from ..sampling import (SamplingTable, gather_texels, light_divisors, light_table, row_of,
+                        texel_subset)
 from .common import (DirectionTables, choose, filter_type, light_paraboloid_clamped,
                      local_directions, lookup_random, measured_bsdf_base)
 from .factorstore import FactorStore
@@ -217,9 +218,10 @@ def make_class():
             table row is appended to ``rows`` on the way (the same texels as
             :meth:`~pwt_mitsuba.btf.BTF.texels`)."""
             idx = texel_subset(self.h, self.w)
+            div = light_divisors(btf.light_dirs, btf.cosine_included)
             for i, t in btf.views():
                 if self.sampling == "btf":
-                    rows.extend(row_of(btf, i, gather_texels(t, idx)))
+                    rows.extend(row_of(btf, i, gather_texels(t, idx), div))
                 yield t
 
         def _convert_remedy(self):

@@ -101,7 +101,7 @@ routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``)
 
 ``sampling`` ``btf`` draws light directions from the captured reflectance
 (:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
-of texels at every measured light (8-bit log scale), interpolated over the lights
+of texels at every measured light (6-bit log scale), interpolated over the lights
 exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
 a piecewise-constant density on a 64 x 64 grid over the square that
 ``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
@@ -283,8 +283,9 @@ def make_class():
             if table is None:
                 mi.Log(mi.LogLevel.Warn,
                        f"pwt: {self.filename}: the file has no sampling table (written by an "
-                       f"older pwt-encode); computing it from the decoded views. Re-encode "
-                       f"it so that the btf BSDF of its source samples the same directions")
+                       f"older pwt-encode, or left out of a size budget it would have taken "
+                       f"more than 1 % of); computing it from the decoded views, so the btf "
+                       f"BSDF of its source samples slightly different directions")
                 table = light_table(f, progress=False)
             return table
 
