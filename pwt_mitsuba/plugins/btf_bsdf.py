@@ -56,7 +56,7 @@ with the same seed trace the same paths.
 
 ``sampling`` ``btf`` draws light directions from the captured reflectance
 (:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
-of texels at every measured light (6-bit log scale), interpolated over the lights
+of texels at every measured light over its cosine (6-bit log scale), interpolated over the lights
 exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
 a piecewise-constant density on a 64 x 64 grid over the square that
 ``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
