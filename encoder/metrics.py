@@ -1,6 +1,7 @@
 """Image-space error metrics between a reference render and a test render.
 
-All images are Dr.Jit tensors ``[H, W, 3]`` of linear RGB (Mitsuba renders).
+All images are Dr.Jit tensors ``[H, W, 3]`` of linear RGB (Mitsuba renders; a mono
+variant's grey renders are repeated into three channels by :func:`as_compute`).
 
 * :func:`rmse`, :func:`psnr` -- on linear values; PSNR's peak is the
   reference's maximum;
@@ -30,11 +31,22 @@ __all__ = ["rmse", "psnr", "ssim", "flip", "abs_error_map", "as_compute"]
 
 
 def as_compute(img):
-    """Any 3- or 4-channel image tensor -> compute-backend tensor [H, W, 3]."""
+    """An image tensor -> compute-backend tensor [H, W, 3]: RGB or RGBA as is, a grey
+    image (1 channel, or 2 with alpha: the ``*_mono`` variants' renders) repeated into
+    3 equal channels, so every metric reads it as that grey.
+
+    >>> import numpy as np
+    >>> as_compute(np.full((2, 3, 1), 0.25)).shape
+    (2, 3, 3)
+    """
     import numpy as np
     a = np.asarray(img, dtype=np.float32)
-    if a.ndim != 3 or a.shape[2] < 3:
-        raise ValueError(f"expected an [H, W, 3] image, got shape {a.shape}")
+    if a.ndim == 2:
+        a = a[:, :, None]
+    if a.ndim != 3 or a.shape[2] == 0:
+        raise ValueError(f"expected an [H, W, C] image, got shape {a.shape}")
+    if a.shape[2] < 3:
+        a = np.repeat(a[:, :, :1], 3, axis=2)
     return C.from_numpy(a[:, :, :3])
 
 

@@ -227,3 +227,21 @@ def test_cli_no_dfmf_and_refusals(glossy, glossy_report, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:                       # both flags: a usage error
         cli.main(common + ["--dfmf", glossy, "--no-dfmf", "-o", str(tmp_path / "c")])
     assert e.value.code == 2
+
+
+@pytest.mark.skipif(not HAS_LLVM, reason="needs the LLVM backend")
+def test_compare_in_a_mono_variant(tiny, tmp_path):
+    """A mono variant renders grey images; the metrics read them as three equal channels."""
+    from encoder.compare import compare
+    out = tmp_path / "mono"
+    rep = compare(tiny, os.path.join(SCENES, "preview.xml"), str(out), spp=4,
+                  variant="llvm_ad_mono", params={"width": "32", "height": "24"},
+                  quiet=True, ratio=0.5, dfmf=False)
+    assert rep["variant"] == "llvm_ad_mono"
+    m = rep["methods"]
+    assert m["gt"]["image_rmse"] == 0.0
+    for k in ("pwt", "ptm"):
+        e = m[k]
+        assert 0 < e["image_rmse"] < 0.2 and 0 <= e["flip"] < 0.5 and 0.5 < e["ssim"] <= 1.0
+    assert m["pwt"]["image_rmse"] < m["ptm"]["image_rmse"]
+    assert (out / "figure.png").stat().st_size > 0
