@@ -7,7 +7,8 @@ the time per sample.
 
 For every built-in material (``encoder.synth.MATERIALS``; ``--size`` x ``--size``
 texels, ubo81 directions, measured like the demo's BTF) and its PWT file (the encoder's
-defaults, 25 % of PTM-RGB's bytes, which stores the sampling table of the raw data),
+defaults, 25 % of PTM-RGB's bytes, which stores the sampling table of the raw data unless
+it would take more than 1 % of the budget; the table marks such files),
 two scenes render with the ``--bsdf`` material (``pwt`` by default; ``btf``, the ground
 truth, samples the same directions): ``scenes/all_btf.xml`` (sphere and floor both carry
 the material, constant sky plus sun) and ``scenes/cloth.xml`` (a draped cloth, two-sided,
@@ -126,7 +127,10 @@ def measure(a, material, scene_name):
     raw_eq = statistics.mean(_mse(x, ref) for x in eq)
     mse = {m: raw_mse[m] - ref_var for m in MODES}
     mse_eq = raw_eq - ref_var
-    row = {"material": material, "scene": scene_name,
+    from pwt_mitsuba.pwtfile import open_pwt
+    with open_pwt(pwt) as f:
+        stored = f.sampling_table() is not None
+    row = {"material": material, "scene": scene_name, "table_stored": stored,
            "mse_cosine": mse["cosine"], "mse_btf": mse["btf"], "mse_btf_equal_time": mse_eq,
            "equal_spp_ratio": mse["btf"] / mse["cosine"],
            "equal_time_ratio": mse_eq / mse["cosine"], "equal_time_spp": eq_spp,
@@ -178,16 +182,22 @@ def write_tables(res, out, echo=True):
     rows = []
     for r in res["rows"]:
         g = " (glossy)" if r["material"] in GLOSSY else ""
+        g += "" if r.get("table_stored", True) or res["bsdf"] != "pwt" else " *"
         mat = r.get("material_equal_spp_ratio")
         share = r.get("material_pixels", 0) / max(r.get("pixels", 1), 1)
         rows.append([f"{r['material']}{g}", r["scene"], f"{r['equal_spp_ratio']:.3f}",
                      "-" if mat is None else f"{mat:.3f} ({100 * share:.0f} %)",
                      f"{r['equal_time_ratio']:.3f} ({r['equal_time_spp']})",
                      f"{r['time_per_sample_ratio']:.2f}"])
+    notes = []
+    if any(not r.get("table_stored", True) for r in res["rows"]) and res["bsdf"] == "pwt":
+        notes.append("\\* the file was encoded without the sampling table (it would have taken "
+                     "more than 1 % of the 25 % budget), so the pwt BSDF computed it from its "
+                     "decoded views.")
     return write_table(out, res, title, ["material", "scene", "MSE ratio, equal spp",
                                          "on the material's pixels (their share)",
                                          "MSE ratio, equal time (btf spp)", "time per sample"],
-                       rows, echo=echo)
+                       rows, notes=notes, echo=echo)
 
 
 def main(argv=None):
