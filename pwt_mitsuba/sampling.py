@@ -46,8 +46,12 @@ Example
 >>> d = Directions.from_rings(((0.0, 1, 0.0), (45.0, 4, 0.0)))
 >>> b = FunctionBTF(lambda i: C.full((5, 2, 3, 3), 0.5), d, d, 3, 2)
 >>> t = light_table(b, progress=False)
->>> t.n_views, t.n_lights, t.row(0)
-(5, 5, [63, 63, 63, 63, 63])
+>>> t.n_views, t.n_lights, t.row(0)   # 0.5 at every light: over cos(45 deg) it is larger
+(5, 5, [61, 63, 63, 63, 63])
+>>> lam = FunctionBTF(lambda i: C.TensorXf(C.Float([0.5] * 18 + [0.5 * 0.5 ** 0.5] * 72),
+...                                        shape=(5, 2, 3, 3)), d, d, 3, 2)
+>>> light_table(lam, progress=False).row(0)   # a Lambertian: the value follows the cosine
+[63, 63, 63, 63, 63]
 """
 
 from __future__ import annotations
