@@ -25,12 +25,12 @@ import signal
 import struct
 import subprocess
 import sys
-import zlib
 
 import numpy as np
 import pytest
 
-from conftest import interrupt_slow_writer, make_btf, subprocess_env
+from conftest import (interrupt_slow_writer, join_container, make_btf, split_container,
+                      subprocess_env)
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.btf import FunctionBTF, TensorBTF
 from pwt_mitsuba.directions import Directions
@@ -378,22 +378,13 @@ def test_sanitized_wrapper_counts_each_view_once():
 # degenerate shapes and inconsistent tables
 # ---------------------------------------------------------------------------
 def _rbtf_with_header(path, mutate):
-    """Write a valid .rbtf, then rewrite its header through ``mutate(dict)`` (CRC fixed)."""
+    """Write a valid .rbtf, then rewrite its header through ``mutate(dict)`` (CRCs and view
+    table recomputed: conftest.split_container / join_container)."""
     write_btf(small(), path)
-    data = open(path, "rb").read()
-    (hlen,) = struct.unpack_from("<I", data, 12)
-    h = json.loads(data[16:16 + hlen])
+    magic, version, header, blocks = split_container(open(path, "rb").read(), 7)
+    h = json.loads(header)
     mutate(h)
-    hb = json.dumps(h).encode()
-    nv = 7
-    table = data[16 + hlen + 4:16 + hlen + 4 + 20 * nv]
-    shift = len(hb) - hlen
-    entries = [struct.unpack_from("<QQI", table, 20 * i) for i in range(nv)]
-    table = b"".join(struct.pack("<QQI", o + shift, n, c) for o, n, c in entries)
-    body = data[16 + hlen + 4 + 20 * nv + 4:]
-    out = (rawbtf.MAGIC + struct.pack("<II", 1, len(hb)) + hb + struct.pack("<I", zlib.crc32(hb))
-           + table + struct.pack("<I", zlib.crc32(table)) + body)
-    open(path, "wb").write(out)
+    open(path, "wb").write(join_container(magic, version, json.dumps(h).encode(), blocks))
     return path
 
 
