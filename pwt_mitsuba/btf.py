@@ -87,9 +87,7 @@ class BTF(abc.ABC):
         check the values itself and call ``view(i)`` for the error message, as
         the PWT encoder does, folding the check into its own statistics.
         """
-        i = int(i)
-        if not 0 <= i < self.n_views:
-            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        i = self._view_index(i)
         t = self._read_view(i)
         if tuple(t.shape) != self.view_shape:
             raise BTFError(self.path, f"view {i} decodes to shape {tuple(t.shape)}, "
@@ -98,6 +96,13 @@ class BTF(abc.ABC):
             from .sanitize import describe_nonfinite   # names view, light, texel, channel
             raise BTFError(self.path, describe_nonfinite(self, i, t))
         return t
+
+    def _view_index(self, i) -> int:
+        """``i`` as a view index; ``IndexError`` outside ``[0, n_views)``."""
+        i = int(i)
+        if not 0 <= i < self.n_views:
+            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        return i
 
     def texels(self, i: int, index: list):
         """Texels ``index`` (flat ``y * width + x``) of view ``i``: a float32 tensor

@@ -385,9 +385,7 @@ class PWTBTF(BTF):
         barycentrically over the Delaunay triangulation of the measured lights in
         paraboloid space, clamped onto its hull (as the ``pwt`` plugin does).
         """
-        i = int(i)
-        if not 0 <= i < self.n_views:
-            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        i = self._view_index(i)
         blob = self._block(i)
         try:
             return self.spec.eval_view(self, i, blob, lights)

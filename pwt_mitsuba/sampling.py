@@ -65,7 +65,8 @@ from .errors import BTFError
 from .progress import Progress
 
 __all__ = ["SUBSET_SIDE", "GRID_RES", "Q_MAX", "Q_STEPS", "DEFINITION", "LUMINANCE", "SamplingTable", "texel_subset",
-           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions", "table_bytes"]
+           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions", "table_bytes",
+           "view_row"]
 
 #: the texel subset is a regular grid of at most this many texels per side
 SUBSET_SIDE = 32
@@ -297,9 +298,8 @@ def table_bytes(table) -> int:
     is; 0 for None) -- an estimate within a few bytes of the header's growth."""
     if table is None:
         return 0
-    import json
-    import zlib
-    return len(zlib.compress(json.dumps({"sampling": table.to_json()}).encode(), 9))
+    from .pwtfile import header_bytes
+    return len(header_bytes({"sampling": table.to_json()}))
 
 
 def light_table(btf, progress: bool = True) -> SamplingTable:
@@ -316,6 +316,14 @@ def light_table(btf, progress: bool = True) -> SamplingTable:
         q.extend(row_of(btf, i, btf.texels(i, idx), div))
         bar.update()
     return SamplingTable(q, btf.n_views, btf.n_lights, btf.path)
+
+
+def view_row(btf, view: int, tensor) -> list:
+    """View ``view``'s table row from its decoded tensor ``[n_lights, H, W, 3]``, for a
+    caller that decodes every view anyway (the ``btf`` BSDF's raw store): the texels
+    :meth:`~pwt_mitsuba.btf.BTF.texels` reads, so the row :func:`light_table` gives."""
+    return row_of(btf, view, gather_texels(tensor, texel_subset(btf.height, btf.width)),
+                  light_divisors(btf.light_dirs, btf.cosine_included))
 
 
 def row_of(btf, view: int, texels, divisors=None) -> list:

@@ -162,6 +162,7 @@ class UBO2014BTF(BTF):
         except OSError as e:
             raise BTFError(path, f"cannot open: {e.strerror or e}") from None
         self._sxv = {}
+        self._subset = (None, None)      # texels(): (texel indices, their SxV rows)
         try:
             self._parse(_Cursor(self._fh, path, size))
         except BaseException:
@@ -491,11 +492,9 @@ class UBO2014BTF(BTF):
     def texels(self, i: int, index: list):
         """Texels ``index`` of view ``i`` from the factors: the U rows of the view times
         the SxV rows of those texels only (:meth:`BTF.texels`)."""
-        i = int(i)
-        if not 0 <= i < self.n_views:
-            raise IndexError(f"view index {i} out of range [0, {self.n_views})")
+        i = self._view_index(i)
         key = tuple(index)
-        if getattr(self, "_subset", (None,))[0] != key:
+        if self._subset[0] != key:
             rows = C.UInt32(list(index))
             subs = []
             for j, f in enumerate(self._factors):

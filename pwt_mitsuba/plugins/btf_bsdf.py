@@ -143,8 +143,7 @@ from ..errors import BTFError
 from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
 from ..limits import check_store
-from ..sampling import (SamplingTable, gather_texels, light_divisors, light_table, row_of,
-                        texel_subset)
+from ..sampling import SamplingTable, light_table, view_row
 from .common import (DirectionTables, choose, filter_type, light_paraboloid_clamped,
                      local_directions, lookup_random, measured_bsdf_base)
 from .factorstore import FactorStore
@@ -215,13 +214,10 @@ def make_class():
 
         def _views_and_rows(self, btf, rows):
             """The views for the raw store; with ``sampling="btf"`` each view's sampling
-            table row is appended to ``rows`` on the way (the same texels as
-            :meth:`~pwt_mitsuba.btf.BTF.texels`)."""
-            idx = texel_subset(self.h, self.w)
-            div = light_divisors(btf.light_dirs, btf.cosine_included)
+            table row is appended to ``rows`` on the way (:func:`~pwt_mitsuba.sampling.view_row`)."""
             for i, t in btf.views():
                 if self.sampling == "btf":
-                    rows.extend(row_of(btf, i, gather_texels(t, idx), div))
+                    rows.extend(view_row(btf, i, t))
                 yield t
 
         def _convert_remedy(self):

@@ -43,7 +43,7 @@ import mitsuba as mi
 from ..errors import BTFError
 from .spectrum import from_rgb
 
-__all__ = ["measured_bsdf_base", "resolve_filename", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
+__all__ = ["measured_bsdf_base", "resolve_filename", "side_sample", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped",
            "FILTER_TYPES", "filter_type", "lookup_random", "hash_words", "choose",
            "SAMPLINGS", "DEFAULT_SAMPLING", "DEFAULT_COSINE_FRACTION", "sampling_options",
@@ -218,27 +218,35 @@ def local_directions(si, wo, two_sided: bool, active=True):
     return wi, wo, active & (cos_i > 0) & (cos_o > 0)
 
 
-def cosine_sample(si, sample2, two_sided: bool, active=True):
-    """Cosine-weighted hemisphere sample on the side of ``si.wi``.
+def side_sample(si, two_sided: bool, active, draw):
+    """A BSDF sample on the side of ``si.wi`` from ``draw(active) -> (wo, pdf)``, a
+    direction in the upper hemisphere and its density (what both samplings provide).
 
-    Returns ``(bs, active)``: a :class:`mitsuba.BSDFSample3f` with ``wo``,
-    ``pdf``, ``eta``, ``sampled_type`` and ``sampled_component`` set, and the
-    lanes where the sample is valid.
+    For two-sided materials a view from below mirrors the drawn direction to the lower
+    hemisphere.  Returns ``(bs, active)``: a :class:`mitsuba.BSDFSample3f` with ``wo``,
+    ``pdf``, ``eta``, ``sampled_type`` and ``sampled_component`` set, and the lanes where
+    the sample is valid.
     """
     cos_i = mi.Frame3f.cos_theta(si.wi)
-    wo = mi.warp.square_to_cosine_hemisphere(sample2)
+    active = active & ((cos_i != 0) if two_sided else (cos_i > 0))
+    wo, pdf = draw(active)
     if two_sided:
         wo.z = dr.select(cos_i < 0, -wo.z, wo.z)
-        active = active & (cos_i != 0)
-    else:
-        active = active & (cos_i > 0)
     bs = dr.zeros(mi.BSDFSample3f)
     bs.wo = wo
-    bs.pdf = dr.select(active, mi.warp.square_to_cosine_hemisphere_pdf(mi.Vector3f(wo.x, wo.y, dr.abs(wo.z))), 0.0)
+    bs.pdf = dr.select(active, pdf, 0.0)
     bs.eta = 1.0
     bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
     bs.sampled_component = mi.UInt32(0)
     return bs, active & (bs.pdf > 0)
+
+
+def cosine_sample(si, sample2, two_sided: bool, active=True):
+    """Cosine-weighted hemisphere sample on the side of ``si.wi`` (:func:`side_sample`)."""
+    def draw(_):
+        wo = mi.warp.square_to_cosine_hemisphere(sample2)
+        return wo, mi.warp.square_to_cosine_hemisphere_pdf(wo)
+    return side_sample(si, two_sided, active, draw)
 
 
 def cosine_pdf(si, wo, two_sided: bool, active=True):
@@ -371,7 +379,6 @@ class LightSampler:
         self.pdf_t, self.rows, self.cols = (
             mi.Float(C.to_numpy(d[k])) if _jit() else array("f", C.to_numpy(d[k]).tobytes())
             for k in ("pdf", "rows", "cols"))
-        self.n_views = table.n_views
         self.c = float(cosine_fraction)
 
     def _cell(self, st):
@@ -560,27 +567,14 @@ def measured_bsdf_base():
             return bs, from_rgb(weight, si)
 
         def _sample_btf(self, si, sample1, sample2, active):
-            """``sampling="btf"``: a direction from the LightSampler on the side of ``si.wi``;
-            returns ``(bs, active, view corners)``."""
-            cos_i = mi.Frame3f.cos_theta(si.wi)
+            """``sampling="btf"``: a direction from the LightSampler on the side of ``si.wi``
+            (:func:`side_sample`); returns ``(bs, active, view corners)``."""
             wi = mi.Vector3f(si.wi)
-            if self.two_sided:
-                flip = cos_i < 0
-                wi.z = dr.abs(wi.z)          # as local_directions mirrors it
-                active = active & (cos_i != 0)
-            else:
-                active = active & (cos_i > 0)
+            wi.z = dr.abs(wi.z)       # as local_directions mirrors it (else: inactive lanes)
             corners = self._view_corners(wi)
-            wo, pdf = self.sampler.sample(corners, sample1, sample2, active)
-            if self.two_sided:
-                wo.z = dr.select(flip, -wo.z, wo.z)
-            bs = dr.zeros(mi.BSDFSample3f)
-            bs.wo = wo
-            bs.pdf = dr.select(active, pdf, 0.0)
-            bs.eta = 1.0
-            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
-            bs.sampled_component = mi.UInt32(0)
-            return bs, active & (bs.pdf > 0), corners
+            bs, ok = side_sample(si, self.two_sided, active,
+                                 lambda act: self.sampler.sample(corners, sample1, sample2, act))
+            return bs, ok, corners
 
         def eval_diffuse_reflectance(self, si, active=True):
             # the value at normal light (cos = 1) times pi: an albedo-like colour
