@@ -140,7 +140,7 @@ def _clamp_stats(mi, bsdfs, n=1 << 20):
 def run_tile(a, tile):
     import mitsuba as mi
     from encoder.render import render
-    from render_bench import scene_all_dict, scene_dict
+    from render_bench import interleaved_rounds, scene_all_dict, scene_dict
     ref, btf_path, pwt_path, tex_path = _inputs(a, tile)
     uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
     specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
@@ -158,16 +158,9 @@ def run_tile(a, tile):
     makers = {"preview": scene_dict, "all_btf": scene_all_dict}
     scenes = {(sn, k): mi.load_dict(mk(mi, b, a.width, a.height, a.spp))
               for sn, mk in makers.items() for k, b in bsdfs.items()}
-    times = {key: [] for key in scenes}
-    imgs = {}
-    for key, sc in scenes.items():
-        render(sc, a.spp, 0)                                  # compile
-    for r in range(a.rounds):
-        for key, sc in scenes.items():
-            img, secs = render(sc, a.spp, 0)
-            times[key].append(secs)
-            imgs[key] = img
-        print(f"tile {tile}: round {r + 1}/{a.rounds}", file=sys.stderr, flush=True)
+    times, rounds = interleaved_rounds(scenes, a.spp, a.rounds, label=f"tile {tile}: ",
+                                       keep_images=True)
+    imgs = {key: v[-1] for key, v in rounds.items()}         # the last round's renders
     med = {key: statistics.median(v) for key, v in times.items()}
     ratio = {sn: {k: med[sn, k] / med[sn, "diffuse+bitmap"] for k in specs} for sn in makers}
     errors = {}

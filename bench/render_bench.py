@@ -86,13 +86,36 @@ def scene_all_dict(mi, bsdf, width=320, height=240, spp=32):
     return d
 
 
+def interleaved_rounds(scenes, spp, rounds, seed=lambda r: 0, label="", keep_images=False):
+    """Render every scene of ``scenes`` (a dict) once to compile its kernels, then
+    ``rounds`` rounds of all of them in turn (round-robin, so machine noise hits them
+    alike), round ``r`` with seed ``seed(r)``; prints ``<label>round r/N`` after each.
+
+    Returns ``(times, images)``: per key the seconds of every round and, with
+    ``keep_images``, its image of every round (else empty lists).  The benchmarks report
+    medians of ``times`` as ratios (never absolute times).
+    """
+    from encoder.render import render
+    times = {k: [] for k in scenes}
+    images = {k: [] for k in scenes}
+    for sc in scenes.values():
+        render(sc, spp, 0)                                    # compile
+    for r in range(rounds):
+        for k, sc in scenes.items():
+            img, secs = render(sc, spp, seed(r))
+            times[k].append(secs)
+            if keep_images:
+                images[k].append(img)
+        print(f"{label}round {r + 1}/{rounds}", file=sys.stderr, flush=True)
+    return times, images
+
+
 def pair_bench(a):
     """``--pair``: diffuse+bitmap vs btf vs pwt on a given pair, preview and all-BTF scenes."""
     import time
     import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant
-    from encoder.render import render
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
 
@@ -124,13 +147,7 @@ def pair_bench(a):
     scenes = {(sn, k): mk(mi, b, a.width, a.height, a.spp)
               for sn, mk in makers.items() for k, b in bsdfs.items()}
     scenes = {key: mi.load_dict(d) for key, d in scenes.items()}
-    times = {key: [] for key in scenes}
-    for sc in scenes.values():
-        render(sc, a.spp, 0)                      # compile
-    for r in range(a.rounds):
-        for key, sc in scenes.items():
-            times[key].append(render(sc, a.spp, 0)[1])
-        print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
+    times, _ = interleaved_rounds(scenes, a.spp, a.rounds)
     med = {key: statistics.median(v) for key, v in times.items()}
     mem = {"diffuse+bitmap": tex.size * 4, "btf": bsdfs["btf"].texture_bytes(),
            "pwt": bsdfs["pwt"].texture_bytes()}
@@ -307,20 +324,12 @@ def main(argv=None):
         a.out = os.path.join(HERE, "results", name)
 
     import mitsuba as mi
-    from encoder.render import render
     from pwt_mitsuba.formats import open_btf
     variant, ref, paths, tex = _inputs(a)
     mats = _materials(mi, a, paths)
     btf_path = paths["btf"]
     scenes = {k: mi.load_dict(scene_dict(mi, b, spp=a.spp)) for k, b in mats.items()}
-    times = {k: [] for k in scenes}
-    for k, sc in scenes.items():
-        render(sc, a.spp, 0)                     # compile
-    for r in range(a.rounds):
-        for k, sc in scenes.items():
-            _, s = render(sc, a.spp, 0)
-            times[k].append(s)
-        print(f"round {r + 1}/{a.rounds}", file=sys.stderr)
+    times, _ = interleaved_rounds(scenes, a.spp, a.rounds)
     med = {k: statistics.median(v) for k, v in times.items()}
     mem = {"diffuse+bitmap": tex.size * 4}
     for k in ("btf", "pwt", "pwt-poly", "pwt-16planes", "pwt-autoplanes", "ptm"):

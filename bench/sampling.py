@@ -101,18 +101,13 @@ def measure(a, material, scene_name):
     """One material in one scene: times, references and MSEs of both modes."""
     import numpy as np
     from encoder.render import render
+    from render_bench import interleaved_rounds
     raw, pwt = _inputs(a, material)
     file = pwt if a.bsdf == "pwt" else raw
     scenes = {m: _scene(SCENES[scene_name], a.bsdf, file, m, a) for m in MODES}
-    for sc in scenes.values():
-        render(sc, a.spp, 0)                                   # compile
-    times = {m: [] for m in MODES}
-    imgs = {m: [] for m in MODES}
-    for r in range(a.rounds):
-        for m in MODES:
-            img, s = render(scenes[m], a.spp, 1 + r)
-            times[m].append(s)
-            imgs[m].append(np.array(img))
+    times, rounds = interleaved_rounds(scenes, a.spp, a.rounds, seed=lambda r: 1 + r,
+                                       label=f"{material} {scene_name}: ", keep_images=True)
+    imgs = {m: [np.array(x) for x in rounds[m]] for m in MODES}
     ref_a = np.array(render(scenes["cosine"], a.ref_spp, 1000)[0])
     ref_b = np.array(render(scenes["btf"], a.ref_spp, 2000)[0])
     ref = 0.5 * (ref_a + ref_b)
@@ -160,14 +155,14 @@ def _material_mask(scene):
 
 
 def _figure(a, scene_name, ref, cos, btf):
-    """reference | cosine | btf, tone-mapped side by side (PNG)."""
+    """reference | cosine | btf, tone-mapped side by side (PNG, ``encoder.render.tonemap``)."""
     import numpy as np
     import mitsuba as mi
-    strip = np.concatenate([ref, cos, btf], axis=1)[..., :3]
-    x = np.clip(strip, 0.0, 1.0)
-    x = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    from encoder.render import tonemap
+    strip = np.ascontiguousarray(np.concatenate([ref, cos, btf], axis=1)[..., :3])
     path = os.path.join(os.path.dirname(a.out), f"sampling-{scene_name}.png")
-    mi.Bitmap((x * 255 + 0.5).astype(np.uint8)).write(path)
+    mi.Bitmap(tonemap(mi.TensorXf(strip))).convert(
+        mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.UInt8, srgb_gamma=False).write(path)
 
 
 def write_tables(res, out, echo=True):
