@@ -20,8 +20,10 @@ plugins need to interpolate between measured directions inside a kernel:
   continuously.
 
 At lookup time (:meth:`pwt_mitsuba.plugins.common.DirectionTables.weights`) the
-barycentric weights are computed exactly from the triangle's vertices, then
-clamped to >= 0 and renormalised, so the weights are exact inside the hull up
+barycentric weights are computed exactly from the triangle's row of
+:meth:`DirectionMap.barycentric_rows` (its first vertex and the linear map to
+the weights: one packet read per lookup, no division), then clamped to >= 0 and
+renormalised, so the weights are exact inside the hull up
 to the map's resolution (texels that straddle an edge: a weight error below
 about texel size / triangle size).
 
@@ -390,26 +392,55 @@ class DirectionMap:
             half = (0.5, 0.5, 0.0) if len(self.points) > 1 else (0.5, 0.0, 0.5)
             return [((0, i1, i1), half) for _ in points]
         r = self.res
-        P = self.points
+        rec = self.barycentric_rows()
         for u, v in points:
             u, v, _ = self.clamp(float(u), float(v))
             ix = min(max(int(math.floor((u + 1.0) * 0.5 * r)), 0), r - 1)
             iy = min(max(int(math.floor((v + 1.0) * 0.5 * r)), 0), r - 1)
-            a, b, c = self.triangles[self.tri_of_texel[iy * r + ix]]
-            (ax, ay), (bx, by), (cx, cy) = P[a], P[b], P[c]
-            d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-            w0 = ((bx - u) * (cy - v) - (by - v) * (cx - u)) / d
-            w1 = ((u - ax) * (cy - ay) - (v - ay) * (cx - ax)) / d
-            w2 = 1.0 - w0 - w1
+            t = self.tri_of_texel[iy * r + ix]
+            ax, ay, a1, b1, a2, b2 = rec[t]
+            du, dv = u - ax, v - ay
+            w1 = a1 * du + b1 * dv
+            w2 = a2 * du + b2 * dv
+            w0 = 1.0 - w1 - w2
             w0, w1, w2 = max(w0, 0.0), max(w1, 0.0), max(w2, 0.0)
-            t = max(w0 + w1 + w2, 1e-12)
-            out.append(((a, b, c), (w0 / t, w1 / t, w2 / t)))
+            s = max(w0 + w1 + w2, 1e-12)
+            out.append((self.triangles[t], (w0 / s, w1 / s, w2 / s)))
         return out
+
+    def barycentric_rows(self) -> list:
+        """Per triangle ``(ax, ay, a1, b1, a2, b2)``: the barycentric weights of a point
+        ``(u, v)`` are ``w1 = a1 du + b1 dv``, ``w2 = a2 du + b2 dv``, ``w0 = 1 - w1 - w2``
+        with ``(du, dv) = (u - ax, v - ay)`` relative to the first vertex (so a lookup
+        needs one row, no division, and no cancellation for small triangles far from
+        the centre).
+
+        >>> from pwt_mitsuba.directions import Directions
+        >>> m = DirectionMap(Directions.ubo81(), res=64)
+        >>> ax, ay, a1, b1, a2, b2 = m.barycentric_rows()[0]
+        >>> (bx, by), (cx, cy) = (m.points[k] for k in m.triangles[0][1:])
+        >>> round(a1 * (bx - ax) + b1 * (by - ay), 9), round(a2 * (cx - ax) + b2 * (cy - ay), 9)
+        (1.0, 1.0)
+        """
+        if getattr(self, "_rows", None) is None:
+            P = self.points
+            rows = []
+            for a, b, c in self.triangles:
+                (ax, ay), (bx, by), (cx, cy) = P[a], P[b], P[c]
+                d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+                if d == 0.0:                      # degenerate sets (one triangle of repeats)
+                    rows.append((ax, ay, 0.0, 0.0, 0.0, 0.0))
+                    continue
+                rows.append((ax, ay, (cy - ay) / d, -(cx - ax) / d, -(by - ay) / d,
+                             (bx - ax) / d))
+            self._rows = rows
+        return self._rows
 
     def tables(self) -> dict:
         """Flat Python lists of every table (for conversion to a variant's types)."""
         return {
             "tri_vertices": [k for t in self.triangles for k in t],
+            "barycentric_rows": [x for row in self.barycentric_rows() for x in row],
             "points": [c for p in self.points for c in p],
             "tri_of_texel": self.tri_of_texel,
             "hull_radius": self.hull_radius,

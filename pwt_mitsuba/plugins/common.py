@@ -263,7 +263,20 @@ class DirectionTables:
     Directions outside the measured range are first pulled radially onto the
     hull of the measured set (:meth:`clamp`), so the weights stay valid and
     vary continuously.
+
+    Per triangle one record of 8 32-bit words (JIT variants: read with one
+    packet gather): its first vertex and the linear map to the weights
+    (:meth:`~pwt_mitsuba.dirmap.DirectionMap.barycentric_rows`, float32 bits),
+    then the three direction indices (16 bits each).  A lookup is then two
+    dependent reads (the map's triangle, its record) and no division but the
+    renormalisation, instead of a triangle, three vertex indices and six
+    coordinates (measured in the all-BTF scene, 256 x 256 ``pwt`` with
+    ``filter_type`` stochastic: 1.53 -> 1.38 x the time of ``diffuse`` +
+    ``bitmap``).
     """
+
+    #: 32-bit words per triangle record
+    RECORD = 8
 
     def __init__(self, dmap):
         t = dmap.tables()
@@ -273,9 +286,35 @@ class DirectionTables:
         self.n_angles = int(t["n_angles"])
         self.cx, self.cy = (float(c) for c in t["centroid"])
         self.tri = dyn_uint(t["tri_vertices"])
-        self.pts = dyn_float(t["points"])
-        self.map = dyn_uint(t["tri_of_texel"])
+        tri_of_texel = t["tri_of_texel"]
+        # JIT variants pack the map's triangle ids into 8 or 16 bits (4 or 2 per word):
+        # a lookup reads it at random, and a map of 512 x 512 words (1 MB) does not stay
+        # in cache beside a texel store
+        n_tri = len(t["tri_vertices"]) // 3
+        self.map_bits = 32 if not _jit() else (8 if n_tri <= 256 else 16 if n_tri <= 65536 else 32)
+        per = 32 // self.map_bits
+        if per > 1:
+            words = [0] * ((len(tri_of_texel) + per - 1) // per)
+            for k, tid in enumerate(tri_of_texel):
+                words[k // per] |= int(tid) << (self.map_bits * (k % per))
+            self.map = mi.UInt32(words)
+        else:
+            self.map = dyn_uint(tri_of_texel)
         self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
+        rows = t["barycentric_rows"]
+        verts = t["tri_vertices"]
+        if _jit():
+            words = []
+            for k in range(len(verts) // 3):
+                row = rows[6 * k:6 * k + 6]
+                words.extend(struct.unpack("<6I", struct.pack("<6f", *row)))
+                words.append(verts[3 * k] | (verts[3 * k + 1] << 16))
+                words.append(verts[3 * k + 2])
+            self.records = mi.UInt32(words)
+        else:
+            self.records = [tuple(float(struct.unpack("<f", struct.pack("<f", x))[0])
+                                  for x in rows[6 * k:6 * k + 6]) + tuple(verts[3 * k:3 * k + 3])
+                            for k in range(len(verts) // 3)]
 
     def clamp(self, u, v):
         """Pull (u, v) radially onto the measured hull when outside it.
@@ -295,6 +334,23 @@ class DirectionTables:
         sc = dr.select(outside, rh / dr.maximum(r, 1e-12), 1.0)
         return self.cx + du * sc, self.cy + dv * sc, outside
 
+    def _triangle(self, texel):
+        """The map's triangle id at ``texel`` (unpacked from 8 or 16 bits on JIT variants)."""
+        if self.map_bits == 32:
+            return gather_u(self.map, texel)
+        shift = 2 if self.map_bits == 8 else 1
+        word = dr.gather(mi.UInt32, self.map, texel >> shift)
+        return (word >> ((texel & ((1 << shift) - 1)) * self.map_bits)) & ((1 << self.map_bits) - 1)
+
+    def _record(self, t):
+        """The triangle's record: ``(ax, ay, a1, b1, a2, b2), (i0, i1, i2)``."""
+        if isinstance(self.records, list):
+            rec = self.records[int(t)]
+            return rec[:6], rec[6:]
+        w = dr.gather(mi.ArrayXu, self.records, t, shape=(self.RECORD, dr.width(t)))
+        f = tuple(dr.reinterpret_array(mi.Float, w[k]) for k in range(6))
+        return f, (w[6] & 0xFFFF, w[6] >> 16, w[7])
+
     def weights(self, u, v, clamped: bool = False):
         """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0).
 
@@ -311,20 +367,14 @@ class DirectionTables:
         r = self.res
         ix = mi.UInt32(dr.clip(mi.Int32(dr.floor((u + 1.0) * 0.5 * r)), 0, r - 1))
         iy = mi.UInt32(dr.clip(mi.Int32(dr.floor((v + 1.0) * 0.5 * r)), 0, r - 1))
-        t = gather_u(self.map, iy * r + ix)
-        i0 = gather_u(self.tri, 3 * t)
-        i1 = gather_u(self.tri, 3 * t + 1)
-        i2 = gather_u(self.tri, 3 * t + 2)
-        ax, ay = gather_f(self.pts, 2 * i0), gather_f(self.pts, 2 * i0 + 1)
-        bx, by = gather_f(self.pts, 2 * i1), gather_f(self.pts, 2 * i1 + 1)
-        cx, cy = gather_f(self.pts, 2 * i2), gather_f(self.pts, 2 * i2 + 1)
-        d = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
-        w0 = ((bx - u) * (cy - v) - (by - v) * (cx - u)) / d
-        w1 = ((u - ax) * (cy - ay) - (v - ay) * (cx - ax)) / d
-        w2 = 1.0 - w0 - w1
+        (ax, ay, a1, b1, a2, b2), idx = self._record(self._triangle(iy * r + ix))
+        du, dv = u - ax, v - ay
+        w1 = dr.fma(a1, du, b1 * dv)
+        w2 = dr.fma(a2, du, b2 * dv)
+        w0 = 1.0 - w1 - w2
         w0, w1, w2 = dr.maximum(w0, 0.0), dr.maximum(w1, 0.0), dr.maximum(w2, 0.0)
         inv = 1.0 / dr.maximum(w0 + w1 + w2, 1e-12)
-        return (i0, i1, i2), (w0 * inv, w1 * inv, w2 * inv)
+        return idx, (w0 * inv, w1 * inv, w2 * inv)
 
 
 def light_paraboloid_clamped(tables: DirectionTables, wo, cosine_included: bool):
