@@ -123,6 +123,32 @@ def test_lookup_random_is_a_function_of_the_inputs(variant):
         mi.set_variant(variant)
 
 
+def test_lookup_random_view_and_texel_numbers_ignore_wo(variant):
+    """The lookups of one path vertex (same site, two light directions) choose the same
+    view and texel, so the second reads its record from cache; only the light number
+    changes with wo."""
+    from pwt_mitsuba.plugins.common import LIGHT_NUMBER, lookup_random
+    wo_a = dr.normalize(mi.Vector3f(-0.4, 0.35, 0.7))
+    wo_b = dr.normalize(mi.Vector3f(0.5, 0.1, 0.6))
+    if variant == "scalar_rgb":
+        si = make_si((0.3, 0.4), (0.0, 0.0, 1.0))
+        a, b = lookup_random(si, wo_a, 6), lookup_random(si, wo_b, 6)
+        assert [x for k, x in enumerate(a) if k != LIGHT_NUMBER] == \
+            [x for k, x in enumerate(b) if k != LIGHT_NUMBER]
+        assert a[LIGHT_NUMBER] != b[LIGHT_NUMBER]
+        return
+    n = 1 << 14
+    si = _lanes((0.3, 0.4), (0.1, 0.2, 0.9), n)
+    a, b = lookup_random(si, wo_a, 6), lookup_random(si, wo_b, 6)
+    for k in range(6):
+        same = dr.all(a[k] == b[k])
+        assert same == (k != LIGHT_NUMBER), k
+    # the light numbers of the two directions are independent of each other
+    la, lb = a[LIGHT_NUMBER], b[LIGHT_NUMBER]
+    cov = dr.mean(la * lb)[0] - dr.mean(la)[0] * dr.mean(lb)[0]
+    assert abs(cov) < 5 / math.sqrt(n) / 12
+
+
 def test_choose_by_weight(variant):
     from pwt_mitsuba.plugins.common import choose
     weights = (0.2, 0.0, 0.8 - 1e-7)               # rounding slack: never the zero corner

@@ -78,7 +78,7 @@ image texel instead of 36 (``factors``: 1 U row and 1 SxV row instead of 9 +
 4).  The estimate's expectation over the choices is the bilinear value (for
 ``factors`` with log-YUV / ``drr`` too: bilinear mode blends decoded
 corners).  The random numbers are a hash of the lookup's inputs (the float
-bits of ``si.p``, ``si.wi``, ``wo`` and ``si.uv``,
+bits of ``si.p``, ``si.wi`` and ``si.uv``, and for the light choice ``wo`` too,
 :func:`~pwt_mitsuba.plugins.common.lookup_random`), shared with the ``pwt``
 BSDF: for the same lookup both choose the same view, light and texel, so a
 difference of the two renders still isolates the compression error, and

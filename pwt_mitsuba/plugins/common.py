@@ -45,7 +45,7 @@ from .spectrum import from_rgb
 
 __all__ = ["measured_bsdf_base", "resolve_filename", "side_sample", "cosine_sample", "cosine_pdf", "local_directions", "DirectionTables", "UVMap",
            "dyn_float", "dyn_uint", "gather_f", "gather_u", "light_paraboloid_clamped",
-           "FILTER_TYPES", "filter_type", "lookup_random", "hash_words", "choose",
+           "FILTER_TYPES", "filter_type", "LIGHT_NUMBER", "lookup_random", "hash_words", "choose",
            "SAMPLINGS", "DEFAULT_SAMPLING", "DEFAULT_COSINE_FRACTION", "sampling_options",
            "LightSampler"]
 
@@ -128,24 +128,37 @@ def hash_words(words, salt: int = 0):
     return _avalanche(h)
 
 
+#: the index of :func:`lookup_random`'s number that also hashes ``wo`` (the light choice)
+LIGHT_NUMBER = 1
+
+
 def lookup_random(si, wo, count: int = 4, salt: int = 0):
     """``count`` uniform numbers in [0, 1) per lane, a hash of the lookup's inputs.
 
-    The float bits of ``si.p``, ``si.wi``, ``wo`` and ``si.uv`` (as the BSDF
-    receives them: local ``wi`` / ``wo``, the mesh's uv) are hashed once
-    (:func:`hash_words`); number ``k`` is the avalanche of that hash plus ``(k + 1)
-    * 0x9E3779B1``, its top 24 bits over 2^24.  Both BSDFs call this one function,
-    so for the same lookup the ground truth and a compressed file choose the same
-    view, light and texel, and a difference of renders isolates the compression
-    error.  ``si.p`` enters only the hash: lanes that differ only in ``si.p`` filter
-    the same inputs with independent choices.
+    The float bits of ``si.p``, ``si.wi`` and ``si.uv`` (as the BSDF receives them:
+    local ``wi``, the mesh's uv) are hashed once (:func:`hash_words`), the *site*
+    hash; number ``k`` is the avalanche of that hash plus ``(k + 1) * 0x9E3779B1``,
+    its top 24 bits over 2^24.  Number :data:`LIGHT_NUMBER` (1, the light choice)
+    hashes the site hash with the bits of ``wo`` instead.  So the view and texel
+    choices (numbers 0, 2, 3, ...) depend on the site only: the lookups of one path
+    vertex, which differ only in ``wo`` (the emitter sample's and the BSDF sample's),
+    choose the same view and texel, and the second reads its texel record from
+    cache (each lookup is still an unbiased estimate of the bilinear value; measured
+    in the all-BTF scene at 256 x 256: ``bench/filtering.py``).  Both BSDFs call
+    this one function, so for the same lookup the ground truth and a compressed
+    file choose the same view, light and texel, and a difference of renders
+    isolates the compression error.  ``si.p`` enters only the hash: lanes that
+    differ only in ``si.p`` filter the same inputs with independent choices.
     """
-    words = [_float_bits(c) for c in (si.p.x, si.p.y, si.p.z, si.wi.x, si.wi.y, si.wi.z,
-                                        wo.x, wo.y, wo.z, si.uv.x, si.uv.y)]
-    h = hash_words(words, salt)
+    site = [_float_bits(c) for c in (si.p.x, si.p.y, si.p.z, si.wi.x, si.wi.y, si.wi.z,
+                                       si.uv.x, si.uv.y)]
+    h = hash_words(site, salt)
     out = []
     for k in range(count):
-        r = _avalanche(_wrap(h + (((k + 1) * _P1) & _M32)))
+        base = h
+        if k == LIGHT_NUMBER:
+            base = hash_words([h] + [_float_bits(c) for c in (wo.x, wo.y, wo.z)], salt)
+        r = _avalanche(_wrap(base + (((k + 1) * _P1) & _M32)))
         out.append(mi.Float(r >> 8) * (1.0 / (1 << 24)))
     return out
 

@@ -92,9 +92,11 @@ independently chosen texels, so the expectation of the product is again the
 product of the bilinear values.  The random numbers are the hash of the
 lookup's inputs that the ``btf`` BSDF uses
 (:func:`~pwt_mitsuba.plugins.common.lookup_random`: the float bits of
-``si.p``, ``si.wi``, ``wo``, ``si.uv``), so a ``pwt`` render and the ground
-truth make the same choices and their difference isolates the compression
-error.  Each estimate is clamped at 0 (see ``docs/plugins.md``).
+``si.p``, ``si.wi`` and ``si.uv``, and for the light choice ``wo`` too), so a
+``pwt`` render and the ground truth make the same choices and their difference
+isolates the compression error.  The view and texel choices leave ``wo`` out,
+so a path vertex's two lookups (emitter sample, BSDF sample) read the same
+texel record, the second from cache.  Each estimate is clamped at 0 (see ``docs/plugins.md``).
 
 ``eval`` returns the BTF value (cosine included); ``sample`` / ``pdf`` use the
 routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``).
