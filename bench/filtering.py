@@ -1,7 +1,7 @@
 """``filter_type`` bilinear vs stochastic (issue 16): render time, equal-spp and equal-time
 error, and how often stochastic estimates are clamped.
 
-    python bench/filtering.py [--tiles 2 8] [--spp 16] [--ref-spp 512] [--rounds 5]
+    python bench/filtering.py [--tiles 2 8] [--spp 16] [--ref-spp 512] [--rounds 9]
                               [--width 160] [--height 120] [--out bench/results/filtering.json]
 
 For each ``--tiles N`` the demo's built-in BTF repeated N x N times (render_bench's
@@ -192,7 +192,7 @@ def main(argv=None):
     p.add_argument("--tiles", type=int, nargs="+", default=[2, 8])
     p.add_argument("--spp", type=int, default=16)
     p.add_argument("--ref-spp", type=int, default=512)
-    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=9)
     p.add_argument("--width", type=int, default=160)
     p.add_argument("--height", type=int, default=120)
     p.add_argument("--ratio", type=float, default=0.25)

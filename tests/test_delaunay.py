@@ -84,6 +84,36 @@ def test_map_is_the_best_triangle_per_texel():
         assert scores[m.tri_of_texel[i]] >= best - 1e-5
 
 
+@pytest.mark.parametrize("name,share,worst", [("ubo81", 0.025, 0.03), ("ubo151", 0.035, 0.05)])
+def test_map_weights_are_exact_but_near_edges(name, share, worst):
+    """DirectionMap.weights (and so the plugins' per-lane copy) against the exact
+    barycentric weights over every triangle: only lookups in map texels that straddle an
+    edge differ (measured: 1.9 % and 2.6 % of the points by more than 1e-4, by at most
+    0.016 and 0.025, for UBO 81 and 151)."""
+    m = DirectionMap(Directions.named(name))
+    P, T = m.points, m.triangles
+    rng = random.Random(11)
+    pts = []
+    while len(pts) < 3000:
+        u, v = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        u, v, outside = m.clamp(u, v)
+        if not outside:
+            pts.append((u, v))
+    bad, err_max = 0, 0.0
+    for (u, v), (idx, w) in zip(pts, m.weights(pts)):
+        scores = [barycentric((u, v), P[a], P[b], P[c]) for a, b, c in T]
+        best = max(range(len(T)), key=lambda t: min(scores[t]))
+        exact = dict(zip(T[best], scores[best]))
+        got = {}
+        for i, wi in zip(idx, w):
+            got[i] = got.get(i, 0.0) + wi
+        err = max(abs(got.get(i, 0.0) - exact.get(i, 0.0)) for i in set(got) | set(exact))
+        bad += err > 1e-4
+        err_max = max(err_max, err)
+    assert bad / len(pts) < share and err_max < worst, (bad / len(pts), err_max)
+    assert bad > 0                       # the bound is the map's, not an accident
+
+
 def test_duplicates_are_sort_based_and_named():
     assert find_duplicate([(0, 0), (1, 0), (0, 1)]) is None
     assert find_duplicate([(0, 0), (1, 0), (0, 0), (1, 0)]) == (0, 2)
