@@ -96,7 +96,8 @@ lookup's inputs that the ``btf`` BSDF uses
 ``pwt`` render and the ground truth make the same choices and their difference
 isolates the compression error.  The view and texel choices leave ``wo`` out,
 so a path vertex's two lookups (emitter sample, BSDF sample) read the same
-texel record, the second from cache.  Each estimate is clamped at 0 (see ``docs/plugins.md``).
+texel record, the second from cache.  Each estimate is clamped at 0 (see
+``docs/plugins.md``).
 
 ``eval`` returns the BTF value (cosine included); ``sample`` / ``pdf`` use the
 routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``).
@@ -362,21 +363,6 @@ def make_class():
             """
             return self.spec.plane_factors(self.plane_ids, b)
 
-        def _prefetch_words(self):
-            """Per stochastic texel group: which record words its planes occupy (the
-            planes' accumulators are fixed by the kind; their factors do not matter)."""
-            if getattr(self, "_pre_words", None) is None:
-                class _Any:
-                    def __getitem__(self, k):
-                        return 0.0
-                accs = [c[0] for c in self.spec.plane_factors(self.plane_ids, _Any())]
-                groups = self.spec.stochastic_groups or (tuple(range(len(accs) + 4)),)
-                q = self.store.channels // 2
-                self._pre_words = [[any(2 * w + j < len(accs) and accs[2 * w + j] in grp
-                                        for j in (0, 1)) for w in range(q)]
-                                   for grp in groups]
-            return self._pre_words
-
         def _value(self, si, wo, active, corners=None):
             # corners: the view corners of si.wi when the caller has them (_view_corners)
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
@@ -385,42 +371,34 @@ def make_class():
             u = uv.x - dr.floor(uv.x)
             v = uv.y - dr.floor(uv.y)
             level = self._level(si) if self.mipmap else mi.Float(0.0)
-            views = ((v0, a0), (v1, a1), (v2, a2))
-            groups = self.spec.stochastic_groups
-            n_groups = max(1, len(groups or ()))
-            rnd = pre = None
-            if self.filter_type == "stochastic":
-                # the btf BSDF's choices (common.lookup_random): r0 view, r1 light, then
-                # (r2, r3) the texel; kinds whose value multiplies accumulators read one
-                # texel per factor (r4, r5, ...)
-                r = lookup_random(si, wo, 2 + 2 * n_groups)
-                vi = choose((v0, v1, v2), (a0, a1, a2), r[0])
-                views = ((vi, 1.0),)
-                rnd = [(r[2 + 2 * g], r[3 + 2 * g]) for g in range(n_groups)]
-                # the one record per group is read before the light basis and the
-                # tabulated functions are computed, so its memory latency overlaps them
-                # (measured: TexelStore.read)
-                pre = [self.store.read(vi, level, u, v, ok, rnd[g], used)
-                       for g, used in enumerate(self._prefetch_words())]
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
             b = self._basis(lu, lv)
             lw = None
             if self.K:
                 (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
                 lw = [(l0, b0), (l1, b1), (l2, b2)]
-                if rnd is not None:
+            views = ((v0, a0), (v1, a1), (v2, a2))
+            groups = self.spec.stochastic_groups
+            rnd = None
+            if self.filter_type == "stochastic":
+                # the btf BSDF's choices (common.lookup_random): r0 view, r1 light, then
+                # (r2, r3) the texel; kinds whose value multiplies accumulators read one
+                # texel per factor (r4, r5, ...)
+                r = lookup_random(si, wo, 2 + 2 * max(1, len(groups or ())))
+                views = ((choose((v0, v1, v2), (a0, a1, a2), r[0]), 1.0),)
+                if lw is not None:
                     lw = [(choose((l0, l1, l2), (b0, b1, b2), r[1]), 1.0)]
+                rnd = [(r[2 + 2 * g], r[3 + 2 * g]) for g in range(max(1, len(groups or ())))]
 
             def accumulate(acc, vi, wv, bv):
                 coef = self._coefficients(bv)
                 if rnd is None or not groups:
                     self.store.accumulate(acc, vi, level, u, v, wv, coef, ok,
-                                          None if rnd is None else rnd[0],
-                                          None if pre is None else pre[0])
+                                          None if rnd is None else rnd[0])
                     return
                 for g, accs in enumerate(groups):    # one texel per factor of a product
                     sub = [c if c is not None and c[0] in accs else None for c in coef]
-                    self.store.accumulate(acc, vi, level, u, v, wv, sub, ok, rnd[g], pre[g])
+                    self.store.accumulate(acc, vi, level, u, v, wv, sub, ok, rnd[g])
 
             tabulated = (lambda vi: self._tabulated(vi, lw)) if self.K else None
             result = self.spec.texel_value(views, b, accumulate, tabulated)

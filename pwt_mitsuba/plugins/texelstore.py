@@ -633,63 +633,30 @@ class TexelStore:
         return self.accumulate(out, view, level, u, v, 1.0,
                                [(k, 1.0) for k in range(self.planes)], active)
 
-    def _used_words(self, coef) -> list:
-        """Per 32-bit word of a record: does a plane in it contribute (``coef`` not None)."""
-        q = self.channels // 2
-        return [coef[2 * g] is not None
-                or (2 * g + 1 < self.planes and coef[2 * g + 1] is not None) for g in range(q)]
-
-    def read(self, view, level, u, v, active=True, rnd=None, used=None):
-        """The records of the texels a lookup reads, loaded now: ``[(words, weight)]``.
-
-        The 4 bilinear corners, or with ``rnd`` one chosen corner
-        (:func:`stochastic_footprint`); ``words`` are the record's 32-bit words
-        (JIT variants: ``{word: UInt32}`` for the words ``used`` marks, default
-        all) or its plane values (scalar variants).  :meth:`accumulate` takes the
-        result as ``pre``: a caller that issues the reads before unrelated work
-        (the light basis, the tabulated functions) lets their memory latency
-        overlap it, which is what a stochastic lookup, one record from anywhere in
-        the store, is bound by.
-        """
-        if self.jit:
-            corners = self._footprint(view, level, u, v, rnd)
-            want = (lambda g: True) if used is None else used.__getitem__
-            return [(self.data.read(texel, want, active), wc) for texel, wc in corners]
-        out = []
-        for texel, wc in self._footprint_scalar(view, level, u, v, rnd):
-            t = int(texel) * self.channels
-            out.append((self.data[t:t + self.planes], wc))
-        return out
-
-    def accumulate(self, acc, view, level, u, v, weight, coef, active=True, rnd=None,
-                   pre=None):
+    def accumulate(self, acc, view, level, u, v, weight, coef, active=True, rnd=None):
         """``acc[i] += weight * sum of coef_k * plane_k(u, v)`` over planes ``k`` with ``coef[k] = (i, coef_k)``.
 
         ``coef[k]`` is ``None`` for a plane that does not contribute.  Each
         corner's dot product is formed as its planes arrive, so only ``len(acc)``
         sums stay live rather than 4 x ``P`` plane values.  ``rnd = (rx, ry)``
         (``filter_type`` stochastic): one texel chosen by its bilinear weight
-        instead of the 4 (:func:`stochastic_footprint`).  ``pre``: the records
-        :meth:`read` already loaded for this lookup (the same view, level, uv and
-        ``rnd``).  Returns ``acc``.
+        instead of the 4 (:func:`stochastic_footprint`).  Returns ``acc``.
         """
+        if self.jit:
+            corners = self._footprint(view, level, u, v, rnd)
+        else:
+            corners = self._footprint_scalar(view, level, u, v, rnd)
         q = self.channels // 2
         if self.tile_unit is not None:               # each tile's own scale (from_chains)
             weight = weight * dr.gather(mi.Float, self.tile_unit, mi.UInt32(view))
         # widened halves are value * 2^-112 / scale (see module doc and _HalfBlocks)
         coef = [None if c is None else (c[0], c[1] * self.unit) for c in coef]
-        used = self._used_words(coef)
-        if pre is not None:
-            records = pre
-        elif self.jit:
-            # corner by corner: each record is read as its dot product is formed
-            records = ((self.data.read(texel, used.__getitem__, active), wc)
-                       for texel, wc in self._footprint(view, level, u, v, rnd))
-        else:
-            records = self.read(view, level, u, v, active, rnd)
-        for words, wc in records:
+        used = [coef[2 * g] is not None or (2 * g + 1 < self.planes and coef[2 * g + 1] is not None)
+                for g in range(q)]
+        for texel, wc in corners:
             dot = [None] * len(acc)
             if self.jit:
+                words = self.data.read(texel, used.__getitem__, active)
                 for g in range(q):
                     lo, hi = 2 * g, 2 * g + 1
                     use_lo = coef[lo] is not None
@@ -704,7 +671,9 @@ class TexelStore:
                         val = widen_half(x, k == hi)
                         dot[i] = val * c if dot[i] is None else dr.fma(val, c, dot[i])
             else:
-                for k, x in enumerate(words):
+                t = int(texel) * self.channels
+                vals = self.data[t:t + self.planes]
+                for k, x in enumerate(vals):
                     if coef[k] is not None:
                         i, c = coef[k]
                         dot[i] = x * c if dot[i] is None else dot[i] + x * c
