@@ -3,6 +3,7 @@ error, and how often stochastic estimates are clamped.
 
     python bench/filtering.py [--tiles 2 8] [--spp 16] [--ref-spp 512] [--rounds 9]
                               [--width 160] [--height 120] [--out bench/results/filtering.json]
+    python bench/filtering.py --btf FILE --pwt FILE [--mip-levels N] [...]
 
 For each ``--tiles N`` the demo's built-in BTF repeated N x N times (render_bench's
 ``tiled``: N = 2 gives 64 x 64 texels, 8 gives 256 x 256) and its PWT file (the encoder's
@@ -12,6 +13,10 @@ sphere carries the material) and ``scenes/all_btf.xml``'s (sphere and floor), wi
 * ``diffuse+bitmap`` (the baseline) and ``python-constant`` (a Python BSDF returning a
   constant: what any Python BSDF costs in this integrator, the floor);
 * ``btf`` and ``pwt``, each ``bilinear`` and ``stochastic``.
+
+``--btf FILE --pwt FILE`` runs one given pair instead (e.g. a real-size UBO2014 DFMF file
+and its PWT file; ``--mip-levels`` is passed to the ``pwt`` BSDFs, whose two copies are
+held at once).
 
 Times: every material renders once to compile, then ``--rounds`` interleaved rounds;
 medians as ratios to ``diffuse+bitmap`` (never absolute times).  Errors: image RMSE to a
@@ -137,11 +142,26 @@ def _clamp_stats(mi, bsdfs, n=1 << 20):
     return out
 
 
+def _given_inputs(a):
+    """``--btf`` / ``--pwt``: the pair, and a bitmap of the BTF's first view at normal
+    light for ``diffuse+bitmap`` (written into ``--data`` once)."""
+    import mitsuba as mi
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.formats import open_btf
+    ref = open_btf(a.btf)
+    stem = os.path.join(a.data, os.path.splitext(os.path.basename(a.btf))[0])
+    tex_path = f"{stem}-albedo.exr"
+    if not os.path.exists(tex_path):
+        tex = C.to_numpy(ref.view(0))[0] * 3.14159265
+        mi.Bitmap(tex).write(tex_path)
+    return ref, a.btf, a.pwt, tex_path
+
+
 def run_tile(a, tile):
     import mitsuba as mi
     from encoder.render import render
     from render_bench import interleaved_rounds, scene_all_dict, scene_dict
-    ref, btf_path, pwt_path, tex_path = _inputs(a, tile)
+    ref, btf_path, pwt_path, tex_path = _inputs(a, tile) if tile else _given_inputs(a)
     uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
     specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
                  "type": "bitmap", "filename": tex_path,
@@ -153,7 +173,8 @@ def run_tile(a, tile):
         specs[f"btf/{m}"] = {"type": "btf", "filename": btf_path, "uv_scale": a.uv_scale,
                              "filter_type": m, "sampling": "cosine"}
         specs[f"pwt/{m}"] = {"type": "pwt", "filename": pwt_path, "uv_scale": a.uv_scale,
-                             "filter_type": m, "sampling": "cosine"}
+                             "filter_type": m, "sampling": "cosine",
+                             "mip_levels": a.mip_levels}
     bsdfs = {k: mi.load_dict(v) for k, v in specs.items()}
     makers = {"preview": scene_dict, "all_btf": scene_all_dict}
     scenes = {(sn, k): mi.load_dict(mk(mi, b, a.width, a.height, a.spp))
@@ -180,7 +201,8 @@ def run_tile(a, tile):
             print(f"tile {tile}: {sn}/{mat} errors done", file=sys.stderr, flush=True)
     clamp = _clamp_stats(mi, {(m.split("/")[0], m.split("/")[1]): b
                               for m, b in bsdfs.items() if "/" in m})
-    return {"tile": tile, "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
+    return {"tile": tile, "btf": os.path.basename(btf_path),
+            "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
             "n_lights": ref.n_lights, "pwt": os.path.basename(pwt_path),
             "pwt_planes": len(bsdfs["pwt/bilinear"].plane_ids),
             "median_seconds_do_not_quote": {f"{sn}/{k}": v for (sn, k), v in med.items()},
@@ -198,6 +220,11 @@ def main(argv=None):
     p.add_argument("--ratio", type=float, default=0.25)
     p.add_argument("--uv-scale", default="6, 3")
     p.add_argument("--variant", default=None)
+    p.add_argument("--btf", help="ground-truth BTF of a given pair (with --pwt), instead "
+                                 "of --tiles")
+    p.add_argument("--pwt", help="PWT file of the given pair")
+    p.add_argument("--mip-levels", type=int, default=0,
+                   help="the pwt BSDFs' mip_levels (0: auto)")
     p.add_argument("--data", default=os.path.join(HERE, "..", "bench-data"))
     p.add_argument("--out", default=os.path.join(HERE, "results", "filtering.json"))
     a = p.parse_args(argv)
@@ -210,7 +237,9 @@ def main(argv=None):
     os.makedirs(a.data, exist_ok=True)
     res = {"variant": variant, "spp": a.spp, "ref_spp": a.ref_spp, "rounds": a.rounds,
            "film": [a.width, a.height], "ratio": a.ratio, "runs": []}
-    for tile in a.tiles:
+    if bool(a.btf) != bool(a.pwt):
+        p.error("--btf and --pwt go together")
+    for tile in ([None] if a.btf else a.tiles):
         res["runs"].append(run_tile(a, tile))
         res["load_average_1min"] = os.getloadavg()[0]
         _write(a, res)
@@ -226,7 +255,9 @@ def _write(a, res):
           "BSDF here).", ""]
     for run in res["runs"]:
         w, h = run["btf_size"]
-        md += [f"BTF {w} x {h} texels (the built-in BTF tiled {run['tile']} x {run['tile']}), "
+        what = (f"the built-in BTF tiled {run['tile']} x {run['tile']}" if run["tile"]
+                else f"{run['btf']}, {run['pwt']}")
+        md += [f"BTF {w} x {h} texels ({what}), "
                f"{run['n_views']} x {run['n_lights']} directions; pwt: {run['pwt_planes']} "
                "planes.", ""]
         rows = []
