@@ -13,7 +13,6 @@ import math
 import random
 import struct
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -21,7 +20,7 @@ import pytest
 from conftest import SMALL_RINGS, make_btf, make_si
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.directions import Directions
-from pwt_mitsuba.formats import open_btf, write_btf
+from pwt_mitsuba.formats import write_btf
 from pwt_mitsuba.formats.ubo2014 import write_dfmf
 from test_ubo2014 import dfmf_channel, dirs_block, meta_block, scalars, size_rot
 

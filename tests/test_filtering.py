@@ -4,7 +4,6 @@ expectation over the choices equal to the bilinear value."""
 from __future__ import annotations
 
 import math
-import random
 
 import drjit as dr
 import mitsuba as mi
