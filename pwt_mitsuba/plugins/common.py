@@ -284,8 +284,8 @@ class DirectionTables:
     dependent reads (the map's triangle, its record) and no division but the
     renormalisation, instead of a triangle, three vertex indices and six
     coordinates (measured in the all-BTF scene, 256 x 256 ``pwt`` with
-    ``filter_type`` stochastic: 1.53 -> 1.38 x the time of ``diffuse`` +
-    ``bitmap``).
+    ``filter_type`` stochastic, with the packed map below: 1.60 -> 1.44 x the
+    time of ``diffuse`` + ``bitmap`` in one run).
     """
 
     #: 32-bit words per triangle record
@@ -316,6 +316,8 @@ class DirectionTables:
         self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
         rows = t["barycentric_rows"]
         verts = t["tri_vertices"]
+        if self.n > 0xFFFF:       # records hold 16-bit indices (limits.MAX_DIRECTIONS: 4096)
+            raise ValueError(f"{self.n} directions: at most 65535 fit a triangle record")
         if _jit():
             words = []
             for k in range(len(verts) // 3):
