@@ -84,10 +84,8 @@ def _constant_bsdf(mi):
 
 
 def _inputs(a, tile):
-    import mitsuba as mi
     from encoder.demo import default_btf
     from encoder.pwt import Target, encode_pwt
-    from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
     from render_bench import tiled
     btf_path = default_btf(a.data, quiet=True)
@@ -100,11 +98,16 @@ def _inputs(a, tile):
         print(f"encoding {pwt_path} ...", file=sys.stderr, flush=True)
         encode_pwt(ref, pwt_path, target=Target("ratio", a.ratio), max_degree="auto",
                    basis="auto", progress=False)
+    return ref, btf_path, pwt_path, _albedo(stem, ref)
+
+
+def _albedo(stem, ref):
+    """``<stem>-albedo.exr``, the ``diffuse``+``bitmap`` texture (written once)."""
+    from render_bench import write_albedo
     tex_path = f"{stem}-albedo.exr"
     if not os.path.exists(tex_path):
-        tex = C.to_numpy(ref.view(0))[0] * 3.14159265
-        mi.Bitmap(tex).write(tex_path)
-    return ref, btf_path, pwt_path, tex_path
+        write_albedo(ref, tex_path)
+    return tex_path
 
 
 def _rmse(a, b):
@@ -145,16 +148,10 @@ def _clamp_stats(mi, bsdfs, n=1 << 20):
 def _given_inputs(a):
     """``--btf`` / ``--pwt``: the pair, and a bitmap of the BTF's first view at normal
     light for ``diffuse+bitmap`` (written into ``--data`` once)."""
-    import mitsuba as mi
-    from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
     ref = open_btf(a.btf)
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(a.btf))[0])
-    tex_path = f"{stem}-albedo.exr"
-    if not os.path.exists(tex_path):
-        tex = C.to_numpy(ref.view(0))[0] * 3.14159265
-        mi.Bitmap(tex).write(tex_path)
-    return ref, a.btf, a.pwt, tex_path
+    return ref, a.btf, a.pwt, _albedo(stem, ref)
 
 
 def run_tile(a, tile):
@@ -179,7 +176,7 @@ def run_tile(a, tile):
     makers = {"preview": scene_dict, "all_btf": scene_all_dict}
     scenes = {(sn, k): mi.load_dict(mk(mi, b, a.width, a.height, a.spp))
               for sn, mk in makers.items() for k, b in bsdfs.items()}
-    times, rounds = interleaved_rounds(scenes, a.spp, a.rounds, label=f"tile {tile}: ",
+    times, rounds = interleaved_rounds(scenes, a.spp, a.rounds, label=f"tile {tile or 'pair'}: ",
                                        keep_images=True)
     imgs = {key: v[-1] for key, v in rounds.items()}         # the last round's renders
     med = {key: statistics.median(v) for key, v in times.items()}
@@ -198,7 +195,7 @@ def run_tile(a, tile):
                 "rmse_bilinear": e_bil, "rmse_stochastic_equal_spp": e_sto,
                 "equal_spp_ratio": e_sto / e_bil, "stochastic_spp_in_bilinear_time": spp_eq,
                 "rmse_stochastic_equal_time": e_eq, "equal_time_ratio": e_eq / e_bil}
-            print(f"tile {tile}: {sn}/{mat} errors done", file=sys.stderr, flush=True)
+            print(f"tile {tile or 'pair'}: {sn}/{mat} errors done", file=sys.stderr, flush=True)
     clamp = _clamp_stats(mi, {(m.split("/")[0], m.split("/")[1]): b
                               for m, b in bsdfs.items() if "/" in m})
     return {"tile": tile, "btf": os.path.basename(btf_path),

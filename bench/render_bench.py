@@ -116,17 +116,15 @@ def pair_bench(a):
     import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant
-    from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
 
     variant = ensure_variant(a.variant)
     pwt_mitsuba.register()
     ref = open_btf(a.btf)
     stem = os.path.join(a.data, os.path.splitext(os.path.basename(a.btf))[0])
-    tex = C.to_numpy(ref.view(0))[0] * 3.14159265         # top view, normal light
     ensure_variant(variant)
     tex_path = f"{stem}-albedo.exr"
-    mi.Bitmap(tex).write(tex_path)
+    tex = write_albedo(ref, tex_path)
     uv = [float(x) for x in a.uv_scale.replace(",", " ").split()]
     specs = {
         "diffuse+bitmap": {"type": "diffuse", "reflectance": {
@@ -184,6 +182,16 @@ def pair_bench(a):
     with open(os.path.splitext(a.out)[0] + ".md", "w") as f:
         f.write("\n".join(md) + "\n")
     print("\n".join(md))
+
+
+def write_albedo(ref, path):
+    """The ``diffuse``+``bitmap`` baseline's texture: ``ref``'s top view at normal light
+    (index 0 of both tables) times pi, written to ``path``; returns the image."""
+    import mitsuba as mi
+    from pwt_mitsuba import compute as C
+    tex = C.to_numpy(ref.view(0))[0] * 3.14159265
+    mi.Bitmap(tex).write(path)
+    return tex
 
 
 def tiled(path, n):
@@ -249,13 +257,11 @@ def _arguments(argv):
 def _inputs(a):
     """The BTF, every file the benchmark renders (encoded once into ``--data``) and the
     baseline's albedo texture: ``(variant, ref, paths, tex)``."""
-    import mitsuba as mi
     import pwt_mitsuba
     from pwt_mitsuba.variants import ensure_variant
     from encoder.demo import default_btf
     from encoder.ptm import encode_ptm
     from encoder.pwt import Target, encode_pwt
-    from pwt_mitsuba import compute as C
     from pwt_mitsuba.formats import open_btf
 
     variant = ensure_variant(a.variant)
@@ -278,11 +284,9 @@ def _inputs(a):
     ptm_path = f"{stem}-ptm-rgb.pwt"
     if not os.path.exists(ptm_path):
         encode_ptm(ref, ptm_path, progress=False)
-    # baseline texture: top view, normal light (index 0 of both tables), times pi -> albedo
-    tex = C.to_numpy(ref.view(0))[0] * 3.14159265
     ensure_variant(variant)
     tex_path = f"{stem}-albedo.exr"
-    mi.Bitmap(tex).write(tex_path)
+    tex = write_albedo(ref, tex_path)
 
     paths = {"btf": btf_path, "pwt": pwt_path, "pwt-poly": poly_path,
              "pwt-16planes": capped_path, "pwt-autoplanes": autoplanes_path, "ptm": ptm_path,

@@ -79,11 +79,10 @@ elif stage == "render":
     from pwt_mitsuba.formats import open_btf
     from encoder.render import render
     sys.path.insert(0, args["bench"])
-    from render_bench import scene_all_dict
-    with open_btf(args["btf"]) as b:
-        tex = C.to_numpy(b.view(0))[0] * 3.14159265      # top view, normal light: an albedo
+    from render_bench import scene_all_dict, write_albedo
     ensure_variant(variant)
-    mi.Bitmap(tex).write(args["albedo"])
+    with open_btf(args["btf"]) as b:
+        write_albedo(b, args["albedo"])
     su, sv = args["uv_scale"]
     specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
                  "type": "bitmap", "filename": args["albedo"],
