@@ -298,38 +298,42 @@ class DirectionTables:
         self.res = int(t["res"])
         self.n_angles = int(t["n_angles"])
         self.cx, self.cy = (float(c) for c in t["centroid"])
-        self.tri = dyn_uint(t["tri_vertices"])
-        tri_of_texel = t["tri_of_texel"]
-        # JIT variants pack the map's triangle ids into 8 or 16 bits (4 or 2 per word):
-        # a lookup reads it at random, and a map of 512 x 512 words (1 MB) does not stay
-        # in cache beside a texel store
-        n_tri = len(t["tri_vertices"]) // 3
-        self.map_bits = 32 if not _jit() else (8 if n_tri <= 256 else 16 if n_tri <= 65536 else 32)
-        per = 32 // self.map_bits
-        if per > 1:
-            words = [0] * ((len(tri_of_texel) + per - 1) // per)
-            for k, tid in enumerate(tri_of_texel):
-                words[k // per] |= int(tid) << (self.map_bits * (k % per))
-            self.map = mi.UInt32(words)
-        else:
-            self.map = dyn_uint(tri_of_texel)
-        self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
-        rows = t["barycentric_rows"]
         verts = t["tri_vertices"]
         if self.n > 0xFFFF:       # records hold 16-bit indices (limits.MAX_DIRECTIONS: 4096)
             raise ValueError(f"{self.n} directions: at most 65535 fit a triangle record")
-        if _jit():
-            words = []
-            for k in range(len(verts) // 3):
-                row = rows[6 * k:6 * k + 6]
-                words.extend(struct.unpack("<6I", struct.pack("<6f", *row)))
-                words.append(verts[3 * k] | (verts[3 * k + 1] << 16))
-                words.append(verts[3 * k + 2])
-            self.records = mi.UInt32(words)
-        else:
+        self.i1 = int(verts[1])           # the degenerate sets' second direction
+        self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
+        n_tri, rows = len(verts) // 3, t["barycentric_rows"]
+        if not _jit():
+            self.map_bits = 32
+            self.map = dyn_uint(t["tri_of_texel"])
             self.records = [tuple(float(struct.unpack("<f", struct.pack("<f", x))[0])
                                   for x in rows[6 * k:6 * k + 6]) + tuple(verts[3 * k:3 * k + 3])
-                            for k in range(len(verts) // 3)]
+                            for k in range(n_tri)]
+            return
+        # JIT variants pack the map's triangle ids into 8 or 16 bits (4 or 2 per word):
+        # a lookup reads it at random, and a map of 512 x 512 words (1 MB) does not stay
+        # in cache beside a texel store
+        self.map_bits = 8 if n_tri <= 256 else 16 if n_tri <= 65536 else 32
+        per = 32 // self.map_bits
+        ids = mi.UInt32(t["tri_of_texel"])
+        n_words = (dr.width(ids) + per - 1) // per
+        word = dr.arange(mi.UInt32, n_words)
+        self.map = mi.UInt32(0)
+        for j in range(per):
+            k = word * per + j
+            self.map |= dr.gather(mi.UInt32, ids, k, k < dr.width(ids)) << (self.map_bits * j)
+        # records [triangle][RECORD]: the row's 6 float32 bits, i0 | i1 << 16, i2
+        bits = dr.reinterpret_array(mi.UInt32, mi.Float(rows))
+        tv = mi.UInt32(verts)
+        idx = dr.arange(mi.UInt32, n_tri * self.RECORD)
+        tri, j = idx // self.RECORD, idx % self.RECORD
+        self.records = dr.select(
+            j < 6, dr.gather(mi.UInt32, bits, 6 * tri + dr.minimum(j, 5), j < 6),
+            dr.select(j == 6, dr.gather(mi.UInt32, tv, 3 * tri) |
+                      (dr.gather(mi.UInt32, tv, 3 * tri + 1) << 16),
+                      dr.gather(mi.UInt32, tv, 3 * tri + 2)))
+        dr.eval(self.map, self.records)
 
     def clamp(self, u, v):
         """Pull (u, v) radially onto the measured hull when outside it.
@@ -373,8 +377,7 @@ class DirectionTables:
         :func:`light_paraboloid_clamped`), so it is not clamped again.
         """
         if self.degenerate:
-            z = mi.UInt32(0)
-            i1 = gather_u(self.tri, z + 1)
+            z, i1 = mi.UInt32(0), mi.UInt32(self.i1)
             return (z, i1, i1), (mi.Float(0.5), mi.Float(0.5) if self.n > 1 else mi.Float(0.0),
                                  mi.Float(0.0) if self.n > 1 else mi.Float(0.5))
         if not clamped:
