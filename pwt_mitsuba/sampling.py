@@ -38,6 +38,9 @@ compression sample the same directions for the same lookup:
   distributions (density, row and cell cumulative distributions), which
   :class:`pwt_mitsuba.plugins.common.LightSampler` samples and evaluates.
 
+The table is texel averaged: it follows the lobe's direction and width, not
+per-texel changes of it.
+
 Example
 -------
 >>> from pwt_mitsuba import compute as C

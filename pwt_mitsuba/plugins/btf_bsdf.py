@@ -54,20 +54,14 @@ the horizon.  Samples come from routines the ``pwt`` BSDF shares (``sampling``
 ``btf``, below, or ``cosine``: cosine-weighted hemisphere directions), so renders
 with the same seed trace the same paths.
 
-``sampling`` ``btf`` draws light directions from the captured reflectance
-(:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
-of texels at every measured light over its cosine (6-bit log scale), interpolated over the lights
-exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
-a piecewise-constant density on a 64 x 64 grid over the square that
-``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
-sampled exactly cosine-weighted), sampled by two binary searches; a lookup mixes
-its three views' densities with their barycentric weights, and
-``sampling_cosine`` of the samples are cosine-weighted.  ``pdf`` is that mixture's exact density.  The ``btf`` BSDF
-computes the table from its file; ``pwt-encode`` computes it from the raw input
-and stores it in the ``.pwt`` (every kind), so a compressed file and its ground
-truth sample the same directions for the same lookup (a ``.pwt`` written without
-a table gets one from its decoded views, with a warning).  The table is texel
-averaged: it follows the lobe's direction and width, not per-texel changes of it.
+``sampling`` ``btf`` draws light directions from the captured reflectance: the
+per-view table of texel-averaged luminance over the measured lights that
+:mod:`pwt_mitsuba.sampling` defines (and documents: the table, the density built from
+it, why a Lambertian BTF is then sampled exactly cosine-weighted), mixed over the
+lookup's three views by :class:`~pwt_mitsuba.plugins.common.LightSampler`, with
+``sampling_cosine`` of the samples cosine-weighted; ``pdf`` is the mixture's exact
+density.  This BSDF computes the table from its file with the code ``pwt-encode``
+stores it with, so a ``.pwt`` and its ground truth sample the same directions.
 
 ``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
 Salvi and Fajardo 2024, "Filtering After Shading With Stochastic Texture

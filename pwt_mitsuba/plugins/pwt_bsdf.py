@@ -102,20 +102,12 @@ texel record, the second from cache.  Each estimate is clamped at 0 (see
 ``eval`` returns the BTF value (cosine included); ``sample`` / ``pdf`` use the
 routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``).
 
-``sampling`` ``btf`` draws light directions from the captured reflectance
-(:mod:`pwt_mitsuba.sampling`): per view, the mean luminance of a fixed 32 x 32 grid
-of texels at every measured light over its cosine (6-bit log scale), interpolated over the lights
-exactly as a lookup interpolates the BTF and divided by cos(theta), tabulated as
-a piecewise-constant density on a 64 x 64 grid over the square that
-``square_to_cosine_hemisphere`` maps onto the hemisphere (so a Lambertian BTF is
-sampled exactly cosine-weighted), sampled by two binary searches; a lookup mixes
-its three views' densities with their barycentric weights, and
-``sampling_cosine`` of the samples are cosine-weighted.  ``pdf`` is that mixture's exact density.  The ``btf`` BSDF
-computes the table from its file; ``pwt-encode`` computes it from the raw input
-and stores it in the ``.pwt`` (every kind), so a compressed file and its ground
-truth sample the same directions for the same lookup (a ``.pwt`` written without
-a table gets one from its decoded views, with a warning).  The table is texel
-averaged: it follows the lobe's direction and width, not per-texel changes of it.
+``sampling`` ``btf`` draws light directions from the captured reflectance, as the
+``btf`` BSDF does and with the same code (:mod:`pwt_mitsuba.sampling`,
+:class:`~pwt_mitsuba.plugins.common.LightSampler`), from the table ``pwt-encode``
+computed from the raw input and stored in the ``.pwt`` (every kind): the compressed
+file and its ground truth sample the same directions for the same lookup.  A
+``.pwt`` written without a table gets one from its decoded views, with a warning.
 
 .. tabs::
 
