@@ -9,7 +9,8 @@ encoding refuses).  Record with the code before a change, check after it:
     .venv/bin/python bench/encoder_hashes.py record     # -> /tmp/hashes-baseline.json
     .venv/bin/python bench/encoder_hashes.py check      # prints N/N identical
 
-``HASH_ONLY=name,name`` restricts to some jobs.  The hashes hold for one
+``HASH_ONLY=name,name`` restricts to some jobs; ``HASH_OUT`` and ``HASH_BASELINE`` move
+the output folder and the baseline file (for several checkouts checked side by side).  The hashes hold for one
 machine and Dr.Jit build; they are not meant to be committed.
 """
 import hashlib, json, os, sys, time, contextlib, io
@@ -19,7 +20,7 @@ os.chdir(ROOT)
 from encoder.cli.encode import main as encode_main
 
 IN = "/tmp/hash-inputs"
-OUT = "/tmp/hash-outputs"
+OUT = os.environ.get("HASH_OUT", "/tmp/hash-outputs")
 REF = os.environ.get("HASH_BASELINE", "/tmp/hashes-baseline.json")
 MATS = ["corduroy", "leather", "brushed_metal", "pebbles", "glazed_tiles"]
 CONFIGS = {
@@ -53,7 +54,11 @@ def jobs():
     for m, p in inputs().items():
         for c, args in CONFIGS.items():
             yield f"{m}-{c}", p, args
-    yield "leather64-ubo151-ratio0.25", "bench-data/leather64-ubo151.btf", []
+    leather = "bench-data/leather64-ubo151.btf"
+    if os.path.exists(leather):
+        yield "leather64-ubo151-ratio0.25", leather, []
+    else:
+        print(f"({leather} absent: its job skipped)", flush=True)
 
 
 def main():
