@@ -111,7 +111,7 @@ def compare(btf_path, scene, out_dir, *, pwt_files=(), ptm_file=None, spp: int =
         ([dfmf_file] if dfmf_file else [])
     for p in inputs:
         protect_input(p)
-    check_output_path(out_dir, inputs)       # not an input, nor around or inside one
+    check_output_path(out_dir, inputs, directory=True)   # not an input, nor around or inside one
     if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
         raise BTFError(out_dir, "exists and is not a folder; choose another report folder")
     created = not os.path.isdir(out_dir)
@@ -221,22 +221,16 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
     ref = open_btf(btf_path)
     if dfmf_file is not None:                 # refuse a wrong file before any encoding
         _open_dfmf(dfmf_file, ref).close()
-    methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
     ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views
     base = dict(params or {})
-    runs = [("gt", "btf", btf_path)] + [(n, "pwt", p) for n, p in methods]
     notes, dfmf_info = [], {}
-    if dfmf:
-        dfmf_path, dfmf_info = _dfmf_method(ref, btf_path, out_dir, methods, dfmf_file, quiet)
-        notes.append(dfmf_info["note"])
-        if dfmf_path is not None:
-            runs.append(("dfmf", "btf", dfmf_path))
     images, info = {}, {}
-    for name, bsdf_type, path in runs:
+
+    def render_method(name, bsdf_type, path):
         _log(f"rendering {name} ({bsdf_type}: {os.path.basename(path)}) at {spp} spp", quiet)
         sc = load_scene(scene, dict(base, btf=path, bsdf_type=bsdf_type), variant)
-        render(sc, spp, seed)                         # warm-up: compiles the kernel
-        img, secs = render(sc, spp, seed)
+        render(sc, spp, seed, path=scene)             # warm-up: compiles the kernel
+        img, secs = render(sc, spp, seed, path=scene)
         img = metrics.as_compute(img)
         images[name] = img
         save_image(img, os.path.join(out_dir, f"{name}.exr"))
@@ -266,6 +260,18 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
             entry["kind"] = "btf"
             entry["bytes"] = _bytes(path)
         info[name] = entry
+
+    # the ground truth first: a mistake in the scene is reported before anything is encoded
+    render_method("gt", "btf", btf_path)
+    methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
+    runs = [(n, "pwt", p) for n, p in methods]
+    if dfmf:
+        dfmf_path, dfmf_info = _dfmf_method(ref, btf_path, out_dir, methods, dfmf_file, quiet)
+        notes.append(dfmf_info["note"])
+        if dfmf_path is not None:
+            runs.append(("dfmf", "btf", dfmf_path))
+    for name, bsdf_type, path in runs:
+        render_method(name, bsdf_type, path)
     gt = images["gt"]
     err_scale = None
     for name in images:

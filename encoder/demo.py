@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 
-from pwt_mitsuba.atomic import atomic_output
+from pwt_mitsuba.atomic import atomic_output, check_output_path
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, write_btf
 from pwt_mitsuba.limits import check_regular_file
@@ -69,6 +69,9 @@ def run_demo(out_dir: str = "demo-out", *, scene: str = "preview", spp: int = 32
     """Run the whole demo; returns the comparison report."""
     from encoder.compare import compare
     from encoder.info import describe
+    check_output_path(out_dir, directory=True)
+    if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
+        raise BTFError(out_dir, "exists and is not a folder; choose another output folder")
     os.makedirs(out_dir, exist_ok=True)
     path = default_btf(out_dir, settings, quiet)
     info = describe(path)

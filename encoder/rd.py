@@ -181,7 +181,7 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
         tmp = tempfile.TemporaryDirectory(prefix="pwt-rd-")
         workdir = tmp.name
     else:
-        check_output_path(workdir, inputs=[btf.path])   # not an input, nor around / inside one
+        check_output_path(workdir, inputs=[btf.path], directory=True)   # not an input, nor around / inside one
     os.makedirs(workdir, exist_ok=True)
     say = log or (lambda s: None)
 

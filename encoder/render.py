@@ -13,11 +13,13 @@ import time
 
 import drjit as dr
 
-from pwt_mitsuba.atomic import atomic_output, check_output_path, protect_input
+from pwt_mitsuba.atomic import atomic_output, check_output_path, is_stream_output, protect_input
 from pwt_mitsuba.errors import BTFError
 
+from .scene_errors import one_line
+
 __all__ = ["parse_defines", "load_scene", "scene_inputs", "render", "save_image", "tonemap",
-           "image_paths"]
+           "image_paths", "scene_error"]
 
 
 def parse_defines(items) -> dict:
@@ -86,17 +88,36 @@ def load_scene(path, params: dict | None = None, variant: str | None = None):
         return mi.load_file(path, **params)
     except BTFError:
         raise
-    except RuntimeError as e:
-        raise BTFError(path, f"cannot load scene: {e}") from None
+    except Exception as e:              # Mitsuba's parser errors, our plugins' refusals
+        raise scene_error(path, e) from None
 
 
-def render(scene, spp: int | None = None, seed: int = 0):
-    """Render ``scene``; returns ``(image tensor [H, W, C], seconds)`` (synchronised)."""
+def scene_error(path, exc: BaseException, when: str = "") -> BTFError:
+    """A :class:`BTFError` with the one-line form of Mitsuba's error ``exc`` about the scene
+    ``path`` (:func:`encoder.scene_errors.one_line`); the full text is kept as its
+    ``detail`` (printed by the tools with ``--debug`` / ``PWT_DEBUG=1``)."""
+    import traceback
+    err = BTFError(None, one_line(path, str(exc) or type(exc).__name__, when))
+    err.path = os.fspath(path)
+    err.detail = "".join(traceback.format_exception(exc))
+    return err
+
+
+def render(scene, spp: int | None = None, seed: int = 0, path=None):
+    """Render ``scene``; returns ``(image tensor [H, W, C], seconds)`` (synchronised).
+
+    An error raised while rendering (no integrator or sensor, a plugin failing) becomes
+    a one-line :class:`BTFError` naming the scene file ``path``."""
     import mitsuba as mi
     t0 = time.perf_counter()
-    img = mi.render(scene, spp=spp or 0, seed=seed)
-    dr.eval(img)
-    dr.sync_thread()
+    try:
+        img = mi.render(scene, spp=spp or 0, seed=seed)
+        dr.eval(img)
+        dr.sync_thread()
+    except BTFError:
+        raise
+    except Exception as e:
+        raise scene_error(path or "scene", e, "cannot render: ") from None
     return img, time.perf_counter() - t0
 
 
@@ -108,10 +129,11 @@ def tonemap(img, exposure: float = 1.0):
 
 def image_paths(path, png: bool = True, inputs=()) -> list:
     """The files :func:`save_image` writes for ``path`` (the EXR, then the PNG beside it),
-    checked with :func:`~pwt_mitsuba.atomic.check_output_path` before anything is written."""
+    checked with :func:`~pwt_mitsuba.atomic.check_output_path` before anything is written.
+    A character device or FIFO (``-o /dev/null``) gets the EXR only: nothing lies beside it."""
     path = os.fspath(path)
     paths = [path]
-    if png:
+    if png and not is_stream_output(path):
         p = os.path.splitext(path)[0] + ".png"
         if os.path.abspath(p) == os.path.abspath(path):
             raise BTFError(path, "the EXR output must not end in .png (the tone-mapped PNG "
@@ -137,7 +159,7 @@ def save_image(img, path, png: bool = True, exposure: float = 1.0, inputs=()) ->
     rgb = img[..., :3] if n > 3 else (img[..., :1] if n == 2 else img)
     with atomic_output(paths[0], inputs) as tmp:
         mi.Bitmap(rgb).write(tmp, mi.Bitmap.FileFormat.OpenEXR)
-    if png:
+    if len(paths) > 1:
         bm = mi.Bitmap(tonemap(rgb, exposure)).convert(mi.Bitmap.PixelFormat.RGB,
                                                          mi.Struct.Type.UInt8, srgb_gamma=False)
         with atomic_output(paths[1], inputs) as tmp:

@@ -16,6 +16,15 @@
   is empty or was written by this project (a mark: the extended attribute
   ``user.pwt-mitsuba``, or a ``.pwt-mitsuba`` file where the file system has
   no extended attributes); anything else is refused.
+* An output that exists and is not a regular file, a folder or a symlink is
+  never renamed over or removed.  A character device or a FIFO is *written
+  through*, the way ``cp`` and ``tar`` treat them: the complete output is
+  built in a temporary file of the system's temporary folder and then copied
+  into the node (``-o /dev/null`` discards it; a FIFO's open waits for a
+  reader).  Block devices, sockets and other special files are refused.
+  Files that would go beside a streamed output (a render's PNG, a contact
+  sheet) are skipped: see :func:`is_stream_output`.  A symlink is replaced by
+  the output, whatever it points to.
 
 Example
 -------
@@ -37,9 +46,12 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import errno
 import os
 import shutil
 import signal
+import stat
+import sys
 import tempfile
 import threading
 
@@ -47,8 +59,7 @@ from .errors import BTFError
 
 __all__ = ["atomic_output", "check_output_path", "protect_input", "release_input",
            "protected_inputs", "Terminated", "install_signal_handlers", "raising_signals",
-           "MARK_XATTR",
-           "MARK_FILE"]
+           "MARK_XATTR", "MARK_FILE", "special_output", "is_stream_output"]
 
 #: extended attribute that marks a folder written by this project
 MARK_XATTR = "user.pwt-mitsuba"
@@ -149,17 +160,62 @@ def _check_inputs(shown_out, path, inputs):
                                       f"choose another output")
 
 
-def check_output_path(path, inputs=()) -> str:
+# -- outputs that are not regular files ------------------------------------------------------
+_NODE_KINDS = {stat.S_IFCHR: "character device", stat.S_IFIFO: "FIFO",
+               stat.S_IFBLK: "block device", stat.S_IFSOCK: "socket"}
+#: the special files an output is written through to
+STREAM_KINDS = ("character device", "FIFO")
+
+
+def special_output(path):
+    """What ``path`` is when it exists and is neither a regular file, a folder nor a symlink
+    (symlinks are not followed): ``"character device"``, ``"FIFO"``, ``"block device"``,
+    ``"socket"`` or ``"special file"``; ``None`` otherwise."""
+    try:
+        st = os.lstat(os.fspath(path))
+    except (OSError, ValueError, TypeError):
+        return None
+    fmt = stat.S_IFMT(st.st_mode)
+    if fmt in (stat.S_IFREG, stat.S_IFDIR, stat.S_IFLNK):
+        return None
+    return _NODE_KINDS.get(fmt, "special file")
+
+
+def is_stream_output(path) -> bool:
+    """Whether an output at ``path`` is written through to a character device or FIFO (so
+    there is no folder to put a file *beside* it: a render's PNG, a contact sheet)."""
+    return special_output(path) in STREAM_KINDS
+
+
+def _check_special(shown, path, directory: bool):
+    kind = special_output(path)
+    if kind is None:
+        return None
+    if directory:
+        raise BTFError(shown, f"is a {kind}, not a folder; choose another name for the "
+                              f"output folder")
+    if kind not in STREAM_KINDS:
+        raise BTFError(shown, f"is a {kind}; outputs go to a regular file, a character "
+                              f"device (e.g. /dev/null) or a FIFO; choose another name")
+    if not os.access(path, os.W_OK):
+        raise BTFError(shown, f"{kind} is not writable")
+    return kind
+
+
+def check_output_path(path, inputs=(), directory: bool = False) -> str:
     """Validate an output location; returns the absolute path.
 
     Raises :class:`BTFError` when the parent folder is missing or not
     writable, or when ``path`` is, contains or lies inside one of ``inputs``
     or of the inputs registered with :func:`protect_input` (symlinks resolved,
-    hard links to an input refused too).
+    hard links to an input refused too), or is a special file other than a
+    writable character device or FIFO (a folder output: any special file).
     """
     shown = os.fspath(path)
     path = os.path.abspath(shown)
     _check_inputs(shown, path, inputs)
+    if _check_special(shown, path, directory) is not None:
+        return path                 # written through: its folder is not written
     parent = os.path.dirname(path) or "."
     if not os.path.isdir(parent):
         raise BTFError(shown, f"output folder {parent} does not exist")
@@ -191,6 +247,7 @@ def _is_marked(folder) -> bool:
 
 def _check_replaceable(shown, path) -> None:
     """A folder output may replace nothing, an empty folder or a folder this project wrote."""
+    _check_special(shown, path, directory=True)
     if os.path.islink(path) or (os.path.lexists(path) and not os.path.isdir(path)):
         raise BTFError(shown, "exists and is not a folder; remove it or choose another name")
     if os.path.isdir(path):
@@ -342,6 +399,28 @@ def _install_folder(tmp, path, parent, base):
     _discard(old, True)
 
 
+def _open_stream(path, kind):
+    """Open a character device or FIFO for writing; a FIFO without a reader waits for one
+    (and says so on stderr)."""
+    if kind == "FIFO":
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_NONBLOCK)
+        except OSError as e:
+            if e.errno != errno.ENXIO:
+                raise
+            print(f"{path}: waiting for a reader on the FIFO", file=sys.stderr, flush=True)
+            fd = os.open(path, os.O_WRONLY)
+        os.set_blocking(fd, True)
+        return os.fdopen(fd, "wb")
+    return open(path, "wb")
+
+
+def _write_through(tmp, path, kind) -> None:
+    """Copy the finished output ``tmp`` into the character device or FIFO ``path``."""
+    with open(tmp, "rb") as src, _open_stream(path, kind) as dst:
+        shutil.copyfileobj(src, dst, 1 << 20)
+
+
 @contextlib.contextmanager
 def atomic_output(path, inputs=(), directory: bool = False):
     """Context manager yielding a temporary path next to ``path``.
@@ -350,17 +429,20 @@ def atomic_output(path, inputs=(), directory: bool = False):
     renamed to ``path``; on any exception, KeyboardInterrupt and
     :class:`Terminated` included, it is removed and ``path`` is left as it was.
     ``path`` is checked first with :func:`check_output_path`; a folder output
-    may replace only an empty folder or one this project wrote.
+    may replace only an empty folder or one this project wrote.  When ``path``
+    is a character device or FIFO, the temporary lies in the system's temporary
+    folder and the finished output is copied into the node, which stays.
     """
     shown = os.fspath(path)
-    path = check_output_path(path, inputs)
+    path = check_output_path(path, inputs, directory)
     if directory:
         _check_replaceable(shown, path)
     elif os.path.isdir(path):
         raise BTFError(shown, "is a folder; choose another name for the output file")
+    stream = None if directory else special_output(path)
     install_signal_handlers()
-    parent = os.path.dirname(path)
-    base = os.path.basename(path)
+    parent = tempfile.gettempdir() if stream else os.path.dirname(path)
+    base = "pwt-mitsuba-stream" if stream else os.path.basename(path)
     try:
         with _signals_held(), _LOCK:   # no signal between creating and recording it
             if directory:
@@ -374,8 +456,18 @@ def atomic_output(path, inputs=(), directory: bool = False):
     ok = False
     try:
         yield tmp
+        check_output_path(path, inputs, directory)   # nothing became an input meanwhile
+        if stream:
+            if special_output(path) != stream:
+                raise BTFError(shown, f"was a {stream} and was replaced while the output "
+                                      f"was written; nothing was written to it")
+            try:
+                _write_through(tmp, path, stream)
+            finally:
+                _discard(tmp, False)
+            ok = True
+            return
         _default_mode(tmp, directory)
-        check_output_path(path, inputs)       # nothing became an input meanwhile
         if directory:
             _check_replaceable(shown, path)
             _mark(tmp)

@@ -23,11 +23,11 @@ Example
 -------
 >>> import os, tempfile
 >>> p = os.path.join(tempfile.mkdtemp(), "x.bin")
->>> write_container(p, b"EXAMPLE\\x00", 1, b"{}", [b"ab", b"cde"], 2)
+>>> size = write_container(p, b"EXAMPLE\\x00", 1, b"{}", [b"ab", b"cde"], 2)
 >>> r = ContainerReader(p, b"EXAMPLE\\x00", 1, "example file")
 >>> r.header_bytes, r.read_table(2), r.block(1)
 (b'{}', 2, b'cde')
->>> os.path.getsize(p) == file_bytes(2, [2, 3]) == fixed_bytes(2) + view_bytes(2) + view_bytes(3)
+>>> size == os.path.getsize(p) == file_bytes(2, [2, 3]) == fixed_bytes(2) + view_bytes(2) + view_bytes(3)
 True
 """
 
@@ -174,8 +174,9 @@ class ContainerReader:
 
 
 def write_container(path, magic: bytes, version: int, header_bytes: bytes, blocks,
-                    n_views: int, *, inputs=()) -> None:
-    """Write a container from its header and an iterable of ``n_views`` blocks (streamed).
+                    n_views: int, *, inputs=()) -> int:
+    """Write a container from its header and an iterable of ``n_views`` blocks (streamed);
+    returns its size in bytes.
 
     The file is written under a temporary name and renamed when complete;
     an exception raised while producing a block leaves nothing behind.
@@ -198,3 +199,6 @@ def write_container(path, magic: bytes, version: int, header_bytes: bytes, block
             f.seek(table_pos)
             f.write(table)
             f.write(struct.pack("<I", zlib.crc32(table)))
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+    return size

@@ -241,9 +241,8 @@ def write_pwt(path, header: dict, blocks, *, inputs=()) -> int:
     if header.get("kind") not in KINDS:
         raise BTFError(path, f"unknown .pwt kind {header.get('kind')!r}")
     hbytes = header_bytes(header)
-    write_container(path, MAGIC, VERSION, hbytes, blocks, len(header["view_dirs"]["theta"]),
-                    inputs=inputs)
-    return os.path.getsize(path)
+    return write_container(path, MAGIC, VERSION, hbytes, blocks,
+                           len(header["view_dirs"]["theta"]), inputs=inputs)
 
 
 # -- reader -----------------------------------------------------------------------

@@ -376,3 +376,210 @@ def test_atomic_output_on_a_worker_thread(tmp_path):
     assert open(tmp_path / "t.bin", "rb").read() == b"thread"
     assert len(errors) == 1 and "overwrite the input" in str(errors[0])
     assert inp.read_bytes() == b"input" and listing(tmp_path) == ["in.bin", "t.bin"]
+
+
+# -- outputs that are not regular files (issue 25) ---------------------------------------------
+def _null_device(folder):
+    """A character device node like /dev/null (major 1, minor 3) made in ``folder``; skips
+    where mknod is not permitted.  Never the real /dev/null."""
+    import stat
+    p = str(folder / "null")
+    try:
+        os.mknod(p, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    except (PermissionError, OSError) as e:
+        pytest.skip(f"cannot make a device node here: {e}")
+    return p
+
+
+def _node_ident(path):
+    st = os.lstat(path)
+    return st.st_ino, st.st_mode, st.st_rdev
+
+
+class _FifoReader:
+    """A FIFO in ``folder`` and a thread that reads all of it (what a pipeline's reader does)."""
+
+    def __init__(self, folder, name="fifo"):
+        self.path = str(folder / name)
+        os.mkfifo(self.path)
+        self.data = None
+        self.thread = threading.Thread(target=self._read, daemon=True)
+        self.thread.start()
+
+    def _read(self):
+        with open(self.path, "rb") as f:
+            self.data = f.read()
+
+    def join(self):
+        self.thread.join(60)
+        assert not self.thread.is_alive(), "the FIFO's reader never saw the end of the output"
+        return self.data
+
+
+@pytest.mark.parametrize("kind", ["pwt", "ptm-rgb", "pca"])
+def test_encode_onto_a_device_or_fifo_writes_through(tmp_path, capsys, kind):
+    src = str(tmp_path / "in.rbtf")
+    write_btf(small(), src)
+    ref = str(tmp_path / "ref.pwt")
+    args = ["--kind", kind, "--quiet"]
+    assert cli("encode", [src, "-o", ref, *args], capsys)[0] == 0
+    capsys.readouterr()
+    null = _null_device(tmp_path)
+    before = _node_ident(null)
+    rc, err = cli("encode", [src, "-o", null, *args], capsys)
+    assert rc == 0, err
+    assert _node_ident(null) == before                        # still the same device node
+    fifo = _FifoReader(tmp_path)
+    rc, err = cli("encode", [src, "-o", fifo.path, *args], capsys)
+    assert rc == 0, err
+    assert fifo.join() == open(ref, "rb").read()              # the same bytes as a file
+    assert os.path.exists(fifo.path) and not os.path.isfile(fifo.path)
+    assert listing(tmp_path) == ["fifo", "in.rbtf", "null", "ref.pwt"]
+
+
+def test_encode_reports_the_bytes_written_to_a_device(tmp_path, capsys):
+    src = str(tmp_path / "in.rbtf")
+    write_btf(small(), src)
+    null = _null_device(tmp_path)
+    from encoder.cli.encode import main
+    assert main([src, "-o", str(tmp_path / "a.pwt"), "--quiet", "--kind", "ptm-rgb"]) == 0
+    want = capsys.readouterr().out.split(":")[1]
+    assert main([src, "-o", null, "--quiet", "--kind", "ptm-rgb"]) == 0
+    got = capsys.readouterr().out.split(":")[1]
+    assert got == want and " 0 bytes" not in got
+
+
+def test_convert_and_synth_onto_a_device_or_fifo(tmp_path, capsys):
+    src = str(tmp_path / "in.rbtf")
+    write_btf(small(), src)
+    null = _null_device(tmp_path)
+    before = _node_ident(null)
+    rc, err = cli("convert", [src, "-o", null, "-q"], capsys)     # no extension, no --format
+    assert rc == 2 and err.strip() == (
+        f"error: {null}: is a device or FIFO without an extension: name the output format "
+        f"with --format (a folder format cannot be streamed)")
+    assert cli("convert", [src, "-o", null, "--format", "rawbtf", "-q"], capsys)[0] == 0
+    fifo = _FifoReader(tmp_path)
+    assert cli("convert", [src, "-o", fifo.path, "--format", "rawbtf", "-q"], capsys)[0] == 0
+    assert fifo.join() == open(src, "rb").read()
+    # synth: the default format is .rbtf; no contact sheet beside a device, no ".rbtf" added
+    rc, err = cli("synth", ["leather", "--size", "4", "--directions", "ubo81", "--spp", "1",
+                            "-o", null, "-q"], capsys)
+    assert rc == 0, err
+    assert _node_ident(null) == before
+    assert listing(tmp_path) == ["fifo", "in.rbtf", "null"]
+
+
+_PWT_SCENE = """<scene version="3.0.0">
+    <default name="btf" value="mat.pwt"/>
+    <integrator type="path"/>
+    <bsdf type="pwt" id="m"><string name="filename" value="$btf"/></bsdf>
+    <shape type="rectangle"><ref id="m"/></shape>
+    <emitter type="constant"/>
+    <sensor type="perspective">
+        <transform name="to_world"><lookat origin="0,0,3" target="0,0,0" up="0,1,0"/></transform>
+        <film type="hdrfilm"><integer name="width" value="4"/><integer name="height" value="4"/></film>
+    </sensor>
+</scene>
+"""
+
+
+def test_render_onto_a_device_writes_the_exr_only(tmp_path, capsys):
+    from encoder.ptm import encode_ptm
+    mat = tmp_path / "mat.pwt"
+    encode_ptm(small(), str(mat), kind="ptm-rgb", progress=False)
+    scene = tmp_path / "scene.xml"
+    scene.write_text(_PWT_SCENE)
+    null = _null_device(tmp_path)
+    rc, err = cli("render", [str(scene), "-D", f"btf={mat}", "--variant", "scalar_rgb",
+                             "-o", null], capsys)
+    assert rc == 0, err
+    assert listing(tmp_path) == ["mat.pwt", "null", "scene.xml"]   # no null.png beside it
+    fifo = _FifoReader(tmp_path, "img.exr")
+    assert cli("render", [str(scene), "-D", f"btf={mat}", "--variant", "scalar_rgb",
+                          "-o", fifo.path], capsys)[0] == 0
+    assert fifo.join()[:4] == b"\x76\x2f\x31\x01"                 # an OpenEXR stream
+    assert listing(tmp_path) == ["img.exr", "mat.pwt", "null", "scene.xml"]
+
+
+def test_report_outputs_onto_a_device_and_folder_outputs_refused(tmp_path, capsys):
+    from encoder.compare import compare
+    from encoder.demo import run_demo
+    from encoder.rd import rate_distortion
+    src = str(tmp_path / "in.rbtf")
+    write_btf(small(), src)
+    null = _null_device(tmp_path)
+    before = _node_ident(null)
+    scene = tmp_path / "scene.xml"
+    scene.write_text(_SCENE)
+    msg = f"{null}: is a character device, not a folder; choose another name for the output folder"
+    with pytest.raises(BTFError) as e:
+        compare(src, str(scene), null, quiet=True)
+    assert str(e.value) == msg
+    with pytest.raises(BTFError) as e:
+        run_demo(null, quiet=True)
+    assert str(e.value) == msg
+    with pytest.raises(BTFError) as e:
+        rate_distortion(open_btf(src), ratios=[0.25], workdir=null)
+    assert str(e.value) == msg
+    # pwt-rd: the plot to a file, both reports discarded into the same device
+    rc, err = cli("rd", [src, "-o", str(tmp_path / "rd.png"), "--json", null, "--md", null,
+                         "--ratios", "0.5", "--no-dfmf", "--components", "2", "-q"], capsys)
+    assert rc == 0, err
+    assert _node_ident(null) == before
+    assert listing(tmp_path) == ["in.rbtf", "null", "rd.png", "scene.xml"]
+
+
+def test_block_devices_sockets_and_vanished_nodes_are_refused(tmp_path, monkeypatch):
+    import socket
+    import stat
+    import tempfile
+    tmpdir = tmp_path / "tmpdir"             # where a streamed output's temporary goes
+    tmpdir.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmpdir))
+    blk = str(tmp_path / "disk")
+    try:      # a local-use major number: no driver behind it, so nothing could be written
+        os.mknod(blk, stat.S_IFBLK | 0o600, os.makedev(240, 0))
+    except (PermissionError, OSError):
+        blk = None
+    sock = str(tmp_path / "sock")
+    s = socket.socket(socket.AF_UNIX)
+    s.bind(sock)
+    try:
+        for p, kind in ((blk, "block device"), (sock, "socket")):
+            if p is None:
+                continue
+            before = _node_ident(p)
+            with pytest.raises(BTFError) as e:
+                with atomic_output(p) as tmp:
+                    open(tmp, "wb").write(b"x")
+            assert str(e.value) == (f"{p}: is a {kind}; outputs go to a regular file, a "
+                                    f"character device (e.g. /dev/null) or a FIFO; choose "
+                                    f"another name")
+            assert _node_ident(p) == before
+            with pytest.raises(BTFError, match=f"is a {kind}, not a folder"):
+                with atomic_output(p, directory=True):
+                    pass
+    finally:
+        s.close()
+    # a device replaced by a regular file while the output was written: nothing written
+    null = _null_device(tmp_path)
+    with pytest.raises(BTFError, match="was a character device and was replaced"):
+        with atomic_output(null) as tmp:
+            open(tmp, "wb").write(b"new")
+            os.remove(null)
+            open(null, "wb").write(b"user data")
+    assert open(null, "rb").read() == b"user data"
+    # a symlink to a device is replaced by the output, as any symlink (the device stays)
+    (tmp_path / "sub").mkdir()
+    null2 = _null_device(tmp_path / "sub")
+    link = tmp_path / "link"
+    link.symlink_to(null2)
+    with atomic_output(str(link)) as tmp:
+        open(tmp, "wb").write(b"out")
+    assert not os.path.islink(link) and open(link, "rb").read() == b"out"
+    assert atomic.special_output(null2) == "character device"
+    with atomic_output(null2) as tmp:
+        assert os.path.dirname(tmp) == str(tmpdir)
+        open(tmp, "wb").write(b"discarded")
+    assert os.listdir(tmpdir) == []          # no temporary left, written through or refused

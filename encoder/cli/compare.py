@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from encoder.cli.common import planes_arg, run
+from encoder.cli.common import add_debug, apply_debug, planes_arg, run
 from encoder.compare import compare
 from encoder.render import parse_defines
 
@@ -46,11 +46,13 @@ def _parser():
                    help="extra scene parameter (e.g. -D width=640)")
     p.add_argument("-o", "--output", required=True, help="report folder")
     p.add_argument("-q", "--quiet", action="store_true")
+    add_debug(p)
     return p
 
 
 def _main(argv):
     a = _parser().parse_args(argv)
+    apply_debug(a)
     params = parse_defines(a.defines)
     if a.filter_type is not None:
         params["filter_type"] = a.filter_type

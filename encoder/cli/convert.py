@@ -10,10 +10,12 @@ holding NaN or Inf is refused (the error names view, light and texel) unless
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from encoder.cli.common import run
-from pwt_mitsuba.atomic import check_output_path
+from pwt_mitsuba.atomic import check_output_path, is_stream_output
+from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf, registry, write_btf
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.sanitize import SanitizedBTF
@@ -49,6 +51,9 @@ def _main(argv):
     a = _parser().parse_args(argv)
     opts = {k: getattr(a, attr) for attr, k in _OPTIONS.items() if getattr(a, attr) is not None}
     check_output_path(a.output, inputs=[a.input])
+    if is_stream_output(a.output) and not a.format and not os.path.splitext(a.output)[1]:
+        raise BTFError(a.output, "is a device or FIFO without an extension: name the output "
+                                 "format with --format (a folder format cannot be streamed)")
     with open_btf(a.input) as btf:
         fmt = registry.for_output(a.output, a.format)
         prog = Progress(btf.n_views, f"{fmt.name}: views", enabled=not a.quiet)

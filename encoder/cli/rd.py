@@ -19,7 +19,7 @@ import os
 import sys
 
 from encoder.cli.common import run
-from pwt_mitsuba.atomic import atomic_output, check_output_path
+from pwt_mitsuba.atomic import atomic_output, check_output_path, is_stream_output
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.wavelets import WAVELETS
@@ -67,13 +67,14 @@ def _main(argv):
     outs = [o for o in (a.output, a.json, a.md) if o]
     for out in outs:
         check_output_path(out, inputs=[a.input])
-    if len({os.path.abspath(o) for o in outs}) < len(outs):
+    files = [os.path.abspath(o) for o in outs if not is_stream_output(o)]   # /dev/null twice is fine
+    if len(set(files)) < len(files):
         raise BTFError(outs[-1], "the plot, --json and --md outputs must be different files")
     btf = open_btf(a.input)
     for out in outs:
         check_output_path(out)                    # against what the input opened
     if a.keep:
-        check_output_path(a.keep, inputs=[a.input])
+        check_output_path(a.keep, inputs=[a.input], directory=True)
     log = None if a.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     opts = {"max_degree": a.max_degree}
     if a.depth is not None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from encoder.cli.common import run
+from encoder.cli.common import add_debug, apply_debug, run
 from encoder.render import (image_paths, load_scene, parse_defines, render, save_image,
                             scene_inputs)
 
@@ -32,11 +32,13 @@ def _parser():
                         "(-D sampling=...; the scenes in scenes/ default to btf)")
     p.add_argument("--exposure", type=float, default=1.0, help="PNG exposure multiplier")
     p.add_argument("-o", "--output", required=True, help="output EXR path")
+    add_debug(p)
     return p
 
 
 def _main(argv):
     a = _parser().parse_args(argv)
+    apply_debug(a)
     if a.spp is not None and a.spp <= 0:
         raise SystemExit("pwt-render: --spp must be positive")
     params = parse_defines(a.defines)
@@ -47,7 +49,7 @@ def _main(argv):
     inputs = scene_inputs(a.scene, params)         # the scene and the files it names
     image_paths(a.output, inputs=inputs)           # refused before the render, not after
     scene = load_scene(a.scene, params, a.variant)
-    img, secs = render(scene, a.spp, a.seed)
+    img, secs = render(scene, a.spp, a.seed, path=a.scene)
     paths = save_image(img, a.output, exposure=a.exposure, inputs=inputs)
     print(f"rendered {a.scene} in {secs:.2f} s -> {', '.join(paths)}")
     return 0

@@ -22,7 +22,7 @@ import sys
 import time
 
 from encoder.cli.common import protect_inputs, run
-from pwt_mitsuba.atomic import check_output_path
+from pwt_mitsuba.atomic import check_output_path, is_stream_output, special_output
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import registry, write_btf
@@ -117,10 +117,16 @@ def _main(argv):
         return 0
     if not a.output:
         raise BTFError(None, "-o/--output is required")
+    stream = is_stream_output(a.output)       # -o /dev/null or a FIFO: written through
     if not a.format and not os.path.splitext(a.output)[1]:
-        a.output += ".rbtf"  # the raw-BTF container is the default output
+        if special_output(a.output) is None:
+            a.output += ".rbtf"  # the raw-BTF container is the default output
+        else:
+            a.format = "rawbtf"
     fmt = registry.for_output(a.output, a.format)
     contact = f"{a.output}.contact.png"
+    if stream:
+        a.no_contact = True                    # nothing lies beside a device or FIFO
     inputs = [p for p in (a.height, a.albedo, a.directions, a.light_directions)
               if p and os.path.exists(p)]     # the files read (a direction set may be a name)
     protect_inputs(*inputs)
