@@ -28,22 +28,22 @@ def plane_levels(path):
     from pwt_mitsuba import wavelets
     from pwt_mitsuba.pwtfile import open_pwt
     with open_pwt(path) as f:
-        if f.kind != "pwt":
-            raise SystemExit(f"{path}: a {f.kind} file has no subbands")
-        d, paths = f.depth, wavelets.subband_paths(f.depth)
+        if f.kind.name != "pwt":
+            raise SystemExit(f"{path}: a {f.kind.name} file has no subbands")
+        d, paths = f.kind.depth, wavelets.subband_paths(f.kind.depth)
 
         def need(p):                      # finest level with a detail step
             return next((j for j, ch in enumerate(p) if ch != "a"), d)
         hist, split, full = collections.Counter(), 0, 0
         for i in range(f.n_views):
             lvl = {}
-            for plane, sb in f.stored_bands(i):
+            for plane, sb in f.kind.stored_bands(i):
                 lvl[plane] = min(lvl.get(plane, d), need(paths[sb]))
             for l in lvl.values():
                 hist[l] += 1
                 split += (f.width * f.height) >> (2 * l)
             full += len(lvl) * f.width * f.height
-        return dict(sorted(hist.items())), split / max(full, 1), f.wavelet, d
+        return dict(sorted(hist.items())), split / max(full, 1), f.kind.wavelet, d
 
 
 def main(argv=None):

@@ -244,7 +244,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         if bsdf_type == "pwt":
             from pwt_mitsuba.pwtfile import open_pwt
             with open_pwt(path) as f:
-                entry["kind"] = f.kind
+                entry["kind"] = f.kind.name
                 entry["bytes"] = f.bytes_on_disk
                 _log(f"  BTF-space error of {name}", quiet)
                 ev = evaluate(ref, f)

@@ -24,7 +24,7 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.pwtfile import monomial_rows
+from pwt_mitsuba.kinds import monomial_rows
 
 from .fit import light_basis, rows_tensor
 

@@ -95,7 +95,7 @@ def evaluate(reference: BTF, compressed: BTF, *, lights: Directions | None = Non
     raw16 = 2 * 3 * texels * reference.n_lights * reference.n_views
     ptm = 18 * texels * reference.n_views
     out = {"reference": reference.path, "compressed": compressed.path,
-           "kind": getattr(compressed, "kind", compressed.format),
+           "kind": getattr(getattr(compressed, "kind", None), "name", compressed.format),
            "rmse": math.sqrt(mse), "mse": mse, "psnr": _psnr(peak, mse), "peak": peak,
            "bytes": size, "raw_float16_bytes": raw16, "ptm_rgb_bytes": ptm,
            "ratio_vs_raw_float16": (raw16 / size) if size else None,
@@ -152,15 +152,15 @@ def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=Fals
     h = template.header
     with tempfile.TemporaryDirectory(prefix="pwt-holdout-") as d:
         out = os.path.join(d, "holdout.pwt")
-        if template.kind == "pwt":
+        if template.kind.name == "pwt":
             k = int(h.get("pca_max", 0))
             basis = h.get("basis_mode") or ("auto" if k else "poly")
             encode_pwt(sub, out, target=Target("size", template.bytes_on_disk),
                        wavelet=h["wavelet"], depth=h["depth"], max_degree=h["max_degree"],
                        bits=h["bits"], basis=basis, pca_components=max(k, 1),
                        progress=progress)
-        elif template.kind in ("ptm-rgb", "ptm-lrgb"):
-            encode_ptm(sub, out, kind=template.kind, progress=progress)
+        elif template.kind.name in ("ptm-rgb", "ptm-lrgb"):
+            encode_ptm(sub, out, kind=template.kind.name, progress=progress)
         else:
             encode_pca(sub, out, components=h["components"], progress=progress)
         enc = open_pwt(out)

@@ -41,7 +41,7 @@ from pwt_mitsuba import compute as C
 from pwt_mitsuba import linalg
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.pwtfile import monomial_exponents, monomial_rows, n_monomials, ptm_rows
+from pwt_mitsuba.kinds import monomial_exponents, monomial_rows, n_monomials, ptm_rows
 
 __all__ = ["LightBasis", "light_basis", "ptm_pinv", "ptm_design", "fit_view", "rows_tensor"]
 

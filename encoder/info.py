@@ -61,11 +61,11 @@ def subband_bases(btf) -> list:
     channels (``"poly<d>"``, ``"pca<k>"`` or ``"pruned"``).
     """
     from pwt_mitsuba.wavelets import subband_paths
-    paths = subband_paths(btf.depth)
+    paths = subband_paths(btf.kind.depth)
     out = []
     for i in range(btf.n_views):
-        b = btf.bases(i)
-        k, _ = btf.pca_functions(i)
+        b = btf.kind.bases(i)
+        k, _ = btf.kind.pca_functions(i)
         counts = {"poly": 0, "pca": 0, "pruned": 0}
         for x in b:
             counts["pca" if x.startswith("pca") else ("poly" if x.startswith("poly")
@@ -90,7 +90,7 @@ def render_planes(btf, bases=None) -> dict:
     dmax, tmax = channel_maxima(
         [int(x[4:]) if x.startswith("poly") else -1 for x in labels],
         [int(x[3:]) if x.startswith("pca") else 0 for x in labels])
-    return {"planes": count_planes(btf.cum, (dmax, tmax)), "max_degree": dmax,
+    return {"planes": count_planes(btf.kind.cum, (dmax, tmax)), "max_degree": dmax,
             "principal": tmax}
 
 
@@ -103,7 +103,7 @@ def describe(path, *, with_range: bool = True, progress: bool = False,
     """
     with open_btf(path) as btf:
         s = btf.summary()
-        if with_bases and getattr(btf, "kind", None) == "pwt":
+        if with_bases and getattr(getattr(btf, "kind", None), "name", None) == "pwt":
             s["subband_bases"] = subband_bases(btf)
             s["render_planes"] = render_planes(btf, s["subband_bases"])
         s["bytes"] = bytes_on_disk(path)

@@ -36,9 +36,9 @@ from pwt_mitsuba import linalg
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.container import view_bytes
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.kinds import PCAKind
+from pwt_mitsuba.kinds import PCAKind, pca_block, pca_header
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import pca_block, pca_header, write_pwt
+from pwt_mitsuba.pwtfile import write_pwt
 from pwt_mitsuba.sampling import light_table
 
 __all__ = ["encode_pca", "pca_view_block", "pca_bytes", "top_eigvecs"]

@@ -44,7 +44,8 @@ from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.container import fixed_bytes
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import header_bytes, ptm_block, ptm_header, write_pwt
+from pwt_mitsuba.kinds import ptm_block, ptm_header
+from pwt_mitsuba.pwtfile import header_bytes, write_pwt
 from pwt_mitsuba.sampling import light_table
 
 from .fit import fit_view, ptm_design, ptm_pinv

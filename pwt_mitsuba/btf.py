@@ -17,6 +17,11 @@ Data layout of :meth:`BTF.view` -- a float32 tensor ``[n_lights, height, width, 
   irradiance measured perpendicular to the light, so when
   :attr:`BTF.cosine_included` is true it already contains cos(theta_light).
 
+Two helpers on view tensors live here because :class:`BTF` uses them:
+:func:`gather_texels` (a few texels of a view, for :meth:`BTF.texels`) and
+:func:`describe_nonfinite` (where the first NaN / Inf of a view is, the message of
+:meth:`BTF.view`'s error; :mod:`pwt_mitsuba.sanitize` re-exports it).
+
 Example
 -------
 >>> from pwt_mitsuba.directions import Directions
@@ -32,13 +37,59 @@ from __future__ import annotations
 import abc
 import os
 
+import drjit as dr
+
 from . import compute as C
 from .directions import Directions
 from .errors import BTFError
 
-__all__ = ["BTF", "FunctionBTF", "TensorBTF"]
+__all__ = ["BTF", "FunctionBTF", "TensorBTF", "gather_texels", "count_nonfinite",
+           "first_nonfinite", "describe_nonfinite"]
 
 
+# -- helpers on view tensors ---------------------------------------------------------
+def gather_texels(view, index: list):
+    """Texels ``index`` (flat ``y * W + x``) of a view tensor ``[n_lights, H, W, 3]``:
+    a tensor ``[n_lights, len(index), 3]``."""
+    nl, h, w, c = view.shape
+    s = len(index)
+    lane = dr.arange(C.UInt32, nl * s * c)
+    texel = dr.gather(C.UInt32, C.UInt32(index), (lane // c) % s)
+    src = ((lane // (s * c)) * (h * w) + texel) * c + lane % c
+    return C.TensorXf(dr.gather(C.Float, view.array, src), shape=(nl, s, c))
+
+
+def count_nonfinite(t) -> int:
+    """Number of NaN / Inf elements of tensor ``t``."""
+    if dr.width(t.array) == 0:
+        return 0
+    return int(dr.count(~dr.isfinite(t.array))[0])
+
+
+def first_nonfinite(t):
+    """Flat index of the first NaN / Inf element of ``t``, or ``None``."""
+    bad = ~dr.isfinite(t.array)
+    idx = dr.compress(bad)
+    if dr.width(idx) == 0:
+        return None
+    return int(idx[0])
+
+
+def describe_nonfinite(btf: BTF, i: int, t) -> str:
+    """Problem text for view ``i`` of ``btf`` (tensor ``t`` [lights, H, W, 3]) holding NaN/Inf."""
+    n = count_nonfinite(t)
+    k = first_nonfinite(t)
+    vd, ld = btf.view_dirs, btf.light_dirs
+    where = f"view {i} (theta={vd.theta[i]:g}, phi={vd.phi[i]:g}) holds {n} NaN or Inf value(s)"
+    if k is None or len(t.shape) != 4:
+        return where
+    _, h, w, c = t.shape
+    ch, x, y, li = k % c, (k // c) % w, (k // (c * w)) % h, k // (c * w * h)
+    return (f"{where}; the first at light {li} (theta={ld.theta[li]:g}, phi={ld.phi[li]:g}), "
+            f"texel x={x}, y={y}, channel {ch}")
+
+
+# -- the model ------------------------------------------------------------------------
 class BTF(abc.ABC):
     """Abstract BTF: metadata plus per-view decoding.
 
@@ -93,7 +144,6 @@ class BTF(abc.ABC):
             raise BTFError(self.path, f"view {i} decodes to shape {tuple(t.shape)}, "
                                       f"expected {self.view_shape}")
         if check_finite and not C.all_finite(t):
-            from .sanitize import describe_nonfinite   # names view, light, texel, channel
             raise BTFError(self.path, describe_nonfinite(self, i, t))
         return t
 
@@ -111,7 +161,6 @@ class BTF(abc.ABC):
         This default decodes the view; readers that can read a few texels for less
         (UBO2014 factors) override it.  Used by :mod:`pwt_mitsuba.sampling`.
         """
-        from .sampling import gather_texels
         return gather_texels(self.view(i), index)
 
     def views(self):

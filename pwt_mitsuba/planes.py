@@ -17,7 +17,7 @@ reconstructed: the inverse transform precomputed on the polynomial
 coefficients) as a compute-backend tensor ``[n_planes, H, W]``, which is what
 the ``pwt`` plugin turns into mipmapped textures.
 
-Every function here asks the file's kind (:mod:`pwt_mitsuba.kinds`, ``f.spec``):
+Every function here asks the file's kind (:mod:`pwt_mitsuba.kinds`, ``f.kind``):
 a new kind only has to implement ``plane_layout``, ``view_planes`` and
 ``tabulated_functions`` there.
 
@@ -46,7 +46,7 @@ def plane_layout(f) -> dict:
     function 0 is the mean (b_0 = 1); for ``pwt`` the ``n_basis`` polynomials
     come first, then the file's ``pca_max`` tabulated functions (per view).
     """
-    return f.spec.plane_layout()
+    return f.kind.plane_layout()
 
 
 def view_planes(f, i: int):
@@ -55,7 +55,7 @@ def view_planes(f, i: int):
     Plane order: basis function major, colour channel minor (``k * n_colour + j``).
     """
     try:
-        return f.spec.view_planes(f, i)
+        return f.kind.view_planes(i)
     except (struct.error, ValueError) as e:
         raise BTFError(f.path, f"view {i} block is malformed ({e})") from None
 
@@ -67,9 +67,9 @@ def tabulated_functions(f, i: int) -> tuple:
     the view's principal light functions, padded with zeros to the file's
     ``pca_max``; other kinds: ``(0, [])``.
     """
-    return f.spec.tabulated_functions(f, i)
+    return f.kind.tabulated_functions(i)
 
 
 def pca_weights(f, i: int) -> list:
     """PCA only: the per-light weights of view ``i``, flat ``[light][K]``."""
-    return f.spec.weights(f._block(i))
+    return f.kind.weights(f.kind.payload(i))

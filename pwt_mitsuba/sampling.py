@@ -64,11 +64,12 @@ import math
 import drjit as dr
 
 from . import compute as C
+from .btf import gather_texels
 from .errors import BTFError
 from .progress import Progress
 
 __all__ = ["SUBSET_SIDE", "GRID_RES", "Q_MAX", "Q_STEPS", "DEFINITION", "LUMINANCE", "SamplingTable", "texel_subset",
-           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions", "table_bytes",
+           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions",
            "view_row"]
 
 #: the texel subset is a regular grid of at most this many texels per side
@@ -101,17 +102,6 @@ def texel_subset(height: int, width: int, side: int = SUBSET_SIDE) -> list:
     ys = [((2 * j + 1) * height) // (2 * ny) for j in range(ny)]
     xs = [((2 * i + 1) * width) // (2 * nx) for i in range(nx)]
     return [y * width + x for y in ys for x in xs]
-
-
-def gather_texels(view, index: list):
-    """Texels ``index`` (flat ``y * W + x``) of a view tensor ``[n_lights, H, W, 3]``:
-    a tensor ``[n_lights, len(index), 3]``."""
-    nl, h, w, c = view.shape
-    s = len(index)
-    lane = dr.arange(C.UInt32, nl * s * c)
-    texel = dr.gather(C.UInt32, C.UInt32(index), (lane // c) % s)
-    src = ((lane // (s * c)) * (h * w) + texel) * c + lane % c
-    return C.TensorXf(dr.gather(C.Float, view.array, src), shape=(nl, s, c))
 
 
 def light_divisors(lights, cosine_included: bool) -> list:
@@ -294,15 +284,6 @@ def _cosine_hemisphere(s: float, t: float):
         r, phi = y, math.pi / 2 - (math.pi / 4) * (x / y)
     px, py = r * math.cos(phi), r * math.sin(phi)
     return px, py, math.sqrt(max(1.0 - (px * px + py * py), 0.0))
-
-
-def table_bytes(table) -> int:
-    """Bytes ``table`` adds to a ``.pwt`` header (its JSON, zlib-compressed as the header
-    is; 0 for None) -- an estimate within a few bytes of the header's growth."""
-    if table is None:
-        return 0
-    from .pwtfile import header_bytes
-    return len(header_bytes({"sampling": table.to_json()}))
 
 
 def light_table(btf, progress: bool = True) -> SamplingTable:

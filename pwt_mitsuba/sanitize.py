@@ -2,8 +2,8 @@
 
 Readers reject a view holding NaN or Inf (:meth:`pwt_mitsuba.btf.BTF.view`
 raises a :class:`~pwt_mitsuba.errors.BTFError` whose message comes from
-:func:`describe_nonfinite`: the file, the view, and the light, texel and
-channel of the first bad value).  :class:`SanitizedBTF` -- the ``--sanitize``
+:func:`describe_nonfinite`, defined in :mod:`pwt_mitsuba.btf` and re-exported here:
+the file, the view, and the light, texel and channel of the first bad value).  :class:`SanitizedBTF` -- the ``--sanitize``
 option of ``pwt-convert`` and ``pwt-encode`` -- instead replaces every
 non-finite value by 0 and counts them per view.
 
@@ -37,39 +37,9 @@ from __future__ import annotations
 import drjit as dr
 
 from . import compute as C
-from .btf import BTF
+from .btf import BTF, count_nonfinite, describe_nonfinite, first_nonfinite  # noqa: F401
 
 __all__ = ["SanitizedBTF", "count_nonfinite", "first_nonfinite", "describe_nonfinite"]
-
-
-def count_nonfinite(t) -> int:
-    """Number of NaN / Inf elements of tensor ``t``."""
-    if dr.width(t.array) == 0:
-        return 0
-    return int(dr.count(~dr.isfinite(t.array))[0])
-
-
-def first_nonfinite(t):
-    """Flat index of the first NaN / Inf element of ``t``, or ``None``."""
-    bad = ~dr.isfinite(t.array)
-    idx = dr.compress(bad)
-    if dr.width(idx) == 0:
-        return None
-    return int(idx[0])
-
-
-def describe_nonfinite(btf: BTF, i: int, t) -> str:
-    """Problem text for view ``i`` of ``btf`` (tensor ``t`` [lights, H, W, 3]) holding NaN/Inf."""
-    n = count_nonfinite(t)
-    k = first_nonfinite(t)
-    vd, ld = btf.view_dirs, btf.light_dirs
-    where = f"view {i} (theta={vd.theta[i]:g}, phi={vd.phi[i]:g}) holds {n} NaN or Inf value(s)"
-    if k is None or len(t.shape) != 4:
-        return where
-    _, h, w, c = t.shape
-    ch, x, y, li = k % c, (k // c) % w, (k // (c * w)) % h, k // (c * w * h)
-    return (f"{where}; the first at light {li} (theta={ld.theta[li]:g}, phi={ld.phi[li]:g}), "
-            f"texel x={x}, y={y}, channel {ch}")
 
 
 class SanitizedBTF(BTF):

@@ -59,7 +59,7 @@ def low_rank_btf(size=16, rank=3, rings=RINGS, n_views=3):
 
 
 def _bases(f):
-    return [b for i in range(f.n_views) for b in f.bases(i)]
+    return [b for i in range(f.n_views) for b in f.kind.bases(i)]
 
 
 def test_pca_recovers_a_low_rank_light_basis(tmp_path):
@@ -99,7 +99,7 @@ def test_auto_picks_polynomials_for_polynomial_data(tmp_path):
     used = _bases(f)
     assert rep["basis_use"]["pca"] == 0 and not any(x.startswith("pca") for x in used)
     assert sum(x.startswith("poly") for x in used) > 0
-    assert all(f.pca_functions(i)[0] == 0 for i in range(f.n_views))  # no functions stored
+    assert all(f.kind.pca_functions(i)[0] == 0 for i in range(f.n_views))  # no functions stored
 
 
 def test_auto_beats_poly_on_glossy_data_and_poly_mode_has_no_tables(tmp_path):
@@ -113,7 +113,7 @@ def test_auto_beats_poly_on_glossy_data_and_poly_mode_has_no_tables(tmp_path):
         res[basis] = evaluate(b, open_pwt(out))["rmse"]
     assert res["auto"] < 0.5 * res["poly"], res          # measured: 0.0118 vs 0.0325
     f = open_pwt(tmp_path / "poly.pwt")
-    assert f.pca_max == 0 and f.header["basis_mode"] == "poly"
+    assert f.kind.pca_max == 0 and f.header["basis_mode"] == "poly"
 
 
 def test_stopping_criteria_hold_with_tabulated_bases(tmp_path):
@@ -136,7 +136,7 @@ def test_stopping_criteria_hold_with_tabulated_bases(tmp_path):
 def test_version1_file_still_loads():
     ref = json.load(open(os.path.join(DATA, "v1-leather16-fast13.json")))
     f = open_pwt(os.path.join(DATA, ref["file"]))
-    assert f.summary()["format_version"] == 1 and f.pca_max == 0
+    assert f.summary()["format_version"] == 1 and f.kind.pca_max == 0
     v = f.view(ref["view"]).array
     assert abs(float(dr.sum(v)[0]) - ref["measured_sum"]) < 1e-3
     assert abs(float(dr.sum(v * v)[0]) - ref["measured_sumsq"]) < 1e-4
@@ -144,7 +144,7 @@ def test_version1_file_still_loads():
     assert abs(float(dr.sum(e.array)[0]) - ref["probe_sum"]) < 1e-3
     for a, b in zip(e.array[:6], ref["probe_first"]):
         assert abs(float(a) - b) < 1e-5
-    assert all(x.startswith("poly") or x == "pruned" for x in f.bases(0))
+    assert all(x.startswith("poly") or x == "pruned" for x in f.kind.bases(0))
 
 
 def test_corrupt_basis_table_is_reported(tmp_path):
@@ -153,18 +153,18 @@ def test_corrupt_basis_table_is_reported(tmp_path):
     encode_pwt(b, out, target=Target("ratio", 0.5), basis="pca", pca_components=3, depth=1,
                progress=False)
     f = open_pwt(out)
-    blob = f._block(0)
+    blob = f.kind.payload(0)
     n3 = 4 * 3
     bad = bytearray(blob)
     bad[n3] = 9                      # subband 0 channel 0 claims 9 functions of at most 3
     with pytest.raises(BTFError, match="tabulated functions"):
-        f._pwt_tables(0, bytes(bad))
+        f.kind.tables(0, bytes(bad))
     bad = bytearray(blob)
     bad[2 * n3] = 200                # more functions than the header's pca_max
     with pytest.raises(BTFError, match="header allows"):
-        f._pwt_tables(0, bytes(bad))
+        f.kind.tables(0, bytes(bad))
     with pytest.raises(BTFError, match="too short"):
-        f._pwt_tables(0, bytes(blob[:2 * n3 + 5]))
+        f.kind.tables(0, bytes(blob[:2 * n3 + 5]))
 
 
 def test_info_reports_bases_per_subband(tmp_path, capsys):

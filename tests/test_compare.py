@@ -91,7 +91,7 @@ def test_compare_passes_the_render_budget_to_the_encoder(tiny, tmp_path):
     with open_pwt(methods["pwt"]) as f:
         assert render_planes(f)["planes"] <= 3
     with open_pwt(tmp_path / "ptm.pwt") as f:
-        assert f.kind == "ptm-rgb"
+        assert f.kind.name == "ptm-rgb"
 
 
 # -- the DFMF row ----------------------------------------------------------------------------

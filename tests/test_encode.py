@@ -106,11 +106,11 @@ def test_quantisation_error_within_bound(tmp_path):
     cw = C.to_numpy(enc.store.get(0))[:lay.view_elements].reshape(lay.n_poly * 3,
                                                                    lay.n_subbands, -1)
     from pwt_mitsuba import wavelets as W
-    dec = f.coefficients(0)                                # [n_poly, 3, H, W] opponent
+    dec = f.kind.coefficients(0)                         # [n_poly, 3, H, W] opponent
     dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(lay.n_poly * 3, 16, 16, 1)),
                                    "haar", 2)).reshape(lay.n_poly * 3, lay.n_subbands, -1)
-    degs = f.degrees(0)
-    steps = [f.step * m for m in f.subband_scale]
+    degs = f.kind.degrees(0)
+    steps = [f.kind.step * m for m in f.kind.subband_scale]
     checked = 0
     for s in range(lay.n_subbands):
         for ch in range(3):

@@ -60,7 +60,7 @@ import pytest
 
 from conftest import join_container, split_container
 from pwt_mitsuba import compute as C
-from pwt_mitsuba import pwtfile
+from pwt_mitsuba import kinds, pwtfile
 from pwt_mitsuba.btf import FunctionBTF
 from pwt_mitsuba.container import VIEW_ENTRY_BYTES, table_offset
 from pwt_mitsuba.directions import Directions
@@ -696,7 +696,7 @@ def test_pwt_that_claims_a_huge_image_is_refused(seeds, scratch):
     seed = seeds["pwt"]
     version, h, _, blocks = _parse_crc(seed, seed.data)
     h.update(width=1 << 14, height=1 << 14)
-    pruned = pwtfile.pwt_block(bytes([0xFF]) * (3 * 4 ** h["depth"]), b"")
+    pruned = kinds.pwt_block(bytes([0xFF]) * (3 * 4 ** h["depth"]), b"")
     data = _build_crc(seed, version, json.dumps(h).encode(), [pruned] * len(blocks))
     fd, p = tempfile.mkstemp(prefix="huge-", dir=scratch)
     with os.fdopen(fd, "wb") as f:
@@ -806,11 +806,11 @@ def _a_pwt_header_bomb(seeds, folder):
 def _a_pwt_huge_texels(seeds, folder):
     """32768 x 32768 texels, one light, every subband pruned: 301 bytes."""
     d = Directions((0.0,), (0.0,))
-    h = pwtfile.pwt_header(name="huge", width=1 << 15, height=1 << 15, view_dirs=d, light_dirs=d,
+    h = kinds.pwt_header(name="huge", width=1 << 15, height=1 << 15, view_dirs=d, light_dirs=d,
                            wavelet="haar", depth=0, max_degree=0, basis=[[1.0]], shells=[1],
                            step=1.0, subband_scale=[1.0], bits=8)
     p = os.path.join(folder, "huge-texels.pwt")
-    pwtfile.write_pwt(p, h, [pwtfile.pwt_block(bytes([0xFF] * 3), b"")])
+    pwtfile.write_pwt(p, h, [kinds.pwt_block(bytes([0xFF] * 3), b"")])
     return p
 
 

@@ -20,19 +20,15 @@ from pwt_mitsuba.container import (
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.planes import plane_layout, tabulated_functions, view_planes
-from pwt_mitsuba.pwtfile import (
-    MAGIC,
-    VERSION,
-    header_bytes,
-    open_pwt,
+from pwt_mitsuba.kinds import (
     pca_block,
     pca_header,
     ptm_block,
     ptm_header,
     pwt_block,
     pwt_header,
-    write_pwt,
 )
+from pwt_mitsuba.pwtfile import MAGIC, VERSION, header_bytes, open_pwt, write_pwt
 
 W, H = 4, 2
 DIRS = Directions.from_rings(((0.0, 1, 0.0), (30.0, 4, 0.0), (60.0, 4, 45.0)))
@@ -48,7 +44,7 @@ def _write(tmp_path, name, hdr, blocks):
 
 
 def _files(tmp_path):
-    """One small file of each kind, written with the pwtfile writers."""
+    """One small file of each kind, written with the kinds' writers."""
     hw = W * H
     common = dict(width=W, height=H, view_dirs=DIRS, light_dirs=DIRS)
     out = {}
@@ -91,7 +87,7 @@ def test_kind_classes_and_names():
                           ("pca", 2 + 1, 3, 9)])
 def test_plane_layout(files, kind, n_basis, n_colour, n_planes):
     f = open_pwt(files[kind])
-    assert isinstance(f.spec, kinds.KIND_CLASSES[kind])
+    assert isinstance(f.kind, kinds.KIND_CLASSES[kind]) and f.kind.name == kind
     lay = plane_layout(f)
     assert lay == {"kind": kind, "n_basis": n_basis, "n_colour": n_colour, "n_planes": n_planes}
     assert view_planes(f, 1).shape == (n_planes, H, W)
@@ -108,19 +104,23 @@ def test_ptm_planes_decode_scale_bias(files):
     t = C.to_numpy(view_planes(f, 0).array).reshape(9, hw)
     assert t[2, 1] == pytest.approx(0.01 * (1 * 6 + 2 - 3), rel=1e-5)
     assert t[6 + 1, 3] == pytest.approx((100 + 3 * 3 + 1) * 2.0 / 255, rel=1e-5)
-    assert f.spec.always_stored == (6, 7, 8)
+    assert f.kind.always_stored == (6, 7, 8)
 
 
-def test_header_fields_read_as_the_files(files):
+def test_header_fields_are_the_kinds(files):
     f = open_pwt(files["pwt"])
-    assert (f.depth, f.max_degree, f.pca_max, f.n_funcs, f.cum) == (0, 1, 1, 4, [0, 1, 3])
-    assert f.basis == T and f.spec.render_wavelet == "haar"
+    k = f.kind
+    assert (k.depth, k.max_degree, k.pca_max, k.n_funcs, k.cum) == (0, 1, 1, 4, [0, 1, 3])
+    assert k.basis == T and k.render_wavelet == "haar"
     assert f.summary()["pca_max"] == 1
     p = open_pwt(files["pca"])
-    assert p.components == 2 and p.fixed_size == kinds.PCAKind.block_bytes(2, NL, W * H)
+    assert p.kind.components == 2
+    assert p.kind.fixed_size == kinds.PCAKind.block_bytes(2, NL, W * H)
     with pytest.raises(AttributeError):
-        _ = p.depth
+        _ = p.kind.depth
     assert "depth" not in p.summary()
+    for name in ("depth", "components", "spec", "coefficients"):   # nothing forwarded
+        assert not hasattr(f, name) and not hasattr(p, name)
 
 
 def test_tabulated_functions(files):
@@ -135,10 +135,10 @@ def test_tabulated_functions(files):
 
 def test_file_side_basis_matches_the_formulas(files):
     dirs = Directions([0.0, 20.0, 47.0, 75.0], [0.0, 30.0, 200.0, 310.0])
-    ptm = open_pwt(files["ptm-rgb"]).spec.poly_rows(dirs)
+    ptm = open_pwt(files["ptm-rgb"]).kind.poly_rows(dirs)
     for (x, y, _), row in zip(dirs.xyz(), ptm):
         assert row == pytest.approx([x * x, y * y, x * y, x, y, 1.0])
-    pwt = open_pwt(files["pwt"]).spec.poly_rows(dirs)
+    pwt = open_pwt(files["pwt"]).kind.poly_rows(dirs)
     for (u, v), row in zip(dirs.paraboloid(), pwt):
         mono = [1.0, u, v]
         assert row == pytest.approx([sum(mono[t] * T[t][k] for t in range(3)) for k in range(3)])
@@ -148,7 +148,7 @@ def test_render_basis_matches_the_formulas(files):
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
     dirs = Directions([0.0, 20.0, 47.0, 75.0], [0.0, 30.0, 200.0, 310.0])
-    specs = {k: open_pwt(p).spec for k, p in files.items()}
+    specs = {k: open_pwt(p).kind for k, p in files.items()}
     for (u, v), (x, y, _) in zip(dirs.paraboloid(), dirs.xyz()):
         b = [float(c) for c in specs["ptm-rgb"].render_basis(mi.Float(u), mi.Float(v))]
         assert b == pytest.approx([x * x, y * y, x * y, x, y, 1.0], abs=1e-6)
@@ -164,7 +164,7 @@ def test_render_basis_matches_the_formulas(files):
 def test_plane_factors_and_texel_value(files):
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
-    specs = {k: open_pwt(p).spec for k, p in files.items()}
+    specs = {k: open_pwt(p).kind for k, p in files.items()}
     b = [10.0, 20.0, 30.0, 40.0, 50.0, 60.0]
     assert specs["ptm-rgb"].plane_factors([0, 4, 17], b) == [(0, 10.0), (1, 20.0), (2, 60.0)]
     assert specs["ptm-lrgb"].plane_factors([0, 5, 6, 8], b) == \

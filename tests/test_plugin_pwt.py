@@ -86,7 +86,7 @@ def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
     d = b.view_dirs.xyz()
     full = dec.view(0)                                   # [lights, 8, 8, 3], decoder output
     for level, footprint in ((1, 2.0), (3, None)):
-        low = wp_decompose(full, dec.wavelet, level)      # [lights, 4**l, 8>>l, 8>>l, 3]
+        low = wp_decompose(full, dec.kind.wavelet, level)      # [lights, 4**l, 8>>l, 8>>l, 3]
         n = 8 >> level
         i, j = (1, 0) if n > 1 else (0, 0)               # a texel centre of that level
         want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / 2 ** level

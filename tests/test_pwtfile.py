@@ -1,4 +1,5 @@
-"""The .pwt container: round trip through open_btf, and clear errors on bad files."""
+"""The .pwt file (pwt_mitsuba/pwtfile.py): round trip through open_btf, the kind it
+hands the blocks to, and clear errors on bad files."""
 
 import os
 import struct
@@ -7,7 +8,7 @@ import pytest
 
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
-from pwt_mitsuba.pwtfile import MAGIC, VERSION, open_pwt
+from pwt_mitsuba.pwtfile import MAGIC, VERSION, open_pwt, sniff, write_pwt
 from encoder.pwt import Target, encode_pwt
 from test_encode import glossy_btf
 
@@ -22,10 +23,10 @@ def pwt_file(tmp_path_factory):
 
 def test_open_btf_detects_pwt(pwt_file):
     b = open_btf(pwt_file)
-    assert b.format == "pwt" and b.kind == "pwt" and b.view(1).shape == (b.n_lights, 16, 16, 3)
+    assert b.format == "pwt" and b.kind.name == "pwt" and b.view(1).shape == (b.n_lights, 16, 16, 3)
     s = b.summary()
     assert s["bytes"] == pwt_file.stat().st_size and s["wavelet"] == "cdf97"
-
+    assert s["kind"] == "pwt" and s["format_version"] == b.version == VERSION
 
 
 def test_nonzero_planes_are_those_of_the_reconstruction(pwt_file):
@@ -36,11 +37,11 @@ def test_nonzero_planes_are_those_of_the_reconstruction(pwt_file):
     with open_pwt(pwt_file) as f:
         some_zero = False
         for i in range(f.n_views):
-            c = f.coefficients(i)                             # [n_funcs, 3, H, W]
+            c = f.kind.coefficients(i)                        # [n_funcs, 3, H, W]
             n = c.shape[0] * 3
             m = dr.max(dr.abs(C.TensorXf(c.array, shape=(n, f.height * f.width))), axis=1)
             want = [k for k, x in enumerate(m.array) if float(x) > 0.0]
-            assert f.nonzero_planes(i) == want
+            assert f.kind.nonzero_planes(i) == want
             some_zero |= len(want) < n
         assert some_zero                                      # pruning left zero planes
 
@@ -75,9 +76,33 @@ def test_future_version_and_wrong_magic(tmp_path, pwt_file):
     struct.pack_into("<I", data, 8, VERSION + 1)
     with pytest.raises(BTFError, match="newer than this reader"):
         open_pwt(_write(tmp_path, bytes(data)))
-    with pytest.raises(BTFError, match="not a .pwt"):
-        open_pwt(_write(tmp_path, b"XXXXXXXX" + bytes(data[8:])))
-    assert MAGIC == bytes(pwt_file.read_bytes()[:8])
+    bad = _write(tmp_path, b"XXXXXXXX" + bytes(data[8:]))
+    with pytest.raises(BTFError, match="not a .pwt") as e:
+        open_pwt(bad)
+    assert str(e.value) == f"{bad}: not a .pwt file (signature b'XXXXXXXX')"
+
+
+def test_written_files_start_with_the_documented_signature(pwt_file):
+    """docs/format.md: 8 bytes PWTFILE\\0, then the u32 format version; ``sniff`` (what
+    open_btf detects .pwt files by) accepts exactly that signature."""
+    data = pwt_file.read_bytes()
+    assert data[:8] == b"PWTFILE\x00" == MAGIC
+    assert struct.unpack_from("<I", data, 8) == (VERSION,) == (2,)
+    assert sniff(str(pwt_file), data[:64])
+    for head in (b"PWTRBTF\x00" + data[8:64], b"PWTFILE\x01" + data[8:64], b"", None):
+        assert not sniff("x", head)
+
+
+def test_write_pwt_refuses_an_unknown_kind_and_writes_nothing(tmp_path):
+    from pwt_mitsuba.directions import Directions
+    from pwt_mitsuba.kinds import ptm_header
+    d = Directions((0.0,), (0.0,))
+    hdr = ptm_header(name="x", width=1, height=1, view_dirs=d, light_dirs=d)
+    hdr["kind"] = "brdf"
+    p = tmp_path / "x.pwt"
+    with pytest.raises(BTFError, match="unknown .pwt kind 'brdf'") as e:
+        write_pwt(p, hdr, [b""])
+    assert str(p) in str(e.value) and not p.exists()
 
 
 def test_huge_texels_all_pruned_is_refused_by_open_pwt_and_pwt_info(tmp_path):

@@ -97,7 +97,7 @@ def test_every_encoder_stores_the_table(tmp_path, small_btf):
 def test_small_size_budgets_leave_the_table_out(tmp_path, small_btf):
     """A size target stores the table only while it takes at most 1 % of the budget."""
     from encoder.pwt.pipeline import SAMPLING_TABLE_SHARE
-    from pwt_mitsuba.sampling import table_bytes
+    from pwt_mitsuba.pwtfile import table_bytes
     n = table_bytes(light_table(small_btf, progress=False))
     ptm = 18 * small_btf.width * small_btf.height * small_btf.n_views
     small, big = str(tmp_path / "small.pwt"), str(tmp_path / "big.pwt")

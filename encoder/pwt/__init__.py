@@ -20,7 +20,7 @@ Per view, following the paper:
 1. **fit** every texel's light dependence with the orthonormal graded
    polynomial basis of :func:`encoder.fit.light_basis` in the paraboloid light
    coordinates (one ``dr.matmul`` for the whole view), in an orthonormal
-   opponent colour space (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
+   opponent colour space (:data:`pwt_mitsuba.kinds.OPPONENT`);
 2. **wavelet packet** decomposition (:mod:`pwt_mitsuba.wavelets`) of each
    coefficient image -- linear, so identical to fitting the wavelet
    coefficients of the light images, but ``n_basis`` instead of ``n_lights``

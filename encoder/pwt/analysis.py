@@ -6,7 +6,7 @@ Per view, following the paper:
    polynomial basis of :func:`encoder.fit.light_basis` (one ``dr.matmul``
    for the whole view) and, with ``n_principal > 0``, the view's principal
    light functions (:func:`batch_principal_functions`), in the orthonormal
-   opponent colour space (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
+   opponent colour space (:data:`pwt_mitsuba.kinds.OPPONENT`);
 2. **wavelet packet** decomposition (:mod:`pwt_mitsuba.wavelets`) of each
    coefficient image -- linear, so identical to fitting the wavelet
    coefficients of the light images;
@@ -30,7 +30,7 @@ from pwt_mitsuba import compute as C
 from pwt_mitsuba import wavelets
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import OPPONENT, quantise_functions, tabulated_basis
+from pwt_mitsuba.kinds import OPPONENT, quantise_functions, tabulated_basis
 
 from ..fit import fit_view
 from .store import CoefficientStore, ViewReader, host, take_blocks
@@ -181,7 +181,7 @@ def batch_principal_functions(ys, layout, poly_f64):
     matrix ``Y Y^T`` (all texels and channels), found for all views of the
     batch at once (:func:`encoder.subspace.batch_top_eigvecs`), then quantised
     as stored and made orthonormal exactly as the decoder does
-    (:func:`pwt_mitsuba.pwtfile.tabulated_basis`); ``W`` completes the span of
+    (:func:`pwt_mitsuba.kinds.tabulated_basis`); ``W`` completes the span of
     the polynomials ``Q`` (``poly_f64``, ``[L, n_poly]`` float64) with zero
     columns where ``V`` adds nothing; ``W``, ``U``, ``F`` and ``M`` are
     computed for the whole batch on the backend in double precision

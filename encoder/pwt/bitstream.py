@@ -2,7 +2,7 @@
 
 :func:`encode_all` writes, at one step, the LZMA2 block of every view (its
 kept bands' quantised integers, zig-zag coded and split into byte planes,
-:func:`pwt_mitsuba.pwtfile.pwt_payload`) and measures the exact distortion by
+:func:`pwt_mitsuba.kinds.pwt_payload`) and measures the exact distortion by
 inverse wavelet transform of every light function's error image.  LZMA runs
 on a thread pool (it releases the GIL) while the distortion's kernels run.
 """
@@ -18,7 +18,8 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import container, wavelets
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import LZMA_FILTERS, header_bytes, pwt_header, pwt_payload
+from pwt_mitsuba.kinds import LZMA_FILTERS, band_order, pwt_header, pwt_payload
+from pwt_mitsuba.pwtfile import header_bytes
 
 from .allocation import choose
 from .store import host
@@ -28,7 +29,7 @@ __all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "kept_bands"
 
 #: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
 #: nice length only steer the encoder's search: the stream is plain LZMA2 that
-#: :data:`pwt_mitsuba.pwtfile.LZMA_FILTERS` (same dictionary, same lc/lp/pb)
+#: :data:`pwt_mitsuba.kinds.LZMA_FILTERS` (same dictionary, same lc/lp/pb)
 #: decodes.  On quantised coefficient planes, hash-chain-3 with nice length 8
 #: and depth 1 is ~4x faster than preset 6, and 25 % faster than binary-tree-2
 #: (nice length 16, depth 4) with 1.5-2.6 % fewer bytes (leather, corduroy).
@@ -43,7 +44,7 @@ _POOL = None
 
 
 def lzma_block(payload: bytes) -> bytes:
-    """One PWT view block (see :func:`pwt_mitsuba.pwtfile.pwt_block`), fast search."""
+    """One PWT view block (see :func:`pwt_mitsuba.kinds.pwt_block`), fast search."""
     return lzma.compress(payload, format=lzma.FORMAT_RAW, filters=ENCODE_FILTERS)
 
 
@@ -81,17 +82,10 @@ class Encoded:
 
 
 def kept_bands(layout, degrees, principal_counts):
-    """Stored bands of a view in file order ([subband][channel][function])."""
-    ns = layout.n_subbands
-    out = []
-    for s in range(ns):
-        for ch in range(3):
-            d, t = degrees[s * 3 + ch], principal_counts[s * 3 + ch]
-            ks = (range(layout.n_span, layout.n_span + t) if t else
-                  range(layout.poly_cum[d + 1] if d >= 0 else 0))
-            for k in ks:
-                out.append(layout.band(k, ch, s))
-    return out
+    """Stored bands of a view in file order (:func:`pwt_mitsuba.kinds.band_order`, with
+    the principal functions numbered after the span: ``layout.band``)."""
+    return band_order(layout.n_subbands, layout.poly_cum, layout.n_span, degrees,
+                      principal_counts)
 
 
 def quantise(enc, cw, delta):

@@ -6,8 +6,7 @@ import os
 import time
 
 from pwt_mitsuba.btf import BTF
-from pwt_mitsuba.pwtfile import write_pwt
-from pwt_mitsuba.sampling import table_bytes
+from pwt_mitsuba.pwtfile import table_bytes, write_pwt
 
 from .allocation import channel_maxima
 from .encoder import PWTEncoder

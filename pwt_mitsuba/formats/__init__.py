@@ -3,10 +3,10 @@
 * :func:`open_btf` -- open any supported BTF (format chosen by content);
 * :func:`write_btf` -- write a BTF in the format its output path names.
 
-Supported formats are listed by :func:`pwt_mitsuba.formats.registry.formats`
-(and ``pwt-info``); their layouts are documented in ``docs/formats-ubo2003.md``
-(UBO2003/ATRIUM zip and image folders), ``docs/formats-ubo2014.md`` (DFMF/FMF)
-and ``docs/rawbtf.md`` (``.rbtf``).
+Supported formats are the table :data:`pwt_mitsuba.formats.registry.FORMATS` (in
+sniffing order; also listed by ``pwt-info``); their layouts are documented in
+``docs/formats-ubo2003.md`` (UBO2003/ATRIUM zip and image folders),
+``docs/formats-ubo2014.md`` (DFMF/FMF) and ``docs/rawbtf.md`` (``.rbtf``).
 
 Example
 -------
@@ -30,10 +30,6 @@ from ..atomic import protect_input
 from ..btf import BTF
 from ..errors import BTFError
 from . import registry
-from . import rawbtf  # noqa: F401  (registers itself)
-from .. import pwtfile  # noqa: F401  (registers the .pwt reader)
-from . import ubo2014  # noqa: F401  (registers itself)
-from . import ubo2003  # noqa: F401  (registers ubo2003-zip and image-folder)
 
 __all__ = ["open_btf", "write_btf", "registry"]
 

@@ -1,12 +1,12 @@
 """Writing UBO2014 DFMF files: :func:`write_dfmf` (truncated SVD) and :func:`dfmf_bytes`.
 
-The reader, the colour models and the layout constants are in
-:mod:`pwt_mitsuba.formats.ubo2014`, which re-exports both functions (import them
-from there).  :func:`write_dfmf` produces ``!DFMF08FCR`` files (meta block
-version 4 with the cosine flag, colour model 0 or 1, half or float scalars) from a
-truncated SVD with ``components`` terms per channel, computed by randomized
-subspace iteration that streams the source BTF view by view; the byte layout is
-described in ``docs/formats-ubo2014.md``.
+The reader is :mod:`pwt_mitsuba.formats.ubo2014`, which re-exports both functions
+(import them from there); the colour models and layout constants both use are in
+:mod:`pwt_mitsuba.formats.ubo2014_header`.  :func:`write_dfmf` produces
+``!DFMF08FCR`` files (meta block version 4 with the cosine flag, colour model 0 or 1,
+half or float scalars) from a truncated SVD with ``components`` terms per channel,
+computed by randomized subspace iteration that streams the source BTF view by view;
+the byte layout is described in ``docs/formats-ubo2014.md``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from ..atomic import atomic_output
 from ..btf import BTF
 from ..errors import BTFError
 from ..progress import Progress
-from .ubo2014 import _DTYPE_SIZES, _SCALARS, HALF_MAX, SIGNATURE_DFMF, YUV_TO_RGB
+from .ubo2014_header import DTYPE_SIZES, HALF_MAX, SCALARS, SIGNATURE_DFMF, YUV_TO_RGB
 
 __all__ = ["write_dfmf", "dfmf_bytes", "RGB_TO_YUV"]
 
@@ -214,7 +214,7 @@ def dfmf_bytes(n_views: int, n_lights: int, width: int, height: int, components,
     True
     """
     from types import SimpleNamespace
-    if dtype not in _DTYPE_SIZES:
+    if dtype not in DTYPE_SIZES:
         raise BTFError(None, f"unsupported dtype {dtype!r}; use float16, float32 or float64")
     model = _parse_model(color_model, None)
     ks = [components] * 3 if isinstance(components, int) else list(components)
@@ -227,7 +227,7 @@ def dfmf_bytes(n_views: int, n_lights: int, width: int, height: int, components,
     shape = SimpleNamespace(meta=None, cosine_included=False, n_views=int(n_views),
                             n_lights=int(n_lights), width=int(width), height=int(height),
                             view_dirs=dirs(int(n_views)), light_dirs=dirs(int(n_lights)))
-    ss = _DTYPE_SIZES[dtype]
+    ss = DTYPE_SIZES[dtype]
     return len(_header_bytes(shape, model, ks)) + sum(1 + 4 * 3 + (k + rows * k + cols * k) * ss
                                                       for k in ks)
 
@@ -260,7 +260,7 @@ def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "fl
     """
     path = os.fspath(path)
     model = _parse_model(color_model, path)
-    if dtype not in _DTYPE_SIZES:
+    if dtype not in DTYPE_SIZES:
         raise BTFError(path, f"unsupported dtype {dtype!r}; use float16, float32 or float64")
     if isinstance(components, str):  # command-line form "16" or "16,8,8"
         try:
@@ -285,7 +285,7 @@ def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "fl
         progress.total = passes * btf.n_views
     src = [btf.path] + list(inputs)
     import numpy as np
-    np_dtype = _SCALARS[_DTYPE_SIZES[dtype]]
+    np_dtype = SCALARS[DTYPE_SIZES[dtype]]
     with atomic_output(path, inputs=src) as tmp:
         chan = _Channels(btf, model, progress, passes)
         u, sxv, sv = _randomized_svd(chan, max(ks), int(oversample), int(power_iterations),
@@ -301,7 +301,7 @@ def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "fl
             f.write(_header_bytes(btf, model, ks))
             for c in range(3):
                 k = ks[c]
-                f.write(struct.pack("<BIII", _DTYPE_SIZES[dtype], k, rows, cols))
+                f.write(struct.pack("<BIII", DTYPE_SIZES[dtype], k, rows, cols))
                 f.write(np.asarray(sv[c][:k], dtype=np_dtype).tobytes())
                 f.write(u_np[c, :, :k].astype(np_dtype).tobytes())
                 f.write(v_np[c, :, :k].astype(np_dtype).tobytes())

@@ -41,9 +41,8 @@ from .. import limits as L
 from ..btf import BTF
 from ..container import ContainerReader, write_container
 from ..errors import BTFError
-from .registry import Format, register
 
-__all__ = ["open_rawbtf", "write_rawbtf", "RawBTF", "MAGIC", "VERSION"]
+__all__ = ["open_rawbtf", "write_rawbtf", "sniff", "RawBTF", "MAGIC", "VERSION"]
 
 MAGIC = b"PWTRBTF\x00"
 VERSION = 1
@@ -176,12 +175,6 @@ def write_rawbtf(btf: BTF, path, *, dtype: str = "float16", level: int = 6,
     write_container(path, MAGIC, VERSION, hbytes, blocks(), nv, inputs=src)
 
 
-register(Format(
-    name="rawbtf",
-    extensions=(".rbtf",),
-    sniff=lambda path, head: head is not None and head.startswith(MAGIC),
-    open=open_rawbtf,
-    write=write_rawbtf,
-    description="pwt-mitsuba raw-BTF container (lossless float16/float32, per-view zlib)",
-    write_options=("dtype",),
-))
+def sniff(path, head) -> bool:
+    """A ``.rbtf`` container: ``head`` (its first bytes) starts with :data:`MAGIC`."""
+    return head is not None and head.startswith(MAGIC)

@@ -18,7 +18,8 @@ the members and reads every image *header* -- missing or duplicate
 away -- but decodes no pixels; :meth:`view` decodes only the images of one
 view.  Row 0 of a view tensor is the top row of the images.
 
-Writing: one image per (view, light), named
+Writing (:func:`write_ubo2003_zip`, :func:`write_image_folder`, re-exported here
+from :mod:`pwt_mitsuba.formats.ubo2003_writer`): one image per (view, light), named
 ``tvTTT_pvPPP/NNNNN tlTTT plPPP tvTTT pvPPP.ext`` with angles rounded to
 integer degrees (two directions that round alike raise :class:`BTFError`);
 ``image_format`` 'jpg' (default for zips; 8 bit, gamma 2.2, ``quality``),
@@ -48,19 +49,17 @@ import os
 import zipfile
 import zlib
 
-from ..atomic import atomic_output
+from .. import limits as L
 from ..btf import BTF
 from ..directions import Directions
-from .. import limits as L
 from ..errors import BTFError
-from . import registry
-from .images import (KINDS, decode_image, encode_images, image_info, normalise_format,
-                     to_linear)
-from .registry import Format, register
-from .ubo_names import format_key, format_ubo_name, parse_ubo_name, ubo_degrees
+from .images import decode_image, image_info, to_linear
+from .ubo2003_writer import write_image_folder, write_ubo2003_zip
+from .ubo_names import format_key, parse_ubo_name
 
 __all__ = ["UBOImageSet", "UBO2003Zip", "ImageFolder", "open_ubo2003_zip",
-           "open_image_folder", "write_ubo2003_zip", "write_image_folder"]
+           "open_image_folder", "write_ubo2003_zip", "write_image_folder", "sniff_zip",
+           "sniff_folder"]
 
 _ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
 _HEAD = 4096
@@ -357,189 +356,18 @@ def open_image_folder(path) -> ImageFolder:
     return ImageFolder(path)
 
 
-# -- writing -------------------------------------------------------------------
-def _integer_names(dirs: Directions, what: str, path):
-    """Integer-degree (theta, phi) per direction; error when two coincide."""
-    seen = {}
-    out = []
-    for i, (t, p) in enumerate(zip(dirs.theta, dirs.phi)):
-        key = (int(round(t)), ubo_degrees(p))
-        if key in seen:
-            j = seen[key]
-            raise BTFError(path, f"{what} directions {j} (theta={dirs.theta[j]:g}, "
-                                 f"phi={dirs.phi[j]:g}) and {i} (theta={t:g}, phi={p:g}) "
-                                 f"both round to theta={key[0]}, phi={key[1]}: UBO image "
-                                 f"names hold integer degrees")
-        seen[key] = i
-        out.append(key)
-    return out
-
-
-def _writer_options(path, image_format, quality, dtype):
-    """Validate writer options -> (kind, quality, dtype)."""
-    try:
-        kind = normalise_format(image_format)
-    except ValueError as e:
-        raise BTFError(path, str(e)) from None
-    if quality is not None and kind != "jpeg":
-        raise BTFError(path, f"option quality applies to JPEG only, not {kind.upper()}")
-    if dtype is not None and kind != "exr":
-        raise BTFError(path, f"option dtype applies to EXR only, not {kind.upper()}")
-    if quality is None:
-        quality = 95
-    try:
-        quality = int(quality)
-    except (TypeError, ValueError):
-        raise BTFError(path, f"quality must be an integer 1-100, not {quality!r}") from None
-    if not 1 <= quality <= 100:
-        raise BTFError(path, f"quality must be in 1-100, not {quality}")
-    dtype = "float16" if dtype is None else str(dtype)
-    if dtype not in ("float16", "float32"):
-        raise BTFError(path, f"unsupported EXR dtype {dtype!r}; use float16 or float32")
-    return kind, quality, dtype
-
-
-def _image_writer(btf: BTF, path, image_format, quality, dtype):
-    """Check options and names up front; returns ``kind`` and ``write(emit, progress)``.
-
-    ``write`` encodes every view of ``btf`` and hands ``(member name, bytes)``
-    to ``emit``, calling ``progress()`` after each view.
-    """
-    kind, quality, dtype = _writer_options(path, image_format, quality, dtype)
-    views = _integer_names(btf.view_dirs, "view", path)
-    lights = _integer_names(btf.light_dirs, "light", path)
-    ext = KINDS[kind]
-    nl = btf.n_lights
-
-    def write(emit, progress):
-        for v, (tv, pv) in enumerate(views):
-            datas = encode_images(btf.view(v), kind, quality=quality, dtype=dtype, path=path)
-            for l, ((tl, pl), data) in enumerate(zip(lights, datas)):
-                emit(format_ubo_name(v * nl + l, tl, pl, tv, pv, ext), data)
-            if progress is not None:
-                progress()
-    return kind, write
-
-
-def write_ubo2003_zip(btf: BTF, path, *, image_format: str = "jpg", quality=None,
-                      dtype=None, progress=None, inputs=()) -> None:
-    """Write ``btf`` as a UBO2003-style zip: one image per (view, light).
-
-    Parameters
-    ----------
-    btf : BTF
-        Any BTF; views are read one at a time.
-    path : str
-        Output ``.zip`` (written under a temporary name, renamed when complete).
-    image_format : {"jpg", "png", "exr", "hdr"}
-        Member type: 8-bit gamma-2.2 JPEG (default) or PNG -- both clamp to
-        [0, 1] --, linear OpenEXR, or Radiance RGBE.
-    quality : int, optional
-        JPEG quality 1-100 (default 95); JPEG only.
-    dtype : {"float16", "float32"}, optional
-        EXR sample type (default float16, lossless at half precision); EXR only.
-    progress : callable, optional
-        Called once per view written.
-
-    Example
-    -------
-    >>> import tempfile, os, zipfile
-    >>> from pwt_mitsuba import compute as C
-    >>> from pwt_mitsuba.btf import FunctionBTF
-    >>> from pwt_mitsuba.directions import Directions
-    >>> d = Directions.from_rings(((0.0, 1, 0.0),))
-    >>> p = os.path.join(tempfile.mkdtemp(), "one.zip")
-    >>> write_ubo2003_zip(FunctionBTF(lambda i: C.full((1, 2, 2, 3), 0.5), d, d, 2, 2), p)
-    >>> zipfile.ZipFile(p).namelist()
-    ['tv000_pv000/00000 tl000 pl000 tv000 pv000.jpg']
-    """
-    kind, write = _image_writer(btf, path, image_format, quality, dtype)
-    # JPEG / PNG are compressed already: store them; deflate EXR / HDR
-    method = zipfile.ZIP_STORED if kind in ("jpeg", "png") else zipfile.ZIP_DEFLATED
-    with atomic_output(path, inputs=[btf.path] + list(inputs)) as tmp:
-        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-            def emit(name, data):
-                info = zipfile.ZipInfo(name, date_time=(2003, 1, 1, 0, 0, 0))
-                info.compress_type = method
-                zf.writestr(info, data)
-            write(emit, progress)
-
-
-def write_image_folder(btf: BTF, path, *, image_format: str = "exr", quality=None,
-                       dtype=None, progress=None, inputs=()) -> None:
-    """Write ``btf`` as a folder of UBO-named images (EXR by default).
-
-    The folder is built under a temporary name next to ``path`` and renamed
-    when complete; options as in :func:`write_ubo2003_zip`, but
-    ``image_format`` defaults to ``'exr'`` (linear, half precision).
-
-    Example
-    -------
-    >>> import tempfile, os
-    >>> from pwt_mitsuba import compute as C
-    >>> from pwt_mitsuba.btf import FunctionBTF
-    >>> from pwt_mitsuba.directions import Directions
-    >>> d = Directions.from_rings(((30.0, 2, 0.0),))
-    >>> p = os.path.join(tempfile.mkdtemp(), "set")
-    >>> write_image_folder(FunctionBTF(lambda i: C.full((2, 2, 2, 3), 3.0), d, d, 2, 2), p)
-    >>> sorted(os.listdir(p))
-    ['tv030_pv000', 'tv030_pv180']
-    >>> float(open_image_folder(p).view(1).array[0])
-    3.0
-    """
-    _, write = _image_writer(btf, path, image_format, quality, dtype)
-    with atomic_output(path, inputs=[btf.path] + list(inputs), directory=True) as tmp:
-        def emit(name, data):
-            target = os.path.join(tmp, *name.split("/"))
-            os.makedirs(os.path.dirname(target), exist_ok=True)
-            with open(target, "wb") as f:
-                f.write(data)
-        write(emit, progress)
-
-
 # -- detection -----------------------------------------------------------------
-def _sniff_zip(path, head) -> bool:
-    """A zip archive with UBO-named members -- or a zip no other format claims,
-    so that an empty or foreign zip gets this reader's clear error message."""
-    if head is None or not head.startswith(_ZIP_SIGNATURES):
-        return False
-    try:
-        with zipfile.ZipFile(path) as zf:
-            if any(parse_ubo_name(n) is not None for n in zf.namelist()):
-                return True
-    except (zipfile.BadZipFile, OSError, ValueError, EOFError, NotImplementedError):
-        pass
-    return not any(f.name != "ubo2003-zip" and not f.is_dir and f.sniff(path, head)
-                   for f in registry.formats())
+def sniff_zip(path, head) -> bool:
+    """A zip archive.  Any zip: ``ubo2003-zip`` is sniffed after every format with a
+    signature (:data:`pwt_mitsuba.formats.registry.FORMATS`), so a zip that none of
+    them claims -- UBO-named members or not -- gets this reader's clear error message."""
+    return head is not None and head.startswith(_ZIP_SIGNATURES)
 
 
-def _sniff_folder(path, head) -> bool:
+def sniff_folder(path, head) -> bool:
     """A folder holding at least one UBO-named image (searched recursively)."""
     for dirpath, dirnames, filenames in os.walk(path):
         dirnames[:] = [d for d in dirnames if not d.startswith(".")]
         if any(parse_ubo_name(f) is not None for f in filenames):
             return True
     return False
-
-
-register(Format(
-    name="ubo2003-zip",
-    extensions=(".zip",),
-    sniff=_sniff_zip,
-    open=open_ubo2003_zip,
-    write=write_ubo2003_zip,
-    description="UBO2003 / ATRIUM zip of images named '... tlTTT plPPP tvTTT pvPPP.ext' "
-                "(JPEG/PNG gamma 2.2, EXR/HDR linear)",
-    write_options=("image_format", "quality", "dtype"),
-))
-
-register(Format(
-    name="image-folder",
-    extensions=(),
-    sniff=_sniff_folder,
-    open=open_image_folder,
-    write=write_image_folder,
-    is_dir=True,
-    description="folder of UBO-named EXR/PNG/JPEG/HDR images (recursive)",
-    write_options=("image_format", "quality", "dtype"),
-))

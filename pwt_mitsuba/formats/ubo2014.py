@@ -25,7 +25,9 @@ pysmtb; ``btf.hh`` flips rows).
 
 Every count and size of the header is checked against the file length before
 anything is allocated, so a corrupt size field gives a :class:`BTFError`
-instead of a huge allocation.
+instead of a huge allocation; the header's layout constants and its bounded reads
+(signature, meta block, direction tables, image size, rotations) are in
+:mod:`pwt_mitsuba.formats.ubo2014_header`.
 
 Writing (:func:`write_dfmf`, re-exported here from
 :mod:`pwt_mitsuba.formats.dfmf_writer`) produces ``!DFMF08FCR`` files from a
@@ -52,91 +54,37 @@ True
 from __future__ import annotations
 
 import os
-import struct
 
 import drjit as dr
 
 from .. import compute as C
 from .. import limits as L
 from ..btf import BTF
-from ..directions import Directions
 from ..errors import BTFError
-from .registry import Format, register
+from .dfmf_writer import dfmf_bytes, write_dfmf
+from .ubo2014_header import (
+    COLOR_MODELS,
+    LOG_EPS,
+    SCALARS,
+    SIGNATURE_DFMF,
+    UNSUPPORTED_MODELS,
+    YUV_TO_RGB,
+    Cursor,
+    directions,
+    image_size,
+    meta_block,
+    rotations,
+    signature,
+)
 
-__all__ = ["UBO2014BTF", "open_ubo2014", "write_dfmf", "dfmf_bytes", "COLOR_MODELS",
+__all__ = ["UBO2014BTF", "open_ubo2014", "sniff", "write_dfmf", "dfmf_bytes", "COLOR_MODELS",
            "SIGNATURE_DFMF", "YUV_TO_RGB", "LOG_EPS"]
-
-SIGNATURE_DFMF = b"!DFMF08FCR"
-#: Colour models this module decodes (btflib numbering).
-COLOR_MODELS = {0: "RGB", 1: "YUV", 11: "log-YUV"}
-#: Colour models known from btflib but not decoded here (named in the error).
-_UNSUPPORTED_MODELS = {3: "PCA colour matrix", 4: "YCoCg", 9: "a log variant",
-                       10: "a log variant", 12: "a log variant"}
-#: [R, G, B] = YUV_TO_RGB . [Y, U, V]  (btflib's YUV).
-YUV_TO_RGB = ((1.0, 0.0, 1.13983), (1.0, -0.39465, -0.5806), (1.0, 2.03211, 0.0))
-#: epsilon of the logarithmic models and of FMF's dynamic range reduction.
-LOG_EPS = 1e-5
-_SCALARS = {2: "<f2", 4: "<f4", 8: "<f8"}
-_DTYPE_SIZES = {"float16": 2, "float32": 4, "float64": 8}
-HALF_MAX = 65504.0
-_META_MIN = 4 + 4 + 3 * 80 + 4 + 12  # size, version, 3 strings, ppmm, rgb scale
-
-
-# ---------------------------------------------------------------------------
-# bounded reading
-# ---------------------------------------------------------------------------
-class _Cursor:
-    """Sequential little-endian reads that never go past the file length."""
-
-    def __init__(self, fh, path, size):
-        self.fh, self.path, self.size = fh, path, size
-
-    @property
-    def pos(self) -> int:
-        return self.fh.tell()
-
-    @property
-    def left(self) -> int:
-        return self.size - self.fh.tell()
-
-    def need(self, n: int, what: str):
-        if n > self.left:
-            raise BTFError(self.path, f"file is truncated or corrupt: {what} needs {n} bytes "
-                                      f"at offset {self.pos}, only {max(self.left, 0)} remain")
-
-    def read(self, n: int, what: str) -> bytes:
-        self.need(n, what)
-        b = self.fh.read(n)
-        if len(b) != n:
-            raise BTFError(self.path, f"file is truncated (in {what})")
-        return b
-
-    def unpack(self, fmt: str, what: str):
-        s = struct.Struct("<" + fmt)
-        return s.unpack(self.read(s.size, what))
-
-    def u8(self, what):
-        return self.unpack("B", what)[0]
-
-    def u32(self, what):
-        return self.unpack("I", what)[0]
-
-    def i32(self, what):
-        return self.unpack("i", what)[0]
-
-    def skip(self, n: int, what: str):
-        self.need(n, what)
-        self.fh.seek(n, os.SEEK_CUR)
-
-
-def _cstr(raw: bytes) -> str:
-    return raw.split(b"\0", 1)[0].decode("latin-1").strip()
 
 
 def _to_tensor(raw: bytes, scalar_size: int, shape):
     """Little-endian scalars (file bytes) -> float32 tensor (I/O boundary)."""
     import numpy as np
-    a = np.frombuffer(raw, dtype=_SCALARS[scalar_size])
+    a = np.frombuffer(raw, dtype=SCALARS[scalar_size])
     return C.from_numpy(a.reshape(shape))
 
 
@@ -164,22 +112,22 @@ class UBO2014BTF(BTF):
         self._sxv = {}
         self._subset = (None, None)      # texels(): (texel indices, their SxV rows)
         try:
-            self._parse(_Cursor(self._fh, path, size))
+            self._parse(Cursor(self._fh, path, size))
         except BaseException:
             self._fh.close()
             raise
 
     # -- header -------------------------------------------------------------
-    def _parse(self, cur: _Cursor):
+    def _parse(self, cur: Cursor):
         """The whole header: signature, meta block, directions, image size, rotations,
         then the factorisations' layout (nothing of the factors is read)."""
         path = cur.path
-        variant, has_rot, meta = self._signature(cur)
-        cosine = self._meta_block(cur, meta)
-        view_dirs, light_dirs = self._directions(cur)
-        width, height = self._image_size(cur, len(light_dirs))
+        variant, has_rot, meta = signature(cur)
+        cosine = meta_block(cur, meta)
+        view_dirs, light_dirs = directions(cur)
+        width, height = image_size(cur, len(light_dirs))
         if has_rot:
-            self._rotations(cur, meta)
+            rotations(cur, meta)
         rows, cols = len(light_dirs) * len(view_dirs), width * height
         if variant == "DFMF":
             self._parse_dfmf(cur, meta, rows, cols, 3)
@@ -194,148 +142,10 @@ class UBO2014BTF(BTF):
         self.variant = variant
         self.format = "ubo2014-" + variant.lower()
 
-    @staticmethod
-    def _signature(cur):
-        """``(variant, has_rotations, meta)`` from the signature; the cursor ends after it."""
-        path = cur.path
-        head = cur.fh.read(10)
-        if head.startswith(b"!DFMF08FC"):
-            variant, base = "DFMF", 9
-        elif head.startswith(b"!FMF12FCE"):
-            variant, base = "FMF", 9
-        elif head[:1] == b"!" and head[1:4] in (b"FMF", b"PVF", b"BDI"):
-            raise BTFError(path, f"UBO BTF variant {head[:10]!r} is not supported "
-                                 f"(only DFMF !DFMF08FCR and FMF !FMF12FCE[R])")
-        else:
-            raise BTFError(path, f"not a UBO2014 BTF: bad signature {head[:10]!r} "
-                                 f"(expected !DFMF08FCR or !FMF12FCER)")
-        has_rot = head[base:base + 1] == b"R"
-        if has_rot:  # an "R" could also be the low byte of a signature-without-R meta size
-            with_r = struct.unpack("<I", (cur.fh.read(4) + b"\0\0\0\0")[:4])[0]
-            has_rot = _META_MIN <= with_r <= cur.size
-        cur.fh.seek(base + (1 if has_rot else 0))
-        meta = {"signature": (head[:base + 1] if has_rot else head[:base]).decode("ascii")}
-        return variant, has_rot, meta
-
-    @staticmethod
-    def _meta_block(cur, meta) -> bool:
-        """Read the meta block into ``meta``; returns the cosine flag (3 channels only)."""
-        path = cur.path
-        m0 = cur.pos
-        msize = cur.u32("meta block size")
-        if msize < _META_MIN or m0 + msize > cur.size:
-            raise BTFError(path, f"meta block size {msize} is invalid for a file of "
-                                 f"{cur.size} bytes")
-        mend = m0 + msize
-        version = cur.u32("meta version")
-        meta["meta_version"] = version
-        meta["measurement_setup"] = _cstr(cur.read(80, "meta strings"))
-        meta["image_sensor"] = _cstr(cur.read(80, "meta strings"))
-        meta["light_source"] = _cstr(cur.read(80, "meta strings"))
-        (meta["ppmm"],) = cur.unpack("f", "ppmm")
-        meta["rgb_scale"] = list(cur.unpack("3f", "RGB scale"))
-        cosine = False
-        n_channels = 3
-        names = ["R", "G", "B"]
-
-        def inside(n, what):
-            if cur.pos + n > mend:
-                raise BTFError(path, f"meta block (size {msize}) is too short for {what}")
-
-        if version > 1:
-            inside(4, "the cosine flag")
-            cosine = bool(cur.u32("cosine flag"))
-        if version > 2:
-            inside(4, "the XML length")
-            n = cur.u32("XML length")
-            inside(n, f"its XML ({n} bytes)")
-            xml = cur.read(n, "XML")
-            meta["xml"] = xml.split(b"\0", 1)[0].decode("utf-8", "replace")
-        if version > 3:
-            inside(4, "the channel count")
-            n_channels = cur.u32("channel count")
-            inside(4 * n_channels, f"{n_channels} channel names")
-            names = []
-            for c in range(n_channels):
-                inside(4, "a channel name length")
-                n = cur.u32("channel name length")
-                inside(n, f"channel name {c} ({n} bytes)")
-                names.append(_cstr(cur.read(n, "channel name")))
-        cur.fh.seek(mend)
-        meta["channel_names"] = names
-        if n_channels != 3:
-            raise BTFError(path, f"{n_channels} colour channels; only 3-channel (colour) "
-                                 f"BTFs are supported")
-        return cosine
-
-    @staticmethod
-    def _directions(cur):
-        """``(view_dirs, light_dirs)`` from the per-view tables (radians in the file); every
-        view must list the same lights."""
-        path = cur.path
-        n_views = cur.u32("view count")
-        if n_views == 0:
-            raise BTFError(path, "the view count is 0")
-        L.check_directions(path, "view count", n_views)
-        cur.need(12 * n_views, f"{n_views} view directions")
-        vth, vph, lights0 = [], [], None
-        for v in range(n_views):
-            t, p, nl = cur.unpack("ffI", f"view direction {v}")
-            if nl == 0:
-                raise BTFError(path, f"view {v} has no light directions")
-            L.check_directions(path, f"light count of view {v}", nl)
-            if lights0 is not None and nl != len(lights0) // 2:
-                raise BTFError(path, f"view {v} lists {nl} light directions but view 0 "
-                                     f"lists {len(lights0) // 2}; the light counts must agree")
-            cur.need(8 * nl + 12 * (n_views - v - 1),
-                     f"{nl} light directions of view {v} and the remaining views")
-            ls = struct.unpack(f"<{2 * nl}f", cur.read(8 * nl, f"lights of view {v}"))
-            if lights0 is None:
-                lights0 = ls
-            elif ls != lights0:
-                bad = [k for k in range(len(ls)) if not abs(ls[k] - lights0[k]) <= 1e-5]
-                if bad:
-                    j = bad[0] // 2
-                    a = (ls[2 * j], ls[2 * j + 1])
-                    b = (lights0[2 * j], lights0[2 * j + 1])
-                    raise BTFError(path, f"light {j} of view {v} is (theta, phi) = "
-                                         f"({a[0]:.6g}, {a[1]:.6g}) rad but "
-                                         f"({b[0]:.6g}, {b[1]:.6g}) in view 0; per-view light "
-                                         f"tables are not supported")
-            vth.append(t)
-            vph.append(p)
-        try:
-            return (Directions.from_radians(vth, vph),
-                    Directions.from_radians(lights0[0::2], lights0[1::2]))
-        except BTFError as e:
-            raise BTFError(path, f"direction table: {e.problem}") from None
-
-    @staticmethod
-    def _image_size(cur, n_lights):
-        """``(width, height)``, checked so that one decoded view can be allocated."""
-        path = cur.path
-        width, height = cur.unpack("II", "image size")
-        if width == 0 or height == 0:
-            raise BTFError(path, f"image size {width} x {height} is empty")
-        # one decoded view, float32 [nL, H, W, 3] (and each channel's [nL, W * H]
-        # product): checked here, before anything is read or allocated
-        L.check_view(path, n_lights, width, height)
-        return width, height
-
-    @staticmethod
-    def _rotations(cur, meta):
-        n_rot = cur.u32("rotation count")
-        cur.need(36 * n_rot, f"{n_rot} rotation matrices")
-        rot = cur.read(36 * n_rot, "rotations")
-        meta["n_rotations"] = n_rot
-        if n_rot <= 4096:
-            meta["rotations"] = [list(struct.unpack_from("<9f", rot, 36 * i))
-                                 for i in range(n_rot)]
-
     def _factor(self, cur, what, rows_expected, cols_expected, scalar_size, k):
         """Locate S, U, SxV of one factorisation; returns its layout dict."""
         path = cur.path
-        if scalar_size not in _SCALARS:
+        if scalar_size not in SCALARS:
             raise BTFError(path, f"{what}: unsupported scalar size {scalar_size} "
                                  f"(expected 2, 4 or 8 bytes)")
         k2, rows, cols = cur.unpack("III", f"{what} sizes")
@@ -368,7 +178,7 @@ class UBO2014BTF(BTF):
         mean = cur.unpack("3f", "colour mean")
         matrix = cur.unpack("9f", "colour matrix")
         if model not in COLOR_MODELS:
-            known = _UNSUPPORTED_MODELS.get(model)
+            known = UNSUPPORTED_MODELS.get(model)
             raise BTFError(path, f"colour model {model}"
                                  f"{' (' + known + ')' if known else ''} is not supported "
                                  f"(supported: " + ", ".join(f"{k} {v}" for k, v in
@@ -540,25 +350,9 @@ def open_ubo2014(path) -> UBO2014BTF:
     return UBO2014BTF(path)
 
 
-# the writer lives in its own module and reads this one's constants; imported here, after
-# them, so that ``write_dfmf`` and ``dfmf_bytes`` keep their import path
-from .dfmf_writer import dfmf_bytes, write_dfmf  # noqa: E402,F401
-
-
-def _sniff(path, head) -> bool:
+def sniff(path, head) -> bool:
+    """A UBO2014 file (or one of the variants the reader names when refusing it):
+    ``head``, its first bytes, starts with a UBO2014 signature."""
     return head is not None and (head.startswith(b"!DFMF08FC") or head.startswith(b"!FMF")
                                  or head.startswith(b"!PVF06FC")
                                  or head.startswith(b"!BDIF06R2"))
-
-
-register(Format(
-    name="ubo2014",
-    extensions=(".btf",),
-    sniff=_sniff,
-    open=open_ubo2014,
-    write=write_dfmf,
-    description="UBO2014 .btf: DFMF / FMF matrix factorisation (Bonn BTF database); "
-                "writes DFMF by truncated SVD",
-    write_options=("components", "color_model", "dtype", "power_iterations", "oversample",
-                   "seed"),
-))

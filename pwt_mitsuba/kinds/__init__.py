@@ -1,41 +1,49 @@
 """The ``.pwt`` kinds (``pwt``, ``ptm-rgb``, ``ptm-lrgb``, ``pca``): one class each.
 
-Everything that differs between the kinds of a ``.pwt`` file lives here, and
-both the reader (:class:`pwt_mitsuba.pwtfile.PWTBTF`) and the ``pwt`` BSDF
-(:mod:`pwt_mitsuba.plugins.pwt_bsdf`) go through these classes instead of
-testing the kind's name.  The byte layouts are in ``docs/format.md``.
+Everything that differs between the kinds of a ``.pwt`` file lives here: the
+writers of each kind's header and view blocks (``pwt_header``, ``pwt_block``,
+``ptm_header``, ``ptm_block``, ``pca_header``, ``pca_block``, ... in the kind's
+module, re-exported here) and the classes that read them, which both the reader
+(:class:`pwt_mitsuba.pwtfile.PWTBTF`, whose ``kind`` is one) and the ``pwt`` BSDF
+(:mod:`pwt_mitsuba.plugins.pwt_bsdf`) go through instead of testing the kind's
+name.  The byte layouts are in ``docs/format.md``; the container around them
+(signature, CRCs, view table) is :mod:`pwt_mitsuba.pwtfile`'s.
 
 Every kind is linear in a small set of light basis functions (see
 :mod:`pwt_mitsuba.planes`): a view decodes to **coefficient planes**
 ``P[k, j](x, y)`` (light function k, colour channel j) that are weighted by
 the light basis ``b_k(light)``.
 
-Adding a fifth kind means adding one subclass of :class:`Kind` to this
-package (``kinds/<name>.py``) and to :data:`KIND_CLASSES`, implementing:
+Adding a fifth kind means adding one module ``kinds/<name>.py`` with its header and
+block writers and a subclass of :class:`Kind`, listing the class in
+:data:`KIND_CLASSES`, and an encoder; the class implements:
 
-File side (called by :class:`~pwt_mitsuba.pwtfile.PWTBTF`, ``f`` is the file):
+File side (an instance belongs to one file, built by
+:class:`~pwt_mitsuba.pwtfile.PWTBTF` from its path, version, light directions,
+texel size and CRC-checked blocks):
 
 * ``parse(h)`` -- check the kind-specific header fields of header ``h``
-  and keep them as attributes (the file exposes them as its own:
-  ``f.depth``, ``f.components``, ...); raise ``ValueError`` / ``BTFError``;
+  and keep them as attributes (``f.kind.depth``, ``f.kind.components``, ...);
+  raise ``ValueError`` / ``BTFError``;
 * ``check_block(i, blob)`` -- the stored block of view ``i`` -> its payload
   (checked size, or decompressed within the bound the header implies);
+  ``payload(i)`` (inherited) reads and checks it;
 * ``poly_rows(dirs)`` -- the closed-form light basis at ``dirs`` (host rows);
-* ``light_rows(f, dirs, view, tables)`` -- the rows of
-  :meth:`PWTBTF.light_matrix` (default: ``f._poly_rows``);
-* ``eval_view(f, i, blob, lights)`` -- view ``i`` at any lights,
+* ``light_rows(dirs, view, tables)`` -- the rows of ``light_matrix``
+  (default: the cached ``poly_rows``);
+* ``eval_view(i, blob, lights)`` -- view ``i`` (payload ``blob``) at any lights,
   ``[n, H, W, 3]`` RGB;
-* ``plane_layout()`` and ``view_planes(f, i)`` -- the coefficient planes
+* ``plane_layout()`` and ``view_planes(i)`` -- the coefficient planes
   (``[n_planes, H, W]``, basis function major, colour channel minor);
-* ``tabulated_functions(f, i)`` -- ``(K, flat [light][K])`` tabulated light
+* ``tabulated_functions(i)`` -- ``(K, flat [light][K])`` tabulated light
   functions of view ``i`` (default ``(0, [])``);
-* ``summary_fields(version)`` -- extra fields of ``f.summary()``.
+* ``summary_fields()`` -- extra fields of ``f.summary()``.
 
 Render side (called by the ``pwt`` BSDF; the trace-time methods run once per
 traced kernel, so the Python dispatch costs nothing per lane):
 
 * ``check_render(path)`` -- refuse header data a render cannot use;
-* ``nonzero_planes(f, i)`` -- the planes of view ``i`` that are not all zero;
+* ``nonzero_planes(i)`` -- the planes of view ``i`` that are not all zero;
 * ``always_stored`` -- planes stored even when zero everywhere;
 * ``render_wavelet`` -- the wavelet of the mip pyramid's partial reconstructions;
 * ``render_basis(u, v)`` -- the light basis at clamped paraboloid light
@@ -58,22 +66,26 @@ pwt_mitsuba.errors.BTFError: x.pwt: unknown .pwt kind 'brdf' (known: pwt, ptm-rg
 from __future__ import annotations
 
 from ..errors import BTFError
-from .base import (
+from .base import Kind, base_header, monomial_exponents, monomial_rows, n_monomials, ptm_rows
+from .pca import PCAKind, pca_block, pca_header
+from .ptm import PTMLRGBKind, PTMRGBKind, ptm_block, ptm_header
+from .pwt import (
     LZMA_FILTERS,
     OPPONENT,
     PCA_SCALE,
-    Kind,
-    monomial_exponents,
-    monomial_rows,
-    n_monomials,
-    ptm_rows,
+    PWTKind,
+    band_order,
+    pwt_block,
+    pwt_header,
+    pwt_payload,
+    quantise_functions,
+    tabulated_basis,
 )
-from .pca import PCAKind
-from .ptm import PTMLRGBKind, PTMRGBKind
-from .pwt import PWTKind
 
 __all__ = ["Kind", "PWTKind", "PTMRGBKind", "PTMLRGBKind", "PCAKind", "KIND_CLASSES", "KINDS",
-           "kind_class", "OPPONENT", "LZMA_FILTERS", "PCA_SCALE", "n_monomials",
+           "kind_class", "base_header", "pwt_header", "pwt_payload", "pwt_block", "band_order",
+           "quantise_functions", "tabulated_basis", "ptm_header", "ptm_block", "pca_header",
+           "pca_block", "OPPONENT", "LZMA_FILTERS", "PCA_SCALE", "n_monomials",
            "monomial_exponents", "monomial_rows", "ptm_rows"]
 
 #: the kinds, by the header's ``kind``

@@ -1,29 +1,17 @@
-"""The shared part of the ``.pwt`` kinds: the :class:`Kind` base class, the
-closed-form light bases, the opponent colour matrix and the LZMA2 settings.
+"""The shared part of the ``.pwt`` kinds: the :class:`Kind` base class, the fields
+every kind's header has (:func:`base_header`) and the closed-form light bases.
 
 See :mod:`pwt_mitsuba.kinds` for what a kind implements.
 """
 
 from __future__ import annotations
 
-import lzma
 import math
 
 import drjit as dr
 
 from .. import compute as C
 from ..errors import BTFError
-
-#: tabulated light functions are stored as int16 = round(value * PCA_SCALE)
-PCA_SCALE = 32767.0
-
-#: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
-OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
-            (1 / math.sqrt(2), 0.0, -1 / math.sqrt(2)),
-            (1 / math.sqrt(6), -2 / math.sqrt(6), 1 / math.sqrt(6)))
-
-#: the LZMA2 raw stream settings of ``pwt`` view blocks
-LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0}]
 
 
 # -- closed-form light bases ------------------------------------------------------
@@ -48,6 +36,20 @@ def ptm_rows(dirs) -> list:
     return [[x * x, y * y, x * y, x, y, 1.0] for x, y, _ in dirs.xyz()]
 
 
+# -- writing ------------------------------------------------------------------------
+def base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                sampling=None) -> dict:
+    """The header fields of every kind (``docs/format.md``); ``sampling`` is the
+    :class:`~pwt_mitsuba.sampling.SamplingTable` of the raw data, or None."""
+    h = {"kind": kind, "name": name, "width": int(width), "height": int(height),
+         "channels": 3, "view_dirs": view_dirs.to_json(), "light_dirs": light_dirs.to_json(),
+         "cosine_included": bool(cosine_included), "meta": dict(meta or {})}
+    if sampling is not None:
+        h["sampling"] = sampling.to_json()
+    return h
+
+
+# -- reading ------------------------------------------------------------------------
 def _u8(blob, offset, count=-1):
     """``count`` bytes of ``blob`` from ``offset`` as a compute-backend Float array."""
     import numpy as np
@@ -55,18 +57,14 @@ def _u8(blob, offset, count=-1):
                    .astype(np.float32))
 
 
-def _all_finite(x) -> bool:
-    """Every value of the backend array ``x`` finite (one reduction)."""
-    r = dr.all(dr.isfinite(x), axis=None)
-    return bool(r[0] if hasattr(r, "__len__") else r)
-
-
 class Kind:
     """Base of the kinds: what they share (see the module doc for the methods).
 
-    An instance belongs to one file: :meth:`parse` keeps that file's
-    kind-specific header fields.  The defaults are those of a kind whose
-    views are fixed-size blocks with a closed-form (PTM-style) light basis.
+    An instance belongs to one file: ``path``, format ``version``, the measured
+    ``light_dirs``, the texel size and ``blocks`` (view -> its stored, CRC-checked
+    bytes; the container's) are the file's, and :meth:`parse` keeps its
+    kind-specific header fields.  The defaults are those of a kind whose views
+    are fixed-size blocks with a closed-form (PTM-style) light basis.
     """
 
     #: the header's ``kind``
@@ -81,10 +79,19 @@ class Kind:
     #: is the product of the bilinear values
     stochastic_groups = None
 
-    def __init__(self, path=None, version: int = 2, n_lights: int = 0, width: int = 1,
-                 height: int = 1):
+    def __init__(self, path=None, version: int = 2, light_dirs=None, width: int = 1,
+                 height: int = 1, blocks=None):
         self.path, self.version = path, version
-        self.n_lights, self.width, self.height = n_lights, width, height
+        self.light_dirs = light_dirs
+        self.n_lights = 0 if light_dirs is None else len(light_dirs)
+        self.width, self.height = width, height
+        self._blocks = blocks
+        self._last = None           # (view, payload) of the last payload read
+        self._rows_cache = {}
+        self._dmap = None
+
+    def __repr__(self):
+        return f"<{type(self).__name__} {self.name!r}>"
 
     # -- file side -------------------------------------------------------------
     def parse(self, h: dict) -> None:
@@ -102,15 +109,62 @@ class Kind:
                                       f"{self.fixed_size}")
         return blob
 
+    def payload(self, i: int) -> bytes:
+        """View ``i``'s payload (:meth:`check_block` of its stored block); the last one
+        is kept, since the tables, functions and planes of a view are usually read one
+        after another."""
+        if self._last is not None and self._last[0] == i:
+            return self._last[1]
+        blob = self.check_block(i, self._blocks(i))
+        self._last = (i, blob)
+        return blob
+
     def poly_rows(self, dirs) -> list:
         """The closed-form light basis at ``dirs``: host rows."""
         return ptm_rows(dirs)
 
-    def light_rows(self, f, dirs, view, tables) -> list:
-        """Rows of :meth:`~pwt_mitsuba.pwtfile.PWTBTF.light_matrix`."""
-        return f._poly_rows(dirs)
+    def _poly_rows(self, dirs) -> list:
+        """:meth:`poly_rows`, cached per direction set."""
+        key = (dirs.theta, dirs.phi)
+        rows = self._rows_cache.get(key)
+        if rows is None:
+            rows = self.poly_rows(dirs)
+            if len(self._rows_cache) > 8:
+                self._rows_cache.clear()
+            self._rows_cache[key] = rows
+        return rows
 
-    def eval_view(self, f, i: int, blob: bytes, lights):
+    def light_map(self):
+        """The :class:`~pwt_mitsuba.dirmap.DirectionMap` of the measured lights (cached)."""
+        if self._dmap is None:
+            from ..dirmap import DirectionMap
+            self._dmap = DirectionMap(self.light_dirs)
+        return self._dmap
+
+    def _interp_rows(self, lights):
+        """Barycentric weights of ``lights`` over the measured ones: list of (idx, w)."""
+        if lights.same_as(self.light_dirs):
+            return [((j, j, j), (1.0, 0.0, 0.0)) for j in range(self.n_lights)]
+        return self.light_map().weights(lights.paraboloid())
+
+    def _table_rows(self, dirs, k: int, funcs, width: int) -> list:
+        """Tabulated functions (flat [k][light]) interpolated at ``dirs``, padded to ``width``."""
+        nl = self.n_lights
+        return [[math.fsum(wj * funcs[t * nl + j] for j, wj in zip(idx, w)) if t < k else 0.0
+                 for t in range(width)] for idx, w in self._interp_rows(dirs)]
+
+    def light_rows(self, dirs, view=None, tables=None) -> list:
+        """Rows of :meth:`light_matrix` (host lists)."""
+        return self._poly_rows(dirs)
+
+    def light_matrix(self, dirs, view=None, tables=None):
+        """[n_dirs, n_basis] tensor: the stored light basis evaluated at ``dirs``
+        (:meth:`light_rows`)."""
+        rows = self.light_rows(dirs, view, tables)
+        return C.tensor([x for r in rows for x in r], (len(dirs), len(rows[0])))
+
+    def eval_view(self, i: int, blob: bytes, lights):
+        """View ``i`` (payload ``blob``) at ``lights``: tensor ``[n, H, W, 3]`` RGB."""
         raise NotImplementedError
 
     def plane_layout(self) -> dict:
@@ -122,26 +176,27 @@ class Kind:
         """(light basis functions, colour channels per basis function)."""
         raise NotImplementedError
 
-    def view_planes(self, f, i: int):
+    def view_planes(self, i: int):
+        """The coefficient planes of view ``i``: tensor ``[n_planes, H, W]``."""
         raise NotImplementedError
 
-    def tabulated_functions(self, f, i: int) -> tuple:
+    def tabulated_functions(self, i: int) -> tuple:
         """``(K, values flat [light][K])``; none here."""
         return 0, []
 
-    def summary_fields(self, version: int) -> dict:
+    def summary_fields(self) -> dict:
         return {}
 
     # -- render side -------------------------------------------------------------
     def check_render(self, path) -> None:
         """Refuse header data that a render cannot use (nothing here)."""
 
-    def nonzero_planes(self, f, i: int) -> list:
+    def nonzero_planes(self, i: int) -> list:
         """Planes of view ``i`` with a non-zero value (decodes the planes)."""
-        t = self.view_planes(f, i)
-        if not _all_finite(t.array):
-            raise BTFError(f.path, f"view {i}: the coefficient planes have "
-                                   "non-finite (NaN/Inf) values")
+        t = self.view_planes(i)
+        if not C.all_finite(t):
+            raise BTFError(self.path, f"view {i}: the coefficient planes have "
+                                      "non-finite (NaN/Inf) values")
         n_planes = self.plane_layout()["n_planes"]
         hw = self.width * self.height
         m = dr.max(dr.abs(C.TensorXf(t.array, shape=(n_planes, hw))), axis=1)

@@ -1,4 +1,8 @@
-"""Kinds ``ptm-rgb`` and ``ptm-lrgb``: Polynomial Texture Maps (Malzbender 2001)."""
+"""Kinds ``ptm-rgb`` and ``ptm-lrgb``: Polynomial Texture Maps (Malzbender 2001).
+
+Their header (:func:`ptm_header`), view blocks (:func:`ptm_block`) and the classes
+that read them.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +11,8 @@ import struct
 import drjit as dr
 
 from .. import compute as C
-from .base import Kind, _u8
+from ..errors import BTFError
+from .base import Kind, _u8, base_header
 
 
 class _PTMKind(Kind):
@@ -39,10 +44,10 @@ class PTMRGBKind(_PTMKind):
     def n_basis_planes(self):
         return 6, 3
 
-    def eval_view(self, f, i, blob, lights):
+    def eval_view(self, i, blob, lights):
         hw = self.height * self.width
         sc, bi = self._scale_bias(blob)
-        Q = f.light_matrix(lights)                                      # [n, 6]
+        Q = self.light_matrix(lights)                                   # [n, 6]
         n = len(lights)
         raw = _u8(blob, 48)
         k = dr.arange(C.UInt32, 18 * hw) % 6
@@ -61,9 +66,9 @@ class PTMRGBKind(_PTMKind):
         out = dr.gather(C.Float, y.array, l * (3 * hw) + c * hw + tt)
         return C.TensorXf(out, shape=(n, self.height, self.width, 3))
 
-    def view_planes(self, f, i):
+    def view_planes(self, i):
         hw = self.width * self.height
-        blob = f._block(i)
+        blob = self.payload(i)
         sc, bi = self._scale_bias(blob)
         scale, bias = C.Float(sc), C.Float([float(b) for b in bi])
         raw = _u8(blob, 48, 18 * hw)                                    # [3][hw][6]
@@ -97,10 +102,10 @@ class PTMLRGBKind(_PTMKind):
     def plane_layout(self):
         return {"kind": self.name, "n_basis": 6, "n_colour": 1, "n_planes": 9}
 
-    def eval_view(self, f, i, blob, lights):
+    def eval_view(self, i, blob, lights):
         hw = self.height * self.width
         sc, bi = self._scale_bias(blob)
-        Q = f.light_matrix(lights)                                      # [n, 6]
+        Q = self.light_matrix(lights)                                   # [n, 6]
         n = len(lights)
         (rgb_scale,) = struct.unpack_from("<f", blob, 48)
         lum = _u8(blob, 52, 6 * hw)
@@ -116,9 +121,9 @@ class PTMLRGBKind(_PTMKind):
         out = dr.gather(C.Float, lm.array, q) * dr.gather(C.Float, rgb, p % (3 * hw))
         return C.TensorXf(out, shape=(n, self.height, self.width, 3))
 
-    def view_planes(self, f, i):
+    def view_planes(self, i):
         hw = self.width * self.height
-        blob = f._block(i)
+        blob = self.payload(i)
         sc, bi = self._scale_bias(blob)
         scale, bias = C.Float(sc), C.Float([float(b) for b in bi])
         (rgb_scale,) = struct.unpack_from("<f", blob, 48)
@@ -151,3 +156,24 @@ class PTMLRGBKind(_PTMKind):
             accumulate(acc, vi, 1.0, b)
             result += wv * acc[0] * mi.Color3f(acc[1], acc[2], acc[3])
         return result
+
+
+# -- writing ------------------------------------------------------------------------
+def ptm_header(*, name, width, height, view_dirs, light_dirs, kind="ptm-rgb",
+               cosine_included=True, meta=None, sampling=None):
+    """Header of a ``ptm-rgb`` / ``ptm-lrgb`` file."""
+    spec = {c.name: c for c in (PTMRGBKind, PTMLRGBKind)}.get(kind)
+    if spec is None:
+        raise BTFError(None, f"unknown PTM kind {kind!r}")
+    h = base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                    sampling)
+    h.update({"light_coords": "ptm-xy", "codec": "none", "layout": spec.layout})
+    return h
+
+
+def ptm_block(scales, biases, coeff_bytes: bytes, rgb_scale=None, rgb_bytes: bytes = b"") -> bytes:
+    """One PTM view block (``ptm-lrgb`` when ``rgb_scale`` is given)."""
+    out = struct.pack("<6f6i", *[float(s) for s in scales], *[int(b) for b in biases])
+    if rgb_scale is not None:
+        out += struct.pack("<f", float(rgb_scale))
+    return out + bytes(coeff_bytes) + bytes(rgb_bytes)

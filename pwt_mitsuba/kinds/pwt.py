@@ -1,27 +1,148 @@
-"""Kind ``pwt``: Polynomial Wavelet Trees (see ``docs/format.md``)."""
+"""Kind ``pwt``: Polynomial Wavelet Trees (see ``docs/format.md``).
+
+Its header (:func:`pwt_header`), view blocks (:func:`pwt_payload`, :func:`pwt_block`),
+the tabulated light functions' stored form (:func:`quantise_functions`,
+:func:`tabulated_basis`), the order of the stored bands (:func:`band_order`, which the
+encoder uses too) and :class:`PWTKind`, which reads them.
+"""
 
 from __future__ import annotations
 
 import lzma
 import math
+import struct
 
 import drjit as dr
 
 from .. import compute as C
 from .. import limits as L
 from ..errors import BTFError
-from .base import (
-    LZMA_FILTERS,
-    OPPONENT,
-    PCA_SCALE,
-    Kind,
-    _all_finite,
-    monomial_exponents,
-    monomial_rows,
-    n_monomials,
-)
+from .base import Kind, base_header, monomial_exponents, monomial_rows, n_monomials
+
+#: tabulated light functions are stored as int16 = round(value * PCA_SCALE)
+PCA_SCALE = 32767.0
+
+#: orthonormal opponent colour transform (rows: luminance, red-blue, green-magenta)
+OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
+            (1 / math.sqrt(2), 0.0, -1 / math.sqrt(2)),
+            (1 / math.sqrt(6), -2 / math.sqrt(6), 1 / math.sqrt(6)))
+
+#: the LZMA2 raw stream settings of ``pwt`` view blocks
+LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0}]
 
 
+# -- writing ------------------------------------------------------------------------
+def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
+               basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
+               cosine_included=True, meta=None, sampling=None):
+    """Header of a ``pwt`` file.
+
+    ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
+    such that the light basis functions are ``monomial_rows(dirs) @ T``;
+    ``shells[d]`` is the number of basis functions of degree d;
+    coefficient ``q`` of subband ``s`` decodes to ``q * step * subband_scale[s]``;
+    ``pca_max`` is the most tabulated (principal) light functions a view stores;
+    ``basis_mode`` records the encoder's ``--basis`` (informative);
+    ``sampling`` (every kind) is the :class:`~pwt_mitsuba.sampling.SamplingTable` of
+    the raw data, for ``sampling="btf"``.
+    """
+    h = base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta,
+                    sampling)
+    h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
+              "light_coords": "paraboloid", "colour": "opponent",
+              "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],
+              "step": float(step), "subband_scale": [float(x) for x in subband_scale],
+              "bits": int(bits), "codec": "lzma2-raw",
+              "light_bases": ["poly", "pca"] if pca_max else ["poly"],
+              "pca_max": int(pca_max), "pca_scale": PCA_SCALE,
+              "basis_mode": basis_mode or ("auto" if pca_max else "poly"),
+              "pca_functions": "int16 / pca_scale, then modified Gram-Schmidt (twice, "
+                               "float64) over the measured lights",
+              "pca_interp": "barycentric over the Delaunay triangulation of the measured "
+                            "lights in paraboloid coordinates, clamped onto its hull",
+              "layout": "block = degrees int8[subband][channel] (-1: not polynomial), "
+                        "pca u8[subband][channel] (k > 0: the view's first k tabulated "
+                        "functions), u8 K, int16 functions[K][light], then zig-zag integers "
+                        "as bits/8 byte planes in [subband][channel][basis][row][column] "
+                        "order"})
+    return h
+
+
+def quantise_functions(functions) -> list:
+    """Tabulated light functions as stored: int16 values (lists of ints)."""
+    return [[max(-32767, min(32767, int(round(x * PCA_SCALE)))) for x in f] for f in functions]
+
+
+def tabulated_basis(stored, scale: float = PCA_SCALE) -> list:
+    """The light functions a file's int16 values define: dequantised, then made
+    orthonormal over the measured lights by modified Gram-Schmidt (run twice,
+    in double precision; a function dependent on the previous ones becomes 0).
+
+    Encoder and decoder both call this on the same stored integers, so they use
+    bit-identical functions; Gram-Schmidt keeps nesting (the first t functions
+    span what the first t stored ones span), which the per-subband prefixes
+    rely on.
+
+    >>> b = tabulated_basis([[32767, 0, 0], [16384, 16384, 0]])
+    >>> [[round(x, 6) for x in f] for f in b]
+    [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    """
+    from ..linalg import orthonormalize
+    return orthonormalize([[v / scale for v in f] for f in stored], tol=1e-6)
+
+
+def pwt_payload(degrees, planes: bytes, pca=None, functions=()) -> bytes:
+    """The uncompressed payload of a version-2 PWT view block.
+
+    ``degrees`` and ``pca`` are per (subband, channel) lists (``pca[g] > 0``
+    needs ``degrees[g] == -1``), ``functions`` the view's K tabulated light
+    functions as K lists of n_lights int16 values (:func:`quantise_functions`;
+    they decode through :func:`tabulated_basis`), ``planes`` the byte planes of
+    the bands of :func:`band_order`.
+    """
+    if isinstance(degrees, (bytes, bytearray)):          # raw int8 table
+        degrees = struct.unpack(f"<{len(degrees)}b", bytes(degrees))
+    degrees = list(degrees)
+    pca = [0] * len(degrees) if pca is None else list(pca)
+    k = len(functions)
+    if k > 255:
+        raise BTFError(None, f"{k} tabulated light functions (at most 255)")
+    vals = [int(x) for f in functions for x in f]
+    return (struct.pack(f"<{len(degrees)}b", *degrees) + struct.pack(f"<{len(pca)}B", *pca)
+            + struct.pack("<B", k) + struct.pack(f"<{len(vals)}h", *vals) + bytes(planes))
+
+
+def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
+    """One PWT view block: LZMA2 raw stream of :func:`pwt_payload`."""
+    return lzma.compress(pwt_payload(degrees, planes, pca, functions), format=lzma.FORMAT_RAW,
+                         filters=LZMA_FILTERS)
+
+
+def band_order(n_subbands: int, cum, first_tabulated: int, degrees, counts) -> list:
+    """The bands a view stores, in storage order (subband, channel, light function).
+
+    Band ``(k * 3 + ch) * n_subbands + s`` is light function k in opponent channel
+    ch of subband s.  Subband s, channel ch (entry ``g = s * 3 + ch`` of ``degrees``
+    and ``counts``) stores the tabulated functions ``first_tabulated ..
+    first_tabulated + counts[g] - 1`` when ``counts[g] > 0``, else the polynomials
+    ``0 .. cum[d + 1] - 1`` of degree ``d = degrees[g]`` (none for -1).  The file
+    numbers its functions with ``first_tabulated`` = ``n_basis``.
+
+    >>> band_order(1, [0, 1, 3], 3, [1, -1, 0], [0, 2, 0])
+    [0, 3, 6, 10, 13, 2]
+    """
+    out = []
+    for s in range(n_subbands):
+        for ch in range(3):
+            d, t = degrees[s * 3 + ch], counts[s * 3 + ch]
+            ks = (range(first_tabulated, first_tabulated + t) if t else
+                  range(cum[d + 1] if d >= 0 else 0))
+            for k in ks:
+                out.append((k * 3 + ch) * n_subbands + s)
+    return out
+
+
+# -- reading ------------------------------------------------------------------------
 def _colour_to_rgb(opp, n, hw):
     """[n, 3 (opponent), hw] flat -> [n, hw, 3] RGB flat."""
     p = dr.arange(C.UInt32, n * hw * 3)
@@ -45,8 +166,14 @@ class PWTKind(Kind):
     name = "pwt"
 
     def parse(self, h):
-        from .. import wavelets
-        path, hw = self.path, self.width * self.height
+        self._tab_cache = {}
+        self._parse_basis(h)
+        self._parse_sizes()
+
+    def _parse_basis(self, h):
+        """The header's wavelet, depth, polynomial basis, quantisation and tabulated
+        functions' fields."""
+        path = self.path
 
         def num(key, default=None):
             if key not in h and default is not None:
@@ -80,6 +207,11 @@ class PWTKind(Kind):
             raise ValueError(f"pca_scale {self.pca_scale} is not positive")
         if not math.isfinite(self.step):
             raise ValueError(f"step {self.step} is not finite")
+
+    def _parse_sizes(self):
+        """The sizes the fields imply, checked against each other and the limits."""
+        from .. import wavelets
+        path, hw = self.path, self.width * self.height
         self.n_funcs = self.n_basis + self.pca_max
         wavelets.check_shape(self.height, self.width, self.depth)
         ns = 4 ** self.depth
@@ -106,25 +238,180 @@ class PWTKind(Kind):
         return L.lzma_bounded(self.path, f"view {i} block", blob, self.max_payload,
                               format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
 
+    # -- the light basis ---------------------------------------------------------
     def poly_rows(self, dirs):
         A = monomial_rows(dirs, self.max_degree)
         T = self.basis
         return [[math.fsum(a[t] * T[t][k] for t in range(len(a)))
                  for k in range(self.n_basis)] for a in A]
 
-    def light_rows(self, f, dirs, view, tables):
-        rows = f._poly_rows(dirs)
+    def light_rows(self, dirs, view=None, tables=None):
+        """The polynomials, then (with a ``view``) the view's ``pca_max`` tabulated
+        functions interpolated barycentrically (zero columns past the view's own count);
+        ``tables`` = ``(k, functions)`` when the caller has them."""
+        rows = self._poly_rows(dirs)
         if view is not None and self.pca_max:
-            k, funcs = tables if tables is not None else f.pca_functions(view)
-            extra = f._table_rows(dirs, k, funcs, self.pca_max)
+            k, funcs = tables if tables is not None else self.pca_functions(view)
+            extra = self._table_rows(dirs, k, funcs, self.pca_max)
             rows = [a + b for a, b in zip(rows, extra)]
         return rows
 
-    def eval_view(self, f, i, blob, lights):
-        c = f._pwt_coefficients(i, blob)
+    # -- the block's tables --------------------------------------------------------
+    def tables(self, i, blob):
+        """Parse a ``pwt`` payload's tables: (degrees, pca counts, K, functions, body)."""
+        ns = 4 ** self.depth
+        n3 = ns * 3
+        if len(blob) < n3:
+            raise BTFError(self.path, f"view {i} block is too short for its degree table")
+        degs = struct.unpack(f"<{n3}b", blob[:n3])
+        if self.version < 2:
+            return degs, (0,) * n3, 0, (), blob[n3:]
+        if len(blob) < 2 * n3 + 1:
+            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
+        pca = struct.unpack(f"<{n3}B", blob[n3:2 * n3])
+        (k,) = struct.unpack_from("<B", blob, 2 * n3)
+        off = 2 * n3 + 1
+        nl = self.n_lights
+        if k > self.pca_max:
+            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
+                                      f"header allows {self.pca_max}")
+        if len(blob) < off + 2 * k * nl:
+            raise BTFError(self.path, f"view {i} block is too short for its {k} tabulated "
+                                      f"light functions")
+        funcs = self._functions(i, blob, off, k)
+        for g in range(n3):
+            if pca[g] and (pca[g] > k or degs[g] != -1):
+                raise BTFError(self.path, f"view {i} subband {g // 3} channel {g % 3} uses "
+                                          f"{pca[g]} tabulated functions (view has {k}) with "
+                                          f"degree {degs[g]}")
+        return degs, pca, k, funcs, blob[off + 2 * k * nl:]
+
+    def _functions(self, i, blob, off, k):
+        """The view's k tabulated functions at ``off`` (:func:`tabulated_basis`; cached)."""
+        nl = self.n_lights
+        key = (i, blob[off:off + 2 * k * nl])
+        funcs = self._tab_cache.get(key)
+        if funcs is None:
+            raw = struct.unpack_from(f"<{k * nl}h", blob, off)
+            basis = tabulated_basis([raw[t * nl:(t + 1) * nl] for t in range(k)],
+                                    self.pca_scale)
+            funcs = tuple(x for f in basis for x in f)
+            if len(self._tab_cache) > 256:
+                self._tab_cache.clear()
+            self._tab_cache[key] = funcs
+        return funcs
+
+    def degrees(self, i: int) -> list:
+        """Degree per (subband, channel) of view ``i`` (-1 = not polynomial)."""
+        return [int(d) for d in self.tables(i, self.payload(i))[0]]
+
+    def bases(self, i: int) -> list:
+        """The light basis of each (subband, channel) of view ``i``.
+
+        A list in [subband][channel] order of ``"poly<d>"`` (polynomials up to
+        degree d), ``"pca<k>"`` (the view's first k tabulated functions) or
+        ``"pruned"``.
+        """
+        degs, pca, _, _, _ = self.tables(i, self.payload(i))
+        return [f"pca{p}" if p else (f"poly{d}" if d >= 0 else "pruned")
+                for d, p in zip(degs, pca)]
+
+    def pca_functions(self, i: int):
+        """``(k, values)``: view ``i``'s tabulated light functions, flat [k][light]."""
+        _, _, k, funcs, _ = self.tables(i, self.payload(i))
+        return k, funcs
+
+    def _band_ids(self, i, degs, pca) -> list:
+        """:func:`band_order` of view ``i`` in the file's numbering (degrees checked)."""
+        for d in degs:
+            if not -1 <= d <= self.max_degree:
+                raise BTFError(self.path, f"view {i} has degree {d} outside "
+                                          f"[-1, {self.max_degree}]")
+        return band_order(4 ** self.depth, self.cum, self.n_basis, degs, pca)
+
+    def stored_bands(self, i: int) -> list:
+        """``(plane, subband)`` of every band view ``i`` stores, in storage order;
+        plane ``k * 3 + ch`` is light function k in opponent channel ch, subband an
+        index into :func:`pwt_mitsuba.wavelets.subband_paths`."""
+        degs, pca, _, _, _ = self.tables(i, self.payload(i))
+        ns = 4 ** self.depth
+        return [divmod(b, ns) for b in self._band_ids(i, degs, pca)]
+
+    # -- the coefficients ----------------------------------------------------------
+    def quantised(self, i, blob):
+        """Parse a ``pwt`` payload's coefficients: ``(band ids, q)``.
+
+        ``band ids`` (:meth:`_band_ids`) are in storage order; ``q`` (``Int32``, one
+        ``hw`` run per band, or ``None`` when no band is stored) the quantised values.
+        """
+        import numpy as np
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
+        degs, pca, _, _, body = self.tables(i, blob)
+        band_ids = self._band_ids(i, degs, pca)
+        nb = (self.bits + 7) // 8
+        n = len(band_ids) * hw
+        if len(body) != n * nb:
+            raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
+                                      f"expected {n * nb}")
+        if n == 0:
+            return band_ids, None
+        planes = np.frombuffer(body, dtype=np.uint8).reshape(nb, n)
+        u = np.zeros(n, dtype=np.uint32)
+        for b in range(nb):
+            u |= planes[b].astype(np.uint32) << np.uint32(8 * b)
+        uz = C.UInt32(u)
+        return band_ids, C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
+
+    def nonzero_planes(self, i: int) -> list:
+        """The coefficient planes ``k * 3 + ch`` (light function k, opponent channel ch)
+        of view ``i`` with a non-zero quantised coefficient, sorted.
+
+        The wavelet synthesis is invertible, so these are exactly the non-zero planes
+        of :meth:`coefficients`, found without reconstructing them.
+        """
+        band_ids, q = self.quantised(i, self.payload(i))
+        if q is None:
+            return []
+        ns = 4 ** self.depth
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(q), hw)       # per stored band
+        nz = [x > 0 for x in C.to_numpy(m, "int32").tolist()]
+        return sorted({band_ids[j] // ns for j, z in enumerate(nz) if z})
+
+    def coefficients(self, i: int, blob=None):
+        """Dequantised coefficient images of view ``i`` (payload ``blob``, default its own).
+
+        Returns a tensor ``[n_funcs, 3, H, W]`` in the opponent colour space
+        (:data:`OPPONENT`), one image per light basis function: the ``n_basis``
+        polynomials, then the ``pca_max`` tabulated functions of the view.
+        """
+        from .. import wavelets
+        blob = self.payload(i) if blob is None else blob
+        ns = 4 ** self.depth
+        h, w = self.height >> self.depth, self.width >> self.depth
+        hw = h * w
+        band_ids, q = self.quantised(i, blob)
+        total = self.n_funcs * 3 * ns * hw
+        flat = dr.zeros(C.Float, total)
+        if q is not None:
+            n = len(band_ids) * hw
+            scale = C.Float([self.step * x for x in self.subband_scale])
+            bid = C.UInt32(band_ids)
+            p = dr.arange(C.UInt32, n)
+            j = p // hw
+            b_of = dr.gather(C.UInt32, bid, j)
+            val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
+            dr.scatter(flat, val, b_of * hw + (p - j * hw))
+        coeffs = C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
+        img = wavelets.wp_reconstruct(coeffs, self.wavelet)
+        return C.TensorXf(img.array, shape=(self.n_funcs, 3, self.height, self.width))
+
+    # -- decoding ------------------------------------------------------------------
+    def eval_view(self, i, blob, lights):
+        c = self.coefficients(i, blob)
         hw = self.height * self.width
-        _, _, k, funcs, _ = f._pwt_tables(i, blob)
-        Q = f.light_matrix(lights, i, _tables=(k, funcs))               # [n, n_funcs]
+        _, _, k, funcs, _ = self.tables(i, blob)
+        Q = self.light_matrix(lights, i, (k, funcs))                    # [n, n_funcs]
         flat = C.TensorXf(c.array, shape=(self.n_funcs, 3 * hw))
         y = dr.matmul(Q, flat)                                          # [n, 3*hw] opponent
         rgb = _colour_to_rgb(y.array, len(lights), hw)
@@ -133,30 +420,28 @@ class PWTKind(Kind):
     def n_basis_planes(self):
         return self.n_funcs, 3
 
-    def view_planes(self, f, i):
-        c = f.coefficients(i)                                           # [nb, 3, H, W]
+    def view_planes(self, i):
+        c = self.coefficients(i)                                        # [nb, 3, H, W]
         return C.TensorXf(c.array, shape=(3 * self.n_funcs, self.height, self.width))
 
-    def tabulated_functions(self, f, i):
+    def tabulated_functions(self, i):
         """The view's principal light functions, padded with zeros to ``pca_max``."""
         if not self.pca_max:
             return 0, []
-        k, funcs = f.pca_functions(i)
+        k, funcs = self.pca_functions(i)
         K, nl = self.pca_max, self.n_lights
         return K, [funcs[t * nl + l] if t < k else 0.0 for l in range(nl) for t in range(K)]
 
-    def summary_fields(self, version):
+    def summary_fields(self):
         return {"wavelet": self.wavelet, "depth": self.depth, "max_degree": self.max_degree,
-                "bits": self.bits, "pca_max": self.pca_max, "format_version": version}
+                "bits": self.bits, "pca_max": self.pca_max, "format_version": self.version}
 
+    # -- render side ---------------------------------------------------------------
     def check_render(self, path):
         flat = [float(c) for row in self.basis for c in row]
-        if flat and not _all_finite(C.Float(flat)):
+        if flat and not C.all_finite(C.tensor(flat, (len(flat),))):
             raise BTFError(path, "the light basis (orthonormalisation "
                                  "matrix) has non-finite (NaN/Inf) entries")
-
-    def nonzero_planes(self, f, i):
-        return f.nonzero_planes(i)                      # from the quantised bands, cheap
 
     def render_basis(self, u, v):
         """The polynomials ``monomials(u, v) @ T`` (zero entries of T skipped)."""

@@ -192,10 +192,10 @@ def make_class():
 
         # -- loading -----------------------------------------------------------------
         def _load(self, f):
-            self.kind = f.kind
+            self.kind = f.kind.name
             # everything kind-specific (the planes, the light basis at a lookup, how the
             # views combine) is asked of the kind: pwt_mitsuba.kinds
-            self.spec = f.spec
+            self.spec = f.kind
             self.name = f.name
             self.w, self.h = f.width, f.height
             self.n_views, self.n_lights = f.n_views, f.n_lights
@@ -229,7 +229,7 @@ def make_class():
                     raise BTFError(self.filename, f"view {i}: the tabulated light functions "
                                                   "have non-finite (NaN/Inf) values")
                 w.extend(wi)
-                for k in self.spec.nonzero_planes(f, i):
+                for k in self.spec.nonzero_planes(i):
                     used[k] = True
             # [view * n_lights + light][K], half floats like the planes
             self.table = (HalfRows(C.Float(w), self.n_views * self.n_lights, self.K)
