@@ -1,5 +1,5 @@
-"""pwt_mitsuba.kinds: one class per .pwt kind (header fields, plane layout, light basis),
-and the container sizes of pwt_mitsuba.container."""
+"""pwt_mitsuba.kinds: one class per .pwt kind (header and block writers, header fields,
+plane layout, light basis); the container sizes of these files are in test_container."""
 
 from __future__ import annotations
 
@@ -10,13 +10,7 @@ import pytest
 
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import kinds
-from pwt_mitsuba.container import (
-    ENTRY,
-    file_bytes,
-    fixed_bytes,
-    view_bytes,
-    write_container,
-)
+from pwt_mitsuba.container import write_container
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.planes import plane_layout, tabulated_functions, view_planes
@@ -199,18 +193,3 @@ def test_unknown_kind_names_the_file(tmp_path):
         write_pwt(p, hdr, [])
     with pytest.raises(BTFError, match="x.pwt.*unknown .pwt kind \\['pwt'\\]"):
         kinds.kind_class("x.pwt", ["pwt"])
-
-
-def test_container_sizes(files):
-    for p in files.values():
-        f = open_pwt(p)
-        hlen = len(f._c.header_bytes)
-        blocks = [f._c.table[i][1] for i in range(f.n_views)]
-        assert os.path.getsize(p) == file_bytes(hlen, blocks) == f.bytes_on_disk
-        assert fixed_bytes(hlen) == 8 + 4 + 4 + hlen + 4 + 4
-        assert view_bytes(7) == 7 + ENTRY.size == 27
-    from encoder.pca import pca_bytes
-    from pwt_mitsuba.btf import FunctionBTF
-    b = FunctionBTF(lambda i: None, DIRS, DIRS, W, H)
-    hw3 = W * H * 3
-    assert pca_bytes(b, 2) == NL * (20 + 4 + 8 * 3 + 4 * NL * 2 + 3 * hw3)
