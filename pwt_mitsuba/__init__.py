@@ -3,8 +3,14 @@
 This package holds everything a renderer needs without the encoder: the BTF
 data model (:mod:`pwt_mitsuba.btf`), direction sets and the paraboloid map
 (:mod:`pwt_mitsuba.directions`), the readers and writers of every BTF file
-format (:mod:`pwt_mitsuba.formats`) and, later, the Mitsuba plugins.
+format (:mod:`pwt_mitsuba.formats`, ``open_btf`` / ``write_btf``), the ``.pwt``
+container (:mod:`pwt_mitsuba.pwtfile`) and its kinds (:mod:`pwt_mitsuba.kinds`),
+and the Mitsuba BSDFs ``btf`` and ``pwt`` (:mod:`pwt_mitsuba.plugins`).
 It never imports :mod:`encoder`.
+
+``import pwt_mitsuba`` registers the BSDFs for the active Mitsuba variant when
+there is one the BSDFs support; :func:`register` does it for any variant (again
+after every ``mi.set_variant``).
 """
 
 __version__ = "0.1.0"
