@@ -11,8 +11,6 @@ from __future__ import annotations
 import ast
 import os
 
-import pytest
-
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PACKAGES = ("pwt_mitsuba", "encoder")
 
@@ -98,6 +96,18 @@ def cycles(g: dict) -> list:
 
 def restricted(g: dict, keep) -> dict:
     return {m: {t for t in ts if keep(t)} for m, ts in g.items() if keep(m)}
+
+
+def test_the_checker_resolves_imports_and_finds_cycles(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("import a.b.c\nfrom . import d\nfrom .e import f\n"
+                   "def g():\n    from ..h import k\n")
+    known = {"a", "a.b", "a.b.c", "p", "p.q", "p.q.d", "p.q.e", "p.h", "p.h.k", "p.q.m"}
+    # p.q.m: its own packages p and p.q run before it, so they are no edges
+    assert imports_of("p.q.m", str(src), False, known) == {"a", "a.b", "a.b.c", "p.q.d",
+                                                           "p.q.e", "p.h", "p.h.k"}
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}, "e": {"e"}}) == \
+        [["a", "b", "c"]]
 
 
 def test_graph_sees_function_level_and_package_imports():
