@@ -188,7 +188,7 @@ def test_host_barycentric_weights_match_plugin_tables():
     """DirectionMap.weights (decoder) and DirectionTables.weights (plugin) agree."""
     import mitsuba as mi
     mi.set_variant("scalar_rgb")
-    from pwt_mitsuba.plugins.common import DirectionTables
+    from pwt_mitsuba.plugins.dirtables import DirectionTables
     d = Directions.from_rings(RINGS)
     m = DirectionMap(d)
     t = DirectionTables(m)

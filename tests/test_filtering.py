@@ -70,7 +70,7 @@ def _lanes(uv, wi, n, offset=0):
 
 # -- the shared hash ---------------------------------------------------------------
 def test_hash_is_xxhash32_and_the_same_in_every_variant(variant):
-    from pwt_mitsuba.plugins.common import hash_words
+    from pwt_mitsuba.plugins.choice import hash_words
     words = [1, 2, 0x3F800000]
     if variant != "scalar_rgb":
         words = [mi.UInt32(w) for w in words]
@@ -82,7 +82,7 @@ def test_hash_is_xxhash32_and_the_same_in_every_variant(variant):
 
 
 def test_lookup_random_is_a_function_of_the_inputs(variant):
-    from pwt_mitsuba.plugins.common import lookup_random
+    from pwt_mitsuba.plugins.choice import lookup_random
     wo = dr.normalize(mi.Vector3f(-0.4, 0.35, 0.7))
     if variant == "scalar_rgb":
         a = lookup_random(make_si((0.3, 0.4), (0.0, 0.0, 1.0)), wo)
@@ -126,7 +126,7 @@ def test_lookup_random_view_and_texel_numbers_ignore_wo(variant):
     """The lookups of one path vertex (same site, two light directions) choose the same
     view and texel, so the second reads its record from cache; only the light number
     changes with wo."""
-    from pwt_mitsuba.plugins.common import LIGHT_NUMBER, lookup_random
+    from pwt_mitsuba.plugins.choice import LIGHT_NUMBER, lookup_random
     wo_a = dr.normalize(mi.Vector3f(-0.4, 0.35, 0.7))
     wo_b = dr.normalize(mi.Vector3f(0.5, 0.1, 0.6))
     if variant == "scalar_rgb":
@@ -149,7 +149,7 @@ def test_lookup_random_view_and_texel_numbers_ignore_wo(variant):
 
 
 def test_choose_by_weight(variant):
-    from pwt_mitsuba.plugins.common import choose
+    from pwt_mitsuba.plugins.choice import choose
     weights = (0.2, 0.0, 0.8 - 1e-7)               # rounding slack: never the zero corner
     if variant == "scalar_rgb":
         got = [choose((0, 1, 2), weights, (k + 0.5) / 100) for k in range(100)]
@@ -309,7 +309,7 @@ def test_filter_type_parameter(variant, files):
         with pytest.raises(Exception, match=r"filter_type must be one of bilinear, "
                                             r"stochastic, not 'trilinear'"):
             mi.load_dict({"type": t, "filename": files[name], "filter_type": "trilinear"})
-    from pwt_mitsuba.plugins.common import filter_type
+    from pwt_mitsuba.plugins.options import filter_type
     with pytest.raises(BTFError, match="x.pwt"):
         filter_type({"filter_type": "box"}, "pwt", "x.pwt")
 

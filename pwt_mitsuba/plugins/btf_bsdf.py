@@ -58,7 +58,7 @@ with the same seed trace the same paths.
 per-view table of texel-averaged luminance over the measured lights that
 :mod:`pwt_mitsuba.sampling` defines (and documents: the table, the density built from
 it, why a Lambertian BTF is then sampled exactly cosine-weighted), mixed over the
-lookup's three views by :class:`~pwt_mitsuba.plugins.common.LightSampler`, with
+lookup's three views by :class:`~pwt_mitsuba.plugins.lightsampler.LightSampler`, with
 ``sampling_cosine`` of the samples cosine-weighted; ``pdf`` is the mixture's exact
 density.  This BSDF computes the table from its file with the code ``pwt-encode``
 stores it with, so a ``.pwt`` and its ground truth sample the same directions.
@@ -73,7 +73,7 @@ image texel instead of 36 (``factors``: 1 U row and 1 SxV row instead of 9 +
 ``factors`` with log-YUV / ``drr`` too: bilinear mode blends decoded
 corners).  The random numbers are a hash of the lookup's inputs (the float
 bits of ``si.p``, ``si.wi`` and ``si.uv``, and for the light choice ``wo`` too,
-:func:`~pwt_mitsuba.plugins.common.lookup_random`), shared with the ``pwt``
+:func:`~pwt_mitsuba.plugins.choice.lookup_random`), shared with the ``pwt``
 BSDF: for the same lookup both choose the same view, light and texel, so a
 difference of the two renders still isolates the compression error, and
 ``eval``, ``sample`` and ``pdf`` see the same value for the same direction.
@@ -138,8 +138,11 @@ from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
 from ..limits import check_store
 from ..sampling import SamplingTable, light_table, view_row
-from .common import (DirectionTables, choose, filter_type, light_paraboloid_clamped,
-                     local_directions, lookup_random, measured_bsdf_base)
+from .base import measured_bsdf_base
+from .choice import choose, lookup_random
+from .dirtables import DirectionTables, light_paraboloid_clamped
+from .frames import local_directions
+from .options import filter_type
 from .factorstore import FactorStore
 from .texelstore import TexelStore
 
@@ -263,7 +266,7 @@ def make_class():
             v = uv.y - dr.floor(uv.y)
             rnd = None
             if self.filter_type == "stochastic":
-                # one view, one light, one texel, each by its weight (common.lookup_random)
+                # one view, one light, one texel, each by its weight (choice.lookup_random)
                 r = lookup_random(si, wo)
                 vi = choose((v0, v1, v2), (a0, a1, a2), r[0])
                 li = choose((l0, l1, l2), (b0, b1, b2), r[1])

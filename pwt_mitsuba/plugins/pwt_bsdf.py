@@ -91,7 +91,7 @@ functions, so the expectation over the choices is the bilinear value; for
 independently chosen texels, so the expectation of the product is again the
 product of the bilinear values.  The random numbers are the hash of the
 lookup's inputs that the ``btf`` BSDF uses
-(:func:`~pwt_mitsuba.plugins.common.lookup_random`: the float bits of
+(:func:`~pwt_mitsuba.plugins.choice.lookup_random`: the float bits of
 ``si.p``, ``si.wi`` and ``si.uv``, and for the light choice ``wo`` too), so a
 ``pwt`` render and the ground truth make the same choices and their difference
 isolates the compression error.  The view and texel choices leave ``wo`` out,
@@ -104,7 +104,7 @@ routines shared with the ``btf`` BSDF (cosine-weighted, or ``sampling`` ``btf``)
 
 ``sampling`` ``btf`` draws light directions from the captured reflectance, as the
 ``btf`` BSDF does and with the same code (:mod:`pwt_mitsuba.sampling`,
-:class:`~pwt_mitsuba.plugins.common.LightSampler`), from the table ``pwt-encode``
+:class:`~pwt_mitsuba.plugins.lightsampler.LightSampler`), from the table ``pwt-encode``
 computed from the raw input and stored in the ``.pwt`` (every kind): the compressed
 file and its ground truth sample the same directions for the same lookup.  A
 ``.pwt`` written without a table gets one from its decoded views, with a warning.
@@ -138,15 +138,11 @@ from ..planes import plane_layout, tabulated_functions, view_planes
 from ..progress import Progress
 from ..pwtfile import open_pwt
 from ..sampling import light_table
-from .common import (
-    DirectionTables,
-    choose,
-    filter_type,
-    light_paraboloid_clamped,
-    local_directions,
-    lookup_random,
-    measured_bsdf_base,
-)
+from .base import measured_bsdf_base
+from .choice import choose, lookup_random
+from .dirtables import DirectionTables, light_paraboloid_clamped
+from .frames import local_directions
+from .options import filter_type
 from .mipmaps import max_levels, mip_chain
 from .texelstore import HalfRows, TexelStore, WordParts
 
@@ -373,7 +369,7 @@ def make_class():
             groups = self.spec.stochastic_groups
             rnd = None
             if self.filter_type == "stochastic":
-                # the btf BSDF's choices (common.lookup_random): r0 view, r1 light, then
+                # the btf BSDF's choices (choice.lookup_random): r0 view, r1 light, then
                 # (r2, r3) the texel; kinds whose value multiplies accumulators read one
                 # texel per factor (r4, r5, ...)
                 r = lookup_random(si, wo, 2 + 2 * max(1, len(groups or ())))

@@ -58,7 +58,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
-from .common import dyn_uint, gather_u
+from .gather import dyn_uint, gather_u
 
 __all__ = ["TexelStore", "HalfRows", "WordParts", "widen_half", "bilinear_footprint",
            "bilinear_footprint_scalar", "stochastic_footprint", "stochastic_footprint_scalar"]

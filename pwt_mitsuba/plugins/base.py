@@ -1,0 +1,128 @@
+"""The base class both BSDFs derive from, for the active variant
+(:func:`measured_bsdf_base`).
+
+It reads the common parameters (``filename``, ``scale``, ``two_sided``, ``uv_scale`` /
+``to_uv``, ``filter_type``, ``sampling`` / ``sampling_cosine``), sets the flags, and
+writes ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` / ``traverse`` once over the
+subclass's ``_value(si, wo, active)`` (linear sRGB), converted to the variant's
+``Spectrum`` in one place, :func:`~pwt_mitsuba.plugins.spectrum.from_rgb`.
+Everything here must be called after ``mi.set_variant``.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from .frames import cosine_pdf, cosine_sample, local_directions, side_sample
+from .lightsampler import LightSampler
+from .options import resolve_filename, sampling_options
+from .spectrum import from_rgb
+from .uvmap import UVMap
+
+__all__ = ["measured_bsdf_base"]
+
+
+_BASES = {}
+
+
+def measured_bsdf_base():
+    """The shared base class of the ``btf`` and ``pwt`` BSDFs for the active variant.
+
+    Subclasses call ``_init_common(props, plugin)`` first, implement
+    ``_value(si, wo, active) -> (value, valid)`` (the BTF value, cosine
+    included) and finish with ``_set_flags()``.  (nanobind classes take one
+    base only, so this is a per-variant base class rather than a mixin.)
+    """
+    variant = mi.variant()
+    base = _BASES.get(variant)
+    if base is not None:
+        return base
+
+    class MeasuredBSDF(mi.BSDF):
+        def _init_common(self, props, plugin: str):
+            self.filename = resolve_filename(props, plugin)
+            self.scale = mi.Float(float(props.get("scale", 1.0)))
+            dr.make_opaque(self.scale)
+            self.two_sided = bool(props.get("two_sided", False))
+            self.uvmap = UVMap(props, plugin)
+
+        def _init_sampling(self, props, plugin: str):
+            """The ``sampling`` / ``sampling_cosine`` parameters (before ``_load``)."""
+            self.sampling, self.sampling_cosine = sampling_options(props, plugin, self.filename)
+            self.sampler = None
+
+        def _make_sampler(self, table, light_map):
+            """``sampling="btf"``: the sampler of ``table`` (a SamplingTable)."""
+            if self.sampling == "btf":
+                self.sampler_table = table
+                self.sampler = LightSampler(table, light_map, self.cosine_included,
+                                            self.sampling_cosine)
+
+        def _set_flags(self):
+            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+                     | mi.BSDFFlags.SpatiallyVarying)
+            if self.two_sided:
+                flags = flags | mi.BSDFFlags.BackSide
+            self.m_flags = flags
+            self.m_components = [flags]
+
+        def _view_corners(self, wi):
+            """Barycentric view corners of the local view ``wi`` (upper hemisphere)."""
+            d = 1.0 + dr.maximum(wi.z, 0.0)
+            return self.views.weights(wi.x / d, wi.y / d)
+
+        # _value works in linear sRGB (mi.Color3f); from_rgb turns the result into
+        # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer)
+        def eval(self, ctx, si, wo, active=True):
+            value, _ = self._value(si, wo, active)
+            return from_rgb(value, si)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            if self.sampler is None:
+                value, _ = self._value(si, wo, active)
+                return from_rgb(value, si), cosine_pdf(si, wo, self.two_sided, active)
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            corners = self._view_corners(wi)              # shared by value and density
+            value, _ = self._value(si, wo, active, corners)
+            return from_rgb(value, si), dr.select(ok, self.sampler.pdf(corners, wo_l, ok), 0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            if self.sampler is None:
+                return cosine_pdf(si, wo, self.two_sided, active)
+            wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
+            return dr.select(ok, self.sampler.pdf(self._view_corners(wi), wo_l, ok), 0.0)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            corners = None
+            if self.sampler is None:
+                bs, ok = cosine_sample(si, sample2, self.two_sided, active)
+            else:
+                bs, ok, corners = self._sample_btf(si, sample1, sample2, active)
+            value, ok2 = self._value(si, bs.wo, ok, corners)
+            weight = dr.select(ok2, value / dr.maximum(bs.pdf, 1e-12), mi.Color3f(0.0))
+            return bs, from_rgb(weight, si)
+
+        def _sample_btf(self, si, sample1, sample2, active):
+            """``sampling="btf"``: a direction from the LightSampler on the side of ``si.wi``
+            (:func:`side_sample`); returns ``(bs, active, view corners)``."""
+            wi = mi.Vector3f(si.wi)
+            wi.z = dr.abs(wi.z)       # as local_directions mirrors it (else: inactive lanes)
+            corners = self._view_corners(wi)
+            bs, ok = side_sample(si, self.two_sided, active,
+                                 lambda act: self.sampler.sample(corners, sample1, sample2, act))
+            return bs, ok, corners
+
+        def eval_diffuse_reflectance(self, si, active=True):
+            # the value at normal light (cos = 1) times pi: an albedo-like colour
+            value, _ = self._value(si, mi.Vector3f(0.0, 0.0, 1.0), active)
+            return from_rgb(value * dr.pi, si)
+
+        def traverse(self, callback):
+            callback.put("scale", self.scale, mi.ParamFlags.Differentiable)
+
+        def parameters_changed(self, keys):
+            dr.make_opaque(self.scale)
+
+    _BASES[variant] = MeasuredBSDF
+    return MeasuredBSDF

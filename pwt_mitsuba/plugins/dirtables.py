@@ -1,0 +1,166 @@
+"""Measured directions at a lookup: :class:`DirectionTables` (a
+:class:`~pwt_mitsuba.dirmap.DirectionMap` as gatherable arrays, and the per-lane
+barycentric weights of a direction) and :func:`light_paraboloid_clamped`.
+
+Both BSDFs find their 3 view and 3 light corners here.  Everything here must be
+called after ``mi.set_variant``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import drjit as dr
+import mitsuba as mi
+
+from .gather import dyn_float, dyn_uint, gather_f, gather_u, jit
+
+__all__ = ["DirectionTables", "light_paraboloid_clamped"]
+
+
+class DirectionTables:
+    """A :class:`~pwt_mitsuba.dirmap.DirectionMap` as arrays of the active variant.
+
+    :meth:`weights` maps paraboloid coordinates (u, v) of a direction to the
+    indices of three measured directions and their barycentric weights.
+    Directions outside the measured range are first pulled radially onto the
+    hull of the measured set (:meth:`clamp`), so the weights stay valid and
+    vary continuously.
+
+    Per triangle one record of 8 32-bit words (JIT variants: read with one
+    packet gather): its first vertex and the linear map to the weights
+    (:meth:`~pwt_mitsuba.dirmap.DirectionMap.barycentric_rows`, float32 bits),
+    then the three direction indices (16 bits each).  A lookup is then two
+    dependent reads (the map's triangle, its record) and no division but the
+    renormalisation, instead of a triangle, three vertex indices and six
+    coordinates (measured in the all-BTF scene, 256 x 256 ``pwt`` with
+    ``filter_type`` stochastic, with the packed map below: 1.60 -> 1.44 x the
+    time of ``diffuse`` + ``bitmap`` in one run).
+    """
+
+    #: 32-bit words per triangle record
+    RECORD = 8
+
+    def __init__(self, dmap):
+        t = dmap.tables()
+        self.n = len(dmap.dirs)
+        self.degenerate = dmap.degenerate
+        self.res = int(t["res"])
+        self.n_angles = int(t["n_angles"])
+        self.cx, self.cy = (float(c) for c in t["centroid"])
+        verts = t["tri_vertices"]
+        if self.n > 0xFFFF:       # records hold 16-bit indices (limits.MAX_DIRECTIONS: 4096)
+            raise ValueError(f"{self.n} directions: at most 65535 fit a triangle record")
+        self.i1 = int(verts[1])           # the degenerate sets' second direction
+        self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
+        n_tri, rows = len(verts) // 3, t["barycentric_rows"]
+        if not jit():
+            self.map_bits = 32
+            self.map = dyn_uint(t["tri_of_texel"])
+            self.records = [tuple(float(struct.unpack("<f", struct.pack("<f", x))[0])
+                                  for x in rows[6 * k:6 * k + 6]) + tuple(verts[3 * k:3 * k + 3])
+                            for k in range(n_tri)]
+            return
+        # JIT variants pack the map's triangle ids into 8 or 16 bits (4 or 2 per word):
+        # a lookup reads it at random, and a map of 512 x 512 words (1 MB) does not stay
+        # in cache beside a texel store
+        self.map_bits = 8 if n_tri <= 256 else 16 if n_tri <= 65536 else 32
+        per = 32 // self.map_bits
+        ids = mi.UInt32(t["tri_of_texel"])
+        n_words = (dr.width(ids) + per - 1) // per
+        word = dr.arange(mi.UInt32, n_words)
+        self.map = mi.UInt32(0)
+        for j in range(per):
+            k = word * per + j
+            self.map |= dr.gather(mi.UInt32, ids, k, k < dr.width(ids)) << (self.map_bits * j)
+        # records [triangle][RECORD]: the row's 6 float32 bits, i0 | i1 << 16, i2
+        bits = dr.reinterpret_array(mi.UInt32, mi.Float(rows))
+        tv = mi.UInt32(verts)
+        idx = dr.arange(mi.UInt32, n_tri * self.RECORD)
+        tri, j = idx // self.RECORD, idx % self.RECORD
+        self.records = dr.select(
+            j < 6, dr.gather(mi.UInt32, bits, 6 * tri + dr.minimum(j, 5), j < 6),
+            dr.select(j == 6, dr.gather(mi.UInt32, tv, 3 * tri) |
+                      (dr.gather(mi.UInt32, tv, 3 * tri + 1) << 16),
+                      dr.gather(mi.UInt32, tv, 3 * tri + 2)))
+        dr.eval(self.map, self.records)
+
+    def clamp(self, u, v):
+        """Pull (u, v) radially onto the measured hull when outside it.
+
+        Returns ``(u', v', outside)``.
+        """
+        du, dv = u - self.cx, v - self.cy
+        r = dr.sqrt(du * du + dv * dv)
+        ang = dr.atan2(dv, du)
+        ang = dr.select(ang < 0, ang + 2 * math.pi, ang)
+        s = ang * (self.n_angles / (2 * math.pi))
+        k = mi.UInt32(dr.clip(mi.Int32(dr.floor(s)), 0, self.n_angles - 1))
+        f = dr.clip(s - mi.Float(k), 0.0, 1.0)
+        rh = dr.lerp(gather_f(self.hull, k), gather_f(self.hull, k + 1), f)
+        rh = rh * (1.0 - 1e-5)
+        outside = r > rh
+        sc = dr.select(outside, rh / dr.maximum(r, 1e-12), 1.0)
+        return self.cx + du * sc, self.cy + dv * sc, outside
+
+    def _triangle(self, texel):
+        """The map's triangle id at ``texel`` (unpacked from 8 or 16 bits on JIT variants)."""
+        if self.map_bits == 32:
+            return gather_u(self.map, texel)
+        shift = 2 if self.map_bits == 8 else 1
+        word = dr.gather(mi.UInt32, self.map, texel >> shift)
+        return (word >> ((texel & ((1 << shift) - 1)) * self.map_bits)) & ((1 << self.map_bits) - 1)
+
+    def _record(self, t):
+        """The triangle's record: ``(ax, ay, a1, b1, a2, b2), (i0, i1, i2)``."""
+        if isinstance(self.records, list):
+            rec = self.records[int(t)]
+            return rec[:6], rec[6:]
+        w = dr.gather(mi.ArrayXu, self.records, t, shape=(self.RECORD, dr.width(t)))
+        f = tuple(dr.reinterpret_array(mi.Float, w[k]) for k in range(6))
+        return f, (w[6] & 0xFFFF, w[6] >> 16, w[7])
+
+    def weights(self, u, v, clamped: bool = False):
+        """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0).
+
+        ``clamped``: (u, v) already went through :meth:`clamp` (e.g. from
+        :func:`light_paraboloid_clamped`), so it is not clamped again.
+        """
+        if self.degenerate:
+            z, i1 = mi.UInt32(0), mi.UInt32(self.i1)
+            return (z, i1, i1), (mi.Float(0.5), mi.Float(0.5) if self.n > 1 else mi.Float(0.0),
+                                 mi.Float(0.0) if self.n > 1 else mi.Float(0.5))
+        if not clamped:
+            u, v, _ = self.clamp(u, v)
+        r = self.res
+        ix = mi.UInt32(dr.clip(mi.Int32(dr.floor((u + 1.0) * 0.5 * r)), 0, r - 1))
+        iy = mi.UInt32(dr.clip(mi.Int32(dr.floor((v + 1.0) * 0.5 * r)), 0, r - 1))
+        (ax, ay, a1, b1, a2, b2), idx = self._record(self._triangle(iy * r + ix))
+        du, dv = u - ax, v - ay
+        w1 = dr.fma(a1, du, b1 * dv)
+        w2 = dr.fma(a2, du, b2 * dv)
+        w0 = 1.0 - w1 - w2
+        w0, w1, w2 = dr.maximum(w0, 0.0), dr.maximum(w1, 0.0), dr.maximum(w2, 0.0)
+        inv = 1.0 / dr.maximum(w0 + w1 + w2, 1e-12)
+        return idx, (w0 * inv, w1 * inv, w2 * inv)
+
+
+def light_paraboloid_clamped(tables: DirectionTables, wo, cosine_included: bool):
+    """Paraboloid coordinates of light ``wo`` pulled into the measured range.
+
+    Returns ``(u, v, factor)``: when the light lies beyond the measured range
+    its direction is clamped onto the hull, and ``factor`` =
+    cos(theta_light) / cos(theta_clamped) (for data that includes the cosine)
+    makes the value fall continuously to zero at the horizon.
+    """
+    z = dr.maximum(wo.z, 0.0)
+    d = 1.0 + z
+    u, v = wo.x / d, wo.y / d
+    uc, vc, outside = tables.clamp(u, v)
+    factor = mi.Float(1.0)
+    if cosine_included:
+        r2 = uc * uc + vc * vc
+        zc = (1.0 - r2) / (1.0 + r2)
+        factor = dr.select(outside, z / dr.maximum(zc, 1e-6), 1.0)
+    return uc, vc, factor
