@@ -176,7 +176,7 @@ def test_factor_accessor(variant, files):
 
 
 def test_bilinear_footprint_shared(variant):
-    from pwt_mitsuba.plugins.texelstore import bilinear_footprint, bilinear_footprint_scalar
+    from pwt_mitsuba.plugins.footprint import bilinear_footprint, bilinear_footprint_scalar
     rng = random.Random(4)
     pts = [(0.0, 0.0), (0.999, 0.001), (0.05, 0.97)] + \
         [(rng.random(), rng.random()) for _ in range(20)]

@@ -168,9 +168,9 @@ def test_choose_by_weight(variant):
 
 
 def test_stochastic_footprint_picks_corners_by_bilinear_weight(variant):
-    from pwt_mitsuba.plugins.texelstore import (bilinear_footprint, bilinear_footprint_scalar,
-                                                stochastic_footprint,
-                                                stochastic_footprint_scalar)
+    from pwt_mitsuba.plugins.footprint import (bilinear_footprint, bilinear_footprint_scalar,
+                                               stochastic_footprint,
+                                               stochastic_footprint_scalar)
     w, h, base = 6, 4, 100
     for u, v in ((0.37, 0.61), (0.01, 0.99), (0.999, 0.05)):   # inside and across the wrap
         if variant == "scalar_rgb":

@@ -261,7 +261,8 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.planes import view_planes
     from pwt_mitsuba.plugins.mipmaps import mip_chain
-    from pwt_mitsuba.plugins.texelstore import TexelStore, _HalfBlocks
+    from pwt_mitsuba.plugins.halffloat import HalfBlocks
+    from pwt_mitsuba.plugins.texelstore import TexelStore
     from pwt_mitsuba.pwtfile import open_pwt
     path, _ = pwt_file
     b = mi.load_dict({"type": "pwt", "filename": path})
@@ -274,7 +275,7 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
         chains.append(mip_chain(C.TensorXf(C.Float(t.ravel()), shape=(P, h, w)), L, b.wavelet))
     # the former build: every view's texel-major pyramid into one buffer, common scale
     cp, lh, lw, off, per_tile, n = TexelStore.layout(b.n_views, P, h, w, L)
-    blocks = _HalfBlocks(n * cp)
+    blocks = HalfBlocks(n * cp)
     for v, ch in enumerate(chains):
         flat = np.zeros((per_tile, cp), np.float32)
         for l in range(L):

@@ -55,15 +55,15 @@ def test_widen_half_is_exact(variant):
     if variant == "scalar_rgb":
         pytest.skip("the bit widening is the JIT path")
     import numpy as np
-    from pwt_mitsuba.plugins.texelstore import _HALF_SCALE, widen_half
+    from pwt_mitsuba.plugins.halffloat import HALF_SCALE, widen_half
     rng = np.random.default_rng(0)
     vals = np.concatenate([rng.standard_normal(2000) * 10.0 ** rng.uniform(-4, 4, 2000),
                            [0.0, -0.0, 2.0 ** -14, -(2.0 ** -14), 65504.0, -65504.0]])
     halves = vals.astype(np.float16)
     halves[np.abs(halves.astype(np.float32)) < 2.0 ** -14] = 0
     words = mi.UInt32(halves.view(np.uint32))
-    lo = np.asarray(widen_half(words, False)) * _HALF_SCALE
-    hi = np.asarray(widen_half(words, True)) * _HALF_SCALE
+    lo = np.asarray(widen_half(words, False)) * HALF_SCALE
+    hi = np.asarray(widen_half(words, True)) * HALF_SCALE
     got = np.stack([lo, hi], axis=1).ravel()
     assert np.array_equal(got, halves.astype(np.float32))
 
@@ -72,7 +72,8 @@ def test_widen_half_is_exact(variant):
 @pytest.mark.parametrize("planes", [1, 3, 5, 17, 23, 38])
 def test_fetch_is_periodic_bilinear_at_every_level(variant, planes):
     from pwt_mitsuba.plugins.mipmaps import mip_chain
-    from pwt_mitsuba.plugins.texelstore import TexelStore, WordParts
+    from pwt_mitsuba.plugins.packets import WordParts
+    from pwt_mitsuba.plugins.texelstore import TexelStore
     h, w, views, levels = 4, 8, 3, 3
     chains = []
     for v in range(views):
@@ -211,7 +212,8 @@ def test_blocks_of_different_magnitude_store_like_one_conversion(variant, tiny):
     """The store converts block by block (one block as float32 at a time) and rescales
     blocks to the common power-of-two scale at the end: exactly what converting the
     whole array at once gives, flushing included."""
-    from pwt_mitsuba.plugins.texelstore import TexelStore, _to_words
+    from pwt_mitsuba.plugins.halffloat import to_words
+    from pwt_mitsuba.plugins.texelstore import TexelStore
     h, w, planes = 2, 4, 3
     vals = [_plane_values(1, 2 * h * w * planes, 1, seed=s) for s in range(3)]
     vals[1] = [x * 1e4 for x in vals[1]]            # the largest block in the middle
@@ -224,7 +226,7 @@ def test_blocks_of_different_magnitude_store_like_one_conversion(variant, tiny):
     for v in vals:                                  # the same layout, 3 planes padded to 4
         for t in range(0, len(v), planes):
             flat.extend(v[t:t + planes] + [0.0])
-    once, scale = _to_words(C.Float(flat))
+    once, scale = to_words(C.Float(flat))
     assert store.scale == scale
     if tiny:                                        # the zero block must not set the scale
         assert scale < 1e-8
@@ -248,7 +250,7 @@ def test_half_bits_match_numpy(variant):
     """The backend's float -> half conversion (the pwt store's build) is NumPy's, bit for
     bit, on what the stores keep (0 and magnitudes in [2^-14, 65504], ties included)."""
     import numpy as np
-    from pwt_mitsuba.plugins.texelstore import half_bits
+    from pwt_mitsuba.plugins.halffloat import half_bits
     rng = np.random.default_rng(3)
     x = (rng.standard_normal(20000) * 10.0 ** rng.uniform(-5, 4.5, 20000)).astype(np.float32)
     ties = (np.arange(1, 2000, dtype=np.float32) * 2.0 ** -11 + 1.0 + 2.0 ** -12)

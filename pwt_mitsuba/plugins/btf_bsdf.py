@@ -82,7 +82,7 @@ that clamp biases only lookups with a negative corner value (see
 ``docs/plugins.md``).
 
 Two stores hold the data (``store``); both read the same 4 texel corners with
-the same bilinear weights (:func:`~pwt_mitsuba.plugins.texelstore.bilinear_footprint`)
+the same bilinear weights (:func:`~pwt_mitsuba.plugins.footprint.bilinear_footprint`)
 and the same 3 x 3 direction corners:
 
 * ``raw``: every view x light image decoded into half floats, texel-major

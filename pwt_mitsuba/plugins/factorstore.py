@@ -17,12 +17,12 @@ floats (each with its own power-of-two scale), one *record* per row:
   the one shared ``SxV[xy]`` (FMF, ``K`` values).
 
 Channel ``c`` reads its segment of a record with the packet gathers of
-:class:`~pwt_mitsuba.plugins.texelstore.WordParts` (JIT variants; scalar
+:class:`~pwt_mitsuba.plugins.packets.WordParts` (JIT variants; scalar
 variants slice the host array).
 
 A lookup gets the 9 direction corners ``(lv, w_view * w_light)`` from the
 caller and takes the 4 bilinear texel corners from
-:func:`~pwt_mitsuba.plugins.texelstore.bilinear_footprint`, the same corners
+:func:`~pwt_mitsuba.plugins.footprint.bilinear_footprint`, the same corners
 and weights as the raw store.  Then
 
 * **linear colour models** (0 RGB, 1 YUV, FMF without dynamic range
@@ -38,7 +38,7 @@ and weights as the raw store.  Then
 The result is not clamped (the caller applies ``max(., 0)`` as for raw data).
 
 Scales: a JIT-widened half is its stored value times 2^-112 (see
-:func:`~pwt_mitsuba.plugins.texelstore.widen_half`).  SxV values are brought to
+:func:`~pwt_mitsuba.plugins.halffloat.widen_half`).  SxV values are brought to
 their stored magnitude (times 2^112, folded into the bilinear weights), U
 values stay widened, so every product is the product of two stored halves
 times 2^-112 (normal float32 down to 2^-42 of the largest), and the two
@@ -64,9 +64,11 @@ import drjit as dr
 import mitsuba as mi
 
 from ..formats.ubo2014 import LOG_EPS, YUV_TO_RGB
-from .texelstore import (_HALF_SCALE, HalfRows, WordParts, bilinear_footprint,
-                         bilinear_footprint_scalar, stochastic_footprint,
-                         stochastic_footprint_scalar, widen_half)
+from .footprint import (bilinear_footprint, bilinear_footprint_scalar, stochastic_footprint,
+                        stochastic_footprint_scalar)
+from .halffloat import HALF_SCALE, widen_half
+from .packets import WordParts
+from .texelstore import HalfRows
 
 __all__ = ["FactorStore"]
 
@@ -135,8 +137,8 @@ class FactorStore:
         del v_all
         # SxV blended at its stored magnitude (the weights carry 2^112 in JIT variants),
         # U widened: a channel value is dot * out_a * out_b
-        self.v_weight = _HALF_SCALE if self.jit else 1.0
-        out = self.u.scale * self.v.scale * (_HALF_SCALE if self.jit else 1.0)
+        self.v_weight = HALF_SCALE if self.jit else 1.0
+        out = self.u.scale * self.v.scale * (HALF_SCALE if self.jit else 1.0)
         self.out_a = _SPLIT if self.jit else 1.0
         self.out_b = out / self.out_a
         if not (2.0 ** -120 < self.out_b < 2.0 ** 120):

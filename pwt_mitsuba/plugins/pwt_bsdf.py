@@ -144,7 +144,8 @@ from .dirtables import DirectionTables, light_paraboloid_clamped
 from .frames import local_directions
 from .options import filter_type
 from .mipmaps import max_levels, mip_chain
-from .texelstore import HalfRows, TexelStore, WordParts
+from .packets import WordParts
+from .texelstore import HalfRows, TexelStore
 
 __all__ = ["make_class"]
 
