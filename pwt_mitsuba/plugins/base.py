@@ -16,7 +16,7 @@ import mitsuba as mi
 
 from .frames import cosine_pdf, cosine_sample, local_directions, side_sample
 from .lightsampler import LightSampler
-from .options import resolve_filename, sampling_options
+from .options import filter_type, resolve_filename, sampling_options
 from .spectrum import from_rgb
 from .uvmap import UVMap
 
@@ -41,14 +41,13 @@ def measured_bsdf_base():
 
     class MeasuredBSDF(mi.BSDF):
         def _init_common(self, props, plugin: str):
+            """The parameters both BSDFs take (before the file is read)."""
             self.filename = resolve_filename(props, plugin)
             self.scale = mi.Float(float(props.get("scale", 1.0)))
             dr.make_opaque(self.scale)
             self.two_sided = bool(props.get("two_sided", False))
             self.uvmap = UVMap(props, plugin)
-
-        def _init_sampling(self, props, plugin: str):
-            """The ``sampling`` / ``sampling_cosine`` parameters (before ``_load``)."""
+            self.filter_type = filter_type(props, plugin, self.filename)
             self.sampling, self.sampling_cosine = sampling_options(props, plugin, self.filename)
             self.sampler = None
 

@@ -142,7 +142,6 @@ from .base import measured_bsdf_base
 from .choice import choose, lookup_random
 from .dirtables import DirectionTables, light_paraboloid_clamped
 from .frames import local_directions
-from .options import filter_type
 from .factorstore import FactorStore
 from .texelstore import TexelStore
 
@@ -161,8 +160,6 @@ def make_class():
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             self._init_common(props, "btf")
-            self.filter_type = filter_type(props, "btf", self.filename)
-            self._init_sampling(props, "btf")
             want = str(props.get("store", "auto")).strip().lower()
             if want not in STORES:
                 raise BTFError(self.filename, f"btf: store must be one of "

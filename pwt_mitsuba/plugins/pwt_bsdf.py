@@ -142,18 +142,11 @@ from .base import measured_bsdf_base
 from .choice import choose, lookup_random
 from .dirtables import DirectionTables, light_paraboloid_clamped
 from .frames import local_directions
-from .options import filter_type
 from .mipmaps import max_levels, mip_chain
 from .packets import WordParts
 from .texelstore import HalfRows, TexelStore
 
 __all__ = ["make_class"]
-
-
-def _all_finite(x) -> bool:
-    """Every value of the backend array ``x`` finite (one reduction)."""
-    r = dr.all(dr.isfinite(x), axis=None)
-    return bool(r[0] if hasattr(r, "__len__") else r)
 
 
 #: ``mip_levels`` = 0 (auto) stores all mip levels while the store stays within this
@@ -172,8 +165,6 @@ def make_class():
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             self._init_common(props, "pwt")
-            self.filter_type = filter_type(props, "pwt", self.filename)
-            self._init_sampling(props, "pwt")
             self.mipmap = bool(props.get("mipmap", True))
             self.mip_bias = float(props.get("mip_bias", 0.0))
             self.mip_levels = int(props.get("mip_levels", 0))
@@ -189,6 +180,13 @@ def make_class():
 
         # -- loading -----------------------------------------------------------------
         def _load(self, f):
+            n_planes = self._read_header(f)
+            self._scan_views(f, n_planes)
+            self._store_views(f, n_planes)
+
+        def _read_header(self, f) -> int:
+            """What the header gives: sizes, mip levels, direction tables, the sampler;
+            checks the smallest store fits.  Returns the number of planes a view decodes."""
             self.kind = f.kind
             # everything kind-specific (the planes, the light basis at a lookup, how the
             # views combine) is asked of the kind: pwt_mitsuba.kinds
@@ -201,7 +199,6 @@ def make_class():
             lay = plane_layout(f)
             self.n_basis, self.n_colour = lay["n_basis"], lay["n_colour"]
             n_planes = lay["n_planes"]
-            hw = self.h * self.w
             self.levels = max_levels(self.h, self.w) if self.mipmap else 1
             if self.mip_levels:
                 self.levels = min(self.levels, self.mip_levels)
@@ -215,14 +212,18 @@ def make_class():
             if self.sampling == "btf":
                 self._make_sampler(self._sampling_table(f), light_map)
             self.wavelet = self.spec.render_wavelet
-            # pass 1 (no planes kept): the tabulated light functions (pca eigen-image
-            # weights, pwt principal functions) and which planes are non-zero in some view
+            return n_planes
+
+        def _scan_views(self, f, n_planes: int):
+            """Pass 1 (no planes kept): the tabulated light functions (pca eigen-image
+            weights, pwt principal functions) and the planes non-zero in some view
+            (``plane_ids``)."""
             self.K = 0
             w = []
             used = [False] * n_planes
             for i in range(self.n_views):
                 self.K, wi = tabulated_functions(f, i)
-                if wi and not _all_finite(C.Float(wi)):
+                if wi and not C.all_finite(C.tensor(wi, (len(wi),))):
                     raise BTFError(self.filename, f"view {i}: the tabulated light functions "
                                                   "have non-finite (NaN/Inf) values")
                 w.extend(wi)
@@ -236,7 +237,10 @@ def make_class():
             self.plane_ids = [k for k in range(n_planes) if used[k]]
             if not self.plane_ids:
                 self.plane_ids = [0]
-            keep = C.UInt32(self.plane_ids)
+
+        def _store_views(self, f, n_planes: int):
+            """Pass 2: the mip levels and memory check for the stored planes, then the
+            texel store, one view at a time (:meth:`_view_chains`)."""
             p = len(self.plane_ids)
             if self.mip_levels == 0 and self.levels > 1:
                 self._auto_levels(p)
@@ -245,27 +249,30 @@ def make_class():
             halves = self.n_views * TexelStore.layout(1, p, self.h, self.w, self.levels)[5] * p
             bar = Progress(self.n_views, f"pwt: {self.name}: views",
                            enabled=halves > PROGRESS_HALVES)
-
-            def chains():
-                """Pass 2: one view's stored planes and mip pyramid at a time."""
-                for i in range(self.n_views):
-                    t = view_planes(f, i)
-                    if not _all_finite(t.array):
-                        raise BTFError(self.filename, f"view {i}: the coefficient planes have "
-                                                      "non-finite (NaN/Inf) values")
-                    if p == n_planes:                   # every plane kept: no copy
-                        sel = t.array
-                    else:
-                        idx = dr.arange(C.UInt32, p * hw)
-                        sel = dr.gather(C.Float, t.array,
-                                        dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
-                    del t
-                    yield mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)), self.levels,
-                                    self.wavelet)
             # all planes of a texel side by side, read as packets: see texelstore
-            self.store = TexelStore.from_chains(chains(), self.h, self.w, self.levels,
-                                                n_tiles=self.n_views, planes=p, progress=bar)
+            self.store = TexelStore.from_chains(self._view_chains(f, n_planes), self.h, self.w,
+                                                self.levels, n_tiles=self.n_views, planes=p,
+                                                progress=bar)
             self.channels = self.store.channels
+
+        def _view_chains(self, f, n_planes: int):
+            """Pass 2's views: one view's stored planes and mip pyramid at a time."""
+            p, hw = len(self.plane_ids), self.h * self.w
+            keep = C.UInt32(self.plane_ids)
+            for i in range(self.n_views):
+                t = view_planes(f, i)
+                if not C.all_finite(t):
+                    raise BTFError(self.filename, f"view {i}: the coefficient planes have "
+                                                  "non-finite (NaN/Inf) values")
+                if p == n_planes:                   # every plane kept: no copy
+                    sel = t.array
+                else:
+                    idx = dr.arange(C.UInt32, p * hw)
+                    sel = dr.gather(C.Float, t.array,
+                                    dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
+                del t
+                yield mip_chain(C.TensorXf(sel, shape=(p, self.h, self.w)), self.levels,
+                                self.wavelet)
 
         def _sampling_table(self, f):
             """The file's sampling table (the encoder's, from the raw data); files
