@@ -313,3 +313,13 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
             ga = b.store.fetch(mi.UInt32(v), mi.Float(0.0), mi.Float(0.3), mi.Float(0.6))
             gb = one.store.fetch(mi.UInt32(v), mi.Float(0.0), mi.Float(0.3), mi.Float(0.6))
             assert [float(x[0]) for x in ga] == [float(x[0]) for x in gb]
+
+
+@pytest.mark.parametrize("kind", ["pwt", "ptm-lrgb", "pca"])
+def test_context_without_diffuse_gives_zero(variant, pwt_file, baseline_files, kind):
+    from test_plugin_btf import check_context
+    spec = {"type": "pwt", "filename": pwt_file[0], "sampling": "cosine"}
+    if kind != "pwt":                               # and the other options' other values
+        spec = {"type": "pwt", "filename": baseline_files[0][kind], "sampling": "btf",
+                "filter_type": "stochastic", "two_sided": kind == "pca"}
+    check_context(spec)

@@ -72,12 +72,18 @@ def measured_bsdf_base():
             return self.views.weights(wi.x / d, wi.y / d)
 
         # _value works in linear sRGB (mi.Color3f); from_rgb turns the result into
-        # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer)
+        # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer).
+        # A context without DiffuseReflection (the one component) gets zeros, as from
+        # Mitsuba's diffuse BSDF.
         def eval(self, ctx, si, wo, active=True):
+            if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
+                return dr.zeros(mi.Spectrum)
             value, _ = self._value(si, wo, active)
             return from_rgb(value, si)
 
         def eval_pdf(self, ctx, si, wo, active=True):
+            if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
+                return dr.zeros(mi.Spectrum), mi.Float(0.0)
             if self.sampler is None:
                 value, _ = self._value(si, wo, active)
                 return from_rgb(value, si), cosine_pdf(si, wo, self.two_sided, active)
@@ -87,12 +93,16 @@ def measured_bsdf_base():
             return from_rgb(value, si), dr.select(ok, self.sampler.pdf(corners, wo_l, ok), 0.0)
 
         def pdf(self, ctx, si, wo, active=True):
+            if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
+                return mi.Float(0.0)
             if self.sampler is None:
                 return cosine_pdf(si, wo, self.two_sided, active)
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
             return dr.select(ok, self.sampler.pdf(self._view_corners(wi), wo_l, ok), 0.0)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
+            if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
+                return dr.zeros(mi.BSDFSample3f), dr.zeros(mi.Spectrum)
             corners = None
             if self.sampler is None:
                 bs, ok = cosine_sample(si, sample2, self.two_sided, active)
