@@ -1,10 +1,12 @@
-"""Mitsuba plugins of pwt-mitsuba: the ``btf`` BSDF (and, with the encoder, ``pwt``).
+"""Mitsuba plugins of pwt-mitsuba: the ``btf`` BSDF (any BTF file, uncompressed) and the
+``pwt`` BSDF (any ``.pwt`` file); neither needs the encoder.
 
 Registration is per Mitsuba variant: a Python BSDF class binds the ``mi.BSDF``
-of the variant active when it is defined.  :func:`register` builds the classes
-for the active variant and registers them; ``import pwt_mitsuba`` calls it when
-a variant is already set.  Call ``pwt_mitsuba.register()`` again after every
-``mi.set_variant``.
+of the variant active when it is defined.  :func:`register` activates the variant it
+is given (default: the active one), builds the classes for it and registers them;
+``import pwt_mitsuba`` calls it when a supported variant is already set.  Call
+``pwt_mitsuba.register()`` again after switching to a variant not registered yet
+(registering one twice returns the first registration's names).
 
 The BSDFs run in every single-precision variant (``scalar`` / ``llvm`` /
 ``cuda``, ``rgb`` / ``mono`` / ``spectral``, polarized or not): they compute
@@ -29,7 +31,8 @@ _done = {}
 
 
 def register(variant: str | None = None) -> list:
-    """Register the plugins for ``variant`` (default: the active one); return their names."""
+    """Activate ``variant`` (default: keep the active one, else the default variant) and
+    register the plugins for it; return their names."""
     import mitsuba as mi
     from ..variants import check_supported, ensure_variant
     if variant is not None:

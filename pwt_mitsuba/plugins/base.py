@@ -5,8 +5,10 @@ It reads the common parameters (``filename``, ``scale``, ``two_sided``, ``uv_sca
 ``to_uv``, ``filter_type``, ``sampling`` / ``sampling_cosine``), sets the flags, and
 writes ``eval`` / ``pdf`` / ``eval_pdf`` / ``sample`` / ``traverse`` once over the
 subclass's ``_value(si, wo, active)`` (linear sRGB), converted to the variant's
-``Spectrum`` in one place, :func:`~pwt_mitsuba.plugins.spectrum.from_rgb`.
-Everything here must be called after ``mi.set_variant``.
+``Spectrum`` in one place, :func:`~pwt_mitsuba.plugins.spectrum.from_rgb`.  As Mitsuba's
+``diffuse`` does, they return zero (``sample``: an invalid sample) for a ``BSDFContext``
+that does not enable ``DiffuseReflection``.  Everything here must be called after
+``mi.set_variant``.
 """
 
 from __future__ import annotations
@@ -20,10 +22,18 @@ from .options import filter_type, resolve_filename, sampling_options
 from .spectrum import from_rgb
 from .uvmap import UVMap
 
-__all__ = ["measured_bsdf_base"]
+__all__ = ["measured_bsdf_base", "component_flags"]
 
 
 _BASES = {}
+
+
+def component_flags(two_sided: bool):
+    """The flags of both BSDFs' one component: spatially varying diffuse reflection on
+    the front side, and the back side when ``two_sided``."""
+    flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+             | mi.BSDFFlags.SpatiallyVarying)
+    return flags | mi.BSDFFlags.BackSide if two_sided else flags
 
 
 def measured_bsdf_base():
@@ -35,9 +45,8 @@ def measured_bsdf_base():
     base only, so this is a per-variant base class rather than a mixin.)
     """
     variant = mi.variant()
-    base = _BASES.get(variant)
-    if base is not None:
-        return base
+    if variant in _BASES:
+        return _BASES[variant]
 
     class MeasuredBSDF(mi.BSDF):
         def _init_common(self, props, plugin: str):
@@ -53,28 +62,20 @@ def measured_bsdf_base():
 
         def _make_sampler(self, table, light_map):
             """``sampling="btf"``: the sampler of ``table`` (a SamplingTable)."""
-            if self.sampling == "btf":
-                self.sampler_table = table
-                self.sampler = LightSampler(table, light_map, self.cosine_included,
-                                            self.sampling_cosine)
+            self.sampler_table = table
+            self.sampler = LightSampler(table, light_map, self.cosine_included,
+                                        self.sampling_cosine)
 
         def _set_flags(self):
-            flags = (mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
-                     | mi.BSDFFlags.SpatiallyVarying)
-            if self.two_sided:
-                flags = flags | mi.BSDFFlags.BackSide
-            self.m_flags = flags
-            self.m_components = [flags]
+            flags = component_flags(self.two_sided)
+            self.m_flags, self.m_components = flags, [flags]
 
         def _view_corners(self, wi):
             """Barycentric view corners of the local view ``wi`` (upper hemisphere)."""
-            d = 1.0 + dr.maximum(wi.z, 0.0)
-            return self.views.weights(wi.x / d, wi.y / d)
+            return self.views.local_weights(wi)
 
-        # _value works in linear sRGB (mi.Color3f); from_rgb turns the result into
-        # the variant's Spectrum (RGB, luminance, upsampled spectrum, depolarizer).
-        # A context without DiffuseReflection (the one component) gets zeros, as from
-        # Mitsuba's diffuse BSDF.
+        # _value is linear sRGB; from_rgb makes it the variant's Spectrum.  A context
+        # without DiffuseReflection gets zeros, as from Mitsuba's diffuse BSDF.
         def eval(self, ctx, si, wo, active=True):
             if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
                 return dr.zeros(mi.Spectrum)

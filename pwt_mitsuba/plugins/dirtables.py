@@ -121,6 +121,12 @@ class DirectionTables:
         f = tuple(dr.reinterpret_array(mi.Float, w[k]) for k in range(6))
         return f, (w[6] & 0xFFFF, w[6] >> 16, w[7])
 
+    def local_weights(self, w):
+        """:meth:`weights` of a local direction ``w`` in the upper hemisphere (its
+        paraboloid coordinates)."""
+        d = 1.0 + dr.maximum(w.z, 0.0)
+        return self.weights(w.x / d, w.y / d)
+
     def weights(self, u, v, clamped: bool = False):
         """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0).
 
