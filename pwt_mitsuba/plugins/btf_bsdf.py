@@ -141,8 +141,8 @@ from ..sampling import SamplingTable, light_table, view_row
 from .base import measured_bsdf_base
 from .choice import choose, lookup_random
 from .dirtables import DirectionTables, light_paraboloid_clamped
-from .frames import local_directions
 from .factorstore import FactorStore
+from .frames import local_directions
 from .texelstore import TexelStore
 
 __all__ = ["make_class", "STORES"]
