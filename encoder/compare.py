@@ -40,6 +40,7 @@ from pwt_mitsuba.formats import open_btf
 
 from . import metrics
 from .figure import Canvas
+from .ptm import ptm_rgb_bytes
 from .render import load_scene, render, save_image, tonemap
 
 __all__ = ["compare", "method_label", "write_report"]
@@ -222,7 +223,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
     if dfmf_file is not None:                 # refuse a wrong file before any encoding
         _open_dfmf(dfmf_file, ref).close()
     methods = _encode_missing(ref, out_dir, list(pwt_files), ptm_file, ratio, quiet, max_planes)
-    ptm_rgb_bytes = 18 * ref.width * ref.height * ref.n_views
+    ptm_bytes = ptm_rgb_bytes(ref)
     base = dict(params or {})
     runs = [("gt", "btf", btf_path)] + [(n, "pwt", p) for n, p in methods]
     notes, dfmf_info = [], {}
@@ -249,7 +250,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
                 _log(f"  BTF-space error of {name}", quiet)
                 ev = evaluate(ref, f)
             entry["btf_rmse"], entry["btf_psnr"] = ev["rmse"], ev["psnr"]
-            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_rgb_bytes
+            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_bytes
         elif name == "dfmf":
             entry.update({k: v for k, v in dfmf_info.items() if k != "note"})
             entry["kind"] = "dfmf"
@@ -261,7 +262,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
             finally:
                 f.close()
             entry["btf_rmse"], entry["btf_psnr"] = ev["rmse"], ev["psnr"]
-            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_rgb_bytes
+            entry["ratio_to_ptm_rgb"] = entry["bytes"] / ptm_bytes
         else:
             entry["kind"] = "btf"
             entry["bytes"] = _bytes(path)
@@ -285,7 +286,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         "btf": btf_path, "scene": os.fspath(scene), "spp": spp, "seed": seed,
         "variant": _variant(), "width": gt.shape[1], "height": gt.shape[0],
         "btf_size": [ref.width, ref.height], "n_views": ref.n_views, "n_lights": ref.n_lights,
-        "ptm_rgb_bytes": ptm_rgb_bytes, "methods": info, "notes": notes,
+        "ptm_rgb_bytes": ptm_bytes, "methods": info, "notes": notes,
         "filter_type": base.get("filter_type", "bilinear"),
         "sampling": base.get("sampling", "btf"),
         "seconds_total": time.perf_counter() - t_all,

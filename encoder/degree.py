@@ -26,7 +26,7 @@ from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import monomial_rows
 
-from .fit import light_basis, rows_tensor
+from .fit import polynomial_basis, rows_tensor
 
 __all__ = ["select_max_degree", "holdout_split_dirs"]
 
@@ -60,7 +60,7 @@ def select_max_degree(btf, candidates=(1, 2, 3, 4, 5, 6), *, fraction: float = 0
     cand = []
     for d in candidates:
         try:
-            b = light_basis(kd, d)
+            b = polynomial_basis(kd, d)
         except BTFError:
             continue
         if b.n_basis >= len(kept):       # interpolating: no degrees of freedom left

@@ -32,6 +32,8 @@ from pwt_mitsuba.btf import BTF, FunctionBTF
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 
+from .ptm import ptm_rgb_bytes
+
 __all__ = ["evaluate", "check_compatible", "holdout_split", "holdout_evaluate",
            "holdout_interpolation_floor",
            "LightSubsetBTF"]
@@ -93,7 +95,7 @@ def evaluate(reference: BTF, compressed: BTF, *, lights: Directions | None = Non
         size = os.path.getsize(compressed.path)
     texels = reference.width * reference.height
     raw16 = 2 * 3 * texels * reference.n_lights * reference.n_views
-    ptm = 18 * texels * reference.n_views
+    ptm = ptm_rgb_bytes(reference)
     out = {"reference": reference.path, "compressed": compressed.path,
            "kind": getattr(compressed, "kind", compressed.format),
            "rmse": math.sqrt(mse), "mse": mse, "psnr": _psnr(peak, mse), "peak": peak,
@@ -144,6 +146,7 @@ def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=Fals
     """Encode ``reference`` without a fraction of its lights like ``template`` (.pwt) does,
     then score only the held-out lights."""
     from .pwt import Target, encode_pwt
+    from .pwt.bases import header_options
     from .ptm import encode_ptm
     from .pca import encode_pca
     from pwt_mitsuba.pwtfile import open_pwt
@@ -153,12 +156,10 @@ def holdout_evaluate(reference: BTF, template, fraction: float, *, progress=Fals
     with tempfile.TemporaryDirectory(prefix="pwt-holdout-") as d:
         out = os.path.join(d, "holdout.pwt")
         if template.kind == "pwt":
-            k = int(h.get("pca_max", 0))
-            basis = h.get("basis_mode") or ("auto" if k else "poly")
+            basis, sizes = header_options(h)
             encode_pwt(sub, out, target=Target("size", template.bytes_on_disk),
-                       wavelet=h["wavelet"], depth=h["depth"], max_degree=h["max_degree"],
-                       bits=h["bits"], basis=basis, pca_components=max(k, 1),
-                       progress=progress)
+                       wavelet=h["wavelet"], depth=h["depth"], bits=h["bits"], basis=basis,
+                       progress=progress, **sizes)
         elif template.kind in ("ptm-rgb", "ptm-lrgb"):
             encode_ptm(sub, out, kind=template.kind, progress=progress)
         else:

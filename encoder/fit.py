@@ -4,7 +4,8 @@ Every texel (or wavelet coefficient) of a view is sampled at the same light
 directions, so its fit is ``coefficients = P @ samples`` with one small matrix
 ``P`` per light table -- the whole view is fitted by one ``dr.matmul``.
 
-* :func:`light_basis` -- the PWT light basis: graded bivariate polynomials in
+* :func:`polynomial_basis` -- PWT's polynomial light basis (the base of
+  :mod:`encoder.pwt.bases`): graded bivariate polynomials in
   the paraboloid coordinates (u, v) = (x, y) / (1 + z), made orthonormal over
   the measured lights shell by shell (degree 0, 1, ...) with SVDs of
   :mod:`pwt_mitsuba.linalg`.  Because the basis is orthonormal and nested,
@@ -21,7 +22,7 @@ Both are cached per light-direction table.
 Example
 -------
 >>> from pwt_mitsuba.directions import Directions
->>> b = light_basis(Directions.ubo81(), 3)
+>>> b = polynomial_basis(Directions.ubo81(), 3)
 >>> b.shells, b.n_basis
 ([1, 2, 3, 4], 10)
 >>> Q = b.Q  # 81 x 10, orthonormal columns
@@ -43,11 +44,12 @@ from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import monomial_exponents, monomial_rows, n_monomials, ptm_rows
 
-__all__ = ["LightBasis", "light_basis", "ptm_pinv", "ptm_design", "fit_view", "rows_tensor"]
+__all__ = ["PolynomialBasis", "polynomial_basis", "ptm_pinv", "ptm_design", "fit_view",
+           "rows_tensor"]
 
 
 @dataclass(frozen=True)
-class LightBasis:
+class PolynomialBasis:
     """An orthonormal graded polynomial basis over one light table.
 
     Attributes
@@ -80,22 +82,11 @@ class LightBasis:
             out.append(out[-1] + s)
         return out
 
-    def qt(self):
-        """Q transposed as a tensor ``[n_basis, n_lights]`` (the fit operator)."""
-        return _tensor(linalg.transpose(self.Q))
-
-    def q(self):
-        """Q as a tensor ``[n_lights, n_basis]`` (evaluation at the lights)."""
-        return _tensor(self.Q)
-
 
 def rows_tensor(rows):
     """A matrix given as a list of equally long rows (Python floats) as a tensor
     ``[len(rows), len(rows[0])]``."""
     return C.tensor([x for r in rows for x in r], (len(rows), len(rows[0])))
-
-
-_tensor = rows_tensor   # the old private name
 
 
 @lru_cache(maxsize=32)
@@ -147,11 +138,11 @@ def _basis_cached(theta, phi, max_degree, rcond):
     T = [[tcols[k][m] for k in range(len(tcols))] for m in range(nm)]
     Q = [[math.fsum(A[l][m] * T[m][k] for m in range(nm)) for k in range(len(tcols))]
          for l in range(nl)]
-    return LightBasis(max_degree, shells, T, Q)
+    return PolynomialBasis(max_degree, shells, T, Q)
 
 
-def light_basis(lights: Directions, max_degree: int, rcond: float = 1e-6) -> LightBasis:
-    """The orthonormal PWT light basis up to ``max_degree`` for a light table (cached)."""
+def polynomial_basis(lights: Directions, max_degree: int, rcond: float = 1e-6) -> PolynomialBasis:
+    """The orthonormal PWT polynomial basis up to ``max_degree`` for a light table (cached)."""
     if max_degree < 0:
         raise BTFError(None, f"max degree {max_degree} is negative")
     return _basis_cached(lights.theta, lights.phi, int(max_degree), float(rcond))
@@ -162,7 +153,7 @@ def _ptm_cached(theta, phi):
     dirs = Directions(theta, phi)
     if len(dirs) < 6:
         raise BTFError(None, f"a PTM needs at least 6 lights, the table has {len(dirs)}")
-    return _tensor(linalg.pinv(ptm_rows(dirs), rcond=1e-10))
+    return rows_tensor(linalg.pinv(ptm_rows(dirs), rcond=1e-10))
 
 
 def ptm_pinv(lights: Directions):
@@ -172,7 +163,7 @@ def ptm_pinv(lights: Directions):
 
 @lru_cache(maxsize=32)
 def _ptm_design_cached(theta, phi):
-    return _tensor(ptm_rows(Directions(theta, phi)))
+    return rows_tensor(ptm_rows(Directions(theta, phi)))
 
 
 def ptm_design(lights: Directions):

@@ -41,6 +41,8 @@ from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.pwtfile import pca_block, pca_header, write_pwt
 from pwt_mitsuba.sampling import light_table
 
+from .ptm import ptm_rgb_bytes
+
 __all__ = ["encode_pca", "pca_view_block", "pca_bytes", "top_eigvecs"]
 
 
@@ -157,4 +159,4 @@ def encode_pca(btf: BTF, path, *, components=4, progress=True, inputs=()) -> dic
 
     size = write_pwt(path, hdr, blocks(), inputs=[btf.path, *inputs])
     return {"path": os.fspath(path), "kind": "pca", "components": k, "bytes": size,
-            "ptm_rgb_bytes": 18 * btf.width * btf.height * btf.n_views}
+            "ptm_rgb_bytes": ptm_rgb_bytes(btf)}

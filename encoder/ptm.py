@@ -49,9 +49,15 @@ from pwt_mitsuba.sampling import light_table
 
 from .fit import fit_view, ptm_design, ptm_pinv
 
-__all__ = ["encode_ptm", "ptm_view_blocks", "export_hp_ptm", "PTM_KINDS"]
+__all__ = ["encode_ptm", "ptm_view_blocks", "export_hp_ptm", "PTM_KINDS", "ptm_rgb_bytes"]
 
 PTM_KINDS = ("ptm-rgb", "ptm-lrgb")
+
+
+def ptm_rgb_bytes(btf: BTF) -> int:
+    """Size of an RGB-PTM of ``btf``: 18 bytes per texel per view (the reference of
+    ``--ratio`` and of every ``ratio_vs_ptm_rgb``)."""
+    return 18 * btf.width * btf.height * btf.n_views
 
 
 def _quantise_rows(c, n_per):
@@ -155,7 +161,7 @@ def encode_ptm(btf: BTF, path, *, kind="ptm-rgb", progress=True, inputs=()) -> d
     size = write_pwt(path, hdr, blocks(), inputs=[btf.path, *inputs])
     hb = fixed_bytes(len(header_bytes(hdr)))       # the container without its views
     return {"path": os.fspath(path), "kind": kind, "bytes": size, "header_bytes": hb,
-            "ptm_rgb_bytes": 18 * btf.width * btf.height * btf.n_views}
+            "ptm_rgb_bytes": ptm_rgb_bytes(btf)}
 
 
 def export_hp_ptm(btf: BTF, view: int, path, *, kind="ptm-rgb", inputs=()) -> None:

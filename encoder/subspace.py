@@ -126,8 +126,9 @@ def batch_top_eigvecs(G, k: int, iters: int = 12):
 def batch_complete(Q, V, tol: float = 1e-6):
     """Orthonormal completions ``W`` of the columns ``Q`` by the columns of each ``V[b]``.
 
-    ``Q`` ``[n, p]`` has orthonormal columns (shared by the batch), ``V``
-    ``[c, n, k]`` (float64 tensor) orthonormal columns per matrix.  Returns
+    ``Q`` ``[n, p]`` has orthonormal columns (shared by the batch; or ``[c, n, p]``,
+    one per matrix), ``V`` ``[c, n, k]`` (float64 tensors) orthonormal columns per
+    matrix.  Returns
     ``W`` ``[c, n, k]``: column j spans what ``V[:, :j+1]`` adds to ``Q`` and
     the previous columns, orthonormal, ``Q^T W = 0``; a column of ``V`` whose
     part outside the span keeps at most ``tol`` of its norm gives a zero
@@ -136,7 +137,7 @@ def batch_complete(Q, V, tol: float = 1e-6):
     """
     c, n, k = V.shape
     T64 = C._mod.TensorXf64
-    Qb = T64(dr.tile(Q.array, c), shape=(c,) + tuple(Q.shape))
+    Qb = Q if len(Q.shape) == 3 else T64(dr.tile(Q.array, c), shape=(c,) + tuple(Q.shape))
     P = V
     for _ in range(2):
         P = P - dr.matmul(Qb, dr.matmul(Qb, P, At=True))

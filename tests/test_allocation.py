@@ -10,7 +10,7 @@ def test_plane_caps_count_and_unpack():
     assert count_planes([0, 1, 3, 6], caps) == 6 + 3 + 1
     dcap, tcap = caps
     assert dcap == [2, -1, 0] and tcap == [0, 3, 0]
-    assert caps.moved(True, 1, -1) == PlaneCaps((2, -1, 0), (0, 2, 0))
+    assert caps.moved(1, 1, -1) == PlaneCaps((2, -1, 0), (0, 2, 0))
     assert channel_maxima([1, 2, -1, 3], [0, 0, 4, 0]) == PlaneCaps((3, 2, -1), (0, 0, 4))
 
 
@@ -25,8 +25,8 @@ def test_caps_are_an_argument_not_state():
         again = enc.choose(delta)
         assert again.distortion == free.distortion and again.bytes == free.bytes
         capped = enc.choose(delta, caps=limit.caps)
-        used = channel_maxima(C.to_numpy(capped.degrees, "int32").tolist(),
-                              C.to_numpy(capped.principal_counts, "int32").tolist())
+        used = channel_maxima(C.to_numpy(capped.choices["poly"], "int32").tolist(),
+                              C.to_numpy(capped.choices["pca"], "int32").tolist())
         assert enc.planes_of(used) <= 4
         assert capped.distortion >= free.distortion
     finally:

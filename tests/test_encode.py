@@ -11,7 +11,7 @@ from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import open_pwt
 from encoder.evaluate import evaluate
-from encoder.fit import light_basis
+from encoder.fit import polynomial_basis
 from encoder.pwt import Target, encode_pwt, ptm_rgb_bytes
 
 RINGS = ((0.0, 1, 0.0), (20.0, 6, 0.0), (40.0, 10, 0.0), (60.0, 12, 15.0), (75.0, 12, 0.0))
@@ -73,8 +73,8 @@ def poly_btf(size=8, degree=3, rings=RINGS):
     return FunctionBTF(view, views, lights, size, size, name="poly")
 
 
-def test_light_basis_is_orthonormal_and_nested():
-    b = light_basis(Directions.from_rings(RINGS), 4)
+def test_polynomial_basis_is_orthonormal_and_nested():
+    b = polynomial_basis(Directions.from_rings(RINGS), 4)
     Q = np.array(b.Q)
     np.testing.assert_allclose(Q.T @ Q, np.eye(b.n_basis), atol=1e-10)
     assert b.shells == [1, 2, 3, 4, 5] and b.cum[-1] == 15
@@ -103,12 +103,12 @@ def test_quantisation_error_within_bound(tmp_path):
     enc = PWTEncoder(b, wavelet="haar", depth=2, max_degree=4, basis="poly", progress=False)
     enc.analyse()
     lay = enc.layout
-    cw = C.to_numpy(enc.store.get(0))[:lay.view_elements].reshape(lay.n_poly * 3,
+    cw = C.to_numpy(enc.store.get(0))[:lay.view_elements].reshape(lay.n_base * 3,
                                                                    lay.n_subbands, -1)
     from pwt_mitsuba import wavelets as W
-    dec = f.coefficients(0)                                # [n_poly, 3, H, W] opponent
-    dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(lay.n_poly * 3, 16, 16, 1)),
-                                   "haar", 2)).reshape(lay.n_poly * 3, lay.n_subbands, -1)
+    dec = f.coefficients(0)                                # [n_base, 3, H, W] opponent
+    dw = C.to_numpy(W.wp_decompose(C.TensorXf(dec.array, shape=(lay.n_base * 3, 16, 16, 1)),
+                                   "haar", 2)).reshape(lay.n_base * 3, lay.n_subbands, -1)
     degs = f.degrees(0)
     steps = [f.step * m for m in f.subband_scale]
     checked = 0

@@ -16,8 +16,12 @@ import json
 import sys
 
 from encoder.cli.common import fail, planes_arg, run
+from encoder.ptm import PTM_KINDS
+from encoder.pwt.bases import BASES, BASIS_MODES
+from encoder.pwt.options import DEFAULT_TARGET, TARGETS
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.kinds import KINDS
 from pwt_mitsuba.sanitize import SanitizedBTF
 from pwt_mitsuba.wavelets import WAVELETS
 
@@ -29,23 +33,18 @@ def _parser():
                     "or the PTM-RGB / PTM-LRGB / per-view PCA baselines.")
     p.add_argument("input", help="any BTF pwt-info reads")
     p.add_argument("-o", "--output", required=True, help="output .pwt (or .ptm with --export-ptm)")
-    p.add_argument("--kind", default="pwt", choices=("pwt", "ptm-rgb", "ptm-lrgb", "pca"))
+    p.add_argument("--kind", default="pwt", choices=KINDS)
     p.add_argument("--wavelet", default="cdf97", choices=WAVELETS)
     p.add_argument("--depth", type=int, default=None,
                    help="wavelet packet levels (default: subbands of >= 16 x 16, at most 3)")
-    p.add_argument("--max-degree", default="auto",
-                   help="highest polynomial degree, or 'auto' (default): the degree that best "
-                        "predicts held-out lights")
     p.add_argument("--bits", type=int, default=16,
                    help="integer width of quantised coefficients (limits the finest step)")
-    p.add_argument("--basis", default="auto", choices=("poly", "pca", "auto"),
-                   help="light basis of each subband: polynomials, the view's tabulated "
-                        "principal light functions, or the cheaper of the two by "
-                        "rate-distortion (default auto)")
-    p.add_argument("--pca-components", type=int, default=None,
-                   help="most principal light functions a view stores (--basis pca/auto; "
-                        "default: round(32 R) in [8, 16] for a budget of R x PTM-RGB, "
-                        "16 for quality targets, at most lights / 5 beyond 8)")
+    p.add_argument("--basis", default="auto", choices=BASIS_MODES,
+                   help="light basis of each subband: "
+                        + ", ".join(cls.label for cls in BASES.values())
+                        + ", or per subband the cheapest by rate-distortion (default auto)")
+    for cls in BASES.values():                 # each basis's size
+        p.add_argument(cls.flag, type=cls.cli_type, default=cls.cli_default, help=cls.cli_help)
     p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget (pwt): at most N coefficient planes per view, one per "
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
@@ -59,7 +58,8 @@ def _parser():
     g.add_argument("--energy", type=float, help="keep this fraction of the energy (0..1)")
     g.add_argument("--size", type=float, help="size budget in bytes")
     g.add_argument("--ratio", type=float,
-                   help="size budget as a fraction of PTM-RGB bytes (default 0.25)")
+                   help=f"size budget as a fraction of PTM-RGB bytes (default "
+                        f"{DEFAULT_TARGET.value:g})")
     p.add_argument("--export-ptm", type=int, metavar="VIEW",
                    help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
     p.add_argument("--sanitize", action="store_true",
@@ -70,63 +70,74 @@ def _parser():
     return p
 
 
-def _degree(value):
-    if value == "auto":
-        return "auto"
-    try:
-        return int(value)
-    except ValueError:
-        fail(f"--max-degree must be an integer or 'auto', got {value!r}")
+def _pwt(btf, a, crit, progress) -> dict:
+    from encoder.pwt import Target, encode_pwt
+    target = Target(*crit[0]) if crit else DEFAULT_TARGET
+    sizes = {}
+    for cls in BASES.values():
+        try:
+            sizes[cls.option] = cls.from_cli(getattr(a, cls.option))
+        except ValueError as e:
+            fail(str(e))
+    return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
+                      bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
+                      **sizes)
+
+
+def _pca(btf, a, crit, progress) -> dict:
+    from encoder.pca import encode_pca
+    return encode_pca(btf, a.output, components=a.components, progress=progress)
+
+
+def _ptm(btf, a, crit, progress) -> dict:
+    from encoder.ptm import encode_ptm
+    return encode_ptm(btf, a.output, kind=a.kind, progress=progress)
+
+
+#: the encoder of every ``--kind`` (:data:`pwt_mitsuba.kinds.KINDS`)
+ENCODERS = {"pwt": _pwt, "pca": _pca, **{k: _ptm for k in PTM_KINDS}}
+
+
+def _summary(a, rep) -> str:
+    line = f"wrote {a.output}: {rep['bytes']} bytes ({rep['bytes'] / rep['ptm_rgb_bytes']:.3f} x PTM-RGB)"
+    if "psnr" in rep:
+        line += f", RMSE {rep['rmse']:.6g}, PSNR {rep['psnr']:.2f} dB"
+    if "basis_use" in rep:
+        u = rep["basis_use"]
+        line += "; subbands: " + ", ".join(f"{u[name]} {cls.count_label}"
+                                           for name, cls in BASES.items())
+        line += f", {u['pruned']} pruned"
+    if str(rep.get("sampling_table", "")).startswith("omitted"):
+        line += f"; sampling table {rep['sampling_table']}"
+    return line
 
 
 def _main(argv):
-    from encoder.pca import encode_pca
-    from encoder.ptm import encode_ptm, export_hp_ptm
-    from encoder.pwt import Target, encode_pwt
+    from encoder.ptm import export_hp_ptm
     a = _parser().parse_args(argv)
     check_output_path(a.output, inputs=[a.input])
     btf = open_btf(a.input)
     if a.sanitize:
         btf = SanitizedBTF(btf)
     progress = not a.quiet and sys.stderr.isatty()
-    crit = [(k, getattr(a, k)) for k in ("psnr", "rmse", "energy", "size", "ratio")
-            if getattr(a, k) is not None]
+    crit = [(k, getattr(a, k)) for k in TARGETS if getattr(a, k) is not None]
     if a.export_ptm is not None:
-        kind = a.kind if a.kind in ("ptm-rgb", "ptm-lrgb") else "ptm-rgb"
+        kind = a.kind if a.kind in PTM_KINDS else PTM_KINDS[0]
         export_hp_ptm(btf, a.export_ptm, a.output, kind=kind)
         print(f"wrote {a.output} (HP PTM 1.2, {kind}, view {a.export_ptm})")
         if a.sanitize:
             print(btf.report(), file=sys.stderr)
         return 0
-    if a.kind == "pwt":
-        target = Target(*crit[0]) if crit else Target("ratio", 0.25)
-        rep = encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
-                         max_degree=_degree(a.max_degree), bits=a.bits, basis=a.basis,
-                         pca_components=a.pca_components,
-                         max_planes=a.max_planes, progress=progress)
-    else:
-        if crit:
-            fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
-        if a.kind == "pca":
-            rep = encode_pca(btf, a.output, components=a.components, progress=progress)
-        else:
-            rep = encode_ptm(btf, a.output, kind=a.kind, progress=progress)
+    if crit and a.kind != "pwt":
+        fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
+    rep = ENCODERS[a.kind](btf, a, crit, progress)
     if a.sanitize:
         rep["sanitized_values"] = btf.total_replaced
         print(btf.report(), file=sys.stderr)
     if a.json:
         print(json.dumps(rep, indent=2, sort_keys=True))
     else:
-        line = f"wrote {a.output}: {rep['bytes']} bytes ({rep['bytes'] / rep['ptm_rgb_bytes']:.3f} x PTM-RGB)"
-        if "psnr" in rep:
-            line += f", RMSE {rep['rmse']:.6g}, PSNR {rep['psnr']:.2f} dB"
-        if "basis_use" in rep:
-            u = rep["basis_use"]
-            line += (f"; subbands: {u['poly']} polynomial, {u['pca']} principal functions, "
-                     f"{u['pruned']} pruned")
-        if str(rep.get("sampling_table", "")).startswith("omitted"):
-            line += f"; sampling table {rep['sampling_table']}"
-        print(line)
+        print(_summary(a, rep))
     return 0
 
 

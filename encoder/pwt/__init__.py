@@ -4,9 +4,12 @@
 
 ========================= ==============================================================
 :mod:`~.options`          stopping criteria (:class:`Target`), defaults, option checks
+:mod:`~.bases`            the light bases: protocol (:class:`LightBasis`), registry, one
+                          module per basis (polynomials, principal light functions)
 :mod:`~.layout`           where a view's coefficients lie (bands, chunks)
 :mod:`~.store`            the coefficient store (memory / spill file), the reader thread
-:mod:`~.analysis`         phase 1: fit, wavelet packets, statistics, principal functions
+:mod:`~.span`             a batch of views' light functions: span, fit operator, projections
+:mod:`~.analysis`         phase 1: fit, wavelet packets, statistics
 :mod:`~.ratemodel`        per-band error and bits at a step (grid statistics, interpolation)
 :mod:`~.allocation`       the rate-distortion choice per band, the plane budget
 :mod:`~.bitstream`        payloads, LZMA pool, header, exact distortion
@@ -18,7 +21,7 @@
 Per view, following the paper:
 
 1. **fit** every texel's light dependence with the orthonormal graded
-   polynomial basis of :func:`encoder.fit.light_basis` in the paraboloid light
+   polynomial basis of :func:`encoder.fit.polynomial_basis` in the paraboloid light
    coordinates (one ``dr.matmul`` for the whole view), in an orthonormal
    opponent colour space (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
 2. **wavelet packet** decomposition (:mod:`pwt_mitsuba.wavelets`) of each
@@ -76,14 +79,15 @@ Example
 """
 
 from .allocation import AUTO_PLANES_LOSS, PlaneCaps, channel_maxima, count_planes
+from .bases import BASES, BASIS_MODES, LightBasis
+from .bases.principal import DEFAULT_PCA_COMPONENTS, default_pca_components
 from .bitstream import ENCODE_FILTERS
 from .encoder import PWTEncoder
-from .options import (BASES, DEFAULT_PCA_COMPONENTS, TARGETS, Target, default_depth,
-                      default_pca_components, ptm_rgb_bytes)
+from .options import DEFAULT_TARGET, TARGETS, Target, default_depth, ptm_rgb_bytes
 from .pipeline import encode_pwt
 from .ratemodel import STEP_GRID
 
-__all__ = ["Target", "TARGETS", "BASES", "encode_pwt", "ptm_rgb_bytes", "default_depth",
-           "default_pca_components", "PWTEncoder", "DEFAULT_PCA_COMPONENTS", "STEP_GRID",
-           "AUTO_PLANES_LOSS", "ENCODE_FILTERS", "PlaneCaps", "count_planes",
-           "channel_maxima"]
+__all__ = ["Target", "TARGETS", "DEFAULT_TARGET", "BASES", "BASIS_MODES", "LightBasis",
+           "encode_pwt", "ptm_rgb_bytes", "default_depth", "default_pca_components",
+           "PWTEncoder", "DEFAULT_PCA_COMPONENTS", "STEP_GRID", "AUTO_PLANES_LOSS",
+           "ENCODE_FILTERS", "PlaneCaps", "count_planes", "channel_maxima"]

@@ -1,18 +1,22 @@
 """Rate-distortion allocation: the light basis of every band group, and the plane budget.
 
 For a step ``delta`` and the rate model's :class:`~encoder.pwt.ratemodel.BandStats`,
-:func:`choose` picks, per (view, subband, channel), the light basis minimising
-``D + lambda R`` with ``lambda = (4 ln 2 / 3) delta**2``: pruned, the
-polynomials up to degree d (nested), or the view's first t principal light
-functions (nested).  :func:`limit_planes` finds per-channel :class:`PlaneCaps`
-(the render budget ``--max-planes``) that :func:`choose` then respects when
-they are passed to it.
+:func:`choose` picks, per (view, subband, channel), the light basis and its
+choice minimising ``D + lambda R`` with ``lambda = (4 ln 2 / 3) delta**2``:
+pruned, or one candidate of one basis (:mod:`encoder.pwt.bases`: the
+polynomials up to degree d, the view's first t principal light functions;
+both nested).  :func:`limit_planes` finds per-channel :class:`PlaneCaps` (the
+render budget ``--max-planes``) that :func:`choose` then respects when they
+are passed to it.
+
+Caps and choice tables are per basis in registry order (polynomial degrees,
+principal-function counts):
 
 >>> caps = PlaneCaps((2, 1, -1), (0, 0, 3))
 >>> count_planes([0, 1, 3, 6], caps)          # 6 + 3 polynomials, 3 principal functions
 12
 >>> channel_maxima([2, -1, 0, 1, 0, 0], [0, 0, 2, 0, 0, 0])
-PlaneCaps(max_degree=(2, 0, 0), max_principal=(0, 0, 2))
+PlaneCaps(per_basis=((2, 0, 0), (0, 0, 2)))
 """
 
 from __future__ import annotations
@@ -25,13 +29,12 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.container import VIEW_ENTRY_BYTES
 
+from .bases import BASES
 from .store import host
 
 __all__ = ["AUTO_PLANES_LOSS", "PlaneCaps", "Allocation", "PlaneLimit", "choose",
-           "count_planes", "channel_maxima", "limit_planes"]
+           "count_planes", "channel_maxima", "limit_planes", "used_caps"]
 
-#: estimated LZMA bytes per stored int16 principal function value
-BASIS_VALUE_BYTES = 1.6
 #: distortion per byte, in units of delta**2
 LAMBDA = 4.0 * math.log(2.0) / 3.0
 #: bytes charged per stored band (LZMA bookkeeping)
@@ -42,36 +45,32 @@ VIEW_OVERHEAD = VIEW_ENTRY_BYTES + 16
 AUTO_PLANES_LOSS = 0.01
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class PlaneCaps:
-    """Per opponent channel: the highest polynomial degree (-1: none) and the most
-    principal functions a band may use.  Unpacks as ``(max_degree, max_principal)``."""
+    """Per light basis (registry order) and opponent channel: the largest choice a band
+    may use (the basis's ``none``: it may not).  Unpacks as one list per basis."""
 
-    max_degree: tuple
-    max_principal: tuple
+    per_basis: tuple
 
-    def __post_init__(self):
-        object.__setattr__(self, "max_degree", tuple(self.max_degree))
-        object.__setattr__(self, "max_principal", tuple(self.max_principal))
+    def __init__(self, *per_basis):
+        object.__setattr__(self, "per_basis", tuple(tuple(c) for c in per_basis))
 
     def __iter__(self):
-        return iter((list(self.max_degree), list(self.max_principal)))
+        return iter([list(c) for c in self.per_basis])
 
-    def moved(self, principal: bool, channel: int, step: int) -> "PlaneCaps":
-        """These caps with one channel's degree (or principal count) moved by ``step``."""
-        which = list(self.max_principal if principal else self.max_degree)
-        which[channel] += step
-        return (PlaneCaps(self.max_degree, which) if principal
-                else PlaneCaps(which, self.max_principal))
+    def moved(self, basis: int, channel: int, step: int) -> "PlaneCaps":
+        """These caps with basis ``basis``'s cap of one channel moved by ``step``."""
+        caps = [list(c) for c in self.per_basis]
+        caps[basis][channel] += step
+        return PlaneCaps(*caps)
 
 
 @dataclass(frozen=True)
 class Allocation:
     """What :func:`choose` picks at one step, for every view the model sees."""
 
-    degrees: object              # Int32 [view][subband][channel]: -1 not polynomial
-    principal_counts: object     # Int32, same layout: 0 not principal functions
-    principal_per_view: list     # functions each view stores
+    choices: dict                # per basis name: Int32 [view][subband][channel] (none: unused)
+    stored_per_view: dict        # per tabulated basis name: functions each view stores
     distortion: float            # estimated total squared error (fit residual included)
     bytes: float                 # estimated bytes of all view blocks
     bytes_per_view: list
@@ -86,26 +85,31 @@ class PlaneLimit:
 
 
 def count_planes(cum, caps) -> int:
-    """Coefficient planes per view under per-channel ``caps = (degrees, principal counts)``.
+    """Coefficient planes per view of a ``.pwt`` file under per-channel ``caps =
+    (degrees, principal counts)``.
 
     Degree d uses the first ``cum[d + 1]`` polynomials, t principal functions
-    the first t (both nested), one plane each per channel.
+    the first t (both nested), one plane each per channel (the encoder's own
+    count, for any bases, is :meth:`encoder.pwt.PWTEncoder.planes_of`).
     """
     dcap, tcap = caps
     return sum((cum[d + 1] if d >= 0 else 0) + t for d, t in zip(dcap, tcap))
 
 
-def channel_maxima(degrees, principal) -> PlaneCaps:
-    """Per opponent channel, the highest polynomial degree (-1: none) and the most
-    principal functions any band uses; flat ``[..][subband][channel]`` host lists."""
-    dcap, tcap = [-1, -1, -1], [0, 0, 0]
-    for i, (d, t) in enumerate(zip(degrees, principal)):
+def channel_maxima(*tables) -> PlaneCaps:
+    """Per basis and opponent channel, the largest choice any band uses; one flat
+    ``[..][subband][channel]`` host list per basis (registry order).  A band counts for
+    one basis, the last that it does not leave unused (as the file reads a tabulated
+    count > 0 over a degree)."""
+    nones = [cls.none for cls in BASES.values()][:len(tables)]
+    caps = [[none] * 3 for none in nones]
+    for i, group in enumerate(zip(*tables)):
         ch = i % 3
-        if t > 0:
-            tcap[ch] = max(tcap[ch], t)
-        elif d >= 0:
-            dcap[ch] = max(dcap[ch], d)
-    return PlaneCaps(dcap, tcap)
+        for b in reversed(range(len(nones))):
+            if group[b] != nones[b]:
+                caps[b][ch] = max(caps[b][ch], group[b])
+                break
+    return PlaneCaps(*caps)
 
 
 @dataclass
@@ -113,17 +117,24 @@ class _Best:
     """The best option so far of every band group (backend arrays)."""
 
     lagrangian: object
-    degree: object
-    principal: object
+    choices: dict
     distortion: object
     rate: object
 
-    def take(self, better, lagrangian, degree, principal, distortion, rate) -> "_Best":
-        return _Best(dr.select(better, lagrangian, self.lagrangian),
-                     dr.select(better, degree, self.degree),
-                     dr.select(better, principal, self.principal),
+    def take(self, better, lagrangian, name, choice, distortion, rate) -> "_Best":
+        """Where ``better``: basis ``name``'s ``choice`` (the others: none)."""
+        choices = {n: dr.select(better, choice if n == name else BASES[n].none, c)
+                   for n, c in self.choices.items()}
+        return _Best(dr.select(better, lagrangian, self.lagrangian), choices,
                      dr.select(better, distortion, self.distortion),
                      dr.select(better, rate, self.rate))
+
+    def where(self, mask, other) -> "_Best":
+        """``other`` where ``mask``, else these."""
+        return _Best(dr.select(mask, other.lagrangian, self.lagrangian),
+                     {n: dr.select(mask, other.choices[n], c) for n, c in self.choices.items()},
+                     dr.select(mask, other.distortion, self.distortion),
+                     dr.select(mask, other.rate, self.rate))
 
 
 class _Groups:
@@ -157,75 +168,54 @@ class _Groups:
         return acc_d, acc_r, tail
 
 
-def _polynomial_options(groups, best, caps):
-    """The running best over pruned and the nested polynomial degrees."""
-    enc = groups.enc
-    cum = groups.layout.poly_cum
-    dcap = (dr.gather(C.Int32, C.Int32(list(caps.max_degree)), groups.channel)
-            if caps is not None else None)
-    tail = C.Float(groups.total)
-    acc_d = dr.zeros(C.Float, groups.n)
-    acc_r = dr.zeros(C.Float, groups.n)
-    k = 0
-    for deg in range(enc.max_degree + 1):
-        n_shell = cum[deg + 1] - cum[deg]
-        for _ in range(n_shell):
-            acc_d, acc_r, tail = groups.add(acc_d, acc_r, tail, k)
-            k += 1
-        if n_shell == 0:
-            continue
-        dist = acc_d + dr.maximum(tail, 0.0)
-        j = dist + groups.lam * acc_r
-        better = j < best.lagrangian
-        if dcap is not None:
-            better &= dcap >= deg
-        best = best.take(better, j, deg, best.principal, dist, acc_r)
-    return best
-
-
-def _principal_options(groups, best, caps):
-    """The running bests when a view stores 0, 1, ... n_principal functions."""
-    lay = groups.layout
-    tcap = (dr.gather(C.Int32, C.Int32(list(caps.max_principal)), groups.channel)
-            if caps is not None else None)
+def _basis_options(groups, best, i, basis, caps) -> list:
+    """The running bests over basis ``basis``'s (index ``i``) nested candidates: the
+    best before them, then after each."""
+    first, _ = groups.layout.stored(i)
+    cap = (dr.gather(C.Int32, C.Int32(list(caps.per_basis[i])), groups.channel)
+           if caps is not None else None)
     run = [best]
     tail = C.Float(groups.total)
     acc_d = dr.zeros(C.Float, groups.n)
     acc_r = dr.zeros(C.Float, groups.n)
-    for t in range(lay.n_principal):
-        acc_d, acc_r, tail = groups.add(acc_d, acc_r, tail, lay.n_span + t)
+    k = 0
+    for choice, n_kept in basis.candidates():
+        while k < n_kept:
+            acc_d, acc_r, tail = groups.add(acc_d, acc_r, tail, first + k)
+            k += 1
         dist = acc_d + dr.maximum(tail, 0.0)
         j = dist + groups.lam * acc_r
         prev = run[-1]
         better = j < prev.lagrangian
-        if tcap is not None:
-            better &= tcap >= t + 1
-        run.append(prev.take(better, j, -1, t + 1, dist, acc_r))
+        if cap is not None:
+            better &= cap >= choice
+        run.append(prev.take(better, j, basis.name, choice, dist, acc_r))
     return run
 
 
-def _principal_per_view(groups, run, delta, kappa):
-    """Functions each view stores, by the Lagrangian with their table bytes; the choice."""
+def _stored_per_view(groups, run, basis, delta, kappa):
+    """Functions each view of a tabulated basis stores, by the Lagrangian with their
+    table bytes; the bests with that choice, their table bytes charged."""
     enc, lay = groups.enc, groups.layout
-    n_views, K, ns = enc.n_model_views, lay.n_principal, lay.n_subbands
-    per_function = groups.kappa * 8.0 * BASIS_VALUE_BYTES * enc.btf.n_lights
+    n_views, ns = enc.n_model_views, lay.n_subbands
+    counts = [0] + [n for _, n in basis.candidates()]
+    per_function = groups.kappa * 8.0 * basis.value_bytes * basis.values_per_function
     jv = dr.concat([dr.block_sum(x.lagrangian, ns * 3) for x in run])
     dr.eval(jv)
     jh = host(jv)
     lam_h = LAMBDA * delta * delta
-    per_function_h = kappa * BASIS_VALUE_BYTES * enc.btf.n_lights
-    kv = [min(range(K + 1), key=lambda kk: jh[kk * n_views + vi] + lam_h * per_function_h * kk)
-          for vi in range(n_views)]
-    kvv = dr.gather(C.UInt32, C.UInt32(kv), groups.view)
-    deg, principal, dist, rate = run[0].degree, run[0].principal, run[0].distortion, run[0].rate
-    for kk in range(1, K + 1):
-        m = kvv == kk
-        deg = dr.select(m, run[kk].degree, deg)
-        principal = dr.select(m, run[kk].principal, principal)
-        dist = dr.select(m, run[kk].distortion, dist)
-        rate = dr.select(m, run[kk].rate, rate)
-    rate = rate + dr.gather(C.Float, C.Float(kv), groups.view) * (per_function / (ns * 3))
-    return kv, deg, principal, dist, rate
+    per_function_h = kappa * basis.value_bytes * basis.values_per_function
+    pick = [min(range(len(run)), key=lambda r: jh[r * n_views + vi]
+                + lam_h * per_function_h * counts[r]) for vi in range(n_views)]
+    kv = [counts[r] for r in pick]
+    picked = dr.gather(C.UInt32, C.UInt32(pick), groups.view)
+    best = run[0]
+    for r in range(1, len(run)):
+        best = best.where(picked == r, run[r])
+    table = dr.gather(C.Float, C.Float(kv), groups.view) * (per_function / (ns * 3))
+    best.rate = best.rate + table
+    best.lagrangian = best.lagrangian + groups.lam * table
+    return kv, best
 
 
 def choose(enc, delta, stats, kappa, caps: PlaneCaps | None = None) -> Allocation:
@@ -233,49 +223,53 @@ def choose(enc, delta, stats, kappa, caps: PlaneCaps | None = None) -> Allocatio
 
     Distortions are over the measured lights: the group's energy in the span
     ``U`` of all light functions of the view, minus what the kept
-    coefficients represent, plus their quantisation error (both bases are
-    orthonormal over the measured lights).  A view's principal functions cost
-    their own bytes, so the number a view stores (the most any of its groups
-    uses) is chosen per view by the same Lagrangian.  ``kappa`` scales the
+    coefficients represent, plus their quantisation error (every basis is
+    orthonormal over the measured lights).  The bases are weighed in
+    registry order; a tabulated basis's functions cost their own bytes in
+    each view, so the number a view stores (the most any of its groups uses)
+    is chosen per view by the same Lagrangian.  ``kappa`` scales the
     estimated bits (calibrated on real LZMA bytes); ``caps`` limit what a
     band of each channel may use (``None``: no limit).
     """
     groups = _Groups(enc, stats, delta, kappa)
     lay = enc.layout
-    ns, K = lay.n_subbands, lay.n_principal
-    best = _Best(C.Float(groups.total), dr.full(C.Int32, -1, groups.n), dr.zeros(C.Int32, groups.n),
+    ns = lay.n_subbands
+    best = _Best(C.Float(groups.total),
+                 {n: dr.full(C.Int32, b.none, groups.n) for n, b in enc.bases.items()},
                  C.Float(groups.total), dr.zeros(C.Float, groups.n))
-    if enc.basis_mode != "pca":
-        best = _polynomial_options(groups, best, caps)
-    kv = [0] * enc.n_model_views
-    deg, principal, dist, rate = best.degree, best.principal, best.distortion, best.rate
-    if K:
-        run = _principal_options(groups, best, caps)
-        kv, deg, principal, dist, rate = _principal_per_view(groups, run, delta, kappa)
-    tot = dr.concat([dr.sum(dist), dr.block_sum(rate, ns * 3)])
-    dr.eval(deg, principal, tot)
+    stored = {n: [0] * enc.n_model_views for n, b in enc.bases.items() if b.tabulated}
+    for i, (name, basis) in enumerate(enc.bases.items()):
+        if not (basis.selected and basis.n_stored):
+            continue
+        run = _basis_options(groups, best, i, basis, caps)
+        if basis.tabulated:
+            stored[name], best = _stored_per_view(groups, run, basis, delta, kappa)
+        else:
+            best = run[-1]
+    tot = dr.concat([dr.sum(best.distortion), dr.block_sum(best.rate, ns * 3)])
+    dr.eval(*best.choices.values(), tot)
     d_tot, *r_view = host(tot)
-    r_view = [r + VIEW_OVERHEAD + ns * 3 * (0.35 if K else 0.25) for r in r_view]
-    return Allocation(degrees=deg, principal_counts=principal, principal_per_view=kv,
+    tables = sum(b.group_table_bytes for b in enc.bases.values())
+    r_view = [r + VIEW_OVERHEAD + ns * 3 * tables for r in r_view]
+    return Allocation(choices=best.choices, stored_per_view=stored,
                       distortion=d_tot + enc.analysis.fit_residual_total, bytes=sum(r_view),
                       bytes_per_view=r_view)
 
 
 def used_caps(allocation: Allocation) -> PlaneCaps:
-    """The per-channel (degree, principal-function count) maxima of an allocation."""
-    return channel_maxima(host(allocation.degrees, "int32"),
-                          host(allocation.principal_counts, "int32"))
+    """The per-basis, per-channel maxima of an allocation's choices."""
+    return channel_maxima(*(host(c, "int32") for c in allocation.choices.values()))
 
 
 def limit_planes(enc, delta, max_planes, kappa=1.0) -> PlaneLimit:
     """Per-channel caps so the ``pwt`` BSDF stores at most ``max_planes`` planes.
 
     Greedy at step ``delta``: starting from the maxima the unconstrained
-    solution uses, repeatedly lower the cap (a channel's polynomial degree or
-    its number of principal functions) that raises the Lagrangian
-    ``D + lambda R`` least per plane saved, then make any raise that still
-    fits and lowers it.  ``max_planes="auto"`` keeps lowering only while the
-    distortion at ``delta`` stays within ``AUTO_PLANES_LOSS`` of the
+    solution uses, repeatedly lower the cap (a channel's choice of one basis:
+    its polynomial degree, its number of principal functions) that raises the
+    Lagrangian ``D + lambda R`` least per plane saved, then make any raise
+    that still fits and lowers it.  ``max_planes="auto"`` keeps lowering only
+    while the distortion at ``delta`` stays within ``AUTO_PLANES_LOSS`` of the
     unconstrained one (planes that are worth almost nothing).  Returns the
     caps (pass them to the later rate control) and a summary.
     """
@@ -288,6 +282,7 @@ def limit_planes(enc, delta, max_planes, kappa=1.0) -> PlaneLimit:
     caps, j_now = top, free.distortion + lam * free.bytes
     start = planes(caps)
     d_limit = free.distortion * (1.0 + AUTO_PLANES_LOSS)
+    nones = [b.none for b in enc.bases.values()]
 
     def lagrangian(trial):
         """(D + lambda R, D) at ``delta`` under ``trial`` caps."""
@@ -295,13 +290,11 @@ def limit_planes(enc, delta, max_planes, kappa=1.0) -> PlaneLimit:
         return a.distortion + lam * a.bytes, a.distortion
 
     def moves(caps, step):
-        """Caps one step from ``caps`` (any channel, either kind), within range."""
+        """Caps one step from ``caps`` (any channel, any basis), within range."""
         for ch in range(3):
-            for principal, lowest in ((False, -1), (True, 0)):
-                trial = caps.moved(principal, ch, step)
-                value = (trial.max_principal if principal else trial.max_degree)[ch]
-                upper = (top.max_principal if principal else top.max_degree)[ch]
-                if lowest <= value <= upper:
+            for i, lowest in enumerate(nones):
+                trial = caps.moved(i, ch, step)
+                if lowest <= trial.per_basis[i][ch] <= top.per_basis[i][ch]:
                     yield trial
 
     while auto or planes(caps) > max_planes:
@@ -334,5 +327,5 @@ def limit_planes(enc, delta, max_planes, kappa=1.0) -> PlaneLimit:
         _, caps, j_now = best
     return PlaneLimit(caps, {"max_planes": "auto" if auto else int(max_planes),
                              "planes_before": start, "planes": planes(caps),
-                             "max_degree_per_channel": list(caps.max_degree),
-                             "pca_per_channel": list(caps.max_principal)})
+                             **{b.caps_key: list(c) for b, c in zip(enc.bases.values(),
+                                                                    caps.per_basis)}})

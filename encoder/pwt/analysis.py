@@ -2,11 +2,12 @@
 
 Per view, following the paper:
 
-1. **fit** every texel's light dependence with the orthonormal graded
-   polynomial basis of :func:`encoder.fit.light_basis` (one ``dr.matmul``
-   for the whole view) and, with ``n_principal > 0``, the view's principal
-   light functions (:func:`batch_principal_functions`), in the orthonormal
-   opponent colour space (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
+1. **fit** every texel's light dependence with the light bases
+   (:mod:`encoder.pwt.bases`): the base's functions alone (one ``dr.matmul``
+   for the whole view), or with tabulated bases the view's fit operator
+   (:func:`encoder.pwt.span.batch_span`, one batched solve per batch of
+   views), in the orthonormal opponent colour space
+   (:data:`pwt_mitsuba.pwtfile.OPPONENT`);
 2. **wavelet packet** decomposition (:mod:`pwt_mitsuba.wavelets`) of each
    coefficient image -- linear, so identical to fitting the wavelet
    coefficients of the light images;
@@ -27,15 +28,16 @@ from dataclasses import dataclass, fields
 import drjit as dr
 
 from pwt_mitsuba import compute as C
-from pwt_mitsuba import wavelets
+from pwt_mitsuba import linalg, wavelets
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.pwtfile import OPPONENT, quantise_functions, tabulated_basis
+from pwt_mitsuba.pwtfile import OPPONENT
 
-from ..fit import fit_view
-from .store import CoefficientStore, ViewReader, host, take_blocks
+from ..fit import fit_view, rows_tensor
+from .span import batch_span
+from .store import CoefficientStore, ViewReader, host
 
-__all__ = ["Analysis", "ViewStatistics", "ViewBasis", "analyse", "to_opponent_planes"]
+__all__ = ["Analysis", "ViewStatistics", "analyse", "to_opponent_planes", "view_batches"]
 
 
 @dataclass(frozen=True)
@@ -52,28 +54,13 @@ class ViewStatistics:
 _N_VIEW_STATISTICS = len(fields(ViewStatistics))
 
 
-@dataclass(frozen=True)
-class ViewBasis:
-    """A view's light functions (``n_principal > 0``).
-
-    ``fit_operator`` ``F = [Q^T; W^T; V^T]`` ``[n_functions, L]``, ``span``
-    ``U = [Q | W]`` ``[L, n_span]`` (orthonormal basis of the span of the
-    polynomials ``Q`` and principal functions ``V``) and ``stored``, the
-    principal functions as the file stores them (int16 lists of L values).
-    """
-
-    fit_operator: object
-    span: object
-    stored: list
-
-
 @dataclass
 class Analysis:
     """What :func:`analyse` measures, for the rate control and the report."""
 
     band_energy: object          # Float [view][band]: sum of squared coefficients
-    principal_projection: object  # Float [view][n_span][n_principal]: U^T V (None: poly)
-    principal_functions: list    # per view, the stored principal functions ([] : poly)
+    projections: dict            # per tabulated basis with functions: Float [view][n_span][K], U^T V
+    tables: dict                 # per tabulated basis with functions: per view, its stored tables
     fit_residual: list           # per view, residual energy of the fit (>= 0)
     energy: float                # sum(value ** 2) over the BTF
     peak: float                  # largest value
@@ -125,17 +112,19 @@ class _Analyser:
         self.enc = enc
         self.btf = enc.btf
         self.layout = enc.layout
-        self.poly_fit = enc.poly_basis.qt()             # Q^T [n_poly, L]
-        self.poly_at_lights = enc.poly_basis.q()        # Q [L, n_poly]
-        self.poly_f64 = None                            # Q in float64 (principal functions)
+        self.base_rows = enc.base.at_lights()                 # Q, L rows of n_base
+        self.base_fit = rows_tensor(linalg.transpose(self.base_rows))   # Q^T [n_base, L]
+        self.base_at_lights = rows_tensor(self.base_rows)     # Q [L, n_base]
+        self.base_f64 = None                                  # Q in float64 (tabulated bases)
+        self.tabulated = [b for b in enc.bases.values() if b.tabulated and b.n_stored]
         self.step_per_band = None
 
     def view(self, y, basis):
         """One view's fit, opponent planes, wavelet packets and statistics (lazy arrays).
 
-        ``basis``: the view's :class:`ViewBasis` (``None``: polynomials only).
-        Returns ``(coefficients, band_energy, band_sum, statistics)``: the
-        wavelet coefficients of every (function, channel) image, per-band
+        ``basis``: the view's :class:`~encoder.pwt.span.ViewBasis` (``None``: the
+        base alone).  Returns ``(coefficients, band_energy, band_sum, statistics)``:
+        the wavelet coefficients of every (function, channel) image, per-band
         energy and sum, and the view's :class:`ViewStatistics` as one array.
         """
         lay, btf = self.layout, self.btf
@@ -146,8 +135,8 @@ class _Analyser:
                 C.UInt32, lay.n_span * texels * 3)), shape=(lay.n_span, texels * 3))
             yhat = dr.matmul(basis.span, c_span)
         else:
-            c = fit_view(self.poly_fit, y)                             # [n_poly, hw*3]
-            yhat = dr.matmul(self.poly_at_lights, c)
+            c = fit_view(self.base_fit, y)                             # [n_base, hw*3]
+            yhat = dr.matmul(self.base_at_lights, c)
         r = y.array - yhat.array
         planes = to_opponent_planes(c, lay.n_functions, texels)
         cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(lay.n_functions * 3, btf.height,
@@ -163,68 +152,13 @@ class _Analyser:
         dr.eval(cw, band_energy, band_sum, stats)
         return cw, band_energy, band_sum, stats
 
-    def principal_bases(self, ys):
-        """:func:`batch_principal_functions` of a batch of views."""
-        if self.poly_f64 is None:
+    def view_bases(self, ys):
+        """:func:`encoder.pwt.span.batch_span` of a batch of views."""
+        if self.base_f64 is None:
             F64, T64 = C._mod.Float64, C._mod.TensorXf64
-            self.poly_f64 = T64(F64([x for r in self.enc.poly_basis.Q for x in r]),
-                                shape=(self.btf.n_lights, self.layout.n_poly))
-        return batch_principal_functions(ys, self.layout, self.poly_f64)
-
-
-def batch_principal_functions(ys, layout, poly_f64):
-    """The light functions of a batch of views ``ys`` (each ``[L, H, W, 3]``).
-
-    Returns ``(bases, projection)``: per view a :class:`ViewBasis`, and the
-    batch's ``M = U^T V`` as one flat array ``[view][n_span][n_principal]``.
-    ``V`` are the top-``n_principal`` eigenvectors of each view's light Gram
-    matrix ``Y Y^T`` (all texels and channels), found for all views of the
-    batch at once (:func:`encoder.subspace.batch_top_eigvecs`), then quantised
-    as stored and made orthonormal exactly as the decoder does
-    (:func:`pwt_mitsuba.pwtfile.tabulated_basis`); ``W`` completes the span of
-    the polynomials ``Q`` (``poly_f64``, ``[L, n_poly]`` float64) with zero
-    columns where ``V`` adds nothing; ``W``, ``U``, ``F`` and ``M`` are
-    computed for the whole batch on the backend in double precision
-    (:func:`encoder.subspace.batch_complete`).
-    """
-    from ..subspace import batch_complete, batch_top_eigvecs
-    L = ys[0].shape[0]
-    K, nb, na, nf = layout.n_principal, layout.n_poly, layout.n_span, layout.n_functions
-    F64, T64 = C._mod.Float64, C._mod.TensorXf64
-    grams = []
-    for y in ys:
-        Y = C.TensorXf(y.array, shape=(L, dr.width(y.array) // L))
-        grams.append(dr.matmul(Y, Y, Bt=True).array)
-    c = len(ys)
-    G = C.TensorXf(grams[0] if c == 1 else dr.concat(grams), shape=(c, L, L))
-    stored_all, flat = [], []
-    for vecs in batch_top_eigvecs(G, K):
-        stored = quantise_functions([[r[j] for r in vecs] for j in range(K)])
-        funcs = tabulated_basis(stored)                             # orthonormal, K x L
-        stored_all.append(stored)
-        flat += [funcs[j][l] for l in range(L) for j in range(K)]
-    V = T64(F64(flat), shape=(c, L, K))                             # [c, L, K]
-    W = batch_complete(poly_f64, V)                                 # Q^T W = 0
-    # U = [Q | W] [c, L, n_span]; F = [U^T; V^T] [c, n_functions, L]; M = U^T V
-    i = dr.arange(C.UInt32, c * L * na)
-    b, r = i // (L * na), i % (L * na)
-    l, j = r // na, r % na
-    U = T64(dr.select(j < nb, dr.gather(F64, poly_f64.array, l * nb + dr.minimum(j, nb - 1)),
-                      dr.gather(F64, W.array, (b * L + l) * K + dr.maximum(j, nb) - nb)),
-            shape=(c, L, na))
-    i = dr.arange(C.UInt32, c * nf * L)
-    b, r = i // (nf * L), i % (nf * L)
-    row, l = r // L, r % L
-    F = dr.select(row < na, dr.gather(F64, U.array, (b * L + l) * na + dr.minimum(row, na - 1)),
-                  dr.gather(F64, V.array, (b * L + l) * K + dr.maximum(row, na) - na))
-    F = C.Float(F)
-    U32 = C.Float(U.array)
-    M = C.Float(dr.matmul(U, V, At=True).array)                     # [c][n_span][K]
-    dr.eval(F, U32, M)
-    bases = [ViewBasis(C.TensorXf(take_blocks(F, [v], nf * L), shape=(nf, L)),
-                       C.TensorXf(take_blocks(U32, [v], L * na), shape=(L, na)), stored_all[v])
-             for v in range(c)]
-    return bases, M
+            self.base_f64 = T64(F64([x for r in self.base_rows for x in r]),
+                                shape=(self.btf.n_lights, self.layout.n_base))
+        return batch_span(ys, self.tabulated, self.layout, self.base_f64)
 
 
 def _concat(parts):
@@ -244,11 +178,11 @@ def analyse(enc):
     analyser.step_per_band = dr.gather(C.Float, enc.step_multipliers_array,
                                        dr.arange(C.UInt32, lay.n_bands) % lay.n_subbands)
     try:
-        per_view, principal, t_read, t_fit = _fit_views(enc, analyser, store)
+        per_view, tables, t_read, t_fit = _fit_views(enc, analyser, store)
         t1 = time.perf_counter()
         band_energy, band_sum, stats, projections = per_view
         analysis = _summarise(enc, _concat(band_energy), _concat(band_sum), stats,
-                              _concat(projections) if projections else None, principal)
+                              {n: _concat(p) for n, p in projections.items()}, tables)
     except BaseException:
         store.close()
         raise
@@ -259,8 +193,10 @@ def analyse(enc):
 
 def _fit_views(enc, analyser, store):
     """The per-view loop of :func:`analyse`: batches of views, chunks into the store."""
-    btf, lay = enc.btf, enc.layout
-    band_energy, band_sum, stats, pending, projections, principal = [], [], [], [], [], []
+    btf = enc.btf
+    band_energy, band_sum, stats, pending = [], [], [], []
+    projections = {b.name: [] for b in analyser.tabulated}
+    tables = {b.name: [] for b in analyser.tabulated}
     t_read = t_fit = 0.0
     prog = Progress(btf.n_views, "pwt-encode: fit", enabled=enc.progress)
     reader = ViewReader(btf, ahead=2 * enc.views_per_chunk)
@@ -272,14 +208,16 @@ def _fit_views(enc, analyser, store):
             t1 = time.perf_counter()
             t_read += t1 - t0
             bases = None
-            if lay.n_principal:
-                bases, projection = analyser.principal_bases(ys)
-                projections.append(projection)
+            if analyser.tabulated:
+                bases, projection = analyser.view_bases(ys)
+                for name, m in projection.items():
+                    projections[name].append(m)
             for j, i in enumerate(range(v0, v1)):
                 y, ys[j] = ys[j], None
                 basis = bases[j] if bases is not None else None
                 if basis is not None:
-                    principal.append(basis.stored)
+                    for name, t in basis.tables.items():
+                        tables[name].append(t)
                 cw, e_b, sums, st = analyser.view(y, basis)
                 del y
                 pending.append(cw)
@@ -296,20 +234,20 @@ def _fit_views(enc, analyser, store):
             t_fit += time.perf_counter() - t1
     finally:
         reader.close()
-    return (band_energy, band_sum, stats, projections), principal, t_read, t_fit
+    return (band_energy, band_sum, stats, projections), tables, t_read, t_fit
 
 
-def _summarise(enc, band_energy, band_sum, stats, projection, principal) -> Analysis:
+def _summarise(enc, band_energy, band_sum, stats, projections, tables) -> Analysis:
     """Per-view and per-subband statistics, read back in one transfer."""
     btf, lay = enc.btf, enc.layout
     n_views, ns = btf.n_views, lay.n_subbands
     dr.eval(band_energy, band_sum)       # band_energy is gathered by every rate-control step
-    # importance per subband: light-varying energy (functions k >= 1), sum and sum of
-    # squares of the DC (k = 0) coefficients, summed over views
+    # importance per subband: light-varying energy (base functions k >= 1), sum and sum
+    # of squares of the DC (k = 0, the base's constant) coefficients, summed over views
     b = dr.arange(C.UInt32, n_views * lay.n_bands) % lay.n_bands
     s = b % ns
     imp = dr.zeros(C.Float, 3 * ns)
-    dr.scatter_add(imp, band_energy, s, active=(b >= 3 * ns) & (b < lay.n_poly * 3 * ns))
+    dr.scatter_add(imp, band_energy, s, active=(b >= 3 * ns) & (b < lay.n_base * 3 * ns))
     dr.scatter_add(imp, band_sum, s + ns, active=b < 3 * ns)
     dr.scatter_add(imp, band_energy, s + 2 * ns, active=b < 3 * ns)
     h = host(dr.concat([dr.concat(stats), imp]))
@@ -327,7 +265,7 @@ def _summarise(enc, band_energy, band_sum, stats, projection, principal) -> Anal
             "variance": dc_square[s] / n_dc - (dc_sum[s] / n_dc) ** 2}
         for s, p in enumerate(wavelets.subband_paths(enc.depth))}
     return Analysis(
-        band_energy=band_energy, principal_projection=projection, principal_functions=principal,
+        band_energy=band_energy, projections=projections, tables=tables,
         fit_residual=[max(v.residual_energy, 0.0) for v in views],
         energy=sum(v.energy for v in views), peak=max(v.peak for v in views),
         max_scaled_coefficient=max(v.max_scaled_coefficient for v in views),

@@ -63,11 +63,10 @@ def blocks_bytes(blocks) -> int:
 
 @dataclass(frozen=True)
 class ViewChoice:
-    """One view's light basis per (subband, channel): polynomial degree (-1: none)
-    and principal-function count (0: none)."""
+    """One view's light basis per (subband, channel): per basis name (registry order)
+    its choice table (a polynomial degree, -1: none; a principal-function count, 0: none)."""
 
-    degrees: list
-    principal_counts: list
+    choices: dict
 
 
 @dataclass(frozen=True)
@@ -92,6 +91,16 @@ def kept_bands(layout, degrees, principal_counts):
             for k in ks:
                 out.append(layout.band(k, ch, s))
     return out
+
+
+def _payload_fields(enc, allocation, choice, v) -> dict:
+    """Every basis's :meth:`~encoder.pwt.bases.LightBasis.payload_fields` for view ``v``."""
+    fields = {}
+    for name, basis in enc.bases.items():
+        tables = enc.analysis.tables.get(name)
+        stored = tables[v][:allocation.stored_per_view[name][v]] if tables else ()
+        fields.update(basis.payload_fields(choice.choices[name], stored))
+    return fields
 
 
 def quantise(enc, cw, delta):
@@ -122,13 +131,12 @@ def _view_planes(layout, zigzag, bands, view_in_chunk, nbytes) -> bytes:
 def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
     """Exact squared error of every view of a chunk (host list).
 
-    The error of every light function's coefficient image (the polynomials
-    and the completion ``W``; a band coded with principal functions
-    contributes ``M`` times their dequantised coefficients), inverse
-    transformed.
+    The error of every span function's coefficient image (the base's and
+    the completion ``W``; a band coded with a tabulated basis contributes its
+    ``M = U^T V`` times their dequantised coefficients), inverse transformed.
     """
     lay = enc.layout
-    ns, texels, na, K = lay.n_subbands, lay.subband_texels, lay.n_span, lay.n_principal
+    ns, texels, na = lay.n_subbands, lay.subband_texels, lay.n_span
     ns3 = ns * 3
     bl = dr.arange(C.UInt32, (v1 - v0) * lay.n_bands)
     vl = bl // lay.n_bands
@@ -137,11 +145,12 @@ def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
     ch = (b // ns) % 3
     s = b % ns
     g = (vl + v0) * ns3 + s * 3 + ch
-    dg = dr.gather(C.Int32, allocation.degrees, g)
-    pc = dr.gather(C.Int32, allocation.principal_counts, g)
-    cum = C.Int32(lay.poly_cum)
-    kept = (pc == 0) & (C.UInt32(k) < C.UInt32(dr.gather(C.Int32, cum, dg + 1)))
-    kept |= (pc > 0) & (k >= na) & (C.Int32(k) - na < pc)
+    kept = None
+    for i, (name, basis) in enumerate(enc.bases.items()):
+        first, _ = lay.stored(i)
+        n_kept = basis.kept_count(dr.gather(C.Int32, allocation.choices[name], g))
+        here = (k >= first) & (C.Int32(k) - first < n_kept)
+        kept = here if kept is None else kept | here
     mask = dr.gather(C.Float, dr.select(kept, 1.0, 0.0), band)
     deq = q * step * mask
     # error of the span functions (first n_span) of every band of the chunk
@@ -151,12 +160,16 @@ def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
     off = e - ve * per_v                      # within the view's span part
     src = ve * lay.view_elements + off
     err = dr.gather(C.Float, cw, src) - dr.gather(C.Float, deq, src)
-    if K:
+    if enc.analysis.projections:
         ka = off // (3 * ns * texels)
         rest = off - ka * (3 * ns * texels)   # (ch, s, texel) offset
+    for i, name in enumerate(enc.bases):
+        if name not in enc.analysis.projections:
+            continue
+        first, K = lay.stored(i)
         for t in range(K):
-            m = dr.gather(C.Float, enc.analysis.principal_projection, ((ve + v0) * na + ka) * K + t)
-            dq = dr.gather(C.Float, deq, ve * lay.view_elements + (na + t) * 3 * ns * texels
+            m = dr.gather(C.Float, enc.analysis.projections[name], ((ve + v0) * na + ka) * K + t)
+            dq = dr.gather(C.Float, deq, ve * lay.view_elements + (first + t) * 3 * ns * texels
                            + rest)
             err -= m * dq
     img = wavelets.wp_reconstruct(
@@ -181,9 +194,8 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
     n_views = enc.n_model_views
     want = list(range(n_views)) if views is None else sorted(set(int(v) for v in views))
     wanted = set(want)
-    degs_flat = host(allocation.degrees, "int32")
-    pcas_flat = host(allocation.principal_counts, "int32")
-    choices = [ViewChoice(degs_flat[v * ns3:(v + 1) * ns3], pcas_flat[v * ns3:(v + 1) * ns3])
+    flat = {name: host(c, "int32") for name, c in allocation.choices.items()}
+    choices = [ViewChoice({name: t[v * ns3:(v + 1) * ns3] for name, t in flat.items()})
                for v in range(n_views)]
     nbytes = (enc.bits + 7) // 8
     futures, dist, coded = [], 0.0, 0
@@ -205,11 +217,9 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
                 if v not in wanted:
                     continue
                 c = choices[v]
-                planes = _view_planes(lay, zigzag, kept_bands(lay, c.degrees, c.principal_counts),
+                planes = _view_planes(lay, zigzag, kept_bands(lay, *c.choices.values()),
                                       v - v0, nbytes)
-                funcs = (enc.analysis.principal_functions[v][:allocation.principal_per_view[v]]
-                         if lay.n_principal else ())
-                payload = pwt_payload(c.degrees, planes, c.principal_counts, funcs)
+                payload = pwt_payload(planes=planes, **_payload_fields(enc, allocation, c, v))
                 futures.append(pool.submit(lzma_block, payload))
                 del payload, planes
                 # at most a few views' payloads wait for the coder (a 400^2 x 151^2
@@ -230,15 +240,14 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
 def header(enc, delta) -> dict:
     """The ``.pwt`` header of ``enc``'s file at step ``delta``."""
     btf = enc.btf
-    T = [[float(f"{x:.12g}") for x in r] for r in enc.poly_basis.T]
+    fields = {k: v for b in enc.bases.values() for k, v in b.header_fields().items()}
     return pwt_header(name=btf.name, width=btf.width, height=btf.height,
                       view_dirs=btf.view_dirs, light_dirs=btf.light_dirs,
-                      wavelet=enc.wavelet, depth=enc.depth, max_degree=enc.max_degree,
-                      basis=T, shells=enc.poly_basis.shells, step=delta,
+                      wavelet=enc.wavelet, depth=enc.depth, step=delta,
                       subband_scale=enc.step_multipliers, bits=enc.bits,
-                      pca_max=enc.layout.n_principal, basis_mode=enc.basis_mode,
-                      cosine_included=btf.cosine_included,
-                      meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling)
+                      basis_mode=enc.basis_mode, cosine_included=btf.cosine_included,
+                      meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling,
+                      **fields)
 
 
 def header_size(enc) -> int:

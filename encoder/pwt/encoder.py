@@ -23,11 +23,12 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import wavelets
 from pwt_mitsuba.btf import BTF
-from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.sampling import light_table
 
-from ..fit import light_basis
-from . import allocation, analysis, bitstream
+from .allocation import Allocation, PlaneLimit, choose, limit_planes
+from .analysis import analyse
+from .bases import BASES, selected
+from .bitstream import Encoded, encode_all, header, header_size
 from .layout import CHUNK_ELEMENTS, BandLayout, chunk_ranges
 from .options import resolve_options
 from .ratemodel import RateModel
@@ -48,34 +49,34 @@ class PWTEncoder:
     """Streaming PWT encoder of one BTF (see the module docstring).
 
     Options as :func:`encoder.pwt.encode_pwt`'s (checked by
-    :func:`encoder.pwt.options.resolve_options`).
+    :func:`encoder.pwt.options.resolve_options`; ``sizes``: each light basis's
+    size option, ``max_degree`` and ``pca_components``).
     """
 
-    def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, max_degree=6, bits=16,
-                 basis="auto", pca_components=None, spill_bytes=1 << 30, progress=True):
-        options = resolve_options(btf, wavelet=wavelet, depth=depth, max_degree=max_degree,
-                                  bits=bits, basis=basis, pca_components=pca_components,
-                                  spill_bytes=spill_bytes, progress=progress)
+    def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="auto",
+                 spill_bytes=1 << 30, progress=True, **sizes):
+        options = resolve_options(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
+                                  spill_bytes=spill_bytes, progress=progress, **sizes)
         self.btf = btf
         self.options = options
         self.wavelet = options.wavelet
         self.depth = options.depth
         self.bits = options.bits
-        self.max_degree = options.max_degree
         self.basis_mode = options.basis_mode
         self.progress = options.progress
         self.spill_bytes = options.spill_bytes
-        self.poly_basis = light_basis(btf.light_dirs, self.max_degree)
-        if self.poly_basis.n_basis > btf.n_lights:
-            raise BTFError(btf.path, f"degree {self.max_degree} needs "
-                                     f"{self.poly_basis.n_basis} basis functions but there "
-                                     f"are {btf.n_lights} lights; lower --max-degree")
-        self.layout = BandLayout(n_poly=self.poly_basis.n_basis,
-                                 n_principal=options.n_principal,
+        #: the light bases of this encoding, by name in registry order (absent ones: size 0)
+        self.bases = {name: cls(btf, options.sizes[name], selected(self.basis_mode, name))
+                      for name, cls in BASES.items()}
+        self.base = next(iter(self.bases.values()))
+        self.layout = BandLayout(n_base=self.base.n_stored,
+                                 n_tabulated=tuple(b.n_stored for b in self.bases.values()
+                                                   if b.tabulated),
                                  n_subbands=4 ** self.depth,
                                  subband_height=btf.height >> self.depth,
                                  subband_width=btf.width >> self.depth,
-                                 poly_cum=tuple(self.poly_basis.cum))
+                                 poly_cum=tuple(self.base.n_kept(c) for c in
+                                                range(self.base.none, self.base.size + 1)))
         self.n_model_views = btf.n_views        # views the rate model sees (a subset: fewer)
         self.views_per_chunk = max(1, min(btf.n_views,
                                           CHUNK_ELEMENTS // self.layout.view_elements))
@@ -88,7 +89,7 @@ class PWTEncoder:
         self.timings = {}
         # the light-sampling table of the raw data, stored in the header (sampling="btf")
         self.sampling = light_table(btf, progress=progress)
-        self.header_bytes = bitstream.header_size(self)
+        self.header_bytes = header_size(self)
         self.store = None
         self.analysis = None
         self.rate_model = None
@@ -96,12 +97,12 @@ class PWTEncoder:
     def drop_sampling_table(self):
         """Leave the sampling table out of the header (a budget too small for it)."""
         self.sampling = None
-        self.header_bytes = bitstream.header_size(self)
+        self.header_bytes = header_size(self)
 
     # -- phase 1 ----------------------------------------------------------------------
     def analyse(self):
         """Read, fit, transform and measure every view (:func:`encoder.pwt.analysis.analyse`)."""
-        self.analysis, self.store = analysis.analyse(self)
+        self.analysis, self.store = analyse(self)
         self.rate_model = self._rate_model()
 
     def _rate_model(self):
@@ -114,9 +115,9 @@ class PWTEncoder:
         return self.rate_model.n_stat_passes if self.rate_model is not None else 0
 
     # -- phase 2: queries of the rate control -------------------------------------------
-    def choose(self, delta, kappa=1.0, caps=None) -> allocation.Allocation:
+    def choose(self, delta, kappa=1.0, caps=None) -> Allocation:
         """The rate-distortion choice at step ``delta`` (:func:`encoder.pwt.allocation.choose`)."""
-        return allocation.choose(self, delta, self.rate_model.stats(delta), kappa, caps)
+        return choose(self, delta, self.rate_model.stats(delta), kappa, caps)
 
     def estimate(self, delta, kappa=1.0, caps=None) -> Estimate:
         """Total distortion and file bytes estimated at step ``delta``."""
@@ -124,21 +125,23 @@ class PWTEncoder:
         return Estimate(a.distortion, a.bytes + self.header_bytes)
 
     def planes_of(self, caps) -> int:
-        """Coefficient planes the ``pwt`` BSDF stores at most under per-channel ``caps``."""
-        return allocation.count_planes(self.layout.poly_cum, caps)
+        """Coefficient planes the ``pwt`` BSDF stores at most under per-channel ``caps``
+        (one per kept light function and channel)."""
+        return sum(b.n_kept(c) for b, cs in zip(self.bases.values(), caps.per_basis)
+                   for c in cs)
 
-    def limit_planes(self, delta, max_planes, kappa=1.0) -> allocation.PlaneLimit:
+    def limit_planes(self, delta, max_planes, kappa=1.0) -> PlaneLimit:
         """Caps for at most ``max_planes`` planes (:func:`encoder.pwt.allocation.limit_planes`)."""
-        return allocation.limit_planes(self, delta, max_planes, kappa)
+        return limit_planes(self, delta, max_planes, kappa)
 
     def encode_all(self, delta, kappa, caps=None, label=None, *, views=None, exact=True,
-                   blocks=True) -> bitstream.Encoded:
+                   blocks=True) -> Encoded:
         """Blocks and exact distortion at step ``delta`` (:func:`encoder.pwt.bitstream.encode_all`)."""
-        return bitstream.encode_all(self, delta, kappa, caps, label, views=views, exact=exact,
-                                    blocks=blocks)
+        return encode_all(self, delta, kappa, caps, label, views=views, exact=exact,
+                          blocks=blocks)
 
     def header(self, delta) -> dict:
-        return bitstream.header(self, delta)
+        return header(self, delta)
 
     def subset(self, views) -> "PWTEncoder":
         """An analysed encoder that sees only ``views`` (their coefficients copied).
@@ -167,14 +170,14 @@ class PWTEncoder:
         a = self.analysis
         band_energy = take_blocks(a.band_energy, views, lay.n_bands)
         dr.eval(band_energy)
-        projection, functions = a.principal_projection, a.principal_functions
-        if lay.n_principal:
-            projection = take_blocks(a.principal_projection, views, lay.n_span * lay.n_principal)
-            dr.eval(projection)
-            functions = [a.principal_functions[v] for v in views]
+        projections = {name: take_blocks(m, views, lay.n_span * self.bases[name].n_stored)
+                       for name, m in a.projections.items()}
+        if projections:
+            dr.eval(*projections.values())
+        tables = {name: [t[v] for v in views] for name, t in a.tables.items()}
         sub.analysis = dataclasses.replace(
-            a, band_energy=band_energy, principal_projection=projection,
-            principal_functions=functions, fit_residual=[a.fit_residual[v] for v in views])
+            a, band_energy=band_energy, projections=projections, tables=tables,
+            fit_residual=[a.fit_residual[v] for v in views])
         sub.rate_model = sub._rate_model()
         return sub
 

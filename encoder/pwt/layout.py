@@ -5,20 +5,22 @@ packet subband ``s``, one *band* of ``subband_texels`` coefficients; bands are
 numbered ``(k * 3 + ch) * n_subbands + s`` and a view is ``n_bands`` such
 bands in a row.  The light functions are, in order:
 
-* ``n_poly`` polynomials (:func:`encoder.fit.light_basis`, nested by degree);
-* ``n_principal`` functions completing the span of the polynomials and the
-  view's principal light functions (fitted, never stored);
-* ``n_principal`` principal light functions, stored as tables.
+* ``n_base`` functions of the base basis (the polynomials,
+  :mod:`encoder.pwt.bases.poly`), stored as they are;
+* per tabulated basis (:mod:`encoder.pwt.bases`, in registry order), as many
+  functions completing the span of the previous ones and its own (fitted,
+  never stored);
+* per tabulated basis, its functions, stored in the view's block.
 
-The first ``n_span = n_poly + n_principal`` are an orthonormal basis of the
-span of all of them (the exact distortion is measured in it).
+The first ``n_span`` are an orthonormal basis of the span of all of them (the
+exact distortion is measured in it).
 
->>> lay = BandLayout(n_poly=6, n_principal=2, n_subbands=4, subband_height=8,
+>>> lay = BandLayout(n_base=6, n_tabulated=(2,), n_subbands=4, subband_height=8,
 ...                  subband_width=8, poly_cum=(0, 1, 3, 6))
 >>> lay.n_span, lay.n_functions, lay.n_bands, lay.view_elements
 (8, 10, 120, 7680)
->>> lay.band(k=1, channel=2, subband=3)
-23
+>>> lay.band(k=1, channel=2, subband=3), lay.stored(0), lay.stored(1)
+(23, (0, 6), (8, 2))
 """
 
 from __future__ import annotations
@@ -35,22 +37,27 @@ CHUNK_ELEMENTS = 1 << 24
 class BandLayout:
     """The band layout of every view of one encoding."""
 
-    n_poly: int              # polynomial light functions
-    n_principal: int         # principal light functions a view may store
+    n_base: int              # functions of the base basis (polynomials)
+    n_tabulated: tuple       # per tabulated basis (registry order): functions a view may store
     n_subbands: int          # wavelet packet subbands, 4 ** depth
     subband_height: int
     subband_width: int
-    poly_cum: tuple          # poly_cum[d + 1]: polynomials of degree <= d
+    poly_cum: tuple          # the file's degree tables: poly_cum[d + 1] base functions of degree <= d
+
+    @property
+    def n_completion(self) -> int:
+        """Functions completing the span (fitted, never stored): one per tabulated function."""
+        return sum(self.n_tabulated)
 
     @property
     def n_span(self) -> int:
-        """Polynomials plus the completion of the principal functions' span."""
-        return self.n_poly + self.n_principal
+        """The base's functions plus the completion of the tabulated functions' span."""
+        return self.n_base + self.n_completion
 
     @property
     def n_functions(self) -> int:
-        """Light functions fitted per view (polynomials, completion, principal)."""
-        return self.n_poly + 2 * self.n_principal
+        """Light functions fitted per view (base, completion, tabulated)."""
+        return self.n_span + self.n_completion
 
     @property
     def subband_texels(self) -> int:
@@ -69,6 +76,12 @@ class BandLayout:
     def band(self, k: int, channel: int, subband: int) -> int:
         """Band number of light function ``k``, opponent ``channel``, ``subband``."""
         return (k * 3 + channel) * self.n_subbands + subband
+
+    def stored(self, i: int) -> tuple:
+        """``(first function, count)`` of basis ``i``'s stored functions (0: the base)."""
+        if i == 0:
+            return 0, self.n_base
+        return self.n_span + sum(self.n_tabulated[:i - 1]), self.n_tabulated[i - 1]
 
 
 def chunk_ranges(n_views: int, views_per_chunk: int) -> list:

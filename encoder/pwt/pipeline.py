@@ -10,17 +10,23 @@ from pwt_mitsuba.pwtfile import write_pwt
 from pwt_mitsuba.sampling import table_bytes
 
 from .allocation import channel_maxima
+from .bases import BASES, selected, size_options
 from .encoder import PWTEncoder
-from .options import Target, check_max_planes, default_pca_components, ptm_rgb_bytes
+from .options import DEFAULT_TARGET, Target, check_max_planes, ptm_rgb_bytes
 from .ratecontrol import RateResult, quality, rate_control
 
 __all__ = ["encode_pwt", "SAMPLING_TABLE_SHARE"]
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
-               max_degree=6, bits=16, basis="auto", pca_components=None, max_planes=None,
-               progress=True, inputs=(), spill_bytes=1 << 30) -> dict:
+               bits=16, basis="auto", max_planes=None, progress=True, inputs=(),
+               spill_bytes=1 << 30, **sizes) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
+
+    ``sizes`` are the light bases' size options (:mod:`encoder.pwt.bases`):
+    ``max_degree`` (default 6) and ``pca_components`` (default: scaled with
+    the budget, :func:`encoder.pwt.bases.principal.default_pca_components`);
+    ``basis`` (``poly``, ``pca`` or ``auto``) says which a band may use.
 
     The report holds ``bytes`` (file size), ``budget_bytes`` (size targets),
     ``ptm_rgb_bytes``, ``mse``/``rmse``/``psnr`` over the measured lights
@@ -49,22 +55,20 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     smaller than the smallest possible file.
     """
     check_max_planes(btf, max_planes)
-    target = target or Target("ratio", 0.25)
+    target = target or DEFAULT_TARGET
+    budget = target.budget(btf) if target.is_size else None
     t_start = time.perf_counter()
-    max_degree, degree_selection = _max_degree(btf, max_degree, basis)
-    if pca_components is None and basis != "poly":
-        pca_components = default_pca_components(btf, target)
-    enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, max_degree=max_degree, bits=bits,
-                     basis=basis, pca_components=pca_components, spill_bytes=spill_bytes,
-                     progress=progress)
-    table_note = _sampling_table_choice(enc, target)
+    sizes, planned = _plan_sizes(btf, size_options(sizes), target, basis)
+    enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
+                     spill_bytes=spill_bytes, progress=progress, **sizes)
+    table_note = _sampling_table_choice(enc, budget)
     try:
         enc.analyse()
-        result, report = rate_control(enc, target, max_planes, path)
+        result, report = rate_control(enc, target, budget, max_planes, path)
         report["sampling_table"] = table_note
         size = write_pwt(path, enc.header(result.delta), result.blocks,
                          inputs=[btf.path, *inputs])
-        report.update(_file_report(enc, result, size, path, degree_selection))
+        report.update(_file_report(enc, result, size, path, planned))
         enc.timings["total_s"] = time.perf_counter() - t_start
         report["timings"] = dict(enc.timings)
         report["stat_passes"] = enc.n_stat_passes
@@ -78,52 +82,61 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
 SAMPLING_TABLE_SHARE = 0.01
 
 
-def _sampling_table_choice(enc, target) -> str:
+def _sampling_table_choice(enc, budget) -> str:
     """Keep the light-sampling table in the header (``sampling="btf"``), or, for a size
-    target it would take more than :data:`SAMPLING_TABLE_SHARE` of, leave it out (the
+    ``budget`` it would take more than :data:`SAMPLING_TABLE_SHARE` of, leave it out (the
     ``pwt`` BSDF then computes it from the decoded views).  Returns the report's note."""
     n = table_bytes(enc.sampling)
-    if target.is_size and n > SAMPLING_TABLE_SHARE * target.budget(enc.btf):
+    if budget is not None and n > SAMPLING_TABLE_SHARE * budget:
         enc.drop_sampling_table()
         return (f"omitted: {n} bytes, more than {100 * SAMPLING_TABLE_SHARE:g} % of the "
-                f"{target.budget(enc.btf)}-byte budget")
+                f"{budget}-byte budget")
     return f"stored: {n} bytes"
 
 
-def _max_degree(btf, max_degree, basis):
-    """``(max_degree, degree_selection)``: ``"auto"`` chosen by held-out lights."""
-    if max_degree == "auto" and basis != "pca":      # (pca: the encoder fits degree 0)
-        from ..degree import select_max_degree
-        return select_max_degree(btf)
-    return max_degree, None
+def _plan_sizes(btf, sizes, target, basis) -> tuple:
+    """``(sizes, report)``: every basis's :meth:`~encoder.pwt.bases.LightBasis.plan` (the
+    defaults chosen before the encoder starts, e.g. ``max_degree="auto"`` by held-out
+    lights) and the report entries they add."""
+    out, report = dict(sizes), {}
+    for name, cls in BASES.items():
+        out[cls.option], extra = cls.plan(btf, sizes[cls.option], target, selected(basis, name))
+        report.update(extra)
+    return out, report
 
 
-def basis_use(choices) -> tuple:
-    """``(degree histogram, basis use)`` of the chosen bands of every view."""
-    hist, uses = {}, {"poly": 0, "pca": 0, "pruned": 0}
+def basis_use(bases, choices) -> tuple:
+    """``(degree histogram, basis use)`` of the chosen bands of every view (a band
+    counts for the last basis it does not leave unused, as in
+    :func:`~encoder.pwt.allocation.channel_maxima`)."""
+    hist, uses = {}, {**{name: 0 for name in bases}, "pruned": 0}
     for c in choices:
-        for d, t in zip(c.degrees, c.principal_counts):
-            key = f"pca{t}" if t else str(d)
+        for group in zip(*c.choices.values()):
+            key, use = "-1", "pruned"
+            for (name, basis), x in reversed(list(zip(bases.items(), group))):
+                if x != basis.none:
+                    key, use = basis.histogram_key(x), name
+                    break
             hist[key] = hist.get(key, 0) + 1
-            uses["pca" if t else ("poly" if d >= 0 else "pruned")] += 1
+            uses[use] += 1
     return dict(sorted(hist.items())), uses
 
 
-def _file_report(enc, result: RateResult, size, path, degree_selection) -> dict:
+def _file_report(enc, result: RateResult, size, path, planned) -> dict:
     """The report's entries about the written file and the encoding."""
     a = enc.analysis
     ptm = ptm_rgb_bytes(enc.btf)
-    hist, uses = basis_use(result.choices)
-    planes = enc.planes_of(channel_maxima([d for c in result.choices for d in c.degrees],
-                                          [t for c in result.choices for t in c.principal_counts]))
+    hist, uses = basis_use(enc.bases, result.choices)
+    planes = enc.planes_of(channel_maxima(*([x for c in result.choices for x in c.choices[n]]
+                                            for n in enc.bases)))
     return {
         **quality(result.distortion, a.n_values, a.peak, a.energy),
         "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm, "planes": planes,
         "ratio_vs_ptm_rgb": size / ptm, "delta": result.delta, "wavelet": enc.wavelet,
-        "depth": enc.depth, "max_degree": enc.max_degree, "bits": enc.bits,
-        "degree_histogram": hist, "basis": enc.basis_mode,
-        "pca_components": enc.layout.n_principal, "basis_use": uses,
+        "depth": enc.depth, "bits": enc.bits,
+        **{b.option: b.size for b in enc.bases.values()},
+        "degree_histogram": hist, "basis": enc.basis_mode, "basis_use": uses,
         "fit_residual_mse": a.fit_residual_total / a.n_values, "peak": a.peak,
         "importance": a.importance,
-        "degree_selection": degree_selection,
+        **planned,
     }

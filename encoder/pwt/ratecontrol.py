@@ -25,12 +25,16 @@ from dataclasses import dataclass
 from pwt_mitsuba.errors import BTFError
 
 from .allocation import PlaneCaps
+from .bases import join_or
 from .bitstream import blocks_bytes
 from .options import Target
 from .ratemodel import STEP_GRID
 
 __all__ = ["RateResult", "solve_step", "search_range", "meet_size", "meet_quality", "quality",
-           "rate_control"]
+           "rate_control", "SIZE_AIM"]
+
+#: size budgets: the model is solved for this fraction of the budget (its margin of error)
+SIZE_AIM = 0.99
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,7 @@ class _SizeSearch:
 
     def __init__(self, enc, sub, budget, lo, hi, caps: PlaneCaps | None, t_start):
         self.enc, self.sub, self.budget, self.lo, self.hi = enc, sub, budget, lo, hi
+        self.aim = budget * SIZE_AIM                 # what the model's searches solve for
         self.caps, self.t_start = caps, t_start
         self.kappa, self.delta, self.best = 1.0, None, None
 
@@ -175,7 +180,7 @@ class _SizeSearch:
     def calibrate(self):
         """A rough round on the sample's own model, then kappa from its real LZMA bytes."""
         enc = self.enc
-        self.delta = solve_step(self.sample_bytes, self.budget * 0.99, self.lo, self.hi,
+        self.delta = solve_step(self.sample_bytes, self.aim, self.lo, self.hi,
                                 increasing=False, rtol=0.03)
         enc.timings["rc_sample_solve_s"] = time.perf_counter() - self.t_start
         r = self.sub.encode_all(self.delta, self.kappa, self.caps, exact=False)
@@ -190,10 +195,10 @@ class _SizeSearch:
                 # the step the sample's model gives with this round's kappa is where the
                 # full model's search starts: each grid step the search walks across
                 # costs a pass over every view's coefficients
-                self.delta = solve_step(self.sample_bytes, budget * 0.99, lo, self.hi,
+                self.delta = solve_step(self.sample_bytes, self.aim, lo, self.hi,
                                         increasing=False, guess=self.delta, rtol=0.03)
             delta = self.delta = solve_step(
-                lambda x: enc.estimate(x, self.kappa, self.caps).bytes, budget * 0.99, lo,
+                lambda x: enc.estimate(x, self.kappa, self.caps).bytes, self.aim, lo,
                 self.hi, increasing=False, guess=self.delta, rtol=0.004)
             enc.timings[f"rc_round{i}_solve_s"] = time.perf_counter() - self.t_start
             r = enc.encode_all(delta, self.kappa, self.caps)
@@ -224,15 +229,15 @@ class _SizeSearch:
         return RateResult(self.hi, r.distortion, r.blocks, r.choices)
 
 
-def meet_size(enc, target: Target, max_planes, report: dict, path, t_start) -> RateResult:
-    """The best file within the size budget (see the module docstring)."""
+def meet_size(enc, budget: int, max_planes, report: dict, path, t_start) -> RateResult:
+    """The best file within ``budget`` bytes (see the module docstring)."""
     btf = enc.btf
     lo, hi = search_range(enc)
-    budget = target.budget(btf)
     report["budget_bytes"] = budget
     n_views = btf.n_views
     sample = list(range(0, n_views, max(2, n_views // 16))) if n_views >= 16 else None
-    caps = _plane_caps(enc, lambda e: e.bytes, budget * 0.99, lo, hi, False, max_planes, report)
+    caps = _plane_caps(enc, lambda e: e.bytes, budget * SIZE_AIM, lo, hi, False, max_planes,
+                       report)
     sub = enc.subset(sample) if sample is not None else None
     search = _SizeSearch(enc, sub, budget, lo, hi, caps, t_start)
     try:
@@ -268,18 +273,18 @@ def _unreachable(enc, target: Target, dist, hint=None) -> BTFError:
 
 def meet_quality(enc, target: Target, max_planes, report: dict) -> RateResult:
     """The smallest file meeting the quality target (see the module docstring)."""
-    a, K = enc.analysis, enc.layout.n_principal
+    a = enc.analysis
+    present = [b for b in enc.bases.values() if b.n_stored]
     lo, hi = search_range(enc)
     resid = a.fit_residual_total
     dmax = _distortion_goal(enc, target)
     if resid > dmax:
         got = quality(resid, a.n_values, a.peak, a.energy)
-        what = (f"degree-{enc.max_degree} polynomial fit" if not K else
-                f"fit by degree-{enc.max_degree} polynomials and {K} principal "
-                f"light functions")
+        what = (present[0].alone_text() if len(present) == 1 else
+                "fit by " + " and ".join(b.size_text() for b in present))
         raise BTFError(enc.btf.path, f"cannot reach --{target.kind} {target.value:g}: the "
                                      f"{what} alone gives {got[target.kind]:.6g}; raise "
-                                     f"--max-degree" + (" or --pca-components" if K else ""))
+                                     f"{join_or(b.flag for b in present)}")
     caps = _plane_caps(enc, lambda e: e.distortion, dmax, lo, hi, True, max_planes, report)
     rho, delta = 1.0, None
     for _ in range(6):
@@ -290,9 +295,9 @@ def meet_quality(enc, target: Target, max_planes, report: dict) -> RateResult:
         if r.distortion <= dmax * (1 + 1e-6):
             break
         if delta <= lo * 1.0001:
-            hint = ("raise --bits" if not K else
-                    "each subband uses one light basis (polynomials or principal "
-                    "functions); raise --max-degree or --pca-components, or --bits")
+            hint = ("raise --bits" if len(present) == 1 else
+                    f"each subband uses one light basis ({join_or(b.label for b in present)}"
+                    f"); raise {join_or(b.flag for b in present)}, or --bits")
             if caps is not None:
                 hint += ", or --max-planes"
             raise _unreachable(enc, target, r.distortion, hint)
@@ -304,12 +309,13 @@ def meet_quality(enc, target: Target, max_planes, report: dict) -> RateResult:
     return RateResult(delta, r.distortion, blocks, r.choices)
 
 
-def rate_control(enc, target: Target, max_planes, path) -> tuple:
-    """``(RateResult, report)``: the step meeting ``target`` and the rate control's report."""
+def rate_control(enc, target: Target, budget, max_planes, path) -> tuple:
+    """``(RateResult, report)``: the step meeting ``target`` (a size target: its
+    ``budget`` in bytes) and the rate control's report."""
     t_start = time.perf_counter()
     report = {"target": {"kind": target.kind, "value": target.value}}
     if target.is_size:
-        result = meet_size(enc, target, max_planes, report, path, t_start)
+        result = meet_size(enc, budget, max_planes, report, path, t_start)
     else:
         result = meet_quality(enc, target, max_planes, report)
     enc.timings["rate_control_s"] = time.perf_counter() - t_start

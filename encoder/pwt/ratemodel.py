@@ -1,8 +1,8 @@
 """The rate model: per-band quantisation error and estimated bits at a quantiser step.
 
 For a global step ``delta`` (per subband ``delta * step_multiplier``), every
-band that can be stored (polynomials and principal functions; the completion
-functions are never stored) gets its quantisation error and an estimate of
+band that can be stored (the base's and the tabulated bases' functions; the
+completion functions are never stored) gets its quantisation error and an estimate of
 its bits: the empirical entropy of its quantised magnitudes (magnitudes
 beyond 63 escaped at ~2 log2|q| + 2 bits) plus a sign bit per non-zero
 integer.  The statistics are measured at the grid steps
@@ -58,9 +58,9 @@ class RateModel:
         cw = self.store.get(chunk)
         views = dr.width(cw) // n_elem
         n_bands = views * lay.n_bands
-        # candidate elements: per view, [0, n_poly*3*ns*hw) and [n_span*3*ns*hw, n_elem)
-        lo_n = lay.n_poly * 3 * lay.n_subbands * texels
-        gap = lay.n_principal * 3 * lay.n_subbands * texels
+        # candidate elements: per view, [0, n_base*3*ns*hw) and [n_span*3*ns*hw, n_elem)
+        lo_n = lay.n_base * 3 * lay.n_subbands * texels
+        gap = lay.n_completion * 3 * lay.n_subbands * texels
         per_v = n_elem - gap
         e = dr.arange(C.UInt32, views * per_v)
         ve = e // per_v
@@ -133,7 +133,7 @@ class RateModel:
         n = dr.width(self.band_energy)
         band = dr.arange(C.UInt32, n) % lay.n_bands
         k = band // (3 * lay.n_subbands)
-        storable = (k < lay.n_poly) | (k >= lay.n_span)
+        storable = (k < lay.n_base) | (k >= lay.n_span)
         return BandStats(dr.select(storable, self.band_energy, 0.0), dr.zeros(C.Float, n))
 
     def stats(self, delta) -> BandStats:
