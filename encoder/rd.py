@@ -53,8 +53,8 @@ from pwt_mitsuba.pwtfile import open_pwt
 
 from .evaluate import evaluate
 from .pca import encode_pca
-from .ptm import encode_ptm
-from .pwt import Target, encode_pwt, ptm_rgb_bytes
+from .ptm import PTM_KINDS, encode_ptm, ptm_rgb_bytes
+from .pwt import Target, encode_pwt
 
 __all__ = ["rate_distortion", "plot_rd", "rd_markdown", "dfmf_components", "DEFAULT_RATIOS",
            "DEFAULT_COMPONENTS", "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
@@ -191,37 +191,9 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
             f"RMSE {pt['rmse']:.5g}  PSNR {pt['psnr']:.2f} dB")
 
     try:
-        for w in wavelets:
-            for basis in bases:
-                name = f"pwt-{w}" if basis == "poly" else f"pwt-{w}-{basis}"
-                for r in ratios:
-                    out = os.path.join(workdir, f"{name}-r{r:g}.pwt")
-                    t0 = time.perf_counter()
-                    try:
-                        rep = encode_pwt(btf, out, target=Target("ratio", r), wavelet=w,
-                                         basis=basis, progress=progress, **pwt_options)
-                    except BTFError as e:
-                        skipped.append({"method": name, "setting": f"ratio {r:g}",
-                                        "reason": e.problem})
-                        say(f"{name} ratio {r:g}: skipped ({e.problem})")
-                        continue
-                    add(_score(btf, out, name, f"ratio {r:g}",
-                               {"encode_s": time.perf_counter() - t0, "budget_bytes":
-                                rep["budget_bytes"], "basis_use": rep["basis_use"]}))
-        for kind in ("ptm-rgb", "ptm-lrgb"):
-            out = os.path.join(workdir, f"{kind}.pwt")
-            t0 = time.perf_counter()
-            encode_ptm(btf, out, kind=kind, progress=progress)
-            add(_score(btf, out, kind, "6 coeff.", {"encode_s": time.perf_counter() - t0}))
-        for k in components:
-            out = os.path.join(workdir, f"pca-k{k}.pwt")
-            t0 = time.perf_counter()
-            try:
-                encode_pca(btf, out, components=k, progress=progress)
-            except BTFError as e:
-                skipped.append({"method": "pca", "setting": f"K={k}", "reason": e.problem})
-                continue
-            add(_score(btf, out, "pca", f"K={k}", {"encode_s": time.perf_counter() - t0}))
+        _pwt_curves(btf, ratios, wavelets, bases, workdir, progress, add, skipped, say,
+                    pwt_options)
+        _baseline_points(btf, components, workdir, progress, add, skipped)
         if dfmf:
             _dfmf_curve(btf, ratios, workdir, progress, add, skipped, say)
     finally:
@@ -233,6 +205,46 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
             "ptm_rgb_bytes": ptm_rgb_bytes(btf),
             "raw_float16_bytes": 6 * texels * btf.n_lights * btf.n_views,
             "pwt_options": dict(pwt_options), "points": points, "skipped": skipped}
+
+
+def _pwt_curves(btf, ratios, wavelets, bases, workdir, progress, add, skipped, say,
+                pwt_options):
+    """One PWT point per wavelet, basis mode and ratio (see :func:`rate_distortion`)."""
+    for w in wavelets:
+        for basis in bases:
+            name = f"pwt-{w}" if basis == "poly" else f"pwt-{w}-{basis}"
+            for r in ratios:
+                out = os.path.join(workdir, f"{name}-r{r:g}.pwt")
+                t0 = time.perf_counter()
+                try:
+                    rep = encode_pwt(btf, out, target=Target("ratio", r), wavelet=w,
+                                     basis=basis, progress=progress, **pwt_options)
+                except BTFError as e:
+                    skipped.append({"method": name, "setting": f"ratio {r:g}",
+                                    "reason": e.problem})
+                    say(f"{name} ratio {r:g}: skipped ({e.problem})")
+                    continue
+                add(_score(btf, out, name, f"ratio {r:g}",
+                           {"encode_s": time.perf_counter() - t0, "budget_bytes":
+                            rep["budget_bytes"], "basis_use": rep["basis_use"]}))
+
+
+def _baseline_points(btf, components, workdir, progress, add, skipped):
+    """The PTM points and one per-view PCA point per K (see :func:`rate_distortion`)."""
+    for kind in PTM_KINDS:
+        out = os.path.join(workdir, f"{kind}.pwt")
+        t0 = time.perf_counter()
+        encode_ptm(btf, out, kind=kind, progress=progress)
+        add(_score(btf, out, kind, "6 coeff.", {"encode_s": time.perf_counter() - t0}))
+    for k in components:
+        out = os.path.join(workdir, f"pca-k{k}.pwt")
+        t0 = time.perf_counter()
+        try:
+            encode_pca(btf, out, components=k, progress=progress)
+        except BTFError as e:
+            skipped.append({"method": "pca", "setting": f"K={k}", "reason": e.problem})
+            continue
+        add(_score(btf, out, "pca", f"K={k}", {"encode_s": time.perf_counter() - t0}))
 
 
 def _dfmf_curve(btf, ratios, workdir, progress, add, skipped, say):

@@ -192,3 +192,74 @@ def interrupt_slow_writer(module, args, sig, at_view, cwd, on_view=None):
         if proc.poll() is None:
             proc.kill()
     return proc.returncode, "".join(seen) + (rest or "")
+
+
+# -- BTFs and encoders of the PWT encoder's tests ----------------------------------------
+
+#: the light rings of the encoder tests' BTFs (41 lights)
+RINGS = ((0.0, 1, 0.0), (20.0, 6, 0.0), (40.0, 10, 0.0), (60.0, 12, 15.0), (75.0, 12, 0.0))
+
+
+def glossy_btf(size=32, rings=RINGS, n_views=7, gloss=30.0):
+    """texture x tilted-normal diffuse + glossy lobe, view-dependent shift (analytic)."""
+    lights = Directions.from_rings(rings)
+    views = Directions.from_rings(rings[:2])
+    views = Directions(views.theta[:n_views], views.phi[:n_views])
+    L = lights.xyz()
+    lx, ly, lz = (C.Float([v[k] for v in L]) for k in range(3))
+    nl = len(lights)
+
+    def view(i):
+        vx, vy, vz = views.xyz()[i]
+        p = dr.arange(C.UInt32, nl * size * size * 3)
+        c = p % 3
+        x = (p // 3) % size
+        y = (p // (3 * size)) % size
+        l_ = p // (3 * size * size)
+        fx = (C.Float(x) + 2.0 * vx) / size
+        fy = (C.Float(y) + 2.0 * vy) / size
+        tex = 0.5 + 0.25 * dr.sin(6.2831853 * 2 * fx) * dr.cos(6.2831853 * fy) \
+            + 0.1 * dr.sin(6.2831853 * (3 * fx + 2 * fy))
+        alb = tex * dr.select(c == 0, 0.8, dr.select(c == 1, 0.5, 0.3))
+        gx, gy, gz = (dr.gather(C.Float, a, l_) for a in (lx, ly, lz))
+        nx, ny = 0.3 * dr.cos(6.2831853 * 2 * fx), 0.2 * dr.sin(6.2831853 * fy)
+        nz = dr.sqrt(1 - nx * nx - ny * ny)
+        cosl = dr.maximum(gx * nx + gy * ny + gz * nz, 0.0)
+        hx, hy, hz = gx + vx, gy + vy, gz + vz
+        ch = dr.maximum((hx * nx + hy * ny + hz * nz) / dr.sqrt(hx * hx + hy * hy + hz * hz), 0.0)
+        v = alb * cosl + 0.3 * dr.power(ch, gloss) * cosl
+        return C.TensorXf(v, shape=(nl, size, size, 3))
+
+    return FunctionBTF(view, views, lights, size, size, name="glossy")
+
+
+def poly_btf(size=8, degree=3, rings=RINGS):
+    """Exactly a degree-`degree` polynomial in paraboloid (u, v), texel-varying coefficients."""
+    lights = Directions.from_rings(rings)
+    views = Directions((0.0, 30.0), (0.0, 90.0))
+    uv = lights.paraboloid()
+    mon = [(d - j, j) for d in range(degree + 1) for j in range(d + 1)]
+    M = C.Float([u ** a * v ** b for u, v in uv for a, b in mon])
+    nm, nl = len(mon), len(lights)
+
+    def view(i):
+        p = dr.arange(C.UInt32, nl * size * size * 3)
+        t = (p // 3) % (size * size)
+        c = p % 3
+        l_ = p // (3 * size * size)
+        out = dr.zeros(C.Float, dr.width(p))
+        for k in range(nm):
+            coef = dr.sin(C.Float(t) * (0.37 + 0.11 * k) + C.Float(c) * 1.3 + k + i) / (1 + k)
+            out += coef * dr.gather(C.Float, M, l_ * nm + k)
+        return C.TensorXf(out + 1.0, shape=(nl, size, size, 3))
+
+    return FunctionBTF(view, views, lights, size, size, name="poly")
+
+
+def analysed(**kw):
+    """An analysed :class:`encoder.pwt.PWTEncoder` of a small glossy BTF (``close`` it)."""
+    from encoder.pwt import PWTEncoder
+    enc = PWTEncoder(glossy_btf(size=16, n_views=7), depth=1, max_degree=3, progress=False,
+                     **kw)
+    enc.analyse()
+    return enc

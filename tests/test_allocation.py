@@ -2,7 +2,7 @@
 
 from pwt_mitsuba import compute as C
 from encoder.pwt.allocation import PlaneCaps, channel_maxima, count_planes
-from test_ratemodel import analysed
+from conftest import analysed
 
 
 def test_plane_caps_count_and_unpack():

@@ -8,7 +8,7 @@ from encoder.evaluate import evaluate, holdout_evaluate
 from encoder.pca import encode_pca
 from encoder.ptm import encode_ptm, export_hp_ptm
 from encoder.pwt import Target, encode_pwt
-from test_encode import glossy_btf
+from conftest import glossy_btf
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.pwtfile import open_pwt
 from encoder.evaluate import evaluate
 from encoder.pwt import Target, encode_pwt
-from test_encode import RINGS, glossy_btf, poly_btf
+from conftest import RINGS, glossy_btf, poly_btf
 
 DATA = os.path.join(os.path.dirname(__file__), "data")
 

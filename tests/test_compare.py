@@ -105,7 +105,7 @@ def glossy(tmp_path_factory):
     DFMF of K = 3 (with many directions and few texels the DFMF header and U alone are
     larger than the PWT)."""
     from conftest import SMALL_RINGS
-    from test_encode import glossy_btf
+    from conftest import glossy_btf
     d = tmp_path_factory.mktemp("cmp-dfmf")
     p = d / "glossy.rbtf"
     write_btf(glossy_btf(size=32, rings=SMALL_RINGS, n_views=5), str(p))

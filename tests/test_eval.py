@@ -13,7 +13,7 @@ from pwt_mitsuba.formats import open_btf, write_btf
 from encoder.evaluate import evaluate, holdout_evaluate, holdout_split
 from encoder.pwt import Target, encode_pwt
 from encoder.cli import evaluate as cli_eval
-from test_encode import glossy_btf
+from conftest import glossy_btf
 
 
 def shifted(btf, offsets):

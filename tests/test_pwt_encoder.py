@@ -2,7 +2,7 @@
 
 import pytest
 
-from test_ratemodel import analysed
+from conftest import analysed
 
 
 def test_a_subset_of_views_has_the_full_model_of_those_views():

@@ -9,7 +9,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.pwtfile import MAGIC, VERSION, open_pwt
 from encoder.pwt import Target, encode_pwt
-from test_encode import glossy_btf
+from conftest import glossy_btf
 
 
 @pytest.fixture(scope="module")

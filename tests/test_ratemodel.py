@@ -5,16 +5,8 @@ import math
 import numpy as np
 
 from pwt_mitsuba import compute as C
-from encoder.pwt import PWTEncoder
+from conftest import analysed
 from encoder.pwt.ratemodel import STEP_GRID
-from test_encode import glossy_btf
-
-
-def analysed(**kw):
-    enc = PWTEncoder(glossy_btf(size=16, n_views=7), depth=1, max_degree=3, progress=False,
-                     **kw)
-    enc.analyse()
-    return enc
 
 
 def test_rate_model_is_measured_at_grid_steps_and_interpolated_between():

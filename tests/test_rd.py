@@ -8,7 +8,7 @@ from pwt_mitsuba.formats import open_btf, write_btf
 from encoder.cli import rd as cli_rd
 from encoder.evaluate import evaluate
 from encoder.rd import COLOURS, plot_rd, rate_distortion, rd_markdown
-from test_encode import glossy_btf
+from conftest import glossy_btf
 
 
 @pytest.fixture(scope="module")

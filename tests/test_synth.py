@@ -19,7 +19,7 @@ import pytest
 from encoder.synth import (MATERIALS, Layer, Material, from_images, generate, material,
                            variant_scope)
 from encoder.synth.contact import ContactSheet, write_contact_sheet
-from encoder.synth.materials import _corduroy_height, _leather_height
+from encoder.synth.builtin import corduroy_height, leather_height
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.errors import BTFError
@@ -129,7 +129,7 @@ def test_every_builtin_material_measures():
 @needs_llvm
 def test_bumpy_tile_under_grazing_light_is_darker_than_flat():
     p = dict(material("corduroy").params)
-    bumpy = Material("bumpy", _corduroy_height, _const(0.5), Layer("diffuse"), params=p)
+    bumpy = Material("bumpy", corduroy_height, _const(0.5), Layer("diffuse"), params=p)
     views = Directions((0.0, 30.0), (0.0, 90.0))
     lights = Directions((75.0,), (0.0,))  # grazing, across the ridges
     flat_value = 0.5 * math.cos(math.radians(75.0)) / math.pi
@@ -182,7 +182,7 @@ def test_parallax_shift_of_a_raised_block_matches_geometry():
 def test_tile_average_is_reciprocal():
     # the macro BRDF A(v, l) / cos(theta_l) of a periodic Lambertian tile is reciprocal
     p = dict(material("leather").params, depth=0.06)
-    bumps = Material("bumps", _leather_height, _const(0.5), Layer("diffuse"), params=p)
+    bumps = Material("bumps", leather_height, _const(0.5), Layer("diffuse"), params=p)
     d = Directions((20.0, 60.0), (0.0, 130.0))
     b = generate(bumps, size=32, directions=d, spp=8, depth=1, seed=1, progress=False)
     r01 = _mean_over_texels(b, 0, 1) / math.cos(math.radians(60.0))
@@ -194,7 +194,7 @@ def test_tile_average_is_reciprocal():
 @needs_llvm
 def test_inter_reflection_adds_light():
     p = dict(material("corduroy").params, depth=0.12)
-    deep = Material("deep", _corduroy_height, _const(0.8), Layer("diffuse"), params=p)
+    deep = Material("deep", corduroy_height, _const(0.8), Layer("diffuse"), params=p)
     d = Directions((0.0, 40.0), (0.0, 0.0))
     one = generate(deep, size=16, directions=d, spp=4, depth=1, seed=2, progress=False)
     three = generate(deep, size=16, directions=d, spp=4, depth=3, seed=2, progress=False)
@@ -335,7 +335,7 @@ def test_white_furnace_bumpy_tile_reflects_everything():
     # albedo 1, deep paths: all the light a tile receives (cos theta_l) leaves it:
     # integral over the hemisphere of B(v, l) cos(theta_v) d omega_v = cos(theta_l).
     p = dict(material("corduroy").params, depth=0.1)
-    white = Material("white", _corduroy_height, _const(1.0), Layer("diffuse"), params=p)
+    white = Material("white", corduroy_height, _const(1.0), Layer("diffuse"), params=p)
     rings, nphi = 12, 16
     th, ph = [], []
     for k in range(rings):  # equal solid angle rings (midpoints in cos theta)

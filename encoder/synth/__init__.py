@@ -1,7 +1,9 @@
 """Synthetic BTFs: micro-geometry measured in Mitsuba like a real sample.
 
 :func:`generate` builds a periodic height-field tile of a material
-(:mod:`~encoder.synth.materials`), turns it into a tiled Mitsuba mesh
+(:mod:`~encoder.synth.materials`; the built-ins' functions in
+:mod:`~encoder.synth.builtin`, their patterns in :mod:`~encoder.synth.patterns`),
+turns it into a tiled Mitsuba mesh
 (:mod:`~encoder.synth.heightfield`) and measures it with a virtual
 gonioreflectometer (:mod:`~encoder.synth.measure`): for every view and light
 of a direction set, the rectified image of radiance toward the view under a
