@@ -75,6 +75,8 @@ class PWTEncoder:
                                  n_subbands=4 ** self.depth,
                                  subband_height=btf.height >> self.depth,
                                  subband_width=btf.width >> self.depth,
+                                 # the base's functions kept by each choice c, at c + 1
+                                 # (the file's degree tables: poly_cum[d + 1])
                                  poly_cum=tuple(self.base.n_kept(c) for c in
                                                 range(self.base.none, self.base.size + 1)))
         self.n_model_views = btf.n_views        # views the rate model sees (a subset: fewer)
