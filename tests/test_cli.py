@@ -62,3 +62,26 @@ def test_info_on_every_format(tmp_path, capsys, ext, opts):
     assert s["format"] == want
     assert (s["width"], s["height"], s["n_views"], s["n_lights"]) == (4, 4, 9, 9)
     assert s["bytes"] > 0 and s["value_range"][1] > s["value_range"][0] >= -0.05
+
+
+def test_encode_cli_choices_come_from_the_registries(tmp_path, capsys):
+    """pwt-encode: --kind from pwt_mitsuba.kinds.KINDS (each with its encoder), --basis and
+    each basis's size flag from encoder.pwt.bases."""
+    from encoder.cli import encode
+    from encoder.pwt.bases import BASES, BASIS_MODES
+    from pwt_mitsuba.kinds import KINDS
+    assert set(encode.ENCODERS) == set(KINDS)
+    actions = {a.dest: a for a in encode._parser()._actions}
+    assert tuple(actions["kind"].choices) == KINDS
+    assert tuple(actions["basis"].choices) == BASIS_MODES
+    assert all(cls.option in actions for cls in BASES.values())
+    src = tmp_path / "a.rbtf"
+    write_btf(make_btf(width=4, height=4), str(src), dtype="float32")
+    for args, message in ((["--max-degree", "two"],
+                           "--max-degree must be an integer or 'auto', got 'two'"),
+                          (["--kind", "ptm-rgb", "--psnr", "30"],
+                           "--psnr applies to --kind pwt only; ptm-rgb has a fixed size")):
+        with pytest.raises(SystemExit) as e:
+            encode.main([str(src), "-o", str(tmp_path / "a.pwt"), *args])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "a.pwt").exists()
