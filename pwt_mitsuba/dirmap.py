@@ -19,7 +19,7 @@ plugins need to interpolate between measured directions inside a kernel:
   horizon) radially back onto the hull, so lookups there stay finite and vary
   continuously.
 
-At lookup time (:meth:`pwt_mitsuba.plugins.common.DirectionTables.weights`) the
+At lookup time (:meth:`pwt_mitsuba.plugins.dirtables.DirectionTables.weights`) the
 barycentric weights are computed exactly from the triangle's row of
 :meth:`DirectionMap.barycentric_rows` (its first vertex and the linear map to
 the weights: one packet read per lookup, no division), then clamped to >= 0 and
@@ -375,7 +375,7 @@ class DirectionMap:
         """Barycentric interpolation of paraboloid points, computed on the host.
 
         The same computation as the plugins' per-lane
-        :meth:`pwt_mitsuba.plugins.common.DirectionTables.weights` (hull clamp,
+        :meth:`pwt_mitsuba.plugins.dirtables.DirectionTables.weights` (hull clamp,
         triangle from the map, exact weights clamped to >= 0 and renormalised),
         so a decoder and a BSDF built on one map agree.  Returns one
         ``((i0, i1, i2), (w0, w1, w2))`` per point.

@@ -36,7 +36,7 @@ compression sample the same directions for the same lookup:
   its shape;
 * :meth:`SamplingTable.distribution` -- those grids as piecewise-constant
   distributions (density, row and cell cumulative distributions), which
-  :class:`pwt_mitsuba.plugins.common.LightSampler` samples and evaluates.
+  :class:`pwt_mitsuba.plugins.lightsampler.LightSampler` samples and evaluates.
 
 The table is texel averaged: it follows the lobe's direction and width, not
 per-texel changes of it.
@@ -214,7 +214,7 @@ class SamplingTable:
         * ``res``.
 
         A sample picks a row by ``rows``, a cell by that row's ``cols`` and a uniform
-        point in the cell (:class:`pwt_mitsuba.plugins.common.LightSampler`).
+        point in the cell (:class:`pwt_mitsuba.plugins.lightsampler.LightSampler`).
         """
         grid = self.grid(light_map, cosine_included, res).array
         nv = self.n_views
