@@ -82,7 +82,7 @@ def _dfmf_151(path, w=64, h=64, k=4, seed=3):
     from pwt_mitsuba import compute as C
     from pwt_mitsuba.btf import FunctionBTF
     from pwt_mitsuba.directions import Directions
-    from pwt_mitsuba.formats.dfmf_writer import _header_bytes
+    from pwt_mitsuba.formats.dfmf_writer import dfmf_header_bytes
     d = Directions.ubo151()
     shell = FunctionBTF(lambda i: C.zeros((151, h, w, 3)), d, d, w, h, name="dome")
     rng = np.random.default_rng(seed)
@@ -90,7 +90,7 @@ def _dfmf_151(path, w=64, h=64, k=4, seed=3):
     u = (0.2 + 0.1 * rng.random((3, rows, k))).astype("<f2")
     v = (0.5 + 0.5 * rng.random((3, cols, k))).astype("<f2")
     with open(path, "wb") as f:
-        f.write(_header_bytes(shell, 0, [k] * 3))
+        f.write(dfmf_header_bytes(shell, 0, [k] * 3))
         for c in range(3):
             f.write(struct.pack("<BIII", 2, k, rows, cols))
             f.write(np.ones(k, "<f2").tobytes() + u[c].tobytes() + v[c].tobytes())

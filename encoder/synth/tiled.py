@@ -34,7 +34,7 @@ import struct
 
 from pwt_mitsuba.atomic import atomic_output
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.formats.dfmf_writer import _header_bytes
+from pwt_mitsuba.formats.dfmf_writer import dfmf_header_bytes
 from pwt_mitsuba.formats.ubo2014 import UBO2014BTF
 
 __all__ = ["tile_dfmf"]
@@ -69,7 +69,7 @@ def tile_dfmf(src, out, width: int, height: int) -> None:
         rows = btf.n_views * btf.n_lights
         fh = btf._fh
         with atomic_output(out, inputs=[src]) as tmp, open(tmp, "wb") as f:
-            f.write(_header_bytes(_Resized(btf, width, height), btf.color_model,
+            f.write(dfmf_header_bytes(_Resized(btf, width, height), btf.color_model,
                                   btf.components))
             for fac in btf._factors:
                 k, ss = fac["k"], fac["ss"]

@@ -25,7 +25,7 @@ from ..errors import BTFError
 from ..progress import Progress
 from .ubo2014_header import DTYPE_SIZES, HALF_MAX, SCALARS, SIGNATURE_DFMF, YUV_TO_RGB
 
-__all__ = ["write_dfmf", "dfmf_bytes", "RGB_TO_YUV"]
+__all__ = ["write_dfmf", "dfmf_bytes", "dfmf_header_bytes", "RGB_TO_YUV"]
 
 
 def _inv3(m):
@@ -170,7 +170,7 @@ def _fixed(s: str, n: int = 80) -> bytes:
     return b + b"\0" * (n - len(b))
 
 
-def _header_bytes(btf, model, k_list) -> bytes:
+def dfmf_header_bytes(btf, model, k_list) -> bytes:
     """Signature, meta block (version 4), directions, size, rotations, DFMF fields."""
     meta = btf.meta or {}
     names = ["R", "G", "B"] if model == 0 else ["Y", "U", "V"]
@@ -228,7 +228,7 @@ def dfmf_bytes(n_views: int, n_lights: int, width: int, height: int, components,
                             n_lights=int(n_lights), width=int(width), height=int(height),
                             view_dirs=dirs(int(n_views)), light_dirs=dirs(int(n_lights)))
     ss = DTYPE_SIZES[dtype]
-    return len(_header_bytes(shape, model, ks)) + sum(1 + 4 * 3 + (k + rows * k + cols * k) * ss
+    return len(dfmf_header_bytes(shape, model, ks)) + sum(1 + 4 * 3 + (k + rows * k + cols * k) * ss
                                                       for k in ks)
 
 
@@ -298,7 +298,7 @@ def write_dfmf(btf: BTF, path, *, components=16, color_model=1, dtype: str = "fl
                     raise BTFError(path, f"the {name} factor reaches {big:g}, beyond float16 "
                                          f"range; write with dtype='float32'")
         with open(tmp, "wb") as f:
-            f.write(_header_bytes(btf, model, ks))
+            f.write(dfmf_header_bytes(btf, model, ks))
             for c in range(3):
                 k = ks[c]
                 f.write(struct.pack("<BIII", DTYPE_SIZES[dtype], k, rows, cols))
