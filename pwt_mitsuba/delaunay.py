@@ -160,6 +160,42 @@ def _delaunay_scan(points) -> list:
     return _finish(list(tris), n)
 
 
+def _grid_start(grid, P, vtri, px, py, gx, gy) -> int:
+    """A live-or-dead triangle incident to the inserted vertex nearest to (px, py) among
+    the grid cells at most 3 rings from (gx, gy); -1 when none."""
+    for r in range(4):
+        best = None
+        for ix in range(gx - r, gx + r + 1):
+            for iy in range(gy - r, gy + r + 1):
+                if max(abs(ix - gx), abs(iy - gy)) != r:
+                    continue
+                v = grid.get((ix, iy))
+                if v is not None:
+                    d = (P[v][0] - px) ** 2 + (P[v][1] - py) ** 2
+                    if best is None or d < best[0]:
+                        best = (d, v)
+        if best is not None:
+            return vtri[best[1]]
+    return -1
+
+
+def _walk(V, N, P, p, t, max_walk) -> int:
+    """Visibility walk from triangle ``t`` to the triangle containing ``p``."""
+    for _ in range(max_walk):
+        a, b, c = V[t]
+        if _orient(P[a], P[b], p) < 0:
+            t = N[t][0]
+        elif _orient(P[b], P[c], p) < 0:
+            t = N[t][1]
+        elif _orient(P[c], P[a], p) < 0:
+            t = N[t][2]
+        else:
+            return t
+        if t < 0:
+            raise _Degenerate
+    raise _Degenerate
+
+
 def _delaunay_walk(pts, n, span, sup) -> list:
     P = pts + sup
     eps = 1e-12 * span * span
@@ -181,37 +217,8 @@ def _delaunay_walk(pts, n, span, sup) -> list:
         p = P[i]
         px, py = p
         gx, gy = min(int((px - x0) * cell), g - 1), min(int((py - y0) * cell), g - 1)
-        start = -1
-        for r in range(4):
-            best = None
-            for ix in range(gx - r, gx + r + 1):
-                for iy in range(gy - r, gy + r + 1):
-                    if max(abs(ix - gx), abs(iy - gy)) != r:
-                        continue
-                    v = grid.get((ix, iy))
-                    if v is not None:
-                        d = (P[v][0] - px) ** 2 + (P[v][1] - py) ** 2
-                        if best is None or d < best[0]:
-                            best = (d, v)
-            if best is not None:
-                start = vtri[best[1]]
-                break
-        t = start if start >= 0 and alive[start] else last
-        # visibility walk to the triangle containing p
-        for _ in range(max_walk):
-            a, b, c = V[t]
-            if _orient(P[a], P[b], p) < 0:
-                t = N[t][0]
-            elif _orient(P[b], P[c], p) < 0:
-                t = N[t][1]
-            elif _orient(P[c], P[a], p) < 0:
-                t = N[t][2]
-            else:
-                break
-            if t < 0:
-                raise _Degenerate
-        else:
-            raise _Degenerate
+        start = _grid_start(grid, P, vtri, px, py, gx, gy)
+        t = _walk(V, N, P, p, start if start >= 0 and alive[start] else last, max_walk)
         ux, uy, r2 = CC[t]
         if not (px - ux) ** 2 + (py - uy) ** 2 < r2 - eps:
             raise _Degenerate
