@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import random
 import struct
 import subprocess
 import sys
@@ -263,3 +264,112 @@ def analysed(**kw):
                      **kw)
     enc.analyse()
     return enc
+
+
+def random_disk(n, seed):
+    """``n`` random points in the disk of radius 0.8 (paraboloid coordinates), seeded."""
+    rng = random.Random(seed)
+    out = []
+    for _ in range(n):
+        r, a = 0.8 * math.sqrt(rng.random()), rng.random() * 2 * math.pi
+        out.append((r * math.cos(a), r * math.sin(a)))
+    return out
+
+
+# -- checks both BSDFs' tests share ------------------------------------------------------
+def sample_weight_is_eval_over_pdf(spec):
+    """``sample``'s weight is ``eval / pdf`` at the sampled direction, lane by lane (also
+    with stochastic filtering: the choices hash the same inputs in both calls)."""
+    import mitsuba as mi
+    bsdf = mi.load_dict(spec)
+    n = 4096
+    s = mi.PCG32(n)
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = mi.Point2f(s.next_float32() * 4, s.next_float32() * 4)
+    si.wi = mi.warp.square_to_cosine_hemisphere(mi.Point2f(s.next_float32(), s.next_float32()))
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    si.p = mi.Point3f(s.next_float32(), s.next_float32(), 0.0)
+    ctx = mi.BSDFContext()
+    bs, weight = bsdf.sample(ctx, si, s.next_float32(),
+                             mi.Point2f(s.next_float32(), s.next_float32()))
+    val, pdf = bsdf.eval_pdf(ctx, si, bs.wo)
+    ok = pdf > 1e-3
+    assert dr.count(ok)[0] > n // 2
+    assert dr.all(dr.abs(pdf - bs.pdf) <= 1e-5 * pdf)
+    for c in range(3):
+        want = val[c] / dr.maximum(pdf, 1e-12)
+        assert dr.all(dr.select(ok, dr.abs(weight[c] - want) <= 1e-4 * dr.abs(want) + 1e-6,
+                                True))
+
+
+def _context_outputs(bsdf, ctx, n=48):
+    """``eval``, ``pdf``, ``eval_pdf`` and ``sample`` at ``n`` fixed lookups as host arrays
+    ``[n, k]`` (JIT variants: one call of ``n`` lanes; scalar: one call per lookup)."""
+    import mitsuba as mi
+    import numpy as np
+    rng = random.Random(11)
+
+    def upper():                                    # a direction above the surface
+        z, phi = rng.uniform(0.05, 1.0), rng.uniform(0.0, 2.0 * math.pi)
+        r = math.sqrt(1.0 - z * z)
+        return (r * math.cos(phi), r * math.sin(phi), z)
+
+    pts = [((rng.uniform(-1, 2), rng.uniform(-1, 2)), upper(), upper(), rng.random(),
+            (rng.random(), rng.random())) for _ in range(n if dr.is_jit_v(mi.Float) else 12)]
+
+    def call(uv, wi, wo, s1, s2, lanes=None):
+        si = make_si(uv, wi, lanes)
+        bs, weight = bsdf.sample(ctx, si, s1, s2)
+        ev, pd = bsdf.eval_pdf(ctx, si, wo)
+        parts = {"eval": bsdf.eval(ctx, si, wo), "pdf": bsdf.pdf(ctx, si, wo),
+                 "ep_eval": ev, "ep_pdf": pd, "wo": bs.wo, "s_pdf": bs.pdf,
+                 "type": bs.sampled_type, "weight": weight}
+        out = {}
+        for k, v in parts.items():                  # [lanes, channels]; zeros may be 1 lane
+            c = 1 if k in ("pdf", "ep_pdf", "s_pdf", "type") else 3
+            out[k] = np.broadcast_to(np.array(v, dtype=np.float64).reshape(c, -1),
+                                     (c, lanes or 1)).T
+        return out
+
+    if not dr.is_jit_v(mi.Float):
+        rows = [call(uv, wi, mi.Vector3f(*wo), s1, mi.Point2f(*s2)) for uv, wi, wo, s1, s2 in pts]
+        return {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+    col = lambda k, j: [p[k][j] for p in pts]  # noqa: E731
+    return call(mi.Point2f(col(0, 0), col(0, 1)),
+                mi.Vector3f(col(1, 0), col(1, 1), col(1, 2)),
+                mi.Vector3f(col(2, 0), col(2, 1), col(2, 2)),
+                mi.Float([p[3] for p in pts]), mi.Point2f(col(4, 0), col(4, 1)), len(pts))
+
+
+def check_context(spec):
+    """A context that excludes DiffuseReflection (by type or by component) gets zeros from
+    ``eval``, ``pdf``, ``eval_pdf`` and an invalid ``sample`` (pdf 0, no sampled type,
+    weight 0), as from Mitsuba's ``diffuse``; the default context the values of a
+    DiffuseReflection-only one, non-zero, ``eval`` the BTF value itself."""
+    import mitsuba as mi
+    import numpy as np
+    from pwt_mitsuba.plugins.spectrum import from_rgb
+    bsdf = mi.load_dict(spec)
+    glossy = mi.BSDFContext(mi.TransportMode.Radiance, +mi.BSDFFlags.GlossyReflection)
+    other = mi.BSDFContext()
+    other.component = 1
+    for ctx in (glossy, other):
+        assert not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection)
+        for name, v in _context_outputs(bsdf, ctx).items():
+            if name != "wo":
+                assert np.all(v == 0), (spec, ctx, name)
+    default = _context_outputs(bsdf, mi.BSDFContext())
+    diffuse = _context_outputs(bsdf, mi.BSDFContext(mi.TransportMode.Radiance,
+                                                    +mi.BSDFFlags.DiffuseReflection))
+    for name in default:
+        assert np.array_equal(default[name], diffuse[name]), (spec, name)
+    for name in ("eval", "pdf", "ep_eval", "ep_pdf", "s_pdf", "weight"):
+        assert np.count_nonzero(default[name]) > default[name].size // 2, (spec, name)
+    assert np.all(default["type"] == int(mi.BSDFFlags.DiffuseReflection))
+    assert np.array_equal(default["eval"], default["ep_eval"])
+    assert np.array_equal(default["pdf"], default["ep_pdf"])
+    si = make_si((0.3, 0.7), (0.2, -0.1, 0.97))
+    wo = mi.Vector3f(-0.3, 0.4, 0.866)
+    want = np.array(from_rgb(bsdf._value(si, wo, True)[0], si), dtype=np.float64)
+    got = np.array(bsdf.eval(mi.BSDFContext(), si, wo), dtype=np.float64)
+    assert np.array_equal(got, want) and np.all(got > 0), (spec, got, want)

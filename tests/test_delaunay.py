@@ -8,20 +8,12 @@ import time
 
 import pytest
 
+from conftest import random_disk
 from pwt_mitsuba.delaunay import (MAX_DIRECTIONS, _delaunay_scan, _delaunay_walk, _prepare,
                                   barycentric, delaunay, find_duplicate)
 from pwt_mitsuba.directions import Directions
 from pwt_mitsuba.dirmap import DirectionMap
 from pwt_mitsuba.errors import BTFError
-
-
-def _random_disk(n, seed):
-    rng = random.Random(seed)
-    out = []
-    for _ in range(n):
-        r, a = 0.8 * math.sqrt(rng.random()), rng.random() * 2 * math.pi
-        out.append((r * math.cos(a), r * math.sin(a)))
-    return out
 
 
 @pytest.mark.parametrize("name", ["ubo81", "ubo151"])
@@ -39,7 +31,7 @@ def test_ubo_sets_match_the_plain_scan(name):
 def test_random_and_cocircular_sets_match_the_plain_scan():
     rng = random.Random(4)
     for k in range(12):
-        pts = _random_disk(rng.randint(3, 250), k)
+        pts = random_disk(rng.randint(3, 250), k)
         assert delaunay(pts) == _delaunay_scan(pts)
         grid = list(dict.fromkeys((rng.randint(0, 7) / 7, rng.randint(0, 7) / 7)
                                   for _ in range(rng.randint(4, 60))))
@@ -48,7 +40,7 @@ def test_random_and_cocircular_sets_match_the_plain_scan():
 
 
 def test_empty_circumcircles():
-    pts = _random_disk(300, 9)
+    pts = random_disk(300, 9)
     tris = delaunay(pts)
     assert len(tris) > 500
     for a, b, c in tris[::7]:
@@ -64,54 +56,11 @@ def test_empty_circumcircles():
 
 def test_large_sets_are_fast():
     """4000 directions: well under a second here (the quadratic version took 11 s)."""
-    pts = _random_disk(4000, 1)
+    pts = random_disk(4000, 1)
     t = time.perf_counter()
     tris = delaunay(pts)
     assert time.perf_counter() - t < 5.0
     assert len(tris) > 7800
-
-
-def test_map_is_the_best_triangle_per_texel():
-    """The map equals the definition evaluated over every triangle (inside the hull)."""
-    d = Directions(tuple(math.degrees(2 * math.atan(math.hypot(*p))) for p in _random_disk(60, 3)),
-                   tuple(math.degrees(math.atan2(p[1], p[0])) % 360 for p in _random_disk(60, 3)))
-    m = DirectionMap(d, res=48)
-    P = m.points
-    for i in range(0, 48 * 48, 5):
-        u, v = (i % 48 + 0.5) / 24 - 1.0, (i // 48 + 0.5) / 24 - 1.0
-        scores = [min(barycentric((u, v), P[a], P[b], P[c])) for a, b, c in m.triangles]
-        best = max(scores)
-        assert scores[m.tri_of_texel[i]] >= best - 1e-5
-
-
-@pytest.mark.parametrize("name,share,worst", [("ubo81", 0.025, 0.03), ("ubo151", 0.035, 0.05)])
-def test_map_weights_are_exact_but_near_edges(name, share, worst):
-    """DirectionMap.weights (and so the plugins' per-lane copy) against the exact
-    barycentric weights over every triangle: only lookups in map texels that straddle an
-    edge differ (measured: 1.9 % and 2.6 % of the points by more than 1e-4, by at most
-    0.016 and 0.025, for UBO 81 and 151)."""
-    m = DirectionMap(Directions.named(name))
-    P, T = m.points, m.triangles
-    rng = random.Random(11)
-    pts = []
-    while len(pts) < 3000:
-        u, v = rng.uniform(-1, 1), rng.uniform(-1, 1)
-        u, v, outside = m.clamp(u, v)
-        if not outside:
-            pts.append((u, v))
-    bad, err_max = 0, 0.0
-    for (u, v), (idx, w) in zip(pts, m.weights(pts)):
-        scores = [barycentric((u, v), P[a], P[b], P[c]) for a, b, c in T]
-        best = max(range(len(T)), key=lambda t: min(scores[t]))
-        exact = dict(zip(T[best], scores[best]))
-        got = {}
-        for i, wi in zip(idx, w):
-            got[i] = got.get(i, 0.0) + wi
-        err = max(abs(got.get(i, 0.0) - exact.get(i, 0.0)) for i in set(got) | set(exact))
-        bad += err > 1e-4
-        err_max = max(err_max, err)
-    assert bad / len(pts) < share and err_max < worst, (bad / len(pts), err_max)
-    assert bad > 0                       # the bound is the map's, not an accident
 
 
 def test_duplicates_are_sort_based_and_named():

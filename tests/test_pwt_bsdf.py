@@ -138,14 +138,14 @@ def test_chi2_and_gradient(variant, pwt_file, filter_type):
     if variant == "scalar_rgb":
         pytest.skip("vectorised variant only")
     from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
-    from test_plugin_btf import _sample_weight_is_eval_over_pdf
+    from conftest import sample_weight_is_eval_over_pdf
     path, b = pwt_file
     spec = {"type": "pwt", "filename": path, "filter_type": filter_type}
     sample_func, pdf_func = BSDFAdapter("pwt", spec, wi=[0.3, 0.2, 0.93])
     chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample_func, pdf_func=pdf_func,
                          sample_dim=3)
     assert chi2.run(), chi2.messages
-    _sample_weight_is_eval_over_pdf(spec)
+    sample_weight_is_eval_over_pdf(spec)
     bsdf = mi.load_dict(spec)
     params = mi.traverse(bsdf)
     dr.enable_grad(params["scale"])
@@ -317,7 +317,7 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
 
 @pytest.mark.parametrize("kind", ["pwt", "ptm-lrgb", "pca"])
 def test_context_without_diffuse_gives_zero(variant, pwt_file, baseline_files, kind):
-    from test_plugin_btf import check_context
+    from conftest import check_context
     spec = {"type": "pwt", "filename": pwt_file[0], "sampling": "cosine"}
     if kind != "pwt":                               # and the other options' other values
         spec = {"type": "pwt", "filename": baseline_files[0][kind], "sampling": "btf",
