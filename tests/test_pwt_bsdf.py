@@ -157,13 +157,21 @@ def test_chi2_and_gradient(variant, pwt_file, filter_type):
     assert abs(float(g[0]) - float(val[0][0])) < 1e-5 and float(g[0]) > 0
 
 
+def _first(x) -> float:
+    return float(x[0] if hasattr(x, "__len__") else x)
+
+
 def test_xml_and_errors(variant, pwt_file, tmp_path):
     path, _ = pwt_file
     xml = tmp_path / "s.xml"
     xml.write_text(f"""<scene version="3.0.0"><shape type="rectangle">
       <bsdf type="pwt"><string name="filename" value="{path}"/><string name="uv_scale" value="2, 3"/></bsdf>
     </shape></scene>""")
-    mi.load_file(str(xml))
+    bsdf = mi.load_file(str(xml)).shapes()[0].bsdf()
+    assert (bsdf.uvmap.su, bsdf.uvmap.sv) == (2.0, 3.0)             # the XML's uv_scale
+    uv = bsdf.uvmap(mi.Point2f(0.25, 0.5))
+    assert abs(_first(uv.x) - 0.5) < 1e-6 and abs(_first(uv.y) - 1.5) < 1e-6
+    assert "uv_scale=(2, 3)" in str(bsdf)
     with pytest.raises(Exception, match="nothere.pwt"):
         mi.load_dict({"type": "pwt", "filename": str(tmp_path / "nothere.pwt")})
     bad = tmp_path / "trunc.pwt"
