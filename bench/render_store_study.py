@@ -11,7 +11,7 @@ changing the renderer: per view ``v``,
 
 * ``X`` ``[m, H*W]`` are the view's planes (``m = 3 n_funcs``: light function x opponent
   channel, :meth:`PWTBTF.coefficients`) and ``A = Q (x) OPPONENT`` ``[3L, m]`` the linear
-  map to RGB at the ``L`` measured lights (``Q = f.light_matrix(lights, v)``), so
+  map to RGB at the ``L`` measured lights (``Q = f.kind.light_matrix(lights, v)``), so
   ``Y = A X`` are the file's decoded values (what ``pwt-eval`` scores);
 * ``A = Qo (R (x) I)`` with ``Q = Qo R`` (Cholesky QR, twice, in double precision;
   ``Qo (x) OPPONENT`` has orthonormal columns), ``Z = (R (x) I) X``, so ``|Y| = |Z|``;
@@ -74,7 +74,7 @@ import drjit as dr  # noqa: E402
 
 from pwt_mitsuba import compute as C  # noqa: E402
 from pwt_mitsuba.errors import BTFError  # noqa: E402
-from pwt_mitsuba.kinds.base import OPPONENT  # noqa: E402
+from pwt_mitsuba.kinds import OPPONENT  # noqa: E402
 
 MATERIALS = ("corduroy", "leather", "brushed_metal", "pebbles", "glazed_tiles")
 DIRECTIONS, SPP, DEPTH, SEED, RATIO = "ubo81", 1, 3, 0, 0.25
@@ -202,19 +202,19 @@ def decode(f, views):
     """Planes ``[V, m, HW]`` (float32) of ``views``: what the plugin decodes at load."""
     arrs = []
     for i in views:
-        c = f.coefficients(i)
+        c = f.kind.coefficients(i)
         dr.eval(c)
         arrs.append(c.array)
     hw = f.width * f.height
     return T32(dr.concat(arrs) if len(arrs) > 1 else arrs[0],
-               shape=(len(views), 3 * f.n_funcs, hw))
+               shape=(len(views), 3 * f.kind.n_funcs, hw))
 
 
 def light_matrices(f, views):
     """``Q`` ``[V, L, n_funcs]`` (float32, as the decoder evaluates it)."""
-    arrs = [f.light_matrix(f.light_dirs, i).array for i in views]
+    arrs = [f.kind.light_matrix(f.light_dirs, i).array for i in views]
     return T32(dr.concat(arrs) if len(arrs) > 1 else arrs[0],
-               shape=(len(views), f.n_lights, f.n_funcs))
+               shape=(len(views), f.n_lights, f.kind.n_funcs))
 
 
 def represent(X, Q, K, iters, texels=None):
@@ -405,13 +405,13 @@ def study(material, spp, ref_path, pwt_path, a):
         X = decode(f, views)
         Q = light_matrices(f, views)
         Vc, m, _ = X.shape
-        n = f.n_funcs
+        n = f.kind.n_funcs
         gt = ground_truth(ref, views)
         # checks: the file's values A X (float32) and today's store (half planes, half
         # tabulated functions) at the measured lights
         A = T32(F32(kron_opp(Q, Vc, L, n).array), shape=(Vc, 3 * L, m))
         acc["check_file"] += sse(A, X, None, gt)
-        nb = f.n_basis
+        nb = f.kind.n_basis
         p = dr.arange(U32, Vc * L * n)
         Qh = dr.select(p % n >= nb, F32(F16(Q.array)), Q.array)
         Ah = T32(F32(kron_opp(T32(Qh, shape=Q.shape), Vc, L, n).array), shape=(Vc, 3 * L, m))
@@ -468,8 +468,8 @@ def study(material, spp, ref_path, pwt_path, a):
     td["half_store_rmse"] = rmse["today_half"]
     td["half_store_ratio"] = rmse["today_half"] / frmse
     out["settings"] = {"views": V, "lights": L, "side": f.width, "texels": hw,
-                       "n_funcs": f.n_funcs,
-                       "m": 3 * f.n_funcs, "mip_levels_counted": levels,
+                       "n_funcs": f.kind.n_funcs,
+                       "m": 3 * f.kind.n_funcs, "mip_levels_counted": levels,
                        "pyramid_factor": pyramid(levels), "chunk_views": chunk,
                        "eigen_iters": a.iters}
     out["truncation_rmse_vs_file"] = {str(k): math.sqrt(max(resid[k], 0.0) / n_values)
