@@ -373,3 +373,15 @@ def check_context(spec):
     want = np.array(from_rgb(bsdf._value(si, wo, True)[0], si), dtype=np.float64)
     got = np.array(bsdf.eval(mi.BSDFContext(), si, wo), dtype=np.float64)
     assert np.array_equal(got, want) and np.all(got > 0), (spec, got, want)
+
+
+def cli(module, args, capsys):
+    """Run the command-line tool ``encoder.cli.<module>`` in this process; returns
+    (exit status, stderr)."""
+    import importlib
+    m = importlib.import_module(f"encoder.cli.{module}")
+    try:
+        rc = m.main(args)
+    except SystemExit as e:
+        rc = e.code
+    return rc, capsys.readouterr().err

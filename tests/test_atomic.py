@@ -15,7 +15,7 @@ import threading
 
 import pytest
 
-from conftest import interrupt_slow_writer, make_btf, subprocess_env
+from conftest import cli, interrupt_slow_writer, make_btf, subprocess_env
 from test_rawbtf import _valid_file
 from test_faults import listing, small, state
 from pwt_mitsuba import atomic
@@ -33,17 +33,6 @@ def tree(path):
         return {os.path.relpath(os.path.join(d, f), path): open(os.path.join(d, f), "rb").read()
                 for d, _, fs in os.walk(path) for f in fs}
     return open(path, "rb").read()
-
-
-def cli(module, args, capsys):
-    """Run a command in this process; returns (exit status, stderr)."""
-    import importlib
-    m = importlib.import_module(f"encoder.cli.{module}")
-    try:
-        rc = m.main(args)
-    except SystemExit as e:
-        rc = e.code
-    return rc, capsys.readouterr().err
 
 
 # -- the library ------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ import os
 
 import pytest
 
+from conftest import cli
 from test_faults import small
 from encoder.scene_errors import one_line
 from pwt_mitsuba.formats import write_btf
@@ -111,15 +112,6 @@ def _cases(d):
     ]
 
 
-def _run(module, args, capsys):
-    import importlib
-    try:
-        rc = importlib.import_module(f"encoder.cli.{module}").main(args)
-    except SystemExit as e:
-        rc = e.code
-    return rc, capsys.readouterr().err
-
-
 def _error_lines(err):
     """stderr without Mitsuba's log lines (warnings carry colour codes)."""
     return [ln for ln in err.splitlines()
@@ -132,7 +124,7 @@ def test_render_reports_each_scene_mistake_in_one_line(material, capsys):
         args = [scene, "--variant", "scalar_rgb", "--spp", "1", "-o", str(d / "o.exr")]
         for kv in defines:
             args += ["-D", kv]
-        rc, err = _run("render", args, capsys)
+        rc, err = cli("render", args, capsys)
         lines = _error_lines(err)
         assert rc == 2 and lines == [f"error: {want}"], (scene, defines, err)
         assert not os.path.exists(d / "o.exr")
@@ -147,7 +139,7 @@ def test_compare_reports_a_scene_mistake_before_encoding(material, capsys):
                 "--spp", "1", "--no-dfmf", "-o", str(out), "-q"]
         for kv in defines:
             args += ["-D", kv]
-        rc, err = _run("compare", args, capsys)
+        rc, err = cli("compare", args, capsys)
         assert rc == 2 and _error_lines(err) == [f"error: {want}"], (scene, err)
         assert not os.path.exists(out)        # nothing encoded, the new folder removed
 
@@ -158,12 +150,12 @@ def test_debug_shows_the_traceback(material, capsys, monkeypatch):
     scene = _scene(d, "ok.xml")
     args = [scene, "--variant", "scalar_rgb", "-D", f"btf={d / 'folder.pwt'}", "-o",
             str(d / "o.exr")]
-    rc, err = _run("render", args + ["--debug"], capsys)
+    rc, err = cli("render", args + ["--debug"], capsys)
     assert rc == 2 and "Traceback" in err and "check_regular_file" in err
     assert _error_lines(err)[-1].startswith(f'error: {scene} (line 5, col 6, bsdf "pwt")')
     monkeypatch.setenv("PWT_DEBUG", "0")
-    rc, err = _run("render", args, capsys)
+    rc, err = cli("render", args, capsys)
     assert rc == 2 and "Traceback" not in err
     monkeypatch.setenv("PWT_DEBUG", "1")
-    rc, err = _run("render", args, capsys)
+    rc, err = cli("render", args, capsys)
     assert rc == 2 and "Traceback" in err
