@@ -225,7 +225,7 @@ def represent(X, Q, K, iters, texels=None):
     trace [V], times)``; ``lam`` and ``trace`` from the Gram used, ``times`` the seconds of
     the stages (QR of the light matrices, Gram, eigenvectors, planes and table).
     """
-    from encoder.subspace import _cholqr, batch_top_eigvecs
+    from pwt_mitsuba.subspace import batch_top_eigvecs, cholqr
     V, m, hw = X.shape
     _, L, n = Q.shape
     times, t0 = {}, [time.perf_counter()]
@@ -237,7 +237,7 @@ def represent(X, Q, K, iters, texels=None):
         times[name] = times.get(name, 0.0) + t - t0[0]
         t0[0] = t
     Q64 = T64(F64(Q.array), shape=Q.shape)
-    Qo = _cholqr(_cholqr(Q64, V, L, n), V, L, n)             # orthonormal (0: dependent)
+    Qo = cholqr(cholqr(Q64, V, L, n), V, L, n)             # orthonormal (0: dependent)
     R = dr.matmul(Qo, Q64, At=True)                          # Q = Qo R
     Rk = kron_eye(R, V, n)                                   # [V, m, m]
     lap("qr", Qo, Rk)

@@ -29,7 +29,7 @@ import os
 import drjit as dr
 
 __all__ = [
-    "backend_name", "Float", "UInt32", "Int32", "TensorXf", "TensorXu",
+    "backend_name", "Float", "UInt32", "Int32", "TensorXf", "TensorXu", "Float64", "TensorXf64",
     "from_numpy", "to_numpy", "zeros", "full", "tensor", "all_finite",
 ]
 
@@ -50,6 +50,8 @@ UInt32 = _mod.UInt32 if backend_name != "scalar" else _mod.ArrayXu
 Int32 = _mod.Int32 if backend_name != "scalar" else _mod.ArrayXi
 TensorXf = _mod.TensorXf
 TensorXu = _mod.TensorXu
+Float64 = _mod.Float64 if backend_name != "scalar" else _mod.ArrayXf64
+TensorXf64 = _mod.TensorXf64
 
 
 def from_numpy(array) -> TensorXf:

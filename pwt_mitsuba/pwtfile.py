@@ -55,6 +55,7 @@ from .container import ContainerReader, write_container
 from .directions import Directions
 from .errors import BTFError
 from .kinds import KINDS, kind_class
+from .principal import read_render_field
 
 __all__ = ["MAGIC", "VERSION", "PWTBTF", "open_pwt", "write_pwt", "header_bytes",
            "table_bytes", "sniff"]
@@ -148,6 +149,9 @@ class PWTBTF(BTF):
             raise BTFError(path, e.problem) from None
         except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
+        #: the render store the encoder chose (:mod:`pwt_mitsuba.principal`): the rank of
+        #: the principal planes, and the header's ``render`` field (None in older files)
+        self.render_rank, self.render = read_render_field(path, h)
         self._c.read_table(self.n_views)
 
     def sampling_table(self):

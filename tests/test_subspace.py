@@ -1,4 +1,4 @@
-"""Batched dominant eigenvectors (encoder.subspace) against a known spectrum."""
+"""Batched dominant eigenvectors (pwt_mitsuba.subspace) against a known spectrum."""
 
 import math
 import random
@@ -6,7 +6,7 @@ import random
 import drjit as dr
 import pytest
 
-from encoder.subspace import batch_top_eigvecs
+from pwt_mitsuba.subspace import batch_top_eigvecs
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import linalg
 

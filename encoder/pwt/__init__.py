@@ -60,7 +60,7 @@ baseline of :mod:`encoder.pca`.
 
 Streaming: views are read in batches (a reader thread decodes ahead; each
 batch's principal light functions come from one batched solve,
-:mod:`encoder.subspace`); the fitted wavelet coefficients
+:mod:`pwt_mitsuba.subspace`); the fitted wavelet coefficients
 (``n_basis / n_lights`` of the data) are kept in memory, or in a temporary
 spill file when they exceed ``spill_bytes``.
 

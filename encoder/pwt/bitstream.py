@@ -19,6 +19,7 @@ from pwt_mitsuba import compute as C
 from pwt_mitsuba import container, wavelets
 from pwt_mitsuba.progress import Progress
 from pwt_mitsuba.kinds import LZMA_FILTERS, band_order, pwt_header, pwt_payload
+from pwt_mitsuba.principal import render_field
 from pwt_mitsuba.pwtfile import header_bytes
 
 from .allocation import choose
@@ -241,7 +242,7 @@ def header(enc, delta) -> dict:
                       subband_scale=enc.step_multipliers, bits=enc.bits,
                       basis_mode=enc.basis_mode, cosine_included=btf.cosine_included,
                       meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling,
-                      **fields)
+                      render=render_field(enc.render_rank), **fields)
 
 
 def header_size(enc) -> int:

@@ -23,6 +23,7 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import wavelets
 from pwt_mitsuba.btf import BTF
+from pwt_mitsuba.principal import DEFAULT_RANK
 from pwt_mitsuba.sampling import light_table
 
 from .allocation import Allocation, PlaneLimit, choose, limit_planes
@@ -91,6 +92,9 @@ class PWTEncoder:
         self.timings = {}
         # the light-sampling table of the raw data, stored in the header (sampling="btf")
         self.sampling = light_table(btf, progress=progress)
+        #: the header's render rank (the default until :func:`encoder.render_plan.plan_render`
+        #: chooses it for the written file; the header's size does not depend on it)
+        self.render_rank = DEFAULT_RANK
         self.header_bytes = header_size(self)
         self.store = None
         self.analysis = None

@@ -8,6 +8,7 @@ import time
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.pwtfile import table_bytes, write_pwt
 
+from ..render_plan import RENDER_BUDGET, plan_render
 from .allocation import channel_maxima
 from .bases import BASES, selected, size_options
 from .encoder import PWTEncoder
@@ -19,7 +20,7 @@ __all__ = ["encode_pwt", "SAMPLING_TABLE_SHARE"]
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
                bits=16, basis="auto", max_planes=None, progress=True, inputs=(),
-               spill_bytes=1 << 30, **sizes) -> dict:
+               spill_bytes=1 << 30, render_budget=RENDER_BUDGET, **sizes) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
     ``sizes`` are the light bases' size options (:mod:`encoder.pwt.bases`):
@@ -49,6 +50,12 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     ``AUTO_PLANES_LOSS``, 1 %, at the step the rate control starts from).
     The report's ``planes`` is what the file's bands use.
 
+    ``render_budget`` (bytes per texel and view, default 16) bounds what the ``pwt``
+    BSDF holds to render the file: the encoder chooses the rank of its principal-plane
+    store for the written file (:func:`encoder.render_plan.plan_render`: the smallest
+    rank within 5 % of the file's RMSE that fits the budget) and records it in the
+    header; the report's ``render`` holds the choice, its bytes and estimated error.
+
     Raises :class:`BTFError` with a clear message when a quality target cannot
     be met (e.g. the max-degree fit alone is too coarse) or a size budget is
     smaller than the smallest possible file.
@@ -65,8 +72,16 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         enc.analyse()
         result, report = rate_control(enc, target, budget, max_planes, path)
         report["sampling_table"] = table_note
-        size = write_pwt(path, enc.header(result.delta), result.blocks,
-                         inputs=[btf.path, *inputs])
+        t0 = time.perf_counter()
+        hdr = enc.header(result.delta)
+        render = plan_render(hdr, result.blocks, result.distortion, budget=render_budget,
+                             path=path, progress=progress)
+        if render.get("store") == "principal":
+            enc.render_rank = render["rank"]
+            hdr = enc.header(result.delta)
+        enc.timings["render_plan_s"] = time.perf_counter() - t0
+        report["render"] = render
+        size = write_pwt(path, hdr, result.blocks, inputs=[btf.path, *inputs])
         report.update(_file_report(enc, result, size, path, planned))
         enc.timings["total_s"] = time.perf_counter() - t_start
         report["timings"] = dict(enc.timings)

@@ -5,7 +5,7 @@ Every view is fitted with ``F = [U^T; V_1^T; ...]`` ``[n_functions, L]``:
 of the base's functions ``Q`` (shared) and every tabulated basis's
 functions ``V_i`` (per view, :meth:`encoder.pwt.bases.LightBasis.batch_functions`),
 ``W_i`` completing the span of the previous columns by ``V_i``
-(:func:`encoder.subspace.batch_complete`, zero columns where ``V_i`` adds
+(:func:`pwt_mitsuba.subspace.batch_complete`, zero columns where ``V_i`` adds
 nothing).  The error of any choice is then known from band energies in ``U``,
 and a band coded with ``V_i`` enters the exact distortion through
 ``M_i = U^T V_i``.  Everything is computed for the whole batch on the
@@ -20,7 +20,7 @@ import drjit as dr
 
 from pwt_mitsuba import compute as C
 
-from ..subspace import batch_complete
+from pwt_mitsuba.subspace import batch_complete
 from .store import take_blocks
 
 __all__ = ["ViewBasis", "batch_span"]

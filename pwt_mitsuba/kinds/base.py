@@ -38,14 +38,17 @@ def ptm_rows(dirs) -> list:
 
 # -- writing ------------------------------------------------------------------------
 def base_header(kind, name, width, height, view_dirs, light_dirs, cosine_included, meta,
-                sampling=None) -> dict:
+                sampling=None, render=None) -> dict:
     """The header fields of every kind (``docs/format.md``); ``sampling`` is the
-    :class:`~pwt_mitsuba.sampling.SamplingTable` of the raw data, or None."""
+    :class:`~pwt_mitsuba.sampling.SamplingTable` of the raw data, or None; ``render`` the
+    header's ``render`` field (the render store's rank), or None."""
     h = {"kind": kind, "name": name, "width": int(width), "height": int(height),
          "channels": 3, "view_dirs": view_dirs.to_json(), "light_dirs": light_dirs.to_json(),
          "cosine_included": bool(cosine_included), "meta": dict(meta or {})}
     if sampling is not None:
         h["sampling"] = sampling.to_json()
+    if render is not None:
+        h["render"] = dict(render)
     return h
 
 
@@ -166,6 +169,13 @@ class Kind:
     def eval_view(self, i: int, blob: bytes, lights):
         """View ``i`` (payload ``blob``) at ``lights``: tensor ``[n, H, W, 3]`` RGB."""
         raise NotImplementedError
+
+    def light_factors(self, i: int):
+        """``[n_lights, n_basis]`` tensor: each light basis function of view ``i`` at each
+        measured light, so that the view's value at light ``l``, texel ``t`` is
+        ``to_rgb(sum_k F[l, k] * plane[k * n_colour + c][t])`` (linear kinds, see
+        :attr:`stochastic_groups`; what :mod:`pwt_mitsuba.principal` factors)."""
+        return self.light_matrix(self.light_dirs, i)
 
     def plane_layout(self) -> dict:
         """``kind``, ``n_basis``, ``n_colour`` and ``n_planes`` (see :mod:`planes`)."""

@@ -97,6 +97,13 @@ class PCAKind(Kind):
         out = v * dr.gather(C.Float, C.Float(sc), j) + dr.gather(C.Float, C.Float(bi), j)
         return C.TensorXf(out, shape=(3 * (k + 1), self.height, self.width))
 
+    def light_factors(self, i):
+        """The mean (1), then the eigen-images' weights, at each measured light."""
+        k, nl = self.components, self.n_lights
+        w = self.weights(self.payload(i))
+        return C.tensor([1.0 if c == 0 else w[l * k + c - 1] for l in range(nl)
+                         for c in range(k + 1)], (nl, k + 1))
+
     def tabulated_functions(self, i):
         """The per-light weights of the eigen-images."""
         return self.components, self.weights(self.payload(i))

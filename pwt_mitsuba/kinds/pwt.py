@@ -34,7 +34,7 @@ LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0
 # -- writing ------------------------------------------------------------------------
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
                basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
-               cosine_included=True, meta=None, sampling=None):
+               cosine_included=True, meta=None, sampling=None, render=None):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
@@ -44,10 +44,11 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     ``pca_max`` is the most tabulated (principal) light functions a view stores;
     ``basis_mode`` records the encoder's ``--basis`` (informative);
     ``sampling`` (every kind) is the :class:`~pwt_mitsuba.sampling.SamplingTable` of
-    the raw data, for ``sampling="btf"``.
+    the raw data, for ``sampling="btf"``; ``render`` (every kind) the render store the
+    encoder chose (:func:`pwt_mitsuba.principal.render_field`).
     """
     h = base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta,
-                    sampling)
+                    sampling, render)
     h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
               "light_coords": "paraboloid", "colour": "opponent",
               "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],

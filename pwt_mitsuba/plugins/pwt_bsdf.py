@@ -131,6 +131,7 @@ import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
+from .. import principal as PR
 from ..dirmap import DirectionMap
 from ..errors import BTFError
 from ..limits import check_store, format_bytes
@@ -144,10 +145,15 @@ from .dirtables import DirectionTables, light_paraboloid_clamped
 from .frames import local_directions
 from .mipmaps import max_levels, mip_chain
 from .packets import WordParts
+from .principalstore import build as build_principal
+from .principalstore import working_bytes
 from .texelstore import HalfRows, TexelStore
 
 __all__ = ["make_class"]
 
+
+#: values of the ``store`` parameter
+STORES = ("auto", "principal", "coefficients")
 
 #: ``mip_levels`` = 0 (auto) stores all mip levels while the store stays within this
 MIP_AUTO_BYTES = 3 << 30
@@ -171,6 +177,16 @@ def make_class():
             if self.mip_levels < 0:
                 raise BTFError(self.filename, f"mip_levels {self.mip_levels} must be >= 0 "
                                               "(0: auto)")
+            self.store_option = str(props.get("store", "auto")).strip().lower()
+            if self.store_option not in STORES:
+                raise BTFError(self.filename, f"pwt: store must be one of "
+                                              f"{', '.join(STORES)}, not "
+                                              f"{self.store_option!r}")
+            self.rank_option = int(props.get("rank", 0))
+            if self.rank_option and self.rank_option not in PR.RANKS:
+                raise BTFError(self.filename, f"pwt: rank must be 0 (the file's) or one of "
+                                              f"{', '.join(map(str, PR.RANKS))}, not "
+                                              f"{self.rank_option}")
             with open_pwt(self.filename) as f:
                 try:
                     self._load(f)
@@ -181,8 +197,12 @@ def make_class():
         # -- loading -----------------------------------------------------------------
         def _load(self, f):
             n_planes = self._read_header(f)
-            self._scan_views(f, n_planes)
-            self._store_views(f, n_planes)
+            if self.store_kind == "principal":
+                self._scan_views(f, n_planes, table=False)
+                self._store_principal(f, n_planes)
+            else:
+                self._scan_views(f, n_planes)
+                self._store_views(f, n_planes)
 
         def _read_header(self, f) -> int:
             """What the header gives: sizes, mip levels, direction tables, the sampler;
@@ -212,12 +232,22 @@ def make_class():
             if self.sampling == "btf":
                 self._make_sampler(self._sampling_table(f), light_map)
             self.wavelet = self.spec.render_wavelet
+            linear = PR.is_linear(self.spec)
+            if self.store_option == "principal" and not linear:
+                raise BTFError(self.filename, f"pwt: store \"principal\" needs a kind whose "
+                                              f"value is linear in its planes; {self.kind} "
+                                              f"renders from its coefficients (store "
+                                              f"\"auto\" or \"coefficients\")")
+            self.store_kind = ("coefficients" if self.store_option == "coefficients"
+                               or not linear else "principal")
+            self.rank = self.rank_option or f.render_rank
+            self.file_rank = f.render_rank if f.render is not None else None
             return n_planes
 
-        def _scan_views(self, f, n_planes: int):
+        def _scan_views(self, f, n_planes: int, table: bool = True):
             """Pass 1 (no planes kept): the tabulated light functions (pca eigen-image
-            weights, pwt principal functions) and the planes non-zero in some view
-            (``plane_ids``)."""
+            weights, pwt principal functions; their half-float table unless ``table`` is
+            false) and the planes non-zero in some view (``plane_ids``)."""
             self.K = 0
             w = []
             used = [False] * n_planes
@@ -226,9 +256,12 @@ def make_class():
                 if wi and not C.all_finite(C.tensor(wi, (len(wi),))):
                     raise BTFError(self.filename, f"view {i}: the tabulated light functions "
                                                   "have non-finite (NaN/Inf) values")
-                w.extend(wi)
+                if table:
+                    w.extend(wi)
                 for k in self.spec.nonzero_planes(i):
                     used[k] = True
+            if not table:
+                self.K = 0          # the principal store tabulates every function itself
             # [view * n_lights + light][K], half floats like the planes
             self.table = (HalfRows(C.Float(w), self.n_views * self.n_lights, self.K)
                           if self.K else None)
@@ -254,6 +287,40 @@ def make_class():
                                                 self.levels, n_tiles=self.n_views, planes=p,
                                                 progress=bar)
             self.channels = self.store.channels
+
+        def _store_principal(self, f, n_planes: int):
+            """Pass 2 of the principal store: the mip levels and memory check, then the
+            rank-``k`` planes and table, a chunk of views at a time (:mod:`principalstore`)."""
+            p = len(self.plane_ids)
+            full = self.levels
+            if self.mip_levels == 0:
+                while self.levels > 1 and self._principal_bytes(self.levels) > MIP_AUTO_BYTES:
+                    self.levels -= 1
+                if self.levels < full:
+                    mi.Log(mi.LogLevel.Warn,
+                           f"pwt: {self.filename}: storing {self.levels} of {full} mip levels "
+                           f"({format_bytes(self._principal_bytes(self.levels))}): set "
+                           f"mip_levels = {full} to store them")
+            nbytes = self._principal_bytes(self.levels) + working_bytes(
+                p, self.h, self.w, self.n_lights, self.n_views)
+            hw = self.h * self.w
+            check_store(self.filename, nbytes,
+                        [self.n_views * TexelStore.layout(1, 1, self.h, self.w,
+                                                          self.levels)[4] * self.rank // 4,
+                         PR.CHUNK_BYTES // 4 + p * hw, hw * n_planes],
+                        what=f"render data ({self.n_views} views of {self.w} x {self.h} "
+                             f"texels, {self.rank} principal planes of {p}, "
+                             f"{self.levels} mip levels)")
+            dr.flush_malloc_cache()
+            bar = Progress(self.n_views, f"pwt: {self.name}: views",
+                           enabled=self.n_views * hw * p > PROGRESS_HALVES)
+            self.principal = build_principal(f, self.plane_ids, self.rank, self.levels,
+                                             self.wavelet, progress=bar, path=self.filename)
+            self.channels = self.rank
+
+        def _principal_bytes(self, levels: int) -> int:
+            return PR.store_bytes(self.rank, self.n_views, self.n_lights, self.h, self.w,
+                                  levels)
 
         def _view_chains(self, f, n_planes: int):
             """Pass 2's views: one view's stored planes and mip pyramid at a time."""
@@ -368,12 +435,26 @@ def make_class():
             v = uv.y - dr.floor(uv.y)
             level = self._level(si) if self.mipmap else mi.Float(0.0)
             lu, lv, fac = light_paraboloid_clamped(self.lights, wo_l, self.cosine_included)
+            views = ((v0, a0), (v1, a1), (v2, a2))
+            if self.store_kind == "principal":
+                (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
+                lw = [(l0, b0), (l1, b1), (l2, b2)]
+                rnd = None
+                if self.filter_type == "stochastic":
+                    # the btf BSDF's choices (choice.lookup_random): r0 view, r1 light,
+                    # (r2, r3) the texel
+                    r = lookup_random(si, wo, 4)
+                    views = ((choose((v0, v1, v2), (a0, a1, a2), r[0]), 1.0),)
+                    lw = [(choose((l0, l1, l2), (b0, b1, b2), r[1]), 1.0)]
+                    rnd = (r[2], r[3])
+                acc = self.principal.value(views, lw, level, u, v, ok, rnd)
+                result = dr.maximum(mi.Color3f(acc[0], acc[1], acc[2]), 0.0) * (fac * self.scale)
+                return dr.select(ok, result, 0.0), ok
             b = self._basis(lu, lv)
             lw = None
             if self.K:
                 (l0, l1, l2), (b0, b1, b2) = self.lights.weights(lu, lv, clamped=True)
                 lw = [(l0, b0), (l1, b1), (l2, b2)]
-            views = ((v0, a0), (v1, a1), (v2, a2))
             groups = self.spec.stochastic_groups
             rnd = None
             if self.filter_type == "stochastic":
@@ -402,14 +483,18 @@ def make_class():
             return dr.select(ok, result, 0.0), ok
 
         def texture_bytes(self) -> int:
-            """Render-time memory: coefficient planes (half floats, all mip levels) and
-            the tabulated light functions."""
+            """Render-time memory: the principal planes (8 bits, all mip levels) and their
+            table, or the coefficient planes (half floats, all mip levels) and the
+            tabulated light functions."""
+            if self.store_kind == "principal":
+                return self.principal.nbytes()
             return self.store.nbytes() + (self.table.nbytes() if self.K else 0)
 
         def to_string(self):
             return (f"PWTBSDF[\n  filename = \"{self.filename}\",\n  kind = {self.kind},\n"
                     f"  name = \"{self.name}\",\n  resolution = {self.w} x {self.h},\n"
                     f"  views = {self.n_views},\n  lights = {self.n_lights},\n"
+                    f"  store = {self._store_text()},\n"
                     f"  tabulated_functions = {self.K},\n"
                     f"  planes = {len(self.plane_ids)} of {self.n_basis * self.n_colour}"
                     f" (stored channels {self.channels}),\n"
@@ -419,5 +504,12 @@ def make_class():
                     f"  scale = {self.scale},\n  {self.uvmap},\n"
                     f"  two_sided = {self.two_sided},\n  file_bytes = {self.file_bytes},\n"
                     f"  texture_bytes = {self.texture_bytes()}\n]")
+
+        def _store_text(self) -> str:
+            if self.store_kind != "principal":
+                return "coefficients (half-float planes)"
+            src = (f"the file's" if self.rank_option == 0 and self.file_rank is not None
+                   else "asked for" if self.rank_option else "default, the file names none")
+            return f"principal (rank {self.rank}, {src}; 8-bit planes)"
 
     return PWTBSDF

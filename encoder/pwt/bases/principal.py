@@ -2,7 +2,7 @@
 
 The top-``K`` eigenvectors of a view's light Gram matrix ``Y Y^T`` (all
 texels and channels; ``--pca-components`` K), found for a batch of views at
-once (:func:`encoder.subspace.batch_top_eigvecs`), stored in the view's block
+once (:func:`pwt_mitsuba.subspace.batch_top_eigvecs`), stored in the view's block
 as int16 tables and made orthonormal exactly as the decoder does
 (:func:`pwt_mitsuba.kinds.tabulated_basis`).  A band group's choice is a
 count ``t`` (0: none) of the view's first functions; a view stores the most
@@ -28,7 +28,7 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.kinds import quantise_functions, tabulated_basis
 
 from ...ptm import ptm_rgb_bytes
-from ...subspace import batch_top_eigvecs
+from pwt_mitsuba.subspace import batch_top_eigvecs
 from .base import LightBasis
 
 __all__ = ["PrincipalFunctions", "DEFAULT_PCA_COMPONENTS", "BASIS_VALUE_BYTES",

@@ -30,17 +30,17 @@ import math
 
 import drjit as dr
 
-from pwt_mitsuba import compute as C
-from pwt_mitsuba import linalg
+from . import compute as C
+from . import linalg
 
-__all__ = ["batch_top_eigvecs", "batch_complete"]
+__all__ = ["batch_top_eigvecs", "batch_complete", "cholqr"]
 
 #: a column whose squared norm falls below this fraction of its own (after
 #: removing the previous columns) is dependent and becomes 0
 _DEPENDENT = 1e-10
 
 
-def _cholqr(Z, c, n, m, dependent=_DEPENDENT, absolute=False):
+def cholqr(Z, c, n, m, dependent=_DEPENDENT, absolute=False):
     """Orthonormal columns spanning those of each ``Z[b]`` ``[c, n, m]`` (Cholesky QR).
 
     ``B = Z^T Z = R^T R`` per matrix, then ``Q = Z R^-1``; the ``m x m``
@@ -49,7 +49,7 @@ def _cholqr(Z, c, n, m, dependent=_DEPENDENT, absolute=False):
     squared norm after removing the previous columns is at most ``dependent``
     times its own squared norm, or times 1 with ``absolute``.
     """
-    F64, T64 = C._mod.Float64, C._mod.TensorXf64
+    F64, T64 = C.Float64, C.TensorXf64
     B = dr.matmul(Z, Z, At=True).array                       # [c, m, m]
     base = dr.arange(C.UInt32, c) * (m * m)
 
@@ -104,16 +104,16 @@ def batch_top_eigvecs(G, k: int, iters: int = 12):
     if n != n2:
         raise ValueError(f"batch_top_eigvecs: matrices of shape {n} x {n2} are not square")
     m = min(n, k + 4)
-    F64, T64 = C._mod.Float64, C._mod.TensorXf64
+    F64, T64 = C.Float64, C.TensorXf64
     G64 = T64(F64(G.array), shape=(c, n, n))
     start = linalg.orthonormalize([[math.cos(math.pi * (i + 0.5) * j / n) for i in range(n)]
                                    for j in range(m)])
     V = T64(dr.tile(F64([start[j][i] for i in range(n) for j in range(m)]), c),
             shape=(c, n, m))
     for _ in range(iters):
-        V = _cholqr(dr.matmul(G64, V), c, n, m)
+        V = cholqr(dr.matmul(G64, V), c, n, m)
         dr.eval(V)
-    V = _cholqr(V, c, n, m)                                  # exactly orthonormal columns
+    V = cholqr(V, c, n, m)                                  # exactly orthonormal columns
     h = C.to_numpy(V.array, "float64").tolist()
     kk = min(k, m)
     out = []
@@ -136,11 +136,11 @@ def batch_complete(Q, V, tol: float = 1e-6):
     does one matrix at a time).  Projection twice, then Cholesky QR twice.
     """
     c, n, k = V.shape
-    T64 = C._mod.TensorXf64
+    T64 = C.TensorXf64
     Qb = Q if len(Q.shape) == 3 else T64(dr.tile(Q.array, c), shape=(c,) + tuple(Q.shape))
     P = V
     for _ in range(2):
         P = P - dr.matmul(Qb, dr.matmul(Qb, P, At=True))
     # a column keeping at most tol of its (unit) norm is dependent
-    W = _cholqr(P, c, n, k, dependent=tol * tol, absolute=True)
-    return _cholqr(W, c, n, k)
+    W = cholqr(P, c, n, k, dependent=tol * tol, absolute=True)
+    return cholqr(W, c, n, k)

@@ -1,0 +1,153 @@
+"""The render store of an encoded file: which rank of principal planes the ``pwt`` BSDF keeps.
+
+What the renderer holds is part of the rate-distortion budget: the ``pwt`` BSDF
+renders from ``k`` 8-bit principal planes per view (:mod:`pwt_mitsuba.principal`),
+``k`` bytes per texel and mip texel plus a small table, so the encoder chooses ``k``
+for the file it wrote, by the same solve the plugin runs at load:
+
+* the truncation energy of every rank (``trace(H) - sum_j<k u_j^T H u_j``, summed
+  over views) and the 8-bit rounding energy of its planes (level 0) are measured
+  against the file's own values at the measured lights;
+* the store's error against the source is estimated as the file's plus these two
+  (the truncation is orthogonal to the file's values, the rounding nearly so), and
+  the smallest rank within :data:`RENDER_TOLERANCE` x the file's RMSE is taken, among
+  the ranks whose store (every mip level) fits the render budget (bytes per texel
+  and view, default :data:`RENDER_BUDGET`, below PTM-RGB's 18); when none is within
+  the tolerance, the largest that fits.
+
+A file at a low budget has a large error of its own, so a small rank suffices: the
+render store shrinks with the file.  The choice is written in the header's
+``render`` field (``{"store": "principal", "rank": k, "version": 1}``).
+
+Example
+-------
+>>> from encoder.render_plan import render_bytes_per_texel_view
+>>> round(render_bytes_per_texel_view(8, n_lights=151, height=400, width=400, levels=5), 2)
+10.71
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+
+import drjit as dr
+
+from pwt_mitsuba import compute as C
+from pwt_mitsuba import principal as PR
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.plugins.mipmaps import max_levels
+from pwt_mitsuba.progress import Progress
+from pwt_mitsuba.pwtfile import open_pwt, write_pwt
+
+__all__ = ["RENDER_BUDGET", "RENDER_TOLERANCE", "plan_render", "render_bytes_per_texel_view",
+           "rounding_energy"]
+
+#: the default render budget: bytes per texel and view of the store, every mip level
+#: and the table included (PTM-RGB's file is 18)
+RENDER_BUDGET = 16.0
+#: the rank is the smallest whose estimated RMSE is within this factor of the file's
+RENDER_TOLERANCE = 1.05
+
+
+def render_bytes_per_texel_view(k: int, n_lights: int, height: int, width: int,
+                                levels: int) -> float:
+    """Bytes per texel and view of a rank-``k`` store (:func:`pwt_mitsuba.principal.store_bytes`)."""
+    return PR.store_bytes(k, 1, n_lights, height, width, levels) / (height * width)
+
+
+def rounding_energy(P) -> list:
+    """``[V][k]``: the squared error of rounding each principal plane ``P`` ``[V, k, hw]``
+    to 8 bits over its own range (level 0)."""
+    V, k, hw = P.shape
+    lo = dr.block_reduce(dr.ReduceOp.Min, P.array, hw)
+    hi = dr.block_reduce(dr.ReduceOp.Max, P.array, hw)
+    s = hi - lo
+    j = dr.arange(C.UInt32, V * k * hw) // hw
+    sj, lj = dr.gather(C.Float, s, j), dr.gather(C.Float, lo, j)
+    q = dr.round((P.array - lj) / dr.select(sj > 0, sj, 1.0) * PR.UNORM)
+    err = P.array - (lj + sj * q / PR.UNORM)
+    e = dr.block_reduce(dr.ReduceOp.Add, C.Float64(err * err), hw)
+    return C.to_numpy(e, "float64").reshape(V, k).tolist()
+
+
+def _measure(f, progress) -> dict:
+    """Truncation and rounding energies per rank over every view of file ``f``."""
+    kind = f.kind
+    n_planes = kind.plane_layout()["n_planes"]
+    used = [False] * n_planes
+    for i in range(f.n_views):
+        for k in kind.nonzero_planes(i):
+            used[k] = True
+    for k in kind.always_stored:
+        used[k] = True
+    plane_ids = [k for k in range(n_planes) if used[k]] or [0]
+    kmax = max(PR.RANKS)
+    residual = {k: 0.0 for k in PR.RANKS}
+    rounding = {k: 0.0 for k in PR.RANKS}
+    total = 0.0
+    hw = f.width * f.height
+    bar = Progress(f.n_views, "render store: views", enabled=progress)
+    for v0, v1 in PR.chunks_of(f.n_views, len(plane_ids) * hw * 4):
+        views = list(range(v0, v1))
+        X = PR.decode(kind, views, plane_ids, f.path)
+        pr = PR.solve(X, PR.system(kind, views, plane_ids))
+        e = rounding_energy(PR.planes(pr, X, kmax))
+        del X
+        total += sum(pr.total)
+        for k in PR.RANKS:
+            residual[k] += pr.residual(k)
+            rounding[k] += math.fsum(x for row in e for x in row[:k])
+        bar(len(views))
+    return {"residual": residual, "rounding": rounding, "energy": total,
+            "planes": len(plane_ids)}
+
+
+def plan_render(header: dict, blocks, file_sse: float, *, budget=RENDER_BUDGET,
+                tolerance=RENDER_TOLERANCE, path=None, progress=False) -> dict:
+    """Choose the render rank of the file ``header`` + ``blocks`` (written to a temporary
+    file and read back, as the plugin will), whose squared error against its source is
+    ``file_sse``.  Returns the report: ``rank``, ``estimated_rmse_ratio``,
+    ``within_tolerance``, ``bytes`` / ``bytes_per_texel_view`` of the store, the
+    budget, and per rank the energies, bytes and estimated ratio.  A ``budget`` no
+    rank fits is refused (:class:`BTFError` naming ``path``)."""
+    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+        raise BTFError(path, f"the render budget must be a positive number of bytes per "
+                             f"texel and view, not {budget!r}")
+    w, h = int(header["width"]), int(header["height"])
+    n_views, n_lights = len(header["view_dirs"]["theta"]), len(header["light_dirs"]["theta"])
+    levels = max_levels(h, w)
+
+    def bpt(k):
+        return render_bytes_per_texel_view(k, n_lights, h, w, levels)
+
+    smallest = min(PR.RANKS)
+    if bpt(smallest) > budget:
+        raise BTFError(path, f"the render budget of {budget:g} B per texel and view is below "
+                             f"the smallest render store (rank {smallest}: {bpt(smallest):.2f} "
+                             f"B per texel and view with every mip level)")
+    fd, tmp = tempfile.mkstemp(suffix=".pwt", prefix="pwt-render-plan-")
+    os.close(fd)
+    try:
+        write_pwt(tmp, header, blocks)
+        with open_pwt(tmp) as f:
+            if not PR.is_linear(f.kind):
+                return {"store": "coefficients"}
+            m = _measure(f, progress)
+    finally:
+        os.unlink(tmp)
+    choice = PR.choose_rank(file_sse, m["residual"].__getitem__, m["rounding"].__getitem__,
+                            budget, bpt, tolerance)
+    k, ratio, ok = choice
+    ranks = {str(r): {"residual": m["residual"][r], "rounding": m["rounding"][r],
+                      "bytes_per_texel_view": bpt(r),
+                      "estimated_rmse_ratio": math.sqrt((file_sse + m["residual"][r]
+                                                         + m["rounding"][r])
+                                                        / max(file_sse, 1e-300))}
+             for r in PR.RANKS}
+    nbytes = PR.store_bytes(k, n_views, n_lights, h, w, levels)
+    return {"store": "principal", "rank": k, "estimated_rmse_ratio": ratio,
+            "within_tolerance": ok, "tolerance": tolerance, "budget_bytes_per_texel_view": budget,
+            "bytes": nbytes, "bytes_per_texel_view": nbytes / (n_views * h * w),
+            "mip_levels": levels, "planes": m["planes"], "energy": m["energy"], "ranks": ranks}

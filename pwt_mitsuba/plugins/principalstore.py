@@ -1,0 +1,108 @@
+"""The ``pwt`` BSDF's principal-plane store: ``k`` 8-bit planes per view and a table per light.
+
+Built from a ``.pwt`` file at load (:func:`build`, the maths in
+:mod:`pwt_mitsuba.principal`): per chunk of views, the planes are decoded, the
+views' rank-``k`` principal planes solved, each view's mip pyramid formed and
+quantised to 8 bits into a :class:`~pwt_mitsuba.plugins.bytestore.ByteStore`, and
+the per-light table ``[view * n_lights + light][3 (k + 1)]`` (the scaled principal
+directions, then the bias, per RGB channel) kept as half floats
+(:class:`~pwt_mitsuba.plugins.texelstore.HalfRows`).
+
+:meth:`PrincipalStore.value` is a lookup: per view corner, the texel footprint's
+levels ``q`` (:meth:`ByteStore.texel`) and the blend of the table rows of the light
+corners ``T``; channel ``c`` is ``T[c][k] + sum_j T[c][j] q_j``.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from .. import compute as C
+from .. import principal as PR
+from .bytestore import ByteStore
+from .mipmaps import mip_chain
+from .texelstore import HalfRows
+
+__all__ = ["PrincipalStore", "build", "working_bytes"]
+
+
+def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
+                  n_views: int) -> int:
+    """Peak bytes of a load beside the store: one chunk of decoded planes (float32), its
+    principal planes and pyramid, the systems and one view's decode temporaries."""
+    hw = height * width
+    view = n_planes * hw * 4
+    chunk = min(n_views, max(1, PR.CHUNK_BYTES // max(1, view)))
+    system = chunk * 3 * n_lights * (n_planes + 2 * PR.BLOCK) * 8
+    return chunk * view + 3 * view + chunk * PR.BLOCK * hw * 4 * 2 + system
+
+
+class PrincipalStore:
+    """Planes and table of every view (see the module doc)."""
+
+    def __init__(self, store: ByteStore, table: HalfRows, rank: int, n_lights: int,
+                 residual: float, total: float):
+        self.store, self.table, self.rank, self.n_lights = store, table, rank, n_lights
+        #: the rank-k truncation energy of the file's values at the measured lights, and
+        #: their energy (sum over views)
+        self.residual, self.total = residual, total
+
+    def nbytes(self) -> int:
+        return self.store.nbytes() + self.table.nbytes()
+
+    def value(self, views, lights, level, u, v, active=True, rnd=None) -> list:
+        """RGB accumulators of the lookup: ``views`` ``[(view, weight)]`` (3 corners or
+        1 chosen), ``lights`` ``[(light, weight)]`` likewise, the texel footprint at
+        ``(u, v)`` of ``level`` (``rnd``: one texel chosen)."""
+        k, L = self.rank, self.n_lights
+        jit = dr.is_jit_v(mi.Float)
+        acc = [None, None, None]
+        for vi, wv in views:
+            q = self.store.texel(vi, level, u, v, active, rnd)
+            row = self.table.blend([(vi * L + li, wl) for li, wl in lights], active)
+            for c in range(3):
+                base = c * (k + 1)
+                val = row[base + k]
+                for j in range(k):
+                    val = dr.fma(row[base + j], q[j], val) if jit else val + row[base + j] * q[j]
+                val = val * wv
+                acc[c] = val if acc[c] is None else acc[c] + val
+        return acc
+
+
+def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
+          path=None) -> PrincipalStore:
+    """The store of file ``f`` (a :class:`~pwt_mitsuba.pwtfile.PWTBTF` of a linear kind):
+    the planes ``plane_ids``, ``rank`` principal planes, ``levels`` mip levels of the
+    ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view."""
+    kind = f.kind
+    V, L, h, w = f.n_views, f.n_lights, f.height, f.width
+    p = len(plane_ids)
+    store = ByteStore(V, rank, h, w, levels)
+    rows = []
+    residual = total = 0.0
+    for v0, v1 in PR.chunks_of(V, p * h * w * 4):
+        views = list(range(v0, v1))
+        X = PR.decode(kind, views, plane_ids, path)
+        A = PR.system(kind, views, plane_ids)
+        pr = PR.solve(X, A)
+        P = PR.planes(pr, X, rank)                              # [n, k, hw]
+        del X
+        residual += pr.residual(rank)
+        total += sum(pr.total)
+        n = v1 - v0
+        for j in range(n):
+            idx = dr.arange(C.UInt32, rank * h * w)
+            Pv = C.TensorXf(dr.gather(C.Float, P.array, j * rank * h * w + idx),
+                            shape=(rank, h, w))
+            q, lo, s = PR.quantise(mip_chain(Pv, levels, wavelet))
+            store.write_tile(v0 + j, q)
+            t = PR.table_rows(pr, j, rank, lo, s)
+            dr.eval(t)
+            rows.append(t)
+            if progress is not None:
+                progress()
+        del P, pr, A
+    table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
+    return PrincipalStore(store, table, rank, L, residual, total)

@@ -1,0 +1,361 @@
+"""Principal planes: a compressed BTF's views at their best rank, what the ``pwt`` BSDF renders.
+
+A ``.pwt`` view is ``p`` coefficient planes ``X`` ``[p, H*W]`` (light functions x colour
+channels, :mod:`pwt_mitsuba.planes`) and a light basis; at the ``L`` measured lights its
+RGB values are ``Y = A X`` ``[3L, H*W]`` (row ``l*3 + c``), with ``A`` ``[3L, p]`` the
+basis functions at the lights (:meth:`~pwt_mitsuba.kinds.base.Kind.light_factors`) times
+the kind's colour transform -- exactly what ``pwt-eval`` scores.  Rendering needs
+``Y``, not ``X``, and ``Y`` is close to low rank: per view,
+
+* ``G = X X^T`` ``[p, p]`` (Dr.Jit ``matmul`` over the texels), then the top
+  eigenvectors ``U`` ``[3L, k]`` of ``H = Y Y^T = A G A^T`` by orthogonal iteration
+  (``H`` is never formed: ``H V = A (G (A^T V))``), batched over views, with a block of
+  :data:`BLOCK` columns whose first ``k`` are used (orthogonal iteration keeps the
+  columns nested, so every ``k <= BLOCK`` is served by one solve);
+* principal planes ``P = U^T Y = R X`` ``[k, H*W]``, ``R = U^T A`` ``[k, p]``: ``U P``
+  is the best rank-``k`` approximation of ``Y`` that the iteration found, and its error
+  ``|Y - U P|^2 = trace(H) - sum_j u_j^T H u_j`` is known without forming ``U P``
+  (:attr:`Principal.captured`, :attr:`Principal.total`).
+
+The ``pwt`` BSDF stores ``P`` as 8-bit planes (:func:`quantise`: per view and plane a
+range ``[lo, lo + s]`` over every stored mip level, so ``P ~ lo + s q / 255``) and a
+table per view and measured light, ``3 (k + 1)`` half floats: ``U diag(s / 255)`` and
+the bias ``U lo`` (:func:`table_rows`).  A lookup blends the table rows of its 3 light
+corners (as the ground truth blends its measured lights), the 8-bit planes of its 4
+texels, and forms ``bias + T q``: ``k`` bytes per texel instead of 2 ``p`` (half floats).
+
+The encoder chooses ``k`` (:func:`choose_rank`, stored in the header's ``render`` field,
+:func:`render_field`), from the same solve run over the written file; the plugin solves
+again at load (deterministic: the same code and sizes give the same ``U``).
+
+Example
+-------
+>>> from pwt_mitsuba import compute as C
+>>> X = C.TensorXf(C.Float([1.0, 2.0, 3.0, 4.0, 2.0, 4.0, 6.0, 8.0]), shape=(1, 2, 4))
+>>> A = C.TensorXf64(C.Float64([1.0, 0.0, 0.0, 1.0, 1.0, 1.0]), shape=(1, 3, 2))
+>>> pr = solve(X, A)
+>>> pr.rank(), round(pr.captured[0][0] / pr.total[0], 6)     # X has rank 1
+(1, 1.0)
+>>> P = planes(pr, X, 1)
+>>> Y = [1.0, 2.0, 3.0, 4.0, 2.0, 4.0, 6.0, 8.0, 3.0, 6.0, 9.0, 12.0]
+>>> U = [pr.column(0, r, 0) for r in range(3)]
+>>> max(abs(U[r] * float(P.array[t]) - Y[r * 4 + t]) for r in range(3) for t in range(4)) < 1e-5
+True
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+
+from . import compute as C
+from . import linalg
+from .errors import BTFError
+from .subspace import cholqr
+
+__all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
+           "colour_matrix", "system", "decode", "solve", "Principal", "planes", "quantise",
+           "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
+           "chunks_of"]
+
+#: the ranks a file may ask for (multiples of 4: 4 bytes of 8-bit planes per 32-bit word)
+RANKS = (4, 8, 12, 16)
+#: the rank of files whose header has no ``render`` field (written before it existed)
+DEFAULT_RANK = 8
+#: columns of the orthogonal iteration (every rank <= BLOCK - 4 served by one solve)
+BLOCK = 20
+#: steps of the orthogonal iteration
+ITERATIONS = 24
+#: levels of an 8-bit plane (UNORM)
+UNORM = 255
+#: the header's ``render`` field version this module writes and reads
+RENDER_VERSION = 1
+#: views solved at once hold at most this many bytes of float32 planes
+CHUNK_BYTES = 256 << 20
+
+
+def is_linear(kind) -> bool:
+    """Whether ``kind``'s value is linear in its planes (``ptm-lrgb``, luminance times
+    colour, is not; it renders from its coefficient planes)."""
+    return kind.stochastic_groups is None
+
+
+def colour_matrix(kind) -> list:
+    """``M[c][j]``: RGB channel ``c`` of colour accumulator ``j`` (``kind.to_rgb`` is
+    linear)."""
+    nc = kind.plane_layout()["n_colour"]
+    cols = [kind.to_rgb([1.0 if i == j else 0.0 for i in range(nc)]) for j in range(nc)]
+    return [[float(cols[j][c]) for j in range(nc)] for c in range(3)]
+
+
+def chunks_of(n_views: int, view_bytes: int, limit: int = CHUNK_BYTES) -> list:
+    """Ranges ``(v0, v1)`` of views solved together (at most ``limit`` bytes of planes)."""
+    per = max(1, min(n_views, limit // max(1, view_bytes)))
+    return [(v0, min(n_views, v0 + per)) for v0 in range(0, n_views, per)]
+
+
+def system(kind, views, plane_ids):
+    """``A`` ``[V, 3L, p]`` (float64): RGB at the measured lights of the planes
+    ``plane_ids`` of each of ``views``."""
+    nc = kind.plane_layout()["n_colour"]
+    L = kind.n_lights
+    arrs, nb = [], None
+    for i in views:
+        F = kind.light_factors(i)
+        nb = F.shape[1]
+        arrs.append(F.array)
+    F = C.Float64(dr.concat(arrs) if len(arrs) > 1 else arrs[0])           # [V, L, nb]
+    M = colour_matrix(kind)
+    V, p = len(views), len(plane_ids)
+    rows = 3 * L
+    idx = dr.arange(C.UInt32, V * rows * p)
+    v = idx // (rows * p)
+    rem = idx - v * (rows * p)
+    r = rem // p
+    j = rem - r * p
+    pid = dr.gather(C.UInt32, C.UInt32(list(plane_ids)), j)
+    basis, acc = pid // nc, pid % nc
+    l, c = r // 3, r % 3
+    m = dr.gather(C.Float64, C.Float64([M[cc][jj] for cc in range(3) for jj in range(nc)]),
+                  c * nc + acc)
+    val = dr.gather(C.Float64, F, (v * L + l) * nb + basis) * m
+    return C.TensorXf64(val, shape=(V, rows, p))
+
+
+def decode(kind, views, plane_ids, path=None):
+    """The planes ``plane_ids`` of ``views``: ``[V, p, H*W]`` float32 (non-finite values
+    refused)."""
+    hw = kind.width * kind.height
+    n_planes = kind.plane_layout()["n_planes"]
+    keep = C.UInt32(list(plane_ids))
+    p = len(plane_ids)
+    arrs = []
+    for i in views:
+        t = kind.view_planes(i)
+        if not C.all_finite(t):
+            raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
+                                 "(NaN/Inf) values")
+        if p == n_planes:
+            a = t.array
+        else:
+            idx = dr.arange(C.UInt32, p * hw)
+            a = dr.gather(C.Float, t.array, dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
+        dr.eval(a)
+        arrs.append(a)
+    return C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, hw))
+
+
+class Principal:
+    """The solve of a batch of views (:func:`solve`).
+
+    ``U`` ``[V, 3L, BLOCK]`` (float64, orthonormal columns, zero columns where a view's
+    values have lower rank), ``A`` the system, ``captured[v][j] = u_j^T H u_j`` and
+    ``total[v] = trace(H) = |Y|^2`` (host floats).
+    """
+
+    def __init__(self, U, A, captured, total):
+        self.U, self.A, self.captured, self.total = U, A, captured, total
+
+    @property
+    def n_views(self) -> int:
+        return self.U.shape[0]
+
+    def column(self, v: int, row: int, j: int) -> float:
+        """``U[v, row, j]`` (host float; for tests and small checks)."""
+        _, rows, m = self.U.shape
+        return float(self.U.array[(v * rows + row) * m + j])
+
+    def rank(self, tol: float = 1e-9) -> int:
+        """The largest number of columns any view fills (energy above ``tol`` x its total)."""
+        out = 0
+        for cap, tot in zip(self.captured, self.total):
+            out = max(out, sum(1 for x in cap if x > tol * max(tot, 1e-300)))
+        return out
+
+    def residual(self, k: int) -> float:
+        """``sum_v |Y_v - U_k P_v|^2``: the rank-``k`` truncation energy of the batch."""
+        return sum(max(0.0, t - math.fsum(c[:k])) for c, t in zip(self.captured, self.total))
+
+
+def _start(n: int, m: int):
+    """A fixed, smooth, orthonormal start block ``[n, m]`` (host rows)."""
+    cols = linalg.orthonormalize([[math.cos(math.pi * (i + 0.5) * j / n) for i in range(n)]
+                                  for j in range(m)])
+    return [cols[j][i] if j < len(cols) else 0.0 for i in range(n) for j in range(m)]
+
+
+def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
+    """Orthogonal iteration on ``H = A X X^T A^T`` for every view of the batch.
+
+    ``X`` ``[V, p, H*W]`` float32 planes, ``A`` ``[V, 3L, p]`` float64 (:func:`system`).
+    """
+    V, p, hw = X.shape
+    _, rows, p2 = A.shape
+    if p2 != p or A.shape[0] != V:
+        raise ValueError(f"principal planes: system {tuple(A.shape)} does not match planes "
+                         f"{tuple(X.shape)}")
+    m = max(1, min(block, rows))
+    G = dr.matmul(X, X, Bt=True)                                   # [V, p, p] float32
+    G = C.TensorXf64(C.Float64(G.array), shape=(V, p, p))
+    dr.eval(G)
+    U = C.TensorXf64(dr.tile(C.Float64(_start(rows, m)), V), shape=(V, rows, m))
+    for _ in range(iters):
+        B = dr.matmul(A, U, At=True)                               # A^T U   [V, p, m]
+        U = cholqr(dr.matmul(A, dr.matmul(G, B)), V, rows, m)
+        dr.eval(U)
+    B = dr.matmul(A, U, At=True)
+    GB = dr.matmul(G, B)
+    cap = dr.block_reduce(dr.ReduceOp.Add, _columns_major(B.array * GB.array, V, p, m), p)
+    AtA = dr.matmul(A, A, At=True)                                 # [V, p, p]
+    tot = dr.block_reduce(dr.ReduceOp.Add, AtA.array * G.array, p * p)
+    dr.eval(cap, tot)
+    cap_h = C.to_numpy(cap, "float64").reshape(V, m).tolist()
+    tot_h = [max(0.0, x) for x in C.to_numpy(tot, "float64").tolist()]
+    return Principal(U, A, [[max(0.0, x) for x in r] for r in cap_h], tot_h)
+
+
+def _columns_major(vals, V, p, m):
+    """``[V, p, m]`` values reordered to ``[V, m, p]`` (so a block reduce sums over p)."""
+    idx = dr.arange(C.UInt32, V * p * m)
+    v = idx // (p * m)
+    rem = idx - v * (p * m)
+    j = rem // p
+    i = rem - j * p
+    return dr.gather(C.Float64, vals, (v * p + i) * m + j)
+
+
+def _first_columns(U, k: int):
+    """``U[:, :, :k]`` of a ``[V, rows, m]`` tensor."""
+    V, rows, m = U.shape
+    idx = dr.arange(C.UInt32, V * rows * k)
+    r = idx // k
+    return C.TensorXf64(dr.gather(C.Float64, U.array, r * m + (idx - r * k)), shape=(V, rows, k))
+
+
+def planes(pr: Principal, X, k: int):
+    """Principal planes ``P = U_k^T A X`` ``[V, k, H*W]`` (float32) of the solved batch."""
+    Uk = _first_columns(pr.U, k)
+    R = dr.matmul(Uk, pr.A, At=True)                               # [V, k, p]
+    R = C.TensorXf(C.Float(R.array), shape=R.shape)
+    P = dr.matmul(R, X)
+    dr.eval(P)
+    return P
+
+
+def quantise(chain):
+    """8-bit planes of one view's mip pyramid ``chain[l]`` ``[k, h_l, w_l]`` (float32).
+
+    Returns ``(q, lo, s)``: ``q[l]`` the integer levels (as float32, 0 .. 255) of level
+    ``l``, and per plane ``lo`` and ``s`` (host floats) with ``P ~ lo + s q / 255`` on
+    every level (the range covers all levels: a wavelet low-pass may leave level 0's).
+    """
+    k = chain[0].shape[0]
+    lo = hi = None
+    for t in chain:
+        n = t.shape[1] * t.shape[2]
+        a = dr.block_reduce(dr.ReduceOp.Min, t.array, n)
+        b = dr.block_reduce(dr.ReduceOp.Max, t.array, n)
+        lo = a if lo is None else dr.minimum(lo, a)
+        hi = b if hi is None else dr.maximum(hi, b)
+    s = hi - lo
+    inv = dr.select(s > 0, UNORM / dr.select(s > 0, s, 1.0), 0.0)
+    dr.eval(lo, s, inv)
+    out = []
+    for t in chain:
+        n = t.shape[1] * t.shape[2]
+        j = dr.arange(C.UInt32, k * n) // n
+        q = dr.clip(dr.round((t.array - dr.gather(C.Float, lo, j)) * dr.gather(C.Float, inv, j)),
+                    0.0, float(UNORM))
+        out.append(C.TensorXf(q, shape=t.shape))
+    return out, [float(x) for x in lo], [float(x) for x in s]
+
+
+def table_rows(pr: Principal, v: int, k: int, lo, s):
+    """View ``v``'s table ``[L][3 (k + 1)]`` (flat ``C.Float``): per light and RGB channel
+    ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then the bias ``sum_j U lo_j``."""
+    _, rows, m = pr.U.shape
+    L = rows // 3
+    n = 3 * (k + 1)
+    idx = dr.arange(C.UInt32, L * n)
+    l = idx // n
+    rem = idx - l * n
+    c = rem // (k + 1)
+    j = rem - c * (k + 1)
+    base = (v * rows + l * 3 + c) * m
+    sc = C.Float64([x / UNORM for x in s] + [0.0])
+    out = dr.gather(C.Float64, pr.U.array, base + dr.minimum(j, k - 1)) * \
+        dr.gather(C.Float64, sc, j)
+    bias = C.Float64(0.0)
+    for jj in range(k):
+        bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * lo[jj]
+    return C.Float(dr.select(j == k, bias, out))
+
+
+def store_bytes(k: int, n_views: int, n_lights: int, height: int, width: int,
+                levels: int) -> int:
+    """Bytes of a rank-``k`` store: 8-bit planes of every level (``k / 4`` words per
+    texel) and the half-float table rows (``3 (k + 1)`` halves, packets of words)."""
+    texels = sum(max(height >> l, 1) * max(width >> l, 1) for l in range(levels))
+    return n_views * (texels * packet_words((k + 3) // 4)
+                      + n_lights * packet_words((3 * (k + 1) + 1) // 2)) * 4
+
+
+def packet_words(words: int) -> int:
+    """Words a record of ``words`` occupies when read with packet gathers: multiples of
+    8, then the rest padded to a power of two (:class:`~pwt_mitsuba.plugins.packets.WordParts`)."""
+    full = 8 * (words // 8)
+    rest = words - full
+    return full + (1 << (rest - 1).bit_length() if rest else 0)
+
+
+def render_field(rank: int, **extra) -> dict:
+    """The header's ``render`` field: the store the encoder chose."""
+    if rank not in RANKS:
+        raise ValueError(f"render rank {rank} is not one of {RANKS}")
+    return {"store": "principal", "rank": int(rank), "version": RENDER_VERSION, **extra}
+
+
+def read_render_field(path, header: dict):
+    """``(rank, field)`` from a header (``DEFAULT_RANK``, ``None`` without one); an
+    inconsistent field is refused in one line naming the file."""
+    f = header.get("render")
+    if f is None:
+        return DEFAULT_RANK, None
+    if not isinstance(f, dict):
+        raise BTFError(path, f"header field 'render' must be an object, not {type(f).__name__}")
+    if f.get("store") != "principal":
+        raise BTFError(path, f"header field 'render': unknown store {f.get('store')!r} "
+                             f"(this reader knows 'principal')")
+    ver = f.get("version")
+    if not isinstance(ver, int) or isinstance(ver, bool) or ver < 1 or ver > RENDER_VERSION:
+        raise BTFError(path, f"header field 'render': version {ver!r} is not supported "
+                             f"(1 .. {RENDER_VERSION})")
+    rank = f.get("rank")
+    if not isinstance(rank, int) or isinstance(rank, bool) or rank not in RANKS:
+        raise BTFError(path, f"header field 'render': rank {rank!r} is not one of "
+                             f"{', '.join(map(str, RANKS))}")
+    return rank, f
+
+
+def choose_rank(file_sse: float, residual, quant, budget_bytes: float, bytes_of,
+                tolerance: float):
+    """The smallest rank whose store error is within ``tolerance`` x the file's RMSE and
+    whose bytes fit the budget; else the largest that fits.
+
+    ``residual(k)`` / ``quant(k)``: the truncation and 8-bit rounding energies of rank
+    ``k`` against the file's values (``file_sse`` is the file's against its source:
+    the two add, as the truncation is orthogonal to the file's own values);
+    ``bytes_of(k)`` the store's bytes.  Returns ``(rank, estimated RMSE ratio, fits)``;
+    ``None`` when no rank fits the budget.
+    """
+    fits = [k for k in RANKS if bytes_of(k) <= budget_bytes]
+    if not fits:
+        return None
+    best = None
+    for k in fits:
+        ratio = math.sqrt((file_sse + residual(k) + quant(k)) / max(file_sse, 1e-300))
+        best = (k, ratio, ratio <= tolerance)
+        if ratio <= tolerance:
+            return best
+    return best
