@@ -24,7 +24,8 @@ import drjit as dr
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.progress import Progress
 
-__all__ = ["describe", "bytes_on_disk", "value_range", "subband_bases", "render_planes"]
+__all__ = ["describe", "bytes_on_disk", "value_range", "subband_bases", "render_planes",
+           "render_store"]
 
 
 def bytes_on_disk(path) -> int:
@@ -94,6 +95,23 @@ def render_planes(btf, bases=None) -> dict:
             "principal": tmax}
 
 
+def render_store(btf) -> dict:
+    """What the ``pwt`` BSDF holds to render a ``.pwt`` file at its defaults (``store``
+    auto): the principal-plane store of the file's rank (:mod:`pwt_mitsuba.principal`),
+    every mip level; ``ptm-lrgb`` renders from its coefficient planes instead."""
+    from pwt_mitsuba import principal as PR
+    from pwt_mitsuba.plugins.mipmaps import max_levels
+    if not PR.is_linear(btf.kind):
+        return {"store": "coefficients"}
+    levels = max_levels(btf.height, btf.width)
+    n = PR.store_bytes(btf.render_rank, btf.n_views, btf.n_lights, btf.height, btf.width,
+                       levels)
+    return {"store": "principal", "rank": btf.render_rank,
+            "rank_source": "file" if btf.render is not None else "default", "bytes": n,
+            "bytes_per_texel_view": n / (btf.n_views * btf.width * btf.height),
+            "mip_levels": levels, "over_file": n / max(1, btf.bytes_on_disk)}
+
+
 def describe(path, *, with_range: bool = True, progress: bool = False,
              with_bases: bool = True) -> dict:
     """Everything ``pwt-info`` reports, as a JSON-ready dict.
@@ -106,6 +124,8 @@ def describe(path, *, with_range: bool = True, progress: bool = False,
         if with_bases and getattr(getattr(btf, "kind", None), "name", None) == "pwt":
             s["subband_bases"] = subband_bases(btf)
             s["render_planes"] = render_planes(btf, s["subband_bases"])
+        if getattr(btf, "format", None) == "pwt":
+            s["render_store"] = render_store(btf)
         s["bytes"] = bytes_on_disk(path)
         s["path"] = os.fspath(path)
         s["value_range"] = value_range(btf, progress) if with_range else None

@@ -60,6 +60,11 @@ _EXACT_OUTSIDE = 1 << 26
 #: lanes per kernel of the map build
 _CHUNK = 1 << 22
 
+#: the triangle maps built so far, by (points, resolution); the oldest is dropped past
+#: _MAPS_KEPT (a map is a list of res^2 ints, read only)
+_MAPS = {}
+_MAPS_KEPT = 8
+
 
 class DirectionMap:
     """Tables for barycentric interpolation over ``dirs`` (see module doc)."""
@@ -99,7 +104,17 @@ class DirectionMap:
         cy = sum(pts[i][1] for i in hull) / len(hull)
         self.centroid = (cx, cy)
         self.hull_radius = self._hull_radii(cx, cy, hull, pts)
-        self.tri_of_texel = self._build_map()
+        # the map is a function of the points and the resolution: a scene whose materials
+        # share a direction set (every UBO capture, a pwt file and its ground truth)
+        # builds it once
+        key = (tuple(pts), self.res)
+        cached = _MAPS.get(key)
+        if cached is None:
+            cached = self._build_map()
+            if len(_MAPS) >= _MAPS_KEPT:
+                _MAPS.pop(next(iter(_MAPS)))
+            _MAPS[key] = cached
+        self.tri_of_texel = cached
 
     def _duplicate_problem(self, i, j):
         d = self.dirs
@@ -207,7 +222,7 @@ class DirectionMap:
                 self._outside_near_hull(miss, score, best, best_id)
         best_id = dr.select(best_id == 0xFFFFFFFF, 0, best_id)
         dr.eval(best_id)
-        return [int(x) for x in best_id]
+        return C.to_numpy(best_id, "int64").tolist()          # one host transfer
 
     def _vertex_arrays(self):
         """The triangles' vertex coordinates ``(ax, ay, bx, by, cx, cy)``, float32 arrays."""

@@ -18,6 +18,7 @@ import sys
 from encoder.cli.common import fail, planes_arg, run
 from encoder.ptm import PTM_KINDS
 from encoder.pwt.bases import BASES, BASIS_MODES
+from encoder.render_plan import RENDER_BUDGET
 from encoder.pwt.options import DEFAULT_TARGET, TARGETS
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.formats import open_btf
@@ -50,6 +51,11 @@ def _parser():
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
                         "with them; 'auto' drops planes while the error grows by at most 1 %% "
                         "(default: no limit)")
+    p.add_argument("--render-budget", type=float, default=RENDER_BUDGET, metavar="B",
+                   help=f"render budget (pwt): bytes per texel and view the pwt BSDF may hold "
+                        f"to render the file (principal planes, every mip level; default "
+                        f"{RENDER_BUDGET:g}, PTM-RGB's file is 18); the encoder chooses the "
+                        f"smallest rank within 5 %% of the file's error that fits")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
@@ -81,7 +87,7 @@ def _pwt(btf, a, crit, progress) -> dict:
             fail(str(e))
     return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
                       bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
-                      **sizes)
+                      render_budget=a.render_budget, **sizes)
 
 
 def _pca(btf, a, crit, progress) -> dict:
@@ -107,6 +113,11 @@ def _summary(a, rep) -> str:
         line += "; subbands: " + ", ".join(f"{u[name]} {cls.count_label}"
                                            for name, cls in BASES.items())
         line += f", {u['pruned']} pruned"
+    r = rep.get("render") or {}
+    if r.get("store") == "principal":
+        line += (f"; render store {r['bytes']} bytes ({r['bytes_per_texel_view']:.2f} B per "
+                 f"texel and view, rank {r['rank']}, RMSE ~{r['estimated_rmse_ratio']:.3f} x "
+                 f"the file's{'' if r['within_tolerance'] else ', the most the render budget allows'})")
     if str(rep.get("sampling_table", "")).startswith("omitted"):
         line += f"; sampling table {rep['sampling_table']}"
     return line

@@ -49,12 +49,20 @@ def _main(argv):
     for k, v in sorted(s.get("meta", {}).items()):
         if isinstance(v, (str, int, float, bool)):
             print(f"meta.{k:<7} {v}")
+    rs = s.get("render_store")
+    if rs is not None and rs["store"] == "principal":
+        src = "the file's" if rs["rank_source"] == "file" else "the default; the file names none"
+        print(f"render      principal planes, rank {rs['rank']} ({src}): "
+              f"{rs['bytes']} bytes, {rs['bytes_per_texel_view']:.2f} B per texel and view "
+              f"({rs['mip_levels']} mip levels), {rs['over_file']:.2f} x the file")
+    elif rs is not None:
+        print("render      coefficient planes (half floats; this kind is not linear in them)")
     if s.get("subband_bases"):
         print(f"pwt         {s['wavelet']} depth {s['depth']}, max degree {s['max_degree']}, "
               f"up to {s.get('pca_max', 0)} principal light functions per view "
               f"(format version {s.get('format_version', 1)})")
         rp = s["render_planes"]
-        print(f"render      {rp['planes']} coefficient planes per view (per opponent channel: "
+        print(f"planes      {rp['planes']} coefficient planes per view (per opponent channel: "
               f"max degree {rp['max_degree']}, principal functions {rp['principal']})")
         print("light basis per view (subband x channel groups): polynomial / principal "
               "functions / pruned; functions stored")

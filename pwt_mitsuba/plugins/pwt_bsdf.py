@@ -37,6 +37,17 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
    - |float|
    - With ``sampling`` ``btf``: the fraction of samples drawn cosine-weighted, in
      (0, 1] (a defensive share that keeps every direction reachable). (Default: 0.1)
+ * - store
+   - |string|
+   - ``auto``, ``principal`` or ``coefficients``: what the plugin holds to render
+     (below).  ``auto``: ``principal`` for the kinds whose value is linear in
+     their planes (``pwt``, ``ptm-rgb``, ``pca``), ``coefficients`` for
+     ``ptm-lrgb``.  (Default: auto)
+ * - rank
+   - |int|
+   - ``store`` ``principal``: principal planes per view, 4, 8, 12 or 16; 0: the
+     rank ``pwt-encode`` chose for the file (its header's ``render`` field; 8
+     for files without one).  (Default: 0)
  * - mipmap
    - |bool|
    - Select a mip level from the ray footprint (``si.duv_dx``, ``si.duv_dy``)
@@ -55,14 +66,30 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
 
 At load the plugin decodes every view's coefficient planes -- for ``pwt``
 files the inverse wavelet transform is precomputed on the polynomial
-coefficients -- one view at a time (a first pass over the quantised bands finds
-the planes any view uses), and stores them, with a mip pyramid whose coarse levels are
-partial reconstructions of the wavelet tree, in one half-float texel store
-(:mod:`pwt_mitsuba.plugins.texelstore`: all planes of a texel side by side,
-two half floats per 32-bit word, read with packet gathers).  Planes that are
-zero in every view (basis functions the encoder pruned everywhere) are not
-stored; ``pwt-encode --max-planes`` bounds their number, which is what a
-lookup costs.  A lookup:
+coefficients -- a chunk of views at a time (a first pass over the quantised
+bands finds the planes any view uses), and keeps, with a mip pyramid whose coarse
+levels are partial reconstructions of the wavelet tree:
+
+* ``store`` ``principal`` (the default): per view, the ``rank`` principal planes
+  of the view's values at the measured lights -- the best rank-``k`` factorisation
+  ``U P`` of those values, solved from the planes' Gram matrix
+  (:mod:`pwt_mitsuba.principal`) -- as 8-bit planes, all planes of a texel in
+  ``k / 4`` 32-bit words (:mod:`pwt_mitsuba.plugins.bytestore`), and per view and
+  measured light a half-float row of ``3 (k + 1)`` values (``U`` scaled by each
+  plane's range, and a bias).  ``k`` bytes per texel and mip texel instead of two
+  per coefficient plane: a 400 x 400 x 151 x 151 file at rank 8 holds 10.7 B per
+  texel and view, below PTM-RGB's 18 (``pwt-encode --render-budget``; ``pwt-info``
+  shows it).  The light dependence is then the measured lights' table rows blended
+  barycentrically, as the ``btf`` ground truth blends its measured images;
+* ``store`` ``coefficients``: every coefficient plane any view uses, as half
+  floats (:mod:`pwt_mitsuba.plugins.texelstore`: all planes of a texel side by
+  side, two per 32-bit word, read with packet gathers), with the kind's light
+  basis evaluated per lookup (the polynomials at the light direction): the file's
+  exact values between the measured lights too, at 2 bytes per plane (up to ~200
+  B per texel and view); ``pwt-encode --max-planes`` bounds the planes, which is
+  what a lookup costs.
+
+A lookup:
 
 * the view direction ``si.wi`` goes through a precomputed paraboloid map of
   the Delaunay triangulation of the measured views to 3 views and their
@@ -74,8 +101,10 @@ lookup costs.  A lookup:
   lights (one triangle lookup per lane, shared by the 3 views); lights beyond
   the measured range are clamped onto it and scaled by the cosine ratio, so
   values stay finite, non-negative and continuous down to the horizon;
-* per view, the 4 texels of a bilinear (periodic) footprint are read, each
-  texel's planes dotted with the light basis as they arrive, at the mip level
+* (``principal``) per view, the table rows of the 3 light corners are blended and
+  the 4 texels of a bilinear (periodic) footprint's planes are blended, then
+  dotted; (``coefficients``) per view, the 4 texels of the footprint are read,
+  each texel's planes dotted with the light basis as they arrive; at the mip level
   nearest to log2(footprint in texels) + ``mip_bias``.  Mitsuba
   3.9's ``path`` integrator passes no uv footprint to BSDFs, so there the
   level is ``mip_bias`` alone (0: full resolution).
@@ -83,7 +112,8 @@ lookup costs.  A lookup:
 ``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
 Salvi and Fajardo 2024) replaces each blend by one corner chosen with its
 weight: one view by its barycentric weight, one texel by its bilinear weights
-and, for tabulated light functions, one light by its barycentric weight, so a
+and, for tabulated light functions and the principal table, one light by its
+barycentric weight, so a
 lookup reads 1 texel record instead of 12 (and 1 row of tabulated functions
 instead of 9).  The value is linear in the planes and in the tabulated
 functions, so the expectation over the choices is the bilinear value; for
