@@ -322,3 +322,31 @@ def test_plan_render_refuses_a_bad_budget(files):
     for bad in (0.0, -1.0, float("nan"), "16"):
         with pytest.raises(BTFError, match="render budget must be a positive number"):
             plan_render(f.header, [], 1.0, budget=bad, path="x.pwt")
+
+
+def test_cli_reports_the_render_store(files, tmp_path, capsys):
+    """``pwt-encode`` prints the render store's bytes and rank, takes ``--render-budget``
+    (refused in one line below the smallest store); ``pwt-info`` shows the store."""
+    from conftest import cli
+    from pwt_mitsuba.formats import write_btf
+    src = tmp_path / "g.rbtf"
+    write_btf(files["glossy_btf"], str(src))
+    out = tmp_path / "g.pwt"
+    from encoder.cli import encode, info
+    assert encode.main([str(src), "-o", str(out), "--ratio", "0.5", "--quiet"]) == 0
+    line = capsys.readouterr().out
+    assert "render store" in line and "B per texel and view, rank" in line
+    rc, err = cli("encode", [str(src), "-o", str(tmp_path / "x.pwt"), "--quiet",
+                             "--render-budget", "1"], capsys)
+    assert rc == 2 and "render budget of 1 B per texel and view is below" in err
+    assert not (tmp_path / "x.pwt").exists()
+    with pytest.raises(SystemExit) as e:
+        info.main([str(out), "--no-range"])
+    assert e.value.code == 0 and "principal planes, rank" in capsys.readouterr().out
+    from encoder.info import describe
+    rs = describe(str(out), with_range=False)["render_store"]
+    f = open_pwt(str(out))
+    assert rs["store"] == "principal" and rs["rank"] == f.render_rank
+    assert rs["rank_source"] == "file"
+    assert rs["bytes"] == PR.store_bytes(f.render_rank, f.n_views, f.n_lights, f.height,
+                                         f.width, rs["mip_levels"])
