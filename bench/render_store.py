@@ -246,6 +246,10 @@ def one(path, a):
             "pwt principal, sampling cosine": {"type": "pwt", "filename": pwt,
                                                "sampling": "cosine"},
         }
+        if a.filter_type:
+            for v in specs.values():
+                if v["type"] != "diffuse":
+                    v["filter_type"] = a.filter_type
         specs = {k: (mi.load_dict(v) if v["type"] != "diffuse" else v) for k, v in specs.items()}
         log(f"{name}: all-BTF scene, {a.width} x {a.height}, {a.spp} spp, {a.rounds} rounds")
         ratios, times = render_times(mi, specs, tex_path, None, a)
@@ -324,6 +328,8 @@ def main(argv=None):
     p.add_argument("--no-render", action="store_true")
     p.add_argument("--no-load", action="store_true")
     p.add_argument("--read", action="store_true")
+    p.add_argument("--filter-type", default=None,
+                   help="the render's filter_type (default: the BSDFs' default)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--append", action="store_true", help="add to the rows already in --out")
     p.add_argument("--out", default=os.path.join(HERE, "results", "render_store.json"))

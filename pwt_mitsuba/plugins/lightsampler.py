@@ -8,6 +8,7 @@ must be called after ``mi.set_variant``.
 
 from __future__ import annotations
 
+import math
 from array import array
 
 import drjit as dr
@@ -15,7 +16,7 @@ import mitsuba as mi
 
 from .. import compute as C
 from .choice import choose
-from .gather import gather_f, jit
+from .gather import gather_f, gather_u, jit
 
 __all__ = ["LightSampler"]
 
@@ -32,12 +33,16 @@ class LightSampler:
         p(wo) = cos(theta_o) / pi (c + (1 - c) sum_k a_k q_{v_k}(wo)),
 
     ``c`` = ``sampling_cosine``: ``sample1 < c`` draws the cosine-weighted
-    direction; otherwise ``sample1`` rescaled picks a view by its weight, and
-    ``sample2`` picks that view's row (t) and cell (s) by binary searches of the
-    cumulative tables (``log2(res)`` steps each) and a uniform point in the cell.
-    :meth:`pdf` is that mixture's exact density (three table reads).  Both BSDFs
-    build it from the same table with this code, so for the same lookup they
-    sample the same directions.
+    direction; otherwise ``sample1`` rescaled picks a view by its weight and
+    ``sample2.x`` that view's cell from its *alias table* (Walker / Vose: one cell
+    index and one probability-alias pair read, whatever the grid's size), whose
+    left-over fraction and ``sample2.y`` place the point uniformly in the cell.
+    :meth:`pdf` is that mixture's exact density (three table reads).  With
+    ``filter_type`` ``stochastic`` the BSDFs pass one view corner ``((v, v, v),
+    (1, 0, 0))``, the view the value reads (its choice depends on the lookup's site
+    only, so ``sample`` and ``pdf`` of one path vertex agree): the density is then
+    that view's, one table read.  Both BSDFs build the sampler from the same table
+    with this code, so for the same lookup they sample the same directions.
     """
 
     def __init__(self, table, light_map, cosine_included: bool, cosine_fraction: float):
@@ -46,11 +51,15 @@ class LightSampler:
         if self.res & (self.res - 1):
             raise ValueError(f"the sampling grid's side {self.res} must be a power of 2")
         self.steps = [1 << k for k in range(self.res.bit_length() - 2, -1, -1)]
+        prob, alias = alias_tables(C.to_numpy(d["pdf"]).tolist(), self.res * self.res)
         # the compute backend's arrays become the variant's (for scalar variants compact
-        # host arrays of float32, indexed like the lists gather_f reads)
-        self.pdf_t, self.rows, self.cols = (
-            mi.Float(C.to_numpy(d[k])) if jit() else array("f", C.to_numpy(d[k]).tobytes())
-            for k in ("pdf", "rows", "cols"))
+        # host arrays, indexed like the lists gather_f reads)
+        if jit():
+            self.pdf_t = mi.Float(C.to_numpy(d["pdf"]))
+            self.prob, self.alias = mi.Float(prob), mi.UInt32(alias)
+        else:
+            self.pdf_t = array("f", C.to_numpy(d["pdf"]).tobytes())
+            self.prob, self.alias = array("f", prob), array("I", alias)
         self.c = float(cosine_fraction)
 
     def _cell(self, st):
@@ -61,27 +70,18 @@ class LightSampler:
 
     def pdf(self, views, wo, active=True):
         """Density of :meth:`sample` at local ``wo`` (upper hemisphere) for view corners
-        ``views`` = ``((i0, i1, i2), (a0, a1, a2))``."""
+        ``views`` = ``((i0, i1, i2), (a0, a1, a2))`` (a single view: ``a1 = a2 = 0``
+        given as Python zeros reads one table entry)."""
         (v0, v1, v2), (a0, a1, a2) = views
         cell = self._cell(mi.warp.cosine_hemisphere_to_square(wo))
         g = self.res * self.res
-        mix = (a0 * gather_f(self.pdf_t, v0 * g + cell) + a1 * gather_f(self.pdf_t, v1 * g + cell)
-               + a2 * gather_f(self.pdf_t, v2 * g + cell))
+        mix = a0 * gather_f(self.pdf_t, v0 * g + cell)
+        if not (isinstance(a1, (int, float)) and a1 == 0 and isinstance(a2, (int, float))
+                and a2 == 0):
+            mix = mix + a1 * gather_f(self.pdf_t, v1 * g + cell) + \
+                a2 * gather_f(self.pdf_t, v2 * g + cell)
         cos = dr.maximum(wo.z, 0.0) * dr.inv_pi
         return dr.select(active & (wo.z > 0), cos * (self.c + (1.0 - self.c) * mix), 0.0)
-
-    def _search(self, table, base, u):
-        """Index ``k`` in ``[0, res)`` with ``table[base + k - 1] <= u < table[base + k]``
-        (a cumulative distribution ending at 1), and ``u`` rescaled into that entry."""
-        lo = mi.UInt32(0) if jit() else 0
-        for step in self.steps:
-            below = gather_f(table, base + lo + (step - 1)) <= u
-            lo = dr.select(below, lo + step, lo)
-        k = dr.minimum(lo, self.res - 1)
-        hi = gather_f(table, base + k)
-        prev = dr.select(k > 0, gather_f(table, base + dr.maximum(k, 1) - 1), 0.0)
-        f = dr.clip((u - prev) / dr.maximum(hi - prev, 1e-30), 0.0, 0.99999994)
-        return k, f
 
     def sample(self, views, sample1, sample2, active=True):
         """A local direction in the upper hemisphere and its density :meth:`pdf`."""
@@ -90,8 +90,49 @@ class LightSampler:
         s = dr.clip((sample1 - self.c) / (1.0 - self.c), 0.0, 1.0) if self.c < 1.0 else sample1
         view = choose((v0, v1, v2), (a0, a1, a2), s)
         r = self.res
-        j, fy = self._search(self.rows, view * r, sample2.y)
-        i, fx = self._search(self.cols, (view * r + j) * r, sample2.x)
-        st = mi.Point2f((mi.Float(i) + fx) * (1.0 / r), (mi.Float(j) + fy) * (1.0 / r))
+        g = r * r
+        # the alias table: a cell index and its fraction, then the cell or its alias
+        x = sample2.x * g
+        k = dr.clip(dr.floor(x), 0, g - 1)
+        f = x - k
+        k = mi.UInt32(k) if jit() else int(k)
+        p = gather_f(self.prob, view * g + k)
+        take = f < p
+        cell = dr.select(take, k, gather_u(self.alias, view * g + k))
+        f = dr.select(take, f / dr.maximum(p, 1e-30), (f - p) / dr.maximum(1.0 - p, 1e-30))
+        f = dr.clip(f, 0.0, 0.99999994)
+        i = cell % r
+        j = cell // r
+        st = mi.Point2f((mi.Float(i) + f) * (1.0 / r), (mi.Float(j) + sample2.y) * (1.0 / r))
         wo = mi.warp.square_to_cosine_hemisphere(dr.select(use_cos, sample2, st))
         return wo, self.pdf(views, wo, active)
+
+
+def alias_tables(pdf, n: int) -> tuple:
+    """Walker's alias tables (Vose's construction) of every block of ``n`` cells of the
+    flat density list ``pdf`` (one block per view, mean 1): ``(prob, alias)`` flat lists,
+    so that cell ``k`` taken with probability ``prob[k]``, else ``alias[k]``, after a
+    uniform cell index, draws cell ``m`` with probability ``pdf[m] / n``.
+
+    >>> prob, alias = alias_tables([2.0, 1.0, 1.0, 0.0], 4)
+    >>> got = [0.0] * 4
+    >>> for k in range(4):
+    ...     got[k] += prob[k] / 4
+    ...     got[alias[k]] += (1 - prob[k]) / 4
+    >>> got
+    [0.5, 0.25, 0.25, 0.0]
+    """
+    prob, alias = [0.0] * len(pdf), [i % n for i in range(len(pdf))]
+    for b in range(0, len(pdf), n):
+        tot = math.fsum(pdf[b:b + n])
+        scaled = [x * n / tot if tot > 0 else 1.0 for x in pdf[b:b + n]]
+        small = [i for i, x in enumerate(scaled) if x < 1.0]
+        large = [i for i, x in enumerate(scaled) if x >= 1.0]
+        while small and large:
+            lo, hi = small.pop(), large.pop()
+            prob[b + lo], alias[b + lo] = scaled[lo], hi
+            scaled[hi] = (scaled[hi] + scaled[lo]) - 1.0
+            (small if scaled[hi] < 1.0 else large).append(hi)
+        for i in large + small:                  # what is left is 1 up to rounding
+            prob[b + i], alias[b + i] = 1.0, i
+    return prob, alias
