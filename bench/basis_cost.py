@@ -70,9 +70,11 @@ def main(argv=None):
         for s in a.scenes:
             runs = {"gt": ("btf", ref)}
             runs.update({n: ("pwt", pth) for n, pth in paths.items()})
+            # cosine and bilinear: as the README's table was measured
             scenes = {n: load_scene(os.path.join(ROOT, "scenes", f"{s}.xml"),
-                                    {"btf": pth, "bsdf_type": t, "sampling": "cosine"})
-                      for n, (t, pth) in runs.items()}       # cosine: as the README's table
+                                    {"btf": pth, "bsdf_type": t, "sampling": "cosine",
+                                     "filter_type": "bilinear"})
+                      for n, (t, pth) in runs.items()}
             imgs = {n: render(sc, a.spp, 0)[0] for n, sc in scenes.items()}   # warm-up
             times = {n: [] for n in scenes}
             for _ in range(a.rounds):

@@ -88,8 +88,10 @@ def main(argv=None):
             rep = compare(btf_path, os.path.join(ROOT, "scenes", f"{s}.xml"), out,
                           pwt_files=[("pwt-auto", pwt["auto"]), ("pwt-poly", pwt["poly"])],
                           ptm_file=ptm, spp=a.spp,
+                          # sampling and filter_type pinned as the README's table was
+                          # measured (the plugins' defaults: btf, stochastic)
                           params={"width": a.width, "height": a.height,
-                                  "sampling": "cosine"},       # as the README's table
+                                  "sampling": "cosine", "filter_type": "bilinear"},
                           quiet=True)
             keep = os.path.join(a.out, "compare", name)
             os.makedirs(keep, exist_ok=True)

@@ -76,8 +76,10 @@ def main(argv=None):
             rep = compare(btf_path, os.path.join(ROOT, "scenes", f"{s}.xml"), out,
                           pwt_files=[("pwt-auto", full), ("pwt-capped", capped)],
                           ptm_file=ptm, spp=a.spp,
+                          # sampling and filter_type pinned as the README's table was
+                          # measured (the plugins' defaults: btf, stochastic)
                           params={"width": a.width, "height": a.height,
-                                  "sampling": "cosine"},       # as the README's table
+                                  "sampling": "cosine", "filter_type": "bilinear"},
                           quiet=True)
             M = rep["methods"]
             keys = ("bytes", "btf_rmse", "image_rmse", "flip", "render_time_vs_gt")

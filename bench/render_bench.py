@@ -20,15 +20,18 @@ with four materials, same spp and seed:
 * ``ptm``: the PTM-RGB file rendered by the ``pwt`` plugin.
 
 ``--pair`` (with ``--btf`` and ``--pwt``) renders just that pair -- ``diffuse+bitmap``,
-``btf`` on the given BTF (DFMF/FMF files render from their factors) and ``pwt`` on the
-given file, nothing encoded or evaluated -- in two scenes: the preview (only the
+``btf`` on the given BTF (``store`` auto: DFMF/FMF files render from their factors
+unless the raw store fits ``store_budget``, 2 GiB; the JSON's ``btf_store`` says
+which) and ``pwt`` on the given file, nothing encoded or evaluated -- in two
+scenes: the preview (only the
 sphere carries the material) and ``scenes/all_btf.xml``'s (sphere and floor both
 carry it, constant sky), at ``--width`` x ``--height``; each BSDF is loaded once
 (its load seconds are reported) and shared by both scenes.  For captures too big
 to encode here (e.g. 400 x 400 x 151 x 151: ``bench/results/render-400``).
 
 ``--filter-type`` sets the ``btf`` and ``pwt`` materials' ``filter_type`` (default
-``bilinear``; ``bench/filtering.py`` compares both modes, with equal-time errors);
+``bilinear``, as the README's rows were measured, although the plugins' default is
+``stochastic``; ``bench/filtering.py`` compares both modes, with equal-time errors);
 ``--sampling`` their ``sampling`` (default ``cosine``, as the README's rows were
 measured, although the plugins' default is ``btf``; ``bench/sampling.py`` compares both).
 
@@ -154,6 +157,7 @@ def pair_bench(a):
     vs_btf = {sn: {k: med[(sn, k)] / med[(sn, "btf")] for k in specs} for sn in makers}
     res = {"variant": variant, "spp": a.spp, "rounds": a.rounds, "film": [a.width, a.height],
            "filter_type": a.filter_type, "sampling": a.sampling,
+           "btf_store": bsdfs["btf"].store_kind,
            "btf": os.path.basename(a.btf), "pwt": os.path.basename(a.pwt),
            "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
            "n_lights": ref.n_lights, "load_average_1min": os.getloadavg()[0],
@@ -242,8 +246,9 @@ def _arguments(argv):
     p.add_argument("--width", type=int, default=320, help="film width (--pair)")
     p.add_argument("--height", type=int, default=240, help="film height (--pair)")
     p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default="bilinear",
-                   help="filter_type of the btf and pwt materials (bench/filtering.py "
-                        "compares both)")
+                   help="filter_type of the btf and pwt materials (default bilinear, as the "
+                        "README's rows were measured; the plugins' default is stochastic; "
+                        "bench/filtering.py compares both)")
     p.add_argument("--sampling", choices=("cosine", "btf"), default="cosine",
                    help="sampling of the btf and pwt materials (bench/sampling.py compares "
                         "both)")

@@ -91,9 +91,12 @@ def _mse(a, b):
 def _scene(scene, bsdf, material_file, mode, a):
     from encoder.render import load_scene
     path, extra = scene
+    # filter_type pinned to bilinear, as the README's numbers were measured (the noise
+    # compared is the sampling's; bench/filtering.py compares the filter types)
     return load_scene(os.path.join(ROOT, "scenes", path),
                       dict({"btf": material_file, "bsdf_type": bsdf, "sampling": mode,
-                            "width": a.width, "height": a.height, "spp": a.spp}, **extra),
+                            "filter_type": "bilinear", "width": a.width,
+                            "height": a.height, "spp": a.spp}, **extra),
                       a.variant)
 
 

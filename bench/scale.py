@@ -67,7 +67,10 @@ elif stage in ("btf", "pwt"):
     ensure_variant(args["variant"])
     import pwt_mitsuba
     pwt_mitsuba.register()
-    bsdf = mi.load_dict({"type": stage, "filename": args[stage]})
+    spec = {"type": stage, "filename": args[stage]}
+    if stage == "btf":      # the factor store, as measured (auto takes raw below 2 GiB)
+        spec["store"] = "factors"
+    bsdf = mi.load_dict(spec)
     out["texture_bytes"] = bsdf.texture_bytes()
 elif stage == "render":
     import mitsuba as mi
@@ -87,11 +90,12 @@ elif stage == "render":
     specs = {"diffuse+bitmap": {"type": "diffuse", "reflectance": {
                  "type": "bitmap", "filename": args["albedo"],
                  "to_uv": mi.ScalarTransform4f().scale([su, sv, 1])}},
-             # sampling pinned to cosine, as the README's rows were measured
+             # sampling, filter_type and the factor store pinned, as the README's rows
+             # were measured (the plugins' defaults: btf, stochastic, auto)
              "btf": {"type": "btf", "filename": args["btf"], "uv_scale": f"{su}, {sv}",
-                     "sampling": "cosine"},
+                     "sampling": "cosine", "filter_type": "bilinear", "store": "factors"},
              "pwt": {"type": "pwt", "filename": args["pwt"], "uv_scale": f"{su}, {sv}",
-                     "sampling": "cosine"}}
+                     "sampling": "cosine", "filter_type": "bilinear"}}
     # one BSDF object per material, shared by the sphere and the floor (as the XML's <ref>)
     scenes = {k: mi.load_dict(scene_all_dict(mi, mi.load_dict(spec), args["width"],
                                              args["height"], args["spp"]))

@@ -4,10 +4,14 @@
 PTM-RGB, and the DFMF row: the input written as a UBO2014 DFMF --
 :func:`pwt_mitsuba.formats.ubo2014.write_dfmf`, float16, YUV -- with the largest
 K whose file is not larger than the (first) PWT file, :func:`encoder.rd.dfmf_components`),
-renders the scene with the ``btf`` BSDF (ground truth, and the DFMF through
-its factor store) and with the ``pwt`` BSDF for every compressed file -- same
-sampler, seed and spp, so the renders trace the same paths and their
-difference is the compression error -- and writes, into the report folder:
+renders the scene with the ``btf`` BSDF (ground truth, and the DFMF row;
+``store`` auto: a UBO2014 file decoded into the raw store when that fits
+``store_budget``, from its factors otherwise, so the ground truth is not what
+slows the comparison; ``report.json`` names the store of each) and with the
+``pwt`` BSDF for every compressed file -- same sampler, seed and spp, so the
+renders trace the same paths and their difference is the compression error
+(also with the scenes' default ``filter_type`` stochastic: every BSDF makes the
+same choices for the same lookup) -- and writes, into the report folder:
 
 * ``<method>.exr`` / ``<method>.png`` renders, ``<method>-error.png`` (absolute
   error, false colour, common scale) and ``<method>-flip.png`` (FLIP map);
@@ -37,6 +41,7 @@ from pwt_mitsuba import compute as C
 from pwt_mitsuba.atomic import atomic_output, check_output_path, protect_input
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
+from pwt_mitsuba.plugins.options import DEFAULT_FILTER_TYPE
 
 from . import metrics
 from .figure import Canvas
@@ -236,6 +241,9 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         images[name] = img
         save_image(img, os.path.join(out_dir, f"{name}.exr"))
         entry = {"file": path, "bsdf": bsdf_type, "render_seconds": secs}
+        if bsdf_type == "btf":                        # which store auto took (raw / factors)
+            entry["store"] = next((sh.bsdf().store_kind for sh in sc.shapes()
+                                   if hasattr(sh.bsdf(), "store_kind")), None)
         if bsdf_type == "pwt":
             from pwt_mitsuba.pwtfile import open_pwt
             with open_pwt(path) as f:
@@ -293,7 +301,7 @@ def _compare(btf_path, scene, out_dir, pwt_files, ptm_file, spp, seed, variant, 
         "variant": _variant(), "width": gt.shape[1], "height": gt.shape[0],
         "btf_size": [ref.width, ref.height], "n_views": ref.n_views, "n_lights": ref.n_lights,
         "ptm_rgb_bytes": ptm_bytes, "methods": info, "notes": notes,
-        "filter_type": base.get("filter_type", "bilinear"),
+        "filter_type": base.get("filter_type", DEFAULT_FILTER_TYPE),   # scenes/' default
         "sampling": base.get("sampling", "btf"),
         "seconds_total": time.perf_counter() - t_all,
     }

@@ -1,6 +1,6 @@
 <!-- Every surface carries the material: a BTF-covered sphere on a BTF-covered floor,
      constant sky + sun (the preview scene's camera and sun).
-     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance), filter_type (bilinear | stochastic), sampling (btf | cosine). -->
+     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance), filter_type (stochastic | bilinear), sampling (btf | cosine). -->
 <scene version="3.0.0">
     <default name="btf" value="material.rbtf"/>
     <default name="bsdf_type" value="btf"/>
@@ -9,7 +9,7 @@
     <default name="width" value="320"/>
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
-    <default name="filter_type" value="bilinear"/>
+    <default name="filter_type" value="stochastic"/>
     <default name="sampling" value="btf"/>
 
     <integrator type="path">

@@ -8,7 +8,7 @@
     <default name="width" value="320"/>
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
-    <default name="filter_type" value="bilinear"/>
+    <default name="filter_type" value="stochastic"/>
     <default name="sampling" value="btf"/>
 
     <integrator type="path">

@@ -1,5 +1,5 @@
 <!-- Material preview: a BTF-covered sphere on a grey ground plane, sky + sun.
-     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance), filter_type (bilinear | stochastic), sampling (btf | cosine). -->
+     Parameters: btf (file), bsdf_type (btf | pwt), uv_scale, spp, width, height, sun (sun irradiance), filter_type (stochastic | bilinear), sampling (btf | cosine). -->
 <scene version="3.0.0">
     <default name="btf" value="material.rbtf"/>
     <default name="bsdf_type" value="btf"/>
@@ -8,7 +8,7 @@
     <default name="width" value="320"/>
     <default name="height" value="240"/>
     <default name="sun" value="2.5"/>
-    <default name="filter_type" value="bilinear"/>
+    <default name="filter_type" value="stochastic"/>
     <default name="sampling" value="btf"/>
 
     <integrator type="path">

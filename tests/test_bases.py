@@ -224,7 +224,8 @@ def test_plugin_matches_decoder_with_tabulated_bases(variant, mixed_file):
     import mitsuba as mi
     path, b = mixed_file
     dec = open_pwt(path)
-    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    # bilinear: the exact value the decoder's is compared with
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
     vd = b.view_dirs.xyz()
     # measured lights, and unmeasured ones (barycentric interpolation of the tables)
     probe = Directions((12.0, 33.0, 51.0, 68.0), (40.0, 170.0, 250.0, 330.0))
@@ -253,7 +254,8 @@ def test_plugin_tabulated_bases_are_continuous_across_edges(mixed_file):
     import pwt_mitsuba
     pwt_mitsuba.register()
     path, b = mixed_file
-    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    # bilinear: continuity is a property of the blended value (stochastic estimates jump)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     n = 4000
     for theta in (25.0, 47.0, 62.0):

@@ -24,7 +24,8 @@ def btf_file(tmp_path_factory):
 
 def test_reproduces_stored_samples(variant, btf_file):
     path, b = btf_file
-    bsdf = mi.load_dict({"type": "btf", "filename": path})
+    # bilinear: the stored value itself (stochastic: an unbiased estimate of it)
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     d = b.view_dirs.xyz()
     rng = random.Random(3)
@@ -40,7 +41,8 @@ def test_reproduces_stored_samples(variant, btf_file):
 
 def test_interpolates_between_texels_and_tiles(variant, btf_file):
     path, b = btf_file
-    bsdf = mi.load_dict({"type": "btf", "filename": path, "uv_scale": "2"})
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "uv_scale": "2",
+                         "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     d = b.view_dirs.xyz()
     ref = b.view(0).array
@@ -57,7 +59,9 @@ def test_interpolates_between_texels_and_tiles(variant, btf_file):
 
 def test_finite_nonnegative_everywhere(variant, btf_file):
     path, _ = btf_file
-    bsdf = mi.load_dict({"type": "btf", "filename": path, "two_sided": True})
+    # bilinear here; stochastic estimates: tests/test_choice.py
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "two_sided": True,
+                         "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     rng = random.Random(7)
     n = 64 if variant == "scalar_rgb" else 1
@@ -82,7 +86,7 @@ def test_finite_nonnegative_everywhere(variant, btf_file):
             for c in range(3):
                 assert dr.all(dr.isfinite(val[c]) & (val[c] >= 0))
             # below the horizon on the view side of a one-sided copy: zero
-            one = mi.load_dict({"type": "btf", "filename": path})
+            one = mi.load_dict({"type": "btf", "filename": path, "filter_type": "bilinear"})
             wo_below = mi.Vector3f(wo.x, wo.y, -dr.abs(wo.z))
             si.wi = mi.Vector3f(si.wi.x, si.wi.y, dr.abs(si.wi.z))
             assert dr.all(one.eval(ctx, si, wo_below)[0] == 0)
@@ -91,7 +95,8 @@ def test_finite_nonnegative_everywhere(variant, btf_file):
 def test_continuous_towards_horizon(variant, btf_file):
     # beyond the measured range (75 deg rings... here 60 deg) the value falls smoothly to 0
     path, _ = btf_file
-    bsdf = mi.load_dict({"type": "btf", "filename": path})
+    # bilinear: continuity is a property of the blended value (stochastic estimates jump)
+    bsdf = mi.load_dict({"type": "btf", "filename": path, "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     prev = None
     for k in range(60, 91):
@@ -180,7 +185,8 @@ def _sphere_scene(path, store):
                             "rfilter": {"type": "box"}},
                    "sampler": {"type": "independent", "sample_count": 4}},
         "sphere": {"type": "sphere",
-                   "bsdf": {"type": "btf", "filename": path, "store": store, "uv_scale": "3"}},
+                   "bsdf": {"type": "btf", "filename": path, "store": store, "uv_scale": "3",
+                            "filter_type": "bilinear"}},
         "sun": {"type": "directional", "direction": [-0.4, 0.5, -0.75],
                 "irradiance": {"type": "rgb", "value": [3.0, 3.0, 3.0]}},
         "sky": {"type": "constant", "radiance": {"type": "rgb", "value": [0.3, 0.35, 0.4]}},
@@ -213,11 +219,12 @@ def test_render_factors_equals_raw(variant, tmp_path):
 # -- the BSDFContext ----------------------------------------------------------------
 @pytest.mark.parametrize("store", ["raw", "factors"])
 def test_context_without_diffuse_gives_zero(variant, btf_file, tmp_path, store):
-    spec = {"type": "btf", "filename": btf_file[0], "sampling": "cosine"}
+    spec = {"type": "btf", "filename": btf_file[0], "sampling": "cosine",
+            "filter_type": "bilinear"}
     if store == "factors":                          # and the other options' other values
         from pwt_mitsuba.formats.ubo2014 import write_dfmf
         spec = {"type": "btf", "filename": str(tmp_path / "small.btf"), "sampling": "btf",
-                "filter_type": "stochastic", "two_sided": True}
+                "filter_type": "stochastic", "two_sided": True, "store": "factors"}
         write_dfmf(make_btf(width=6, height=4), spec["filename"], components=4,
                    color_model=1, progress=False)
     check_context(spec)

@@ -301,8 +301,18 @@ def test_btf_and_pwt_make_the_same_choices(files):
 
 
 def test_filter_type_parameter(variant, files):
+    """The default is stochastic in both BSDFs and in every scene of ``scenes/``;
+    ``bilinear`` is asked for by name."""
+    import glob
+    import os
+    import xml.etree.ElementTree as ET
+    from conftest import ROOT
+    from pwt_mitsuba.plugins.options import DEFAULT_FILTER_TYPE, FILTER_TYPES
+    assert DEFAULT_FILTER_TYPE == "stochastic" and FILTER_TYPES == ("bilinear", "stochastic")
     for t, name in (("btf", "raw"), ("pwt", "pwt")):
         b = mi.load_dict({"type": t, "filename": files[name]})
+        assert b.filter_type == "stochastic" and "filter_type = stochastic" in str(b)
+        b = mi.load_dict({"type": t, "filename": files[name], "filter_type": "Bilinear"})
         assert b.filter_type == "bilinear" and "filter_type = bilinear" in str(b)
         b = mi.load_dict({"type": t, "filename": files[name], "filter_type": "Stochastic"})
         assert b.filter_type == "stochastic"
@@ -312,6 +322,11 @@ def test_filter_type_parameter(variant, files):
     from pwt_mitsuba.plugins.options import filter_type
     with pytest.raises(BTFError, match="x.pwt"):
         filter_type({"filter_type": "box"}, "pwt", "x.pwt")
+    scenes = sorted(glob.glob(os.path.join(ROOT, "scenes", "*.xml")))
+    assert len(scenes) >= 4
+    for sc in scenes:
+        defaults = {e.get("name"): e.get("value") for e in ET.parse(sc).getroot().iter("default")}
+        assert defaults.get("filter_type") == DEFAULT_FILTER_TYPE, sc
 
 
 def test_stochastic_values_are_finite_and_nonnegative(variant, files):

@@ -62,6 +62,8 @@ def test_compare_end_to_end(tiny, tmp_path):
     js = json.loads((out / "report.json").read_text())
     m = js["methods"]
     assert set(m) == {"gt", "pwt", "ptm"}
+    # the scenes' default filter_type: stochastic, the ground truth making the files' choices
+    assert js["filter_type"] == "stochastic"
     gt, pwt, ptm = m["gt"], m["pwt"], m["ptm"]
     # the ground truth against itself scores zero error
     assert gt["image_rmse"] == 0.0 and gt["flip"] == 0.0 and abs(gt["ssim"] - 1.0) < 1e-6
@@ -134,6 +136,8 @@ def test_dfmf_row_fits_the_pwt_bytes(glossy, glossy_report):
     k = d["components"][0]
     assert d["components"] == [k, k, k] and d["source"] == "written" and k == 3
     assert d["label"] == f"DFMF K={k}" and d["kind"] == "dfmf" and d["bsdf"] == "btf"
+    # store auto: this small DFMF fits the default store_budget, so it renders decoded
+    assert d["store"] == "raw" and m["gt"]["store"] == "raw" and "store" not in pwt
     size = lambda n: dfmf_bytes(5, 9, 32, 32, n)  # noqa: E731
     # the written file's bytes: exactly the formula, not above the PWT, and K maximal
     assert d["file"] == str(out / "dfmf.btf")

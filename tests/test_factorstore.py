@@ -102,9 +102,11 @@ def _lanes(n, seed):
 
 
 def _eval_both(variant, path, n=4096, seed=0):
-    """(factors, raw) values as float64 arrays [n, 3]."""
-    fac = mi.load_dict({"type": "btf", "filename": path})
-    raw = mi.load_dict({"type": "btf", "filename": path, "store": "raw"})
+    """(factors, raw) values as float64 arrays [n, 3] (bilinear: exact values)."""
+    fac = mi.load_dict({"type": "btf", "filename": path, "store": "factors",
+                        "filter_type": "bilinear"})
+    raw = mi.load_dict({"type": "btf", "filename": path, "store": "raw",
+                        "filter_type": "bilinear"})
     assert "store = factors" in fac.to_string() and "store = raw" in raw.to_string()
     ctx = mi.BSDFContext()
     if variant == "scalar_rgb":
@@ -138,7 +140,7 @@ def test_factors_agree_with_raw_store(variant, files, name):
     assert rel.max() < 1e-3, (name, rel.max())
     assert np.median(rel) < 2e-4
     if name == "dfmf-yuv-k532":
-        fac = mi.load_dict({"type": "btf", "filename": files[name]})
+        fac = mi.load_dict({"type": "btf", "filename": files[name], "store": "factors"})
         assert "K = 5+3+2" in fac.to_string()
 
 
@@ -200,7 +202,7 @@ def test_bilinear_footprint_shared(variant):
 
 def test_store_parameter(variant, files):
     from pwt_mitsuba.plugins.factorstore import FactorStore
-    f = mi.load_dict({"type": "btf", "filename": files["dfmf-yuv"]})
+    f = mi.load_dict({"type": "btf", "filename": files["dfmf-yuv"], "store": "factors"})
     raw = mi.load_dict({"type": "btf", "filename": files["dfmf-yuv"], "store": "raw"})
     r = mi.load_dict({"type": "btf", "filename": files["rbtf"]})
     assert "store = factors (FactorStore[DFMF YUV, K = 6+6+6" in f.to_string()
@@ -220,6 +222,8 @@ def test_factor_store_larger_than_memory_is_refused(variant, files, monkeypatch)
     from pwt_mitsuba import limits
     monkeypatch.setattr(limits, "available_bytes", lambda: 4096)
     path = files["dfmf-rgb"]
+    # auto: the raw store fits store_budget but not the memory, so auto never takes it
+    # and the refusal is the factor store's
     with pytest.raises(Exception, match=r"dfmf-rgb\.btf: the factor store \(K = 6\+6\+6, "
                                         r"9 views x 9 lights.* needs .*4096 bytes\) of memory "
                                         r"is available; write fewer components with "
@@ -228,3 +232,91 @@ def test_factor_store_larger_than_memory_is_refused(variant, files, monkeypatch)
     # a forced raw store of a factorised file: the remedy is the factor store
     with pytest.raises(Exception, match=r"raw texel store .* leave store at \"auto\""):
         mi.load_dict({"type": "btf", "filename": path, "store": "raw"})
+
+
+# -- store "auto": raw within store_budget, the factors beyond it ---------------------------
+def _raw_bytes(n_views, n_lights, w, h):
+    """The raw store's bytes as the BSDF's memory check counts them: 4 halves per texel
+    of every (view, light) image, and one view's images as float32."""
+    return n_views * n_lights * w * h * 8 + n_lights * w * h * 3 * 4
+
+
+def test_auto_store_takes_raw_within_the_budget_and_the_factors_beyond(variant, files):
+    """A small DFMF: raw under auto with the default budget, the factors under a budget
+    one byte short of the raw store (raw again at exactly its bytes), the same values
+    (bilinear) to half-float rounding; formats without factors stay raw at any budget."""
+    from pwt_mitsuba.plugins.btf_bsdf import DEFAULT_STORE_BUDGET
+    path = files["dfmf-yuv"]
+    need = _raw_bytes(len(DIRS), len(DIRS), W, H)
+    spec = {"type": "btf", "filename": path, "filter_type": "bilinear"}
+    auto = mi.load_dict(spec)
+    assert DEFAULT_STORE_BUDGET == 2.0 and auto.store_budget == 2.0
+    assert auto.store_kind == "raw" and auto.texture_bytes() == ROWS * COLS * 8
+    s = auto.to_string()
+    assert f"chosen by auto: the raw store needs 14.8 KiB ({need} bytes), within " \
+           f"store_budget 2 GiB and the memory available" in s and "store_budget = 2 GiB" in s
+    exact = mi.load_dict(dict(spec, store_budget=need / 2 ** 30))
+    assert exact.store_kind == "raw"
+    small = mi.load_dict(dict(spec, store_budget=(need - 1) / 2 ** 30))
+    assert small.store_kind == "factors"
+    assert f"more than store_budget {(need - 1) / 2 ** 30:g} GiB" in small.to_string()
+    tiny = mi.load_dict(dict(spec, store_budget=0))
+    assert tiny.store_kind == "factors" and tiny.texture_bytes() == (ROWS + COLS) * 9 * 4
+    # the same values from both stores: half rounding of the raw store
+    ctx = mi.BSDFContext()
+    uv, wi, wo = _lanes(4096 if variant != "scalar_rgb" else 40, 5)
+    if variant == "scalar_rgb":
+        got = np.array([[[float(b.eval(ctx, make_si(tuple(uv[i]), tuple(wi[i])),
+                                       mi.Vector3f(*wo[i]))[c]) for c in range(3)]
+                         for b in (auto, tiny)] for i in range(len(uv))])
+        r, f = got[:, 0], got[:, 1]
+    else:
+        si = make_si(mi.Point2f(uv[:, 0], uv[:, 1]),
+                     mi.Vector3f(wi[:, 0], wi[:, 1], wi[:, 2]), len(uv))
+        w = mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2])
+        r, f = (np.stack([np.array(b.eval(ctx, si, w)[c], dtype=np.float64) for c in range(3)],
+                         axis=1) for b in (auto, tiny))
+    assert np.array_equal(np.all(r == 0, axis=1), np.all(f == 0, axis=1))
+    nz = np.any(r != 0, axis=1)
+    assert nz.sum() > len(r) // 4
+    assert (np.abs(f[nz] - r[nz]) / np.abs(r[nz])).max() < 1e-3
+    # no factors to fall back on: raw whatever the budget
+    rb = mi.load_dict({"type": "btf", "filename": files["rbtf"], "store_budget": 0.0})
+    assert rb.store_kind == "raw" and "has no factors" in rb.to_string()
+
+
+def test_auto_store_choice_is_logged_at_info(variant, files):
+    class Lines(mi.Appender):
+        def __init__(self):
+            super().__init__()
+            self.lines = []
+
+        def append(self, level, text):
+            self.lines.append((level, text))
+
+        def log_progress(self, *args):
+            pass
+
+    log, cap = mi.logger(), Lines()
+    level = log.log_level()
+    log.add_appender(cap)
+    log.set_log_level(mi.LogLevel.Info)
+    try:
+        mi.load_dict({"type": "btf", "filename": files["dfmf-rgb"], "store_budget": 1e-9})
+    finally:
+        log.set_log_level(level)
+        log.remove_appender(cap)
+    said = [t for lv, t in cap.lines if lv == mi.LogLevel.Info and "store \"auto\"" in t]
+    assert len(said) == 1 and f"{files['dfmf-rgb']}: store \"auto\" chose factors: the raw " \
+        f"store needs" in said[0] and "more than store_budget 1e-09 GiB" in said[0], cap.lines
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), "abc", True])
+def test_bad_store_budget_is_refused_in_one_line(variant, files, bad):
+    import re
+    path = files["dfmf-yuv"]
+    with pytest.raises(Exception) as e:
+        mi.load_dict({"type": "btf", "filename": path, "store_budget": bad})
+    last = str(e.value).strip().splitlines()[-1]
+    assert re.fullmatch(rf"BTFError: {re.escape(path)}: btf: store_budget must be a number of "
+                        rf"GiB >= 0, not {re.escape(repr(bad))}", last), last

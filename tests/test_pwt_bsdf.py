@@ -42,7 +42,9 @@ def test_baselines_match_decoder(variant, baseline_files, kind):
     files, b = baseline_files
     path = files[kind]
     dec = open_btf(path)
-    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    # bilinear: the exact value the decoder's is compared with (the default, stochastic,
+    # is an unbiased estimate of it)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
     d = b.view_dirs.xyz()
     points, want = [], []
     for vi in (0, 5):
@@ -60,7 +62,7 @@ def test_baselines_match_decoder(variant, baseline_files, kind):
 def test_matches_decoder_at_measured_directions(variant, pwt_file):
     path, b = pwt_file
     dec = open_btf(path)
-    bsdf = mi.load_dict({"type": "pwt", "filename": path})
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
     d = b.view_dirs.xyz()
     points, want = [], []
     for vi in (0, 4, 8):
@@ -92,25 +94,28 @@ def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
         want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / 2 ** level
         uv = ((i + 0.5) / n, (j + 0.5) / n)
         if footprint is None:                             # mip_bias alone picks the level
-            bsdf = mi.load_dict({"type": "pwt", "filename": path, "mip_bias": float(level)})
+            bsdf = mi.load_dict({"type": "pwt", "filename": path, "mip_bias": float(level),
+                                 "filter_type": "bilinear"})
             si = _si(uv, d[0])
         else:                                             # a ray footprint of 2 texels -> level 1
-            bsdf = mi.load_dict({"type": "pwt", "filename": path})
+            bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
             si = _si(uv, d[0])
             si.duv_dx = mi.Vector2f(footprint / 8, 0.0)
             si.duv_dy = mi.Vector2f(0.0, footprint / 8)
         got = _c(bsdf.eval(ctx, si, mi.Vector3f(*d[2])), 0)
         assert abs(got - want) < 2e-3, (level, got, want)
         # and it is a minification: the level-l value differs from the full-resolution texel
-    fine = _c(mi.load_dict({"type": "pwt", "filename": path}).eval(ctx, _si((0.0625, 0.0625), d[0]),
-                                                                   mi.Vector3f(*d[2])), 0)
+    fine = _c(mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+              .eval(ctx, _si((0.0625, 0.0625), d[0]), mi.Vector3f(*d[2])), 0)
     assert abs(fine - float(full.array[(2 * 64) * 3])) < 2e-3
     assert C.all_finite(low)
 
 
 def test_finite_and_continuous(variant, pwt_file):
     path, _ = pwt_file
-    bsdf = mi.load_dict({"type": "pwt", "filename": path, "two_sided": True})
+    # bilinear: continuity is a property of the blended value (stochastic estimates jump)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "two_sided": True,
+                         "filter_type": "bilinear"})
     ctx = mi.BSDFContext()
     if variant == "llvm_ad_rgb":
         N = 20000
@@ -326,7 +331,8 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
 @pytest.mark.parametrize("kind", ["pwt", "ptm-lrgb", "pca"])
 def test_context_without_diffuse_gives_zero(variant, pwt_file, baseline_files, kind):
     from conftest import check_context
-    spec = {"type": "pwt", "filename": pwt_file[0], "sampling": "cosine"}
+    spec = {"type": "pwt", "filename": pwt_file[0], "sampling": "cosine",
+            "filter_type": "bilinear"}
     if kind != "pwt":                               # and the other options' other values
         spec = {"type": "pwt", "filename": baseline_files[0][kind], "sampling": "btf",
                 "filter_type": "stochastic", "two_sided": kind == "pca"}

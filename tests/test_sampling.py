@@ -268,7 +268,10 @@ def test_variance_under_uniform_light(materials, name, at_most, wi):
     si.wi = mi.Vector3f(*wi)
     var, mean = {}, {}
     for mode in ("cosine", "btf"):
-        b = mi.load_dict({"type": "btf", "filename": raw, "sampling": mode})
+        # bilinear: every lane reads the same value (stochastic would add the texel and
+        # view choices' noise to both modes' weights)
+        b = mi.load_dict({"type": "btf", "filename": raw, "sampling": mode,
+                          "filter_type": "bilinear"})
         _, w = b.sample(ctx, si, s1, s2)
         y = 0.2126 * w[0] + 0.7152 * w[1] + 0.0722 * w[2]
         mean[mode] = dr.mean(y)[0]
@@ -309,7 +312,9 @@ def test_render_cli_sampling(materials, tmp_path, kind, capsys):
             render.main([os.path.join(ROOT, "scenes", "all_btf.xml"), "-D",
                          f"btf={raw if kind == 'btf' else pwt}", "-D", f"bsdf_type={kind}",
                          "-D", "width=48", "-D", "height=36", "--spp", "32",
-                         "--variant", "llvm_ad_rgb", "--sampling", mode, "-o", str(out)])
+                         "--variant", "llvm_ad_rgb", "--sampling", mode,
+                         # bilinear: only the sampling's noise differs between the renders
+                         "--filter-type", "bilinear", "-o", str(out)])
         assert e.value.code == 0
         mi.set_variant("llvm_ad_rgb")
         import numpy as np                      # the EXR as a host array (I/O boundary)

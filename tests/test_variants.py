@@ -219,10 +219,10 @@ def test_upsampled_colour_round_trip():
 
 # -- renders --------------------------------------------------------------------------------
 
-def _scene(bsdf_type, path, res, spp):
+def _scene(bsdf_type, path, res, spp, **bsdf):
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 2},
             "emitter": {"type": "constant", "radiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}},
-            "shape": {"type": "sphere", "bsdf": {"type": bsdf_type, "filename": path}},
+            "shape": {"type": "sphere", "bsdf": {"type": bsdf_type, "filename": path, **bsdf}},
             "sensor": {"type": "perspective", "fov": 30,
                        "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0],
                                                                   up=[0, 1, 0]),
@@ -248,9 +248,9 @@ def _background_mask(res):
     return (lo[None, :] ** 2 + lo[:, None] ** 2) > r * r
 
 
-def _render(variant, bsdf_type, path, res, spp, seed=1):
+def _render(variant, bsdf_type, path, res, spp, seed=1, **bsdf):
     _use(variant)
-    img = np.array(mi.render(mi.load_dict(_scene(bsdf_type, path, res, spp)), seed=seed))
+    img = np.array(mi.render(mi.load_dict(_scene(bsdf_type, path, res, spp, **bsdf)), seed=seed))
     return img
 
 
@@ -292,13 +292,14 @@ def test_spectral_mono_polarized_match_rgb(bsdf_type, files):
         pytest.skip("the LLVM rgb / spectral / mono / polarized variants are not all installed")
     m = _object_mask(16)
     path = files[bsdf_type]
-    rgb = _render("llvm_ad_rgb", bsdf_type, path, 16, 64)[m].mean(axis=0)
-    spec_img = _render("llvm_ad_spectral", bsdf_type, path, 16, 64)
+    ft = {"filter_type": "bilinear"}       # as measured: no texel-choice noise in the means
+    rgb = _render("llvm_ad_rgb", bsdf_type, path, 16, 64, **ft)[m].mean(axis=0)
+    spec_img = _render("llvm_ad_spectral", bsdf_type, path, 16, 64, **ft)
     spec = spec_img[m].mean(axis=0)
     assert np.all(np.abs(spec / rgb - 1) < 0.05), (spec, rgb)
     assert np.all(np.abs(spec / rgb - 1) < 0.02), (spec, rgb)        # measured 1.3 % at most
-    mono = _render("llvm_ad_mono", bsdf_type, path, 16, 64)[m].mean(axis=0)
+    mono = _render("llvm_ad_mono", bsdf_type, path, 16, 64, **ft)[m].mean(axis=0)
     lum = 0.212671 * rgb[0] + 0.715160 * rgb[1] + 0.072169 * rgb[2]
     assert abs(float(mono[0]) / lum - 1) < 0.02, (mono, lum)
-    pol_img = _render("llvm_ad_spectral_polarized", bsdf_type, path, 16, 64)
+    pol_img = _render("llvm_ad_spectral_polarized", bsdf_type, path, 16, 64, **ft)
     assert np.allclose(pol_img, spec_img, rtol=1e-4, atol=1e-5)

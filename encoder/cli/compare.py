@@ -13,6 +13,7 @@ import sys
 from encoder.cli.common import add_debug, apply_debug, planes_arg, run
 from encoder.compare import compare
 from encoder.render import parse_defines
+from pwt_mitsuba.plugins.options import DEFAULT_FILTER_TYPE, FILTER_TYPES
 
 
 def _parser():
@@ -34,10 +35,11 @@ def _parser():
     p.add_argument("--max-planes", type=planes_arg, default=None, metavar="N|auto",
                    help="render budget of the PWT encoded when --pwt is not given "
                         "(see pwt-encode --max-planes)")
-    p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default=None,
+    p.add_argument("--filter-type", choices=FILTER_TYPES, default=None,
                    help="the BSDFs' filter_type (a scene parameter; default: the scene's, "
-                        "bilinear in scenes/); every method renders with it, so with "
-                        "stochastic the ground truth and the files make the same choices")
+                        f"{DEFAULT_FILTER_TYPE} in scenes/ and in the BSDFs); every method "
+                        "renders with it, so with stochastic the ground truth and the files "
+                        "make the same choices; bilinear renders the exact filtered values")
     p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
                    help="the BSDFs' sampling (a scene parameter; default: the scene's, btf "
                         "in scenes/); with btf the ground truth and the files sample the same "

@@ -12,6 +12,7 @@ import sys
 from encoder.cli.common import add_debug, apply_debug, run
 from encoder.render import (image_paths, load_scene, parse_defines, render, save_image,
                             scene_inputs)
+from pwt_mitsuba.plugins.options import DEFAULT_FILTER_TYPE, FILTER_TYPES
 
 
 def _parser():
@@ -24,9 +25,11 @@ def _parser():
                    "{scalar,llvm,cuda}[_ad]_{rgb,mono,spectral}[_polarized] (default: "
                    "llvm_ad_rgb if available; mono variants write a 1-channel EXR)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
-    p.add_argument("--filter-type", choices=("bilinear", "stochastic"), default=None,
+    p.add_argument("--filter-type", choices=FILTER_TYPES, default=None,
                    help="the BSDFs' filter_type, passed as the scene parameter filter_type "
-                        "(-D filter_type=...; the scenes in scenes/ default to bilinear)")
+                        f"(-D filter_type=...; the scenes in scenes/ and the BSDFs default to "
+                        f"{DEFAULT_FILTER_TYPE}, where one eval is an unbiased estimate of the "
+                        f"bilinear value; bilinear gives the exact, deterministic value)")
     p.add_argument("--sampling", choices=("cosine", "btf"), default=None,
                    help="the BSDFs' sampling, passed as the scene parameter sampling "
                         "(-D sampling=...; the scenes in scenes/ default to btf)")

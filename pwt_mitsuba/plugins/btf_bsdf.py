@@ -28,7 +28,10 @@ Measured BTF (:monosp:`btf`)
  * - filter_type
    - |string|
    - ``bilinear`` or ``stochastic``: how the 3 x 3 direction corners and the
-     4 texels are combined (below). (Default: bilinear)
+     4 texels are combined (below).  With ``stochastic`` a single ``eval`` is
+     an unbiased estimate of the ``bilinear`` value; ask for ``bilinear`` for
+     exact, deterministic values (decoder comparisons, gradients, checks
+     against ``pwt-eval``). (Default: stochastic)
  * - sampling
    - |string|
    - ``btf`` or ``cosine``: how ``sample`` draws light directions -- from the
@@ -40,9 +43,16 @@ Measured BTF (:monosp:`btf`)
  * - store
    - |string|
    - ``auto``, ``raw`` or ``factors``: the data kept for rendering (below).
-     ``auto`` takes ``factors`` for UBO2014 files and ``raw`` for the other
-     formats (zip, image folders, ``.rbtf``); ``factors`` on another format is
-     an error.  (Default: auto)
+     ``auto`` takes ``raw`` for the formats without factors (zip, image
+     folders, ``.rbtf``); for UBO2014 files it takes ``raw`` when the raw
+     store fits ``store_budget`` and the memory available, ``factors``
+     otherwise.  ``factors`` on another format is an error.  (Default: auto)
+ * - store_budget
+   - |float|
+   - With ``store`` ``auto`` and a UBO2014 file: the most memory, in GiB, the
+     raw store may take (its bytes computed from the header, as the memory
+     check below computes them); a number >= 0 (0: always ``factors``).
+     (Default: 2)
 
 The value returned by ``eval`` for view ``si.wi`` and light ``wo`` (shading
 frame; the texture's u axis is +x) is the stored BTF value, which already
@@ -63,8 +73,8 @@ lookup's three views by :class:`~pwt_mitsuba.plugins.lightsampler.LightSampler`,
 density.  This BSDF computes the table from its file with the code ``pwt-encode``
 stores it with, so a ``.pwt`` and its ground truth sample the same directions.
 
-``filter_type`` ``stochastic`` (stochastic texture filtering, Pharr, Wronski,
-Salvi and Fajardo 2024, "Filtering After Shading With Stochastic Texture
+``filter_type`` ``stochastic`` (the default; stochastic texture filtering, Pharr,
+Wronski, Salvi and Fajardo 2024, "Filtering After Shading With Stochastic Texture
 Filtering") replaces each blend by one corner chosen with its weight: one view
 by its barycentric weight, one light by its barycentric weight and one texel
 by its bilinear weights (column and row independently), so a lookup reads 1
@@ -79,7 +89,13 @@ difference of the two renders still isolates the compression error, and
 ``eval``, ``sample`` and ``pdf`` see the same value for the same direction.
 Each estimate is clamped at 0, as the blended value is in ``bilinear`` mode;
 that clamp biases only lookups with a negative corner value (see
-``docs/plugins.md``).
+``docs/plugins.md``).  So a single ``eval`` is an unbiased estimate of the
+``bilinear`` value, and a render converges to the same image: in the all-BTF
+scene ``stochastic`` measured 1.7-2.2 x faster than ``bilinear`` with 13-25 %
+lower image error at equal time (``bench/filtering.py``), hence the default.
+``bilinear`` is for exact, smooth, deterministic values: comparisons with the
+decoder and with ``pwt-eval``, gradients with respect to uv and directions,
+value-by-value checks of ``btf`` against ``pwt``.
 
 Two stores hold the data (``store``); both read the same 4 texel corners with
 the same bilinear weights (:func:`~pwt_mitsuba.plugins.footprint.bilinear_footprint`)
@@ -101,6 +117,22 @@ and the same 3 x 3 direction corners:
   (as the raw store holds decoded values) before blending, ``36 K`` per
   channel.  Both agree with the raw store to half-float rounding (tested).
 
+``store`` ``auto`` on a UBO2014 file takes the raw store when its bytes --
+``n_views * n_lights * H * W * 8`` plus one view decoded as float32, the count
+the memory check uses, computed from the header before anything is allocated --
+are at most ``store_budget`` GiB and pass that check (the memory available now),
+else the factors; it logs its choice and why at Info, and ``to_string`` shows
+it.  The raw store makes the ground truth's lookup a plain read with no
+per-lookup arithmetic (the factors cost ``13 K`` to ``36 K`` multiply-adds per
+channel), so that the ground truth is not what slows a comparison with a
+compressed file.  The default budget, 2 GiB, holds the raw store of a
+151 x 151 direction capture up to about 108 x 108 texels and of an 81 x 81 one
+up to about 200 x 200 (the crops, tiles and synthetic captures compared here),
+is below the 3 GiB the ``pwt`` BSDF allows its own store (``mip_levels`` auto),
+so the two stores of a comparison stay within 5 GiB, and keeps a full-size UBO2014 capture
+(400 x 400 x 151 x 151: 27.5 GiB raw) on its factors (53 MB at K = 48).
+Decoding into the raw store costs one matrix product per view at load.
+
 .. tabs::
 
     .. code-tab:: xml
@@ -111,7 +143,8 @@ and the same 3 x 3 direction corners:
             <string name="sampling" value="cosine"/>   <!-- the default is btf -->
         </bsdf>
         <bsdf type="btf">
-            <string name="filename" value="leather.btf"/>   <!-- DFMF: factors -->
+            <string name="filename" value="leather.btf"/>   <!-- DFMF: auto -->
+            <string name="filter_type" value="bilinear"/>   <!-- exact values -->
         </bsdf>
 
     .. code-tab:: python
@@ -121,12 +154,14 @@ and the same 3 x 3 direction corners:
         'uv_scale': '4',
         'sampling': 'cosine'    # the default is btf
 
-        # a UBO2014 DFMF rendered from its factors (the default) or decoded
-        {'type': 'btf', 'filename': 'leather.btf', 'store': 'raw'}
+        # a UBO2014 DFMF: decoded when the raw store fits store_budget (auto, the
+        # default), or always from its factors
+        {'type': 'btf', 'filename': 'leather.btf', 'store': 'factors'}
 """
 
 from __future__ import annotations
 
+import math
 import os
 
 import drjit as dr
@@ -136,7 +171,7 @@ from ..dirmap import DirectionMap
 from ..errors import BTFError
 from ..formats import open_btf
 from ..formats.ubo2014 import UBO2014BTF
-from ..limits import check_store
+from ..limits import check_store, format_bytes
 from ..sampling import SamplingTable, light_table, view_row
 from .base import measured_bsdf_base
 from .choice import choose, lookup_random
@@ -145,10 +180,39 @@ from .factorstore import FactorStore
 from .frames import local_directions
 from .texelstore import TexelStore
 
-__all__ = ["make_class", "STORES"]
+__all__ = ["make_class", "STORES", "DEFAULT_STORE_BUDGET", "store_budget"]
 
 #: values of the ``store`` parameter
 STORES = ("auto", "raw", "factors")
+#: the ``store_budget`` parameter's default, in GiB (why: the module docstring)
+DEFAULT_STORE_BUDGET = 2.0
+
+
+def store_budget(props, path=None) -> float:
+    """The ``store_budget`` parameter in GiB: a number >= 0 (a numeric string too; ``inf``:
+    no budget, only the memory check); :class:`BTFError` naming the file otherwise.
+
+    >>> store_budget({})
+    2.0
+    >>> store_budget({"store_budget": "0.5"})
+    0.5
+    >>> store_budget({"store_budget": -1}, "x.btf")
+    Traceback (most recent call last):
+    ...
+    pwt_mitsuba.errors.BTFError: x.btf: btf: store_budget must be a number of GiB >= 0, not -1
+    """
+    val = props.get("store_budget", DEFAULT_STORE_BUDGET)
+    num = None
+    if isinstance(val, (int, float)) and not isinstance(val, bool):
+        num = float(val)
+    elif isinstance(val, str):
+        try:
+            num = float(val.strip())
+        except ValueError:
+            num = None
+    if num is None or math.isnan(num) or num < 0:
+        raise BTFError(path, f"btf: store_budget must be a number of GiB >= 0, not {val!r:.40}")
+    return num
 
 
 def make_class():
@@ -164,6 +228,7 @@ def make_class():
             if want not in STORES:
                 raise BTFError(self.filename, f"btf: store must be one of "
                                               f"{', '.join(STORES)}, not {want!r}")
+            self.store_budget = store_budget(props, self.filename)
             with open_btf(self.filename) as btf:
                 self.name = btf.name
                 self.format = btf.format
@@ -174,9 +239,11 @@ def make_class():
                 if want == "factors" and not factorised:
                     raise BTFError(self.filename, f"btf: store \"factors\" needs a UBO2014 "
                                                   f"DFMF or FMF file; this is {btf.format}")
-                self.store_kind = "factors" if want == "auto" and factorised else want
-                if self.store_kind == "auto":
-                    self.store_kind = "raw"
+                self.store_kind, self.store_reason = want, None
+                if want == "auto":
+                    self.store_kind, self.store_reason = self._auto_store(factorised)
+                    mi.Log(mi.LogLevel.Info, f"btf: {self.filename}: store \"auto\" chose "
+                                             f"{self.store_kind}: {self.store_reason}")
                 if self.store_kind == "factors":
                     self._check_factor_memory(btf)
                 else:
@@ -223,18 +290,38 @@ def make_class():
                     f"--components K` (e.g. K = 48) and render {out}, which the btf BSDF "
                     f"renders from its factors")
 
+        def _raw_need(self):
+            """``(bytes, array sizes, description)`` of the raw store, from the header alone:
+            the store (4 half floats per texel) and one view's images as float32."""
+            texels = self.n_views * self.n_lights * self.h * self.w
+            view_floats = self.n_lights * self.h * self.w * 3
+            return (texels * 8 + view_floats * 4, [texels * 4, view_floats],
+                    f"raw texel store ({self.n_views} views x {self.n_lights} lights "
+                    f"of {self.w} x {self.h} texels)")
+
+        def _auto_store(self, factorised: bool):
+            """``store="auto"``: ``(store, why)``.  A UBO2014 file takes the raw store when
+            its bytes (:meth:`_raw_need`) fit ``store_budget`` and pass the memory check
+            :meth:`_check_memory` makes, else its factors; other formats take raw."""
+            if not factorised:
+                return "raw", f"{self.format} has no factors"
+            nbytes, elements, what = self._raw_need()
+            budget = f"store_budget {self.store_budget:g} GiB"
+            if nbytes > self.store_budget * (1 << 30):
+                return "factors", f"the raw store needs {format_bytes(nbytes)}, more than {budget}"
+            try:
+                check_store(self.filename, nbytes, elements, what=what)
+            except BTFError as e:               # auto never picks what the check refuses
+                return "factors", f"the raw store fits {budget}, but {e.problem}"
+            return "raw", f"the raw store needs {format_bytes(nbytes)}, within {budget} and the " \
+                          f"memory available"
+
         def _check_memory(self, factorised: bool):
             """Refuse, from the header alone, a raw store that cannot be allocated."""
-            tiles = self.n_views * self.n_lights
-            texels = tiles * self.h * self.w
-            # the store (4 half floats per texel) and one view's images as float32
-            view_floats = self.n_lights * self.h * self.w * 3
-            nbytes = texels * 8 + view_floats * 4
+            nbytes, elements, what = self._raw_need()
             remedy = (f"leave store at \"auto\" (or \"factors\"): this {self.format} file "
                       f"renders from its factors" if factorised else self._convert_remedy())
-            check_store(self.filename, nbytes, [texels * 4, view_floats],
-                        what=f"raw texel store ({self.n_views} views x {self.n_lights} lights "
-                             f"of {self.w} x {self.h} texels)", remedy=remedy)
+            check_store(self.filename, nbytes, elements, what=what, remedy=remedy)
 
         def _check_factor_memory(self, btf):
             """Refuse, from the header alone, a factor store that cannot be allocated."""
@@ -292,9 +379,12 @@ def make_class():
         def to_string(self):
             store = ("factors (" + repr(self.store) + ")" if self.store_kind == "factors"
                      else "raw (half-float texels, 3 channels padded to 4)")
+            if self.store_reason is not None:
+                store += f", chosen by auto: {self.store_reason}"
             return (f"BTFBSDF[\n  filename = \"{self.filename}\",\n  name = \"{self.name}\",\n"
                     f"  resolution = {self.w} x {self.h},\n  views = {self.n_views},\n"
                     f"  lights = {self.n_lights},\n  store = {store},\n"
+                    f"  store_budget = {self.store_budget:g} GiB,\n"
                     f"  filter_type = {self.filter_type},\n"
                     f"  sampling = {self.sampling} (sampling_cosine = {self.sampling_cosine:g}),\n"
                     f"  scale = {self.scale},\n"

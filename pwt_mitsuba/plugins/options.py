@@ -13,8 +13,8 @@ import mitsuba as mi
 
 from ..errors import BTFError
 
-__all__ = ["resolve_filename", "FILTER_TYPES", "filter_type", "SAMPLINGS", "DEFAULT_SAMPLING",
-           "DEFAULT_COSINE_FRACTION", "sampling_options"]
+__all__ = ["resolve_filename", "FILTER_TYPES", "DEFAULT_FILTER_TYPE", "filter_type",
+           "SAMPLINGS", "DEFAULT_SAMPLING", "DEFAULT_COSINE_FRACTION", "sampling_options"]
 
 
 def resolve_filename(props, plugin: str) -> str:
@@ -32,11 +32,24 @@ def resolve_filename(props, plugin: str) -> str:
 
 #: values of the ``filter_type`` parameter (both BSDFs)
 FILTER_TYPES = ("bilinear", "stochastic")
+#: the ``filter_type`` parameter's default (both BSDFs, the scenes in ``scenes/``, the
+#: CLIs): ``stochastic`` measured 1.7-2.2 x faster in the all-BTF scene and 13-25 % lower
+#: image error at equal time (``bench/filtering.py``); one ``eval`` is then an unbiased
+#: estimate of the ``bilinear`` value.  Whatever needs that exact, deterministic value
+#: (decoder comparisons, gradients, checks against ``pwt-eval``) asks for ``bilinear``.
+DEFAULT_FILTER_TYPE = "stochastic"
 
 
 def filter_type(props, plugin: str, path=None) -> str:
-    """The ``filter_type`` parameter (default ``bilinear``); :class:`BTFError` otherwise."""
-    val = str(props.get("filter_type", "bilinear")).strip().lower()
+    """The ``filter_type`` parameter (default :data:`DEFAULT_FILTER_TYPE`); :class:`BTFError`
+    otherwise.
+
+    >>> filter_type({}, "pwt")
+    'stochastic'
+    >>> filter_type({"filter_type": " Bilinear "}, "pwt")
+    'bilinear'
+    """
+    val = str(props.get("filter_type", DEFAULT_FILTER_TYPE)).strip().lower()
     if val not in FILTER_TYPES:
         raise BTFError(path, f"{plugin}: filter_type must be one of "
                              f"{', '.join(FILTER_TYPES)}, not {val!r}")

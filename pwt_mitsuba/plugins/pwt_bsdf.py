@@ -27,8 +27,11 @@ Polynomial Wavelet Tree BTF (:monosp:`pwt`)
  * - filter_type
    - |string|
    - ``bilinear`` or ``stochastic``: how the 3 views, the 4 texels and the
-     tabulated light functions' 3 lights are combined (below).
-     (Default: bilinear)
+     tabulated light functions' 3 lights are combined (below).  With
+     ``stochastic`` a single ``eval`` is an unbiased estimate of the
+     ``bilinear`` value; ask for ``bilinear`` for exact, deterministic values
+     (decoder comparisons, gradients, checks against ``pwt-eval``).
+     (Default: stochastic)
  * - sampling
    - |string|
    - ``btf`` or ``cosine``: how ``sample`` draws light directions -- from the
