@@ -202,6 +202,7 @@ def run_tile(a, tile):
             "btf_size": [ref.width, ref.height], "n_views": ref.n_views,
             "n_lights": ref.n_lights, "pwt": os.path.basename(pwt_path),
             "pwt_planes": len(bsdfs["pwt/bilinear"].plane_ids),
+            "btf_store": bsdfs["btf/bilinear"].store_kind,     # store auto's choice
             "median_seconds_do_not_quote": {f"{sn}/{k}": v for (sn, k), v in med.items()},
             "time_vs_diffuse_bitmap": ratio, "errors": errors, "clamping": clamp}
 

@@ -35,7 +35,8 @@ def main(argv=None):
     b = mi.load_dict({"type": plugin, "filename": a.file})
     dt = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
-    print(f"{os.path.basename(a.file)} ({plugin}): texture bytes {b.texture_bytes()}, "
+    store = f", store {b.store_kind}" if plugin == "btf" else ""   # btf: store auto's choice
+    print(f"{os.path.basename(a.file)} ({plugin}{store}): texture bytes {b.texture_bytes()}, "
           f"load {dt:.1f} s, peak RSS {peak:.2f} GiB")
 
 
