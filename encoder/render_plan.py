@@ -104,15 +104,24 @@ def _measure(f, progress) -> dict:
             "planes": len(plane_ids)}
 
 
-def plan_render(header: dict, blocks, file_sse: float, *, budget=RENDER_BUDGET,
+def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
                 tolerance=RENDER_TOLERANCE, path=None, progress=False) -> dict:
     """Choose the render rank of the file ``header`` + ``blocks`` (written to a temporary
     file and read back, as the plugin will), whose squared error against its source is
     ``file_sse``.  Returns the report: ``rank``, ``estimated_rmse_ratio``,
     ``within_tolerance``, ``bytes`` / ``bytes_per_texel_view`` of the store, the
-    budget, and per rank the energies, bytes and estimated ratio.  A ``budget`` no
-    rank fits is refused (:class:`BTFError` naming ``path``)."""
-    if not (isinstance(budget, (int, float)) and math.isfinite(budget) and budget > 0):
+    budget, and per rank the energies, bytes and estimated ratio.
+
+    ``budget`` (bytes per texel and view): a budget no rank fits is refused
+    (:class:`BTFError` naming ``path``).  ``None`` is the default budget,
+    :data:`RENDER_BUDGET`, as an aim: a file so small that even the smallest store
+    passes it (its per-light table weighs on few texels) gets the smallest rank, and
+    the report says so (``over_default_budget``)."""
+    soft = budget is None
+    if soft:
+        budget = RENDER_BUDGET
+    if not (isinstance(budget, (int, float)) and not isinstance(budget, bool)
+            and math.isfinite(budget) and budget > 0):
         raise BTFError(path, f"the render budget must be a positive number of bytes per "
                              f"texel and view, not {budget!r}")
     w, h = int(header["width"]), int(header["height"])
@@ -123,6 +132,9 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=RENDER_BUDGET,
         return render_bytes_per_texel_view(k, n_lights, h, w, levels)
 
     smallest = min(PR.RANKS)
+    over = soft and bpt(smallest) > budget
+    if over:
+        budget = bpt(smallest)
     if bpt(smallest) > budget:
         raise BTFError(path, f"the render budget of {budget:g} B per texel and view is below "
                              f"the smallest render store (rank {smallest}: {bpt(smallest):.2f} "
@@ -148,6 +160,8 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=RENDER_BUDGET,
              for r in PR.RANKS}
     nbytes = PR.store_bytes(k, n_views, n_lights, h, w, levels)
     return {"store": "principal", "rank": k, "estimated_rmse_ratio": ratio,
-            "within_tolerance": ok, "tolerance": tolerance, "budget_bytes_per_texel_view": budget,
+            "within_tolerance": ok, "tolerance": tolerance,
+            "budget_bytes_per_texel_view": RENDER_BUDGET if over else budget,
+            "over_default_budget": over,
             "bytes": nbytes, "bytes_per_texel_view": nbytes / (n_views * h * w),
             "mip_levels": levels, "planes": m["planes"], "energy": m["energy"], "ranks": ranks}

@@ -43,8 +43,9 @@ def test_baselines_match_decoder(variant, baseline_files, kind):
     path = files[kind]
     dec = open_btf(path)
     # bilinear: the exact value the decoder's is compared with (the default, stochastic,
-    # is an unbiased estimate of it)
-    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+    # is an unbiased estimate of it); the coefficient store evaluates the file's light
+    # basis (the default, principal planes, is tested in test_principal.py)
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "filter_type": "bilinear"})
     d = b.view_dirs.xyz()
     points, want = [], []
     for vi in (0, 5):
@@ -62,7 +63,7 @@ def test_baselines_match_decoder(variant, baseline_files, kind):
 def test_matches_decoder_at_measured_directions(variant, pwt_file):
     path, b = pwt_file
     dec = open_btf(path)
-    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "filter_type": "bilinear"})
     d = b.view_dirs.xyz()
     points, want = [], []
     for vi in (0, 4, 8):
@@ -94,18 +95,18 @@ def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
         want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / 2 ** level
         uv = ((i + 0.5) / n, (j + 0.5) / n)
         if footprint is None:                             # mip_bias alone picks the level
-            bsdf = mi.load_dict({"type": "pwt", "filename": path, "mip_bias": float(level),
+            bsdf = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "mip_bias": float(level),
                                  "filter_type": "bilinear"})
             si = _si(uv, d[0])
         else:                                             # a ray footprint of 2 texels -> level 1
-            bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+            bsdf = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "filter_type": "bilinear"})
             si = _si(uv, d[0])
             si.duv_dx = mi.Vector2f(footprint / 8, 0.0)
             si.duv_dy = mi.Vector2f(0.0, footprint / 8)
         got = _c(bsdf.eval(ctx, si, mi.Vector3f(*d[2])), 0)
         assert abs(got - want) < 2e-3, (level, got, want)
         # and it is a minification: the level-l value differs from the full-resolution texel
-    fine = _c(mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+    fine = _c(mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "filter_type": "bilinear"})
               .eval(ctx, _si((0.0625, 0.0625), d[0]), mi.Vector3f(*d[2])), 0)
     assert abs(fine - float(full.array[(2 * 64) * 3])) < 2e-3
     assert C.all_finite(low)
@@ -278,7 +279,7 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
     from pwt_mitsuba.plugins.texelstore import TexelStore
     from pwt_mitsuba.pwtfile import open_pwt
     path, _ = pwt_file
-    b = mi.load_dict({"type": "pwt", "filename": path})
+    b = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients"})
     st = b.store
     f = open_pwt(path)
     P, L, h, w = len(b.plane_ids), b.levels, b.h, b.w

@@ -51,11 +51,13 @@ def _parser():
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
                         "with them; 'auto' drops planes while the error grows by at most 1 %% "
                         "(default: no limit)")
-    p.add_argument("--render-budget", type=float, default=RENDER_BUDGET, metavar="B",
+    p.add_argument("--render-budget", type=float, default=None, metavar="B",
                    help=f"render budget (pwt): bytes per texel and view the pwt BSDF may hold "
                         f"to render the file (principal planes, every mip level; default "
-                        f"{RENDER_BUDGET:g}, PTM-RGB's file is 18); the encoder chooses the "
-                        f"smallest rank within 5 %% of the file's error that fits")
+                        f"{RENDER_BUDGET:g}, PTM-RGB's file is 18, which a tiny file whose "
+                        f"smallest store exceeds it passes; a budget given here is a "
+                        f"limit); the encoder chooses the smallest rank within 5 %% of the "
+                        f"file's error that fits")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
@@ -117,7 +119,8 @@ def _summary(a, rep) -> str:
     if r.get("store") == "principal":
         line += (f"; render store {r['bytes']} bytes ({r['bytes_per_texel_view']:.2f} B per "
                  f"texel and view, rank {r['rank']}, RMSE ~{r['estimated_rmse_ratio']:.3f} x "
-                 f"the file's{'' if r['within_tolerance'] else ', the most the render budget allows'})")
+                 f"the file's{'' if r['within_tolerance'] else ', the most the render budget allows'}"
+                 f"{'; over the default budget: the smallest store' if r.get('over_default_budget') else ''})")
     if str(rep.get("sampling_table", "")).startswith("omitted"):
         line += f"; sampling table {rep['sampling_table']}"
     return line

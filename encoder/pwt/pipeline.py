@@ -8,7 +8,7 @@ import time
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.pwtfile import table_bytes, write_pwt
 
-from ..render_plan import RENDER_BUDGET, plan_render
+from ..render_plan import plan_render
 from .allocation import channel_maxima
 from .bases import BASES, selected, size_options
 from .encoder import PWTEncoder
@@ -20,7 +20,7 @@ __all__ = ["encode_pwt", "SAMPLING_TABLE_SHARE"]
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
                bits=16, basis="auto", max_planes=None, progress=True, inputs=(),
-               spill_bytes=1 << 30, render_budget=RENDER_BUDGET, **sizes) -> dict:
+               spill_bytes=1 << 30, render_budget=None, **sizes) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
     ``sizes`` are the light bases' size options (:mod:`encoder.pwt.bases`):
@@ -50,7 +50,8 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     ``AUTO_PLANES_LOSS``, 1 %, at the step the rate control starts from).
     The report's ``planes`` is what the file's bands use.
 
-    ``render_budget`` (bytes per texel and view, default 16) bounds what the ``pwt``
+    ``render_budget`` (bytes per texel and view; default: 16, as an aim that a tiny
+    file, whose store cannot reach it, passes with the smallest rank) bounds what the ``pwt``
     BSDF holds to render the file: the encoder chooses the rank of its principal-plane
     store for the written file (:func:`encoder.render_plan.plan_render`: the smallest
     rank within 5 % of the file's RMSE that fits the budget) and records it in the

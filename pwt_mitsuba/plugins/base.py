@@ -16,6 +16,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from .choice import choose, lookup_random
 from .frames import cosine_pdf, cosine_sample, local_directions, side_sample
 from .lightsampler import LightSampler
 from .options import filter_type, resolve_filename, sampling_options
@@ -74,6 +75,17 @@ def measured_bsdf_base():
             """Barycentric view corners of the local view ``wi`` (upper hemisphere)."""
             return self.views.local_weights(wi)
 
+        def _sampler_views(self, si, wo, corners):
+            """The view corners the sampler mixes: the 3 corners, or with ``filter_type``
+            stochastic the one view the value reads (:func:`~.choice.lookup_random`'s
+            number 0 depends on the lookup's site only, so the ``sample`` and ``pdf`` of
+            a path vertex use the same view: a valid density, read once)."""
+            if self.filter_type != "stochastic":
+                return corners
+            (v0, v1, v2), (a0, a1, a2) = corners
+            v = choose((v0, v1, v2), (a0, a1, a2), lookup_random(si, wo, 1)[0])
+            return (v, v, v), (1.0, 0, 0)
+
         # _value is linear sRGB; from_rgb makes it the variant's Spectrum.  A context
         # without DiffuseReflection gets zeros, as from Mitsuba's diffuse BSDF.
         def eval(self, ctx, si, wo, active=True):
@@ -91,7 +103,8 @@ def measured_bsdf_base():
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
             corners = self._view_corners(wi)              # shared by value and density
             value, _ = self._value(si, wo, active, corners)
-            return from_rgb(value, si), dr.select(ok, self.sampler.pdf(corners, wo_l, ok), 0.0)
+            views = self._sampler_views(si, wo, corners)
+            return from_rgb(value, si), dr.select(ok, self.sampler.pdf(views, wo_l, ok), 0.0)
 
         def pdf(self, ctx, si, wo, active=True):
             if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
@@ -99,7 +112,8 @@ def measured_bsdf_base():
             if self.sampler is None:
                 return cosine_pdf(si, wo, self.two_sided, active)
             wi, wo_l, ok = local_directions(si, wo, self.two_sided, active)
-            return dr.select(ok, self.sampler.pdf(self._view_corners(wi), wo_l, ok), 0.0)
+            views = self._sampler_views(si, wo, self._view_corners(wi))
+            return dr.select(ok, self.sampler.pdf(views, wo_l, ok), 0.0)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
             if not ctx.is_enabled(mi.BSDFFlags.DiffuseReflection):
@@ -119,8 +133,9 @@ def measured_bsdf_base():
             wi = mi.Vector3f(si.wi)
             wi.z = dr.abs(wi.z)       # as local_directions mirrors it (else: inactive lanes)
             corners = self._view_corners(wi)
+            views = self._sampler_views(si, si.wi, corners)
             bs, ok = side_sample(si, self.two_sided, active,
-                                 lambda act: self.sampler.sample(corners, sample1, sample2, act))
+                                 lambda act: self.sampler.sample(views, sample1, sample2, act))
             return bs, ok, corners
 
         def eval_diffuse_reflectance(self, si, active=True):
