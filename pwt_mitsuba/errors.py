@@ -10,6 +10,8 @@ Example
 >>> err = BTFError("sample.btf", "bad signature")
 >>> str(err)
 'sample.btf: bad signature'
+>>> import pickle; str(pickle.loads(pickle.dumps(err)))
+'sample.btf: bad signature'
 """
 
 from __future__ import annotations
@@ -34,3 +36,8 @@ class BTFError(ValueError):
         self.path = None if path is None else os.fspath(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path else problem)
+
+    def __reduce__(self):
+        # picklable (an error raised in another process -- a pwt-batch worker -- reaches
+        # the client as itself), with any attributes set on it (``detail``)
+        return (type(self), (self.path, self.problem), dict(self.__dict__))

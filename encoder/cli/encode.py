@@ -15,11 +15,12 @@ import argparse
 import json
 import sys
 
-from encoder.cli.common import fail, planes_arg, run
+from encoder.cli.common import planes_arg, run
 from encoder.ptm import PTM_KINDS
 from encoder.pwt.bases import BASES, BASIS_MODES
 from encoder.pwt.options import DEFAULT_TARGET, TARGETS
 from pwt_mitsuba.atomic import check_output_path
+from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.kinds import KINDS
 from pwt_mitsuba.sanitize import SanitizedBTF
@@ -33,6 +34,18 @@ def _parser():
                     "or the PTM-RGB / PTM-LRGB / per-view PCA baselines.")
     p.add_argument("input", help="any BTF pwt-info reads")
     p.add_argument("-o", "--output", required=True, help="output .pwt (or .ptm with --export-ptm)")
+    add_encoding_options(p)
+    p.add_argument("--export-ptm", type=int, metavar="VIEW",
+                   help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
+    p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def add_encoding_options(p) -> None:
+    """The options that decide what ``pwt-encode`` writes (everything but the input, the
+    output, ``--export-ptm`` and how the result is shown); ``pwt-batch encode`` takes the
+    same, from here."""
     p.add_argument("--kind", default="pwt", choices=KINDS)
     p.add_argument("--wavelet", default="cdf97", choices=WAVELETS)
     p.add_argument("--depth", type=int, default=None,
@@ -60,25 +73,48 @@ def _parser():
     g.add_argument("--ratio", type=float,
                    help=f"size budget as a fraction of PTM-RGB bytes (default "
                         f"{DEFAULT_TARGET.value:g})")
-    p.add_argument("--export-ptm", type=int, metavar="VIEW",
-                   help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
     p.add_argument("--sanitize", action="store_true",
                    help="replace NaN / Inf values by 0 and report how many, instead of "
                         "refusing the input")
-    p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
-    p.add_argument("--quiet", action="store_true", help="no progress output")
-    return p
 
 
-def _pwt(btf, a, crit, progress) -> dict:
-    from encoder.pwt import Target, encode_pwt
-    target = Target(*crit[0]) if crit else DEFAULT_TARGET
+def encoding_option_names() -> list:
+    """The ``argparse`` destinations of :func:`add_encoding_options`, in order."""
+    p = argparse.ArgumentParser(add_help=False)
+    add_encoding_options(p)
+    return [a.dest for a in p._actions]
+
+
+def _sizes(a) -> dict:
+    """Each light basis's size option from the parsed arguments (a bad value: BTFError)."""
     sizes = {}
     for cls in BASES.values():
         try:
             sizes[cls.option] = cls.from_cli(getattr(a, cls.option))
         except ValueError as e:
-            fail(str(e))
+            raise BTFError(None, str(e)) from None
+    return sizes
+
+
+def _criteria(a) -> list:
+    return [(k, getattr(a, k)) for k in TARGETS if getattr(a, k) is not None]
+
+
+def check_options(a) -> None:
+    """Refuse, with a :class:`BTFError` (no file named), encoding options that cannot go
+    together or do not parse (before any input is read)."""
+    crit = _criteria(a)
+    if crit and a.kind != "pwt":
+        raise BTFError(None, f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a "
+                             f"fixed size")
+    if a.kind == "pwt":
+        _sizes(a)
+
+
+def _pwt(btf, a, crit, progress) -> dict:
+    from encoder.pwt import Target, encode_pwt
+    target = Target(*crit[0]) if crit else DEFAULT_TARGET
+    sizes = _sizes(a)
     return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
                       bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
                       **sizes)
@@ -112,28 +148,39 @@ def _summary(a, rep) -> str:
     return line
 
 
-def _main(argv):
-    from encoder.ptm import export_hp_ptm
-    a = _parser().parse_args(argv)
+def encode(a, progress: bool, log=None) -> dict:
+    """Encode ``a.input`` into ``a.output`` with the parsed options ``a`` (the one code
+    path of ``pwt-encode`` and of every ``pwt-batch encode`` task); returns the report.
+    ``log(text)`` receives the sanitiser's report (``--sanitize``)."""
     check_output_path(a.output, inputs=[a.input])
     btf = open_btf(a.input)
     if a.sanitize:
         btf = SanitizedBTF(btf)
+    check_options(a)
+    rep = ENCODERS[a.kind](btf, a, _criteria(a), progress)
+    if a.sanitize:
+        rep["sanitized_values"] = btf.total_replaced
+        if log is not None:
+            log(btf.report())
+    return rep
+
+
+def _main(argv):
+    from encoder.ptm import export_hp_ptm
+    a = _parser().parse_args(argv)
     progress = not a.quiet and sys.stderr.isatty()
-    crit = [(k, getattr(a, k)) for k in TARGETS if getattr(a, k) is not None]
     if a.export_ptm is not None:
+        check_output_path(a.output, inputs=[a.input])
+        btf = open_btf(a.input)
+        if a.sanitize:
+            btf = SanitizedBTF(btf)
         kind = a.kind if a.kind in PTM_KINDS else PTM_KINDS[0]
         export_hp_ptm(btf, a.export_ptm, a.output, kind=kind)
         print(f"wrote {a.output} (HP PTM 1.2, {kind}, view {a.export_ptm})")
         if a.sanitize:
             print(btf.report(), file=sys.stderr)
         return 0
-    if crit and a.kind != "pwt":
-        fail(f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a fixed size")
-    rep = ENCODERS[a.kind](btf, a, crit, progress)
-    if a.sanitize:
-        rep["sanitized_values"] = btf.total_replaced
-        print(btf.report(), file=sys.stderr)
+    rep = encode(a, progress, log=lambda text: print(text, file=sys.stderr))
     if a.json:
         print(json.dumps(rep, indent=2, sort_keys=True))
     else:
