@@ -135,6 +135,15 @@ def _fit_remote(client, todo, scheduler):
                                         f"{format_gib(top)}); refused before submission")
 
 
+def _make_folder(outdir) -> None:
+    if not os.path.isdir(outdir):
+        try:
+            os.mkdir(outdir)
+        except OSError as e:
+            raise BTFError(outdir, f"cannot create the output folder: {e.strerror or e}") \
+                from None
+
+
 def _row(j: Job, outdir, status, result=None, error=None) -> dict:
     r = {"key": j.key, "input": j.input, "output": os.path.relpath(j.output, outdir),
          "status": status, "estimated_peak": j.estimated_peak, **j.row}
@@ -157,12 +166,6 @@ def run_batch(jobs, outdir, *, tool: str, scheduler=None, workers=None, resume=F
     table = [os.path.join(outdir, f) for f in ("batch.json", "batch.md")]
     _check_outputs(outdir, jobs, table)
     _open_inputs(jobs)
-    if not os.path.isdir(outdir):
-        try:
-            os.mkdir(outdir)
-        except OSError as e:
-            raise BTFError(outdir, f"cannot create the output folder: {e.strerror or e}") \
-                from None
     log = None if quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     rows, todo = {}, []
     for j in jobs:
@@ -175,16 +178,17 @@ def run_batch(jobs, outdir, *, tool: str, scheduler=None, workers=None, resume=F
     if resume and log is not None:
         log(f"pwt-batch: {len(jobs) - len(todo)} of {len(jobs)} outputs verified and kept, "
             f"{len(todo)} to run")
+    n, limit = (None, None) if scheduler or not todo else _fit_local(todo, workers)
     t0 = time.perf_counter()
     cluster_name = "no cluster (nothing to run)"
     if todo:
-        n, limit = (None, None) if scheduler else _fit_local(todo, workers)
         try:
             with connect(scheduler, workers=n or 1, memory_limit=limit, log=log) as client:
                 cluster_name = (f"scheduler {scheduler}" if scheduler
                                 else f"local cluster, {n} worker processes")
                 if scheduler:
                     _fit_remote(client, todo, scheduler)
+                _make_folder(outdir)
                 by_key = {j.key: j for j in todo}
                 count = [0]
 
@@ -201,6 +205,7 @@ def run_batch(jobs, outdir, *, tool: str, scheduler=None, workers=None, resume=F
             o = outcomes[j.key]
             rows[j.key] = (_row(j, outdir, "done", o.result) if o.ok
                            else _row(j, outdir, "failed", error=o.error))
+    _make_folder(outdir)
     ordered = [rows[j.key] for j in jobs]
     doc = {"tool": tool, "command": command, "cluster": cluster_name,
            "seconds": time.perf_counter() - t0, "tasks": ordered}
