@@ -87,7 +87,7 @@ def select_max_degree(btf, candidates=(1, 2, 3, 4, 5, 6), *, fraction: float = 0
             coef = dr.matmul(Q, yk, At=True)                     # [nb, blk]
             pred = dr.matmul(Qh, coef)                           # [held, blk]
             e = pred.array - yh
-            s = dr.sum(e * e)
+            s = C.ordered_sum(e * e)
             dr.eval(s)
             sse[d] += float(s[0] if hasattr(s, "__len__") else s)
         count += len(held) * blk

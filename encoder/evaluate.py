@@ -76,7 +76,7 @@ def evaluate(reference: BTF, compressed: BTF, *, lights: Directions | None = Non
             r = dr.gather(C.Float, r, dr.gather(C.UInt32, sel, j) * blk + (p - j * blk))
         c = (compressed.eval_view(i, lights) if lights is not None else compressed.view(i)).array
         d = r - c
-        st = dr.concat([dr.sum(d * d), dr.max(r)])
+        st = dr.concat([C.ordered_sum(d * d), dr.max(r)])
         dr.eval(st)
         e, m = C.to_numpy(st, "float64").tolist()
         sse += e
@@ -207,7 +207,7 @@ def holdout_interpolation_floor(reference: BTF, fraction: float) -> dict:
             pred = pred + dr.gather(C.Float, wk[k], h) * dr.gather(
                 C.Float, y, dr.gather(C.UInt32, idx[k], h) * blk + t)
         e = dr.gather(C.Float, y, tgt) - pred
-        st = dr.concat([dr.sum(e * e), dr.max(y)])
+        st = dr.concat([C.ordered_sum(e * e), dr.max(y)])
         dr.eval(st)
         a, m = C.to_numpy(st, "float64").tolist()
         sse += a

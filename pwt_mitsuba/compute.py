@@ -30,7 +30,8 @@ import drjit as dr
 
 __all__ = [
     "backend_name", "Float", "UInt32", "Int32", "TensorXf", "TensorXu",
-    "from_numpy", "to_numpy", "zeros", "full", "tensor", "all_finite",
+    "from_numpy", "to_numpy", "zeros", "full", "tensor", "all_finite", "block_sum",
+    "ordered_sum", "ORDERED_BLOCK",
 ]
 
 
@@ -84,3 +85,58 @@ def all_finite(t) -> bool:
     if dr.width(t.array) == 0:
         return True
     return bool(dr.all(dr.isfinite(t.array), axis=None))
+
+
+# -- sums whose bits depend on the data only -------------------------------------------------
+#: blocks of at most this many elements are summed by one thread of Dr.Jit's LLVM block
+#: reduction, whatever the thread count (measured: blocks of 4096 x 1-300 blocks at 1-16
+#: threads give the same bits; blocks of 65536 and more, few of them, do not)
+ORDERED_BLOCK = 4096
+
+
+def block_sum(x, block: int):
+    """Sums of the consecutive blocks of ``block`` elements of the flat array ``x``, whose
+    bits are a function of ``x`` and ``block`` only.
+
+    ``dr.block_sum`` does not promise that: in symbolic mode (its default for an
+    unevaluated input of more than 1 GiB) it adds by atomics in the order the threads
+    run, and in evaluated mode it splits a few large blocks between the threads, so the
+    rounding follows the thread count.  Here a block of more than :data:`ORDERED_BLOCK`
+    elements is summed in pieces of that size (zero-padded), then the pieces' sums the
+    same way, each level by the evaluated reduction.  ``scatter_add`` of floats into few
+    bins varies from run to run for the same reason (atomics) and is never used for
+    anything that reaches a file.
+
+    >>> [float(v) for v in block_sum(Float([1, 2, 3, 4, 5, 6]), 3)]
+    [6.0, 15.0]
+    """
+    block = int(block)
+    n = dr.width(x)
+    if block <= 0 or n % block:
+        raise ValueError(f"block_sum: {n} elements are not whole blocks of {block}")
+    if backend_name == "scalar":
+        return dr.block_sum(x, block)
+    if block <= ORDERED_BLOCK or n == 0:
+        return dr.block_sum(x, block, mode="evaluated")
+    pieces = -(-block // ORDERED_BLOCK)
+    padded = pieces * ORDERED_BLOCK
+    dr.eval(x)
+    j = dr.arange(UInt32, (n // block) * padded)
+    b = j // padded
+    o = j - b * padded
+    parts = dr.block_sum(dr.gather(Float, x, b * block + o, o < block), ORDERED_BLOCK,
+                         mode="evaluated")
+    return block_sum(parts, pieces)
+
+
+def ordered_sum(x):
+    """The sum of the flat array ``x`` as a one-element array, bits a function of ``x``
+    only (:func:`block_sum` of one block).
+
+    >>> float(ordered_sum(Float([0.5] * 10000))[0])
+    5000.0
+    """
+    n = dr.width(x)
+    if n == 0:
+        return Float([0.0])
+    return block_sum(x, n)

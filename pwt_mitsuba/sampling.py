@@ -120,7 +120,7 @@ def luminance_row(texels, divisors=None) -> list:
     lane = dr.arange(C.UInt32, nl * s) * 3
     y = (LUMINANCE[0] * dr.gather(C.Float, a, lane) + LUMINANCE[1] * dr.gather(C.Float, a, lane + 1)
          + LUMINANCE[2] * dr.gather(C.Float, a, lane + 2))
-    mean = dr.maximum(dr.block_reduce(dr.ReduceOp.Add, y, s) * (1.0 / s), 0.0)
+    mean = dr.maximum(C.block_sum(y, s) * (1.0 / s), 0.0)      # (bits: data only)
     if divisors is not None:
         mean = mean / C.Float(divisors)
     dr.eval(mean)

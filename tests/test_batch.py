@@ -23,12 +23,10 @@ OPTIONS = ["--ratio", "0.3", "--max-degree", "3"]
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A local cluster of 2 worker processes shared by the tests (``--scheduler``)."""
-    import logging
-    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                 host="127.0.0.1", dashboard_address=None,
-                                 silence_logs=logging.CRITICAL,
-                                 preload=["encoder.batch.worker"])
+    """A local cluster of 2 worker processes shared by the tests (``--scheduler``), as
+    pwt-batch makes it."""
+    from encoder.batch.cluster import local_cluster
+    c = local_cluster(2)
     try:
         yield c
     finally:

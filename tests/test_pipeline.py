@@ -126,3 +126,25 @@ def test_cli_encode_and_eval(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli_encode.main([str(src), "-o", str(tmp_path / "x.pwt"), "--psnr", "30", "--size", "100"])
     assert cli_eval.main([str(src), str(tmp_path / "missing.pwt")]) == 2
+
+
+@pytest.mark.skipif(C.backend_name != "llvm", reason="the LLVM backend's thread pool")
+def test_bytes_and_report_do_not_depend_on_the_thread_count(tmp_path):
+    """A capture whose subbands (12 x 12 texels) straddle the LLVM backend's work blocks and
+    whose chunks span many of them: the same file and the same exact distortion at 1, 2
+    and 4 threads (before, per-band sums by float atomics and block sums split by thread
+    count made them vary at scale)."""
+    import drjit as dr
+    b = glossy_btf(size=24, n_views=7)
+    before = dr.thread_count()
+    files, reports = set(), set()
+    try:
+        for t in (1, 2, 4):
+            dr.set_thread_count(t)
+            out = tmp_path / f"t{t}.pwt"
+            rep = encode_pwt(b, out, target=Target("ratio", 0.25), depth=1, progress=False)
+            files.add(out.read_bytes())
+            reports.add((rep["rmse"], repr(rep["importance"])))
+    finally:
+        dr.set_thread_count(before)
+    assert len(files) == 1 and len(reports) == 1

@@ -27,7 +27,7 @@ import time
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
 
-__all__ = ["require_distributed", "default_workers", "connect", "worker_memory",
+__all__ = ["require_distributed", "default_workers", "local_cluster", "connect", "worker_memory",
            "run_tasks", "Outcome", "sweep_temporaries", "LOST_AFTER_S"]
 
 #: seconds without a scheduler connection after which a batch gives up
@@ -58,6 +58,18 @@ def default_workers(task_bytes: int, available: int | None, cores: int | None = 
     return max(1, int(n))
 
 
+def local_cluster(workers: int, memory_limit: int | None = None):
+    """A :class:`distributed.LocalCluster` of ``workers`` processes, one task each, every
+    socket on 127.0.0.1 (the scheduler's HTTP routes too: no dashboard), quiet workers
+    that ignore Ctrl-C (:mod:`encoder.batch.worker`)."""
+    distributed = require_distributed()
+    return distributed.LocalCluster(
+        n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+        dashboard_address=None, memory_limit=memory_limit or "auto",
+        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+        silence_logs=logging.CRITICAL, preload=["encoder.batch.worker"])
+
+
 @contextlib.contextmanager
 def connect(scheduler=None, workers: int = 1, memory_limit: int | None = None,
             log=None):
@@ -73,10 +85,7 @@ def connect(scheduler=None, workers: int = 1, memory_limit: int | None = None,
                 raise BTFError(scheduler, f"cannot reach the Dask scheduler: {e}") from None
             what = f"scheduler {scheduler}"
         else:
-            cluster = distributed.LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=None, memory_limit=memory_limit or "auto",
-                silence_logs=logging.CRITICAL, preload=["encoder.batch.worker"])
+            cluster = local_cluster(workers, memory_limit)
             client = distributed.Client(cluster)
             what = f"local cluster of {workers} worker process{'es' if workers > 1 else ''}"
         link = getattr(client, "dashboard_link", None) if scheduler else None

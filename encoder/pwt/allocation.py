@@ -200,7 +200,7 @@ def _stored_per_view(groups, run, basis, delta, kappa):
     n_views, ns = enc.n_model_views, lay.n_subbands
     counts = [0] + [n for _, n in basis.candidates()]
     per_function = groups.kappa * 8.0 * basis.value_bytes * basis.values_per_function
-    jv = dr.concat([dr.block_sum(x.lagrangian, ns * 3) for x in run])
+    jv = dr.concat([C.block_sum(x.lagrangian, ns * 3) for x in run])
     dr.eval(jv)
     jh = host(jv)
     lam_h = LAMBDA * delta * delta
@@ -246,7 +246,7 @@ def choose(enc, delta, stats, kappa, caps: PlaneCaps | None = None) -> Allocatio
             stored[name], best = _stored_per_view(groups, run, basis, delta, kappa)
         else:
             best = run[-1]
-    tot = dr.concat([dr.sum(best.distortion), dr.block_sum(best.rate, ns * 3)])
+    tot = dr.concat([C.ordered_sum(best.distortion), C.block_sum(best.rate, ns * 3)])
     dr.eval(*best.choices.values(), tot)
     d_tot, *r_view = host(tot)
     tables = sum(b.group_table_bytes for b in enc.bases.values())

@@ -142,13 +142,13 @@ class _Analyser:
         cw = wavelets.wp_decompose(C.TensorXf(planes, shape=(lay.n_functions * 3, btf.height,
                                                              btf.width, 1)),
                                    self.enc.wavelet, self.enc.depth).array
-        band_energy = dr.block_sum(cw * cw, lay.subband_texels)
+        band_energy = C.block_sum(cw * cw, lay.subband_texels)     # (bits: data only)
         scaled_max = dr.block_reduce(dr.ReduceOp.Max, dr.abs(cw),
                                      lay.subband_texels) / self.step_per_band
-        band_sum = dr.block_sum(cw, lay.subband_texels)
-        stats = dr.concat([dr.sum(r * r), dr.sum(y.array * y.array), dr.max(y.array),
-                           dr.max(scaled_max),
-                           dr.sum(dr.select(dr.isfinite(y.array), 0.0, 1.0))])
+        band_sum = C.block_sum(cw, lay.subband_texels)
+        stats = dr.concat([C.ordered_sum(r * r), C.ordered_sum(y.array * y.array),
+                           dr.max(y.array), dr.max(scaled_max),
+                           C.ordered_sum(dr.select(dr.isfinite(y.array), 0.0, 1.0))])
         dr.eval(cw, band_energy, band_sum, stats)
         return cw, band_energy, band_sum, stats
 
@@ -244,13 +244,13 @@ def _summarise(enc, band_energy, band_sum, stats, projections, tables) -> Analys
     dr.eval(band_energy, band_sum)       # band_energy is gathered by every rate-control step
     # importance per subband: light-varying energy (base functions k >= 1), sum and sum
     # of squares of the DC (k = 0, the base's constant) coefficients, summed over views
-    b = dr.arange(C.UInt32, n_views * lay.n_bands) % lay.n_bands
-    s = b % ns
-    imp = dr.zeros(C.Float, 3 * ns)
-    dr.scatter_add(imp, band_energy, s, active=(b >= 3 * ns) & (b < lay.n_base * 3 * ns))
-    dr.scatter_add(imp, band_sum, s + ns, active=b < 3 * ns)
-    dr.scatter_add(imp, band_energy, s + 2 * ns, active=b < 3 * ns)
-    h = host(dr.concat([dr.concat(stats), imp]))
+    # (summed on the host in a fixed order: float atomics would add in thread order)
+    import numpy as np
+    be = C.to_numpy(band_energy, "float64").reshape(n_views, lay.n_bands // ns, ns)
+    bs = C.to_numpy(band_sum, "float64").reshape(n_views, lay.n_bands // ns, ns)
+    imp = np.concatenate([be[:, 3:lay.n_base * 3].sum(axis=(0, 1)), bs[:, :3].sum(axis=(0, 1)),
+                          be[:, :3].sum(axis=(0, 1))]).tolist()
+    h = host(dr.concat(stats)) + imp
     n = _N_VIEW_STATISTICS
     views = [ViewStatistics(*h[i * n:(i + 1) * n]) for i in range(n_views)]
     for i, v in enumerate(views):

@@ -169,7 +169,7 @@ def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
     img = wavelets.wp_reconstruct(
         C.TensorXf(err, shape=((v1 - v0) * na * 3, ns, lay.subband_height,
                                lay.subband_width, 1)), enc.wavelet)
-    dv = dr.block_sum(img.array * img.array, per_v)
+    dv = C.block_sum(img.array * img.array, per_v)        # (bits: data only)
     dr.eval(dv)
     return host(dv)
 

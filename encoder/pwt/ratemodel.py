@@ -76,16 +76,15 @@ class RateModel:
         nz = a > 0.0
         esc = a > float(MAGNITUDE_BINS - 1)
         n_sel = dr.width(e) // texels
-        # one pass: per-band sums by packet-local reduction (a band is hw consecutive
-        # lanes), the magnitude histogram of the non-zero integers by atomics
-        qerr_s = dr.zeros(C.Float, n_sel)
-        nnz = dr.zeros(C.Float, n_sel)
-        escb = dr.zeros(C.Float, n_sel)
+        # per-band sums (a band is hw consecutive lanes) by block sums whose bits depend on
+        # the data only (C.block_sum; float atomics would add in the threads' order, which
+        # varies from run to run once a band spans two threads' work); the magnitude
+        # histogram of the non-zero integers by atomics, exact (integer counts < 2^24)
+        dr.eval(err, a)
+        qerr_s = C.block_sum(err * err, texels)
+        nnz = C.block_sum(dr.select(nz, 1.0, 0.0), texels)
+        escb = C.block_sum(dr.select(esc, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, 0.0), texels)
         hist = dr.zeros(C.Float, n_sel * MAGNITUDE_BINS)
-        dr.scatter_add(qerr_s, err * err, sel, mode=dr.ReduceMode.Local)
-        dr.scatter_add(nnz, 1.0, sel, active=nz, mode=dr.ReduceMode.Local)
-        dr.scatter_add(escb, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, sel, active=esc,
-                       mode=dr.ReduceMode.Direct)
         dr.scatter_add(hist, 1.0, sel * MAGNITUDE_BINS + dr.select(esc, 0, C.UInt32(a)),
                        active=nz, mode=dr.ReduceMode.Direct)
         dr.eval(qerr_s, nnz, escb, hist)
