@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from encoder.cli.common import planes_arg, run
+from encoder.cli.common import fail, planes_arg, run
 from encoder.ptm import PTM_KINDS
 from encoder.pwt.bases import BASES, BASIS_MODES
 from encoder.pwt.options import DEFAULT_TARGET, TARGETS
@@ -85,14 +85,20 @@ def encoding_option_names() -> list:
     return [a.dest for a in p._actions]
 
 
+class OptionError(BTFError):
+    """Options that do not parse or cannot go together (no file named); ``pwt-encode``
+    exits with status 2 by ``SystemExit``, as for argparse's own errors."""
+
+
 def _sizes(a) -> dict:
-    """Each light basis's size option from the parsed arguments (a bad value: BTFError)."""
+    """Each light basis's size option from the parsed arguments (a bad value:
+    :class:`OptionError`)."""
     sizes = {}
     for cls in BASES.values():
         try:
             sizes[cls.option] = cls.from_cli(getattr(a, cls.option))
         except ValueError as e:
-            raise BTFError(None, str(e)) from None
+            raise OptionError(None, str(e)) from None
     return sizes
 
 
@@ -101,11 +107,11 @@ def _criteria(a) -> list:
 
 
 def check_options(a) -> None:
-    """Refuse, with a :class:`BTFError` (no file named), encoding options that cannot go
-    together or do not parse (before any input is read)."""
+    """Refuse, with an :class:`OptionError`, encoding options that cannot go together or do
+    not parse."""
     crit = _criteria(a)
     if crit and a.kind != "pwt":
-        raise BTFError(None, f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a "
+        raise OptionError(None, f"--{crit[0][0]} applies to --kind pwt only; {a.kind} has a "
                              f"fixed size")
     if a.kind == "pwt":
         _sizes(a)
@@ -180,7 +186,10 @@ def _main(argv):
         if a.sanitize:
             print(btf.report(), file=sys.stderr)
         return 0
-    rep = encode(a, progress, log=lambda text: print(text, file=sys.stderr))
+    try:
+        rep = encode(a, progress, log=lambda text: print(text, file=sys.stderr))
+    except OptionError as e:
+        fail(str(e))
     if a.json:
         print(json.dumps(rep, indent=2, sort_keys=True))
     else:
