@@ -80,10 +80,12 @@ class RateModel:
         # the data only (C.block_sum; float atomics would add in the threads' order, which
         # varies from run to run once a band spans two threads' work); the magnitude
         # histogram of the non-zero integers by atomics, exact (integer counts < 2^24)
-        dr.eval(err, a)
-        qerr_s = C.block_sum(err * err, texels)
-        nnz = C.block_sum(dr.select(nz, 1.0, 0.0), texels)
-        escb = C.block_sum(dr.select(esc, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0, 0.0), texels)
+        # (the three sums in one reduction over [3, n_sel, hw], blocks never straddling parts)
+        sums = C.block_sum(dr.concat([err * err, dr.select(nz, 1.0, 0.0),
+                                      dr.select(esc, 2.0 * dr.log2(dr.maximum(a, 1.0)) + 2.0,
+                                                0.0)]), texels)
+        part = dr.arange(C.UInt32, n_sel)
+        qerr_s, nnz, escb = (dr.gather(C.Float, sums, part + k * n_sel) for k in range(3))
         hist = dr.zeros(C.Float, n_sel * MAGNITUDE_BINS)
         dr.scatter_add(hist, 1.0, sel * MAGNITUDE_BINS + dr.select(esc, 0, C.UInt32(a)),
                        active=nz, mode=dr.ReduceMode.Direct)
