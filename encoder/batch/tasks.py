@@ -131,15 +131,18 @@ def _cli_task(tool: str, job: dict) -> dict:
     report in the folder ``job["output"]`` (written whole or not at all), then the
     folder's record."""
     from pwt_mitsuba.atomic import atomic_output
+    from pwt_mitsuba.errors import BTFError
     from .records import write_record
 
     def body():
         folder, inp = job["output"], job["input"]
-        if tool == "rd":           # pwt-rd writes files: they go into one folder, atomically
-            with atomic_output(folder, inputs=[inp], directory=True) as tmp:
-                _call("rd", tool_argv("rd", inp, tmp, job["argv"]))
-        else:                      # pwt-compare writes its report folder atomically itself
-            _call("compare", tool_argv("compare", inp, folder, job["argv"]))
+        # the tool writes into a temporary folder that becomes the report folder when the
+        # tool succeeds (pwt-rd writes files; pwt-compare fills its folder as it goes)
+        with atomic_output(folder, inputs=[inp], directory=True) as tmp:
+            try:
+                _call(tool, tool_argv(tool, inp, tmp, job["argv"]))
+            except BTFError as e:         # name the report folder, not its temporary
+                raise BTFError(None, str(e).replace(tmp, folder)) from None
         write_record(folder, tool=tool, options=job["options"], input_path=inp)
         return {"bytes": _tree_bytes(folder)}
     return _run(job, body)
