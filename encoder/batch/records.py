@@ -13,7 +13,7 @@ which is rerun.
 >>> d = tempfile.mkdtemp()
 >>> src, out = os.path.join(d, "in.bin"), os.path.join(d, "out.bin")
 >>> _ = open(src, "wb").write(b"input"); _ = open(out, "wb").write(b"output")
->>> write_record(out, tool="encode", options={"bits": 16}, input_path=src)
+>>> rec = write_record(out, tool="encode", options={"bits": 16}, input_path=src)
 >>> verifies(out, tool="encode", options={"bits": 16}, input_path=src)
 (True, 'verified')
 >>> verifies(out, tool="encode", options={"bits": 12}, input_path=src)
