@@ -107,7 +107,7 @@ def _fit_local(todo, workers):
     worker: BTFError)."""
     need = max(j.estimated_peak for j in todo)
     avail = available_bytes()
-    n = workers or min(default_workers(need, avail), len(todo))
+    n = min(workers or default_workers(need, avail), len(todo))   # no idle workers
     if avail is not None and n * need > avail:
         big = max(todo, key=lambda j: j.estimated_peak)
         if n == 1 or need > avail:
