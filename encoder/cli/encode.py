@@ -18,6 +18,7 @@ import sys
 from encoder.cli.common import fail, planes_arg, run
 from encoder.ptm import PTM_KINDS
 from encoder.pwt.bases import BASES, BASIS_MODES
+from encoder.render_plan import RENDER_BUDGET
 from encoder.pwt.options import DEFAULT_TARGET, TARGETS
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.errors import BTFError
@@ -63,6 +64,13 @@ def add_encoding_options(p) -> None:
                         "light function and colour channel; the pwt BSDF's lookup cost grows "
                         "with them; 'auto' drops planes while the error grows by at most 1 %% "
                         "(default: no limit)")
+    p.add_argument("--render-budget", type=float, default=None, metavar="B",
+                   help=f"render budget (pwt): bytes per texel and view the pwt BSDF may hold "
+                        f"to render the file (principal planes, every mip level; default "
+                        f"{RENDER_BUDGET:g}, PTM-RGB's file is 18, which a tiny file whose "
+                        f"smallest store exceeds it passes; a budget given here is a "
+                        f"limit); the encoder chooses the smallest rank within 5 %% of the "
+                        f"file's error that fits")
     p.add_argument("--components", type=int, default=4,
                    help="PCA components per view (--kind pca)")
     g = p.add_mutually_exclusive_group()
@@ -123,7 +131,7 @@ def _pwt(btf, a, crit, progress) -> dict:
     sizes = _sizes(a)
     return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
                       bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
-                      **sizes)
+                      render_budget=a.render_budget, **sizes)
 
 
 def _pca(btf, a, crit, progress) -> dict:
@@ -149,6 +157,12 @@ def _summary(a, rep) -> str:
         line += "; subbands: " + ", ".join(f"{u[name]} {cls.count_label}"
                                            for name, cls in BASES.items())
         line += f", {u['pruned']} pruned"
+    r = rep.get("render") or {}
+    if r.get("store") == "principal":
+        line += (f"; render store {r['bytes']} bytes ({r['bytes_per_texel_view']:.2f} B per "
+                 f"texel and view, rank {r['rank']}, RMSE ~{r['estimated_rmse_ratio']:.3f} x "
+                 f"the file's{'' if r['within_tolerance'] else ', the most the render budget allows'}"
+                 f"{'; over the default budget: the smallest store' if r.get('over_default_budget') else ''})")
     if str(rep.get("sampling_table", "")).startswith("omitted"):
         line += f"; sampling table {rep['sampling_table']}"
     return line
