@@ -23,7 +23,7 @@ Example
 -------
 >>> from encoder.render_plan import render_bytes_per_texel_view
 >>> round(render_bytes_per_texel_view(8, n_lights=151, height=400, width=400, levels=5), 2)
-10.71
+10.72
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ def rounding_energy(P) -> list:
     sj, lj = dr.gather(C.Float, s, j), dr.gather(C.Float, lo, j)
     q = dr.round((P.array - lj) / dr.select(sj > 0, sj, 1.0) * PR.UNORM)
     err = P.array - (lj + sj * q / PR.UNORM)
-    e = dr.block_reduce(dr.ReduceOp.Add, C.Float64(err * err), hw)
+    e = C.block_sum(C.Float64(err * err), hw)          # bits independent of the threads
     return C.to_numpy(e, "float64").reshape(V, k).tolist()
 
 

@@ -126,8 +126,8 @@ def block_sum(x, block: int):
     j = dr.arange(UInt32, (n // block) * padded)
     b = j // padded
     o = j - b * padded
-    parts = dr.block_sum(dr.gather(Float, x, b * block + o, o < block), ORDERED_BLOCK,
-                         mode="evaluated")
+    parts = dr.block_sum(dr.gather(type(x), x, b * block + o, o < block), ORDERED_BLOCK,
+                         mode="evaluated")             # the input's type (Float, Float64)
     return block_sum(parts, pieces)
 
 

@@ -206,9 +206,10 @@ def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
         dr.eval(U)
     B = dr.matmul(A, U, At=True)
     GB = dr.matmul(G, B)
-    cap = dr.block_reduce(dr.ReduceOp.Add, _columns_major(B.array * GB.array, V, p, m), p)
+    # sums whose bits do not follow the thread count (the encoder's rank choice uses them)
+    cap = C.block_sum(_columns_major(B.array * GB.array, V, p, m), p)
     AtA = dr.matmul(A, A, At=True)                                 # [V, p, p]
-    tot = dr.block_reduce(dr.ReduceOp.Add, AtA.array * G.array, p * p)
+    tot = C.block_sum(AtA.array * G.array, p * p)
     dr.eval(cap, tot)
     cap_h = C.to_numpy(cap, "float64").reshape(V, m).tolist()
     tot_h = [max(0.0, x) for x in C.to_numpy(tot, "float64").tolist()]

@@ -319,7 +319,8 @@ def test_streamed_store_matches_the_host_buffer_build(variant, pwt_file):
             assert np.array_equal(got[kept], ref[kept]), (v, l)
             # values the common scale flushed, kept by the view's own: below its threshold
             assert np.all(np.abs(got[~kept]) < 2.0 ** -14 * scale), (v, l)
-    one = mi.load_dict({"type": "pwt", "filename": path, "mip_levels": 1})
+    one = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients",
+                        "mip_levels": 1})
     assert one.levels == 1 and one.store.texels == b.n_views * h * w
     assert one.texture_bytes() < b.texture_bytes()
     if variant != "scalar_rgb":

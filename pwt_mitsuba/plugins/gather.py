@@ -42,6 +42,6 @@ def gather_f(table, index):
 
 def gather_u(table, index):
     """Integer version of :func:`gather_f`."""
-    if isinstance(table, list):
+    if isinstance(table, (list, array)):
         return table[int(index)]
     return dr.gather(mi.UInt32, table, index)

@@ -18,7 +18,10 @@ from .. import compute as C
 from .choice import choose
 from .gather import gather_f, gather_u, jit
 
-__all__ = ["LightSampler"]
+__all__ = ["LightSampler", "alias_tables"]
+
+#: a sample's position stays this far inside the unit square (float32 resolves it at 1)
+_INSIDE = 2.0 ** -20
 
 
 class LightSampler:
@@ -103,7 +106,10 @@ class LightSampler:
         f = dr.clip(f, 0.0, 0.99999994)
         i = cell % r
         j = cell // r
-        st = mi.Point2f((mi.Float(i) + f) * (1.0 / r), (mi.Float(j) + sample2.y) * (1.0 / r))
+        # strictly inside the square: its border maps to the horizon (cos = 0, density 0),
+        # and sample2.x = 0.5 puts f exactly at 0 (the left edge of column 0's cells)
+        st = dr.clip(mi.Point2f((mi.Float(i) + f) * (1.0 / r),
+                                (mi.Float(j) + sample2.y) * (1.0 / r)), _INSIDE, 1.0 - _INSIDE)
         wo = mi.warp.square_to_cosine_hemisphere(dr.select(use_cos, sample2, st))
         return wo, self.pdf(views, wo, active)
 
