@@ -21,7 +21,7 @@ cached in ``--data``).  In one run, for the ``pwt`` BSDF with ``store`` ``coeffi
   store's, and its PSNR change;
 * **load** (unless ``--no-load``): each BSDF (``pwt`` with either store, ``btf`` at
   its defaults) loaded in a fresh process: seconds and peak resident set size
-  (``ru_maxrss``); ``--read`` adds reading INPUT (every view decoded), the baseline a
+  (``VmHWM``); ``--read`` adds reading INPUT (every view decoded), the baseline a
   load is compared to;
 * **render** (unless ``--no-render``): the all-BTF scene (``scenes/all_btf.xml``'s
   setting: sphere and floor both carry the material, constant sky and a sun;
@@ -53,7 +53,19 @@ for p in (ROOT, HERE):
         sys.path.insert(0, p)
 
 _LOAD = r'''
-import json, resource, sys, time
+import json, sys, time
+
+
+def hwm():
+    """Peak resident set size of this process image (VmHWM; ru_maxrss would carry the
+    parent's peak across fork and exec)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
 spec = json.loads(sys.argv[1])
 import mitsuba as mi
 mi.set_variant(spec.pop("_variant"))
@@ -71,7 +83,7 @@ else:
     b = mi.load_dict(spec)
     nbytes = int(b.texture_bytes())
 secs = time.perf_counter() - t0
-print(json.dumps({"seconds": secs, "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+print(json.dumps({"seconds": secs, "peak_rss": hwm(),
                   "texture_bytes": nbytes}))
 '''
 
