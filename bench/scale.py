@@ -1,15 +1,25 @@
 """How every capability scales to the captures users hold (issue 20): 64^2 .. 400^2 texels x 151 x 151.
 
     python bench/scale.py [--sizes 64 128 256 400] [--tile FILE.btf] [--data bench-data]
+                          [--layout tiled|warped] [--seed 0]
                           [--spp 8] [--width 160] [--height 120] [--rounds 3]
                           [--out bench/results/scale.json]
 
 Test data: a synthetic 151 x 151 tile (``pwt-synth leather --size 32 --directions
 ubo151 --spp 4``, written as a DFMF with 48 components per channel; made once in
-``--data`` unless ``--tile`` names a DFMF), repeated to each size as a DFMF with the
-tile's own factors (:func:`encoder.synth.tiled.tile_dfmf`: exact and fast; a
-400 x 400 file is 53 MB, 44 GB decompressed).  Per size, each stage runs in its own
-process, whose peak resident set size (``ru_maxrss``) is reported:
+``--data`` unless ``--tile`` names a DFMF), brought to each size as a DFMF with the
+tile's own factors, laid out by ``--layout``:
+
+* ``tiled`` (default): the tile repeated (:func:`encoder.synth.tiled.tile_dfmf`: exact
+  and fast; a 400 x 400 file is 53 MB, 44 GB decompressed), ``scale<N>-ubo151.btf``.
+  Its SxV rows repeat, which LZMA finds: it flatters every size figure.
+* ``warped``: the tile's rows resampled along a smooth non-periodic warp drawn from
+  ``--seed`` (:func:`encoder.synth.warped.warp_dfmf`: no two texels alike, like a real
+  capture; same size), ``np<N>-s<SEED>.btf`` (the encodes and albedos of the run are
+  ``scale-np<N>-s<SEED>.*``); results go to ``bench/results/scale-warped.json`` by default.
+
+Per size, each stage runs in its own process, whose peak resident set size
+(``ru_maxrss``) is reported:
 
 * **read**: decode every view (``BTF.view``), the baseline the encoder is timed against;
 * **encode**: ``pwt-encode`` at the default budget (``--ratio 0.25``, ``--basis auto``,
@@ -132,8 +142,17 @@ def _tile_source(data, quiet=False):
     from pwt_mitsuba.formats import write_btf
     os.makedirs(data, exist_ok=True)
     btf = generate("leather", size=32, directions="ubo151", spp=4, progress=not quiet)
-    write_btf(btf, dfmf, components=48, progress=not quiet)
+    write_btf(btf, dfmf, components=48, progress=False if quiet else None)
     return dfmf
+
+
+def _capture_paths(a, n):
+    """The size-``n`` capture of this layout and the stem of the run's own outputs."""
+    if a.layout == "tiled":
+        stem = os.path.join(a.data, f"scale{n}-ubo151")
+        return stem + ".btf", stem
+    return (os.path.join(a.data, f"np{n}-s{a.seed}.btf"),
+            os.path.join(a.data, f"scale-np{n}-s{a.seed}"))
 
 
 def main(argv=None):
@@ -141,25 +160,40 @@ def main(argv=None):
     p.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256, 400])
     p.add_argument("--tile", help="a DFMF tile (default: the synthetic leather, made once)")
     p.add_argument("--data", default=os.path.join(ROOT, "bench-data"))
+    p.add_argument("--layout", choices=("tiled", "warped"), default="tiled",
+                   help="the tile repeated (default) or resampled along a non-periodic warp")
+    p.add_argument("--seed", type=int, default=0, help="--layout warped: the warp's seed")
     p.add_argument("--spp", type=int, default=8)
     p.add_argument("--width", type=int, default=160)
     p.add_argument("--height", type=int, default=120)
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--variant", default="llvm_ad_rgb")
-    p.add_argument("--out", default=os.path.join(HERE, "results", "scale.json"))
+    p.add_argument("--out", help="result JSON (default: bench/results/scale.json, "
+                                 "--layout warped: scale-warped.json)")
     a = p.parse_args(argv)
+    if a.out is None:
+        a.out = os.path.join(HERE, "results", "scale.json" if a.layout == "tiled"
+                             else "scale-warped.json")
     from encoder.synth.tiled import tile_dfmf
-    tile = a.tile or _tile_source(a.data)
+    from encoder.synth.warped import warp_dfmf
     # rows of earlier runs (other sizes) are kept: a size rerun replaces its own row
     rows = []
     if os.path.exists(a.out):
         with open(a.out) as f:
-            rows = [r for r in json.load(f).get("rows", []) if r["size"] not in a.sizes]
+            old = json.load(f)
+        if old.get("layout", "tiled") != a.layout or old.get("seed", a.seed) != a.seed:
+            raise SystemExit(f"scale: {a.out} holds --layout {old.get('layout', 'tiled')} rows "
+                             f"(seed {old.get('seed', '-')}); name another --out")
+        rows = [r for r in old.get("rows", []) if r["size"] not in a.sizes]
+    tile = a.tile or _tile_source(a.data)
     for n in a.sizes:
-        stem = os.path.join(a.data, f"scale{n}-ubo151")
-        btf, pwt = stem + ".btf", stem + ".pwt"
+        btf, stem = _capture_paths(a, n)
+        pwt = stem + ".pwt"
         if not os.path.exists(btf):
-            tile_dfmf(tile, btf, n, n)
+            if a.layout == "tiled":
+                tile_dfmf(tile, btf, n, n)
+            else:
+                warp_dfmf(tile, btf, n, n, seed=a.seed)
         print(f"scale: {n} x {n}", file=sys.stderr, flush=True)
         row = {"size": n, "file_bytes": os.path.getsize(btf)}
         row["read"] = _stage("read", btf=btf)
@@ -183,9 +217,14 @@ def _gib(b):
 def _write(a, rows):
     from tables import write_table
     res = {"spp": a.spp, "film": [a.width, a.height], "rounds": a.rounds,
-           "variant": a.variant, "rows": rows}
-    title = (f"Scale benchmark (`bench/scale.py`): the synthetic leather tile (32 x 32, 151 x 151 "
-             f"UBO2014 directions, DFMF K = 48) repeated to each size as a DFMF; each stage in "
+           "variant": a.variant, "layout": a.layout, "rows": rows}
+    if a.layout == "warped":
+        res["seed"] = a.seed
+    how = ("repeated to each size as a DFMF" if a.layout == "tiled" else
+           f"resampled to each size along a smooth non-periodic warp (seed {a.seed}, "
+           f"`encoder.synth.warped.warp_dfmf`) as a DFMF")
+    title = (f"Scale benchmark (`bench/scale.py --layout {a.layout}`): the synthetic leather "
+             f"tile (32 x 32, 151 x 151 UBO2014 directions, DFMF K = 48) {how}; each stage in "
              f"its own process (peak RSS = its `ru_maxrss`); render: `scenes/all_btf.xml`'s "
              f"setting (sphere and floor both carry the material), {a.width} x {a.height}, "
              f"{a.spp} spp, median of {a.rounds} interleaved renders, as a ratio to "

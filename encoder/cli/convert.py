@@ -5,6 +5,13 @@ folder name without extension) or ``--format``.  Format options are passed
 only when given; a format that does not take an option says so.  An input
 holding NaN or Inf is refused (the error names view, light and texel) unless
 ``--sanitize`` replaces those values by 0 and reports their count.
+
+``--size W[xH]`` makes a real-size test capture from a DFMF input's factors instead
+(no SVD, seconds): ``--layout warped`` (the default) resamples its texels along a
+smooth non-periodic warp drawn from ``--seed``
+(:func:`encoder.synth.warped.warp_dfmf`: no two texels alike, like a real capture),
+``--layout tiled`` repeats them (:func:`encoder.synth.tiled.tile_dfmf`: periodic,
+which LZMA finds, so it flatters every size figure).
 """
 
 from __future__ import annotations
@@ -39,8 +46,54 @@ def _parser():
     p.add_argument("--sanitize", action="store_true",
                    help="replace NaN / Inf values by 0 and report how many, instead of "
                         "refusing the input")
+    p.add_argument("--size", metavar="W[xH]",
+                   help="DFMF input and output: a W x H texel test capture from the input's "
+                        "factors (no SVD), laid out by --layout")
+    p.add_argument("--layout", choices=("warped", "tiled"),
+                   help="with --size: warped (default; resampled along a smooth non-periodic "
+                        "warp drawn from --seed) or tiled (the texels repeated)")
+    p.add_argument("--seed", type=int, help="with --size --layout warped: the warp (default 0)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     return p
+
+
+def _size(text):
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(parts[0]), int(parts[-1])) if len(parts) in (1, 2) else (0, 0)
+    except ValueError:
+        w = h = 0
+    if w < 1 or h < 1:
+        raise BTFError(None, f"--size {text!r}: expected W or WxH, positive integers")
+    return w, h
+
+
+def _resized(a, opts):
+    """``--size``: a tiled or warped DFMF of the input's factors."""
+    from encoder.synth.tiled import tile_dfmf
+    from encoder.synth.warped import warp_dfmf
+    w, h = _size(a.size)
+    given = [f"--{k.replace('_', '-')}" for k in opts] + (["--sanitize"] if a.sanitize else [])
+    if given:
+        raise BTFError(None, f"--size copies the input's factors; it takes no {', '.join(given)}")
+    layout = a.layout or "warped"
+    if layout == "tiled" and a.seed is not None:
+        raise BTFError(None, "--seed applies to --layout warped")
+    if registry.for_output(a.output, a.format).name != "ubo2014":
+        raise BTFError(a.output, "--size writes a DFMF: name a .btf output")
+    if registry.detect(a.input).name != "ubo2014":
+        raise BTFError(a.input, f"--size takes a DFMF input; convert it first "
+                                f"(pwt-convert {a.input} -o X.btf --components K)")
+    if layout == "tiled":
+        tile_dfmf(a.input, a.output, w, h)
+        what = "tiled"
+    else:
+        seed = 0 if a.seed is None else a.seed
+        warp_dfmf(a.input, a.output, w, h, seed=seed)
+        what = f"warped, seed {seed}"
+    if not a.quiet:
+        print(f"wrote {a.output} (ubo2014 DFMF, {w} x {h} texels, {what})")
+    return 0
 
 
 _OPTIONS = {"dtype": "dtype", "components": "components", "color_model": "color_model",
@@ -51,6 +104,10 @@ def _main(argv):
     a = _parser().parse_args(argv)
     opts = {k: getattr(a, attr) for attr, k in _OPTIONS.items() if getattr(a, attr) is not None}
     check_output_path(a.output, inputs=[a.input])
+    if a.size is not None:
+        return _resized(a, opts)
+    if a.layout is not None or a.seed is not None:
+        raise BTFError(None, "--layout and --seed apply to --size")
     if is_stream_output(a.output) and not a.format and not os.path.splitext(a.output)[1]:
         raise BTFError(a.output, "is a device or FIFO without an extension: name the output "
                                  "format with --format (a folder format cannot be streamed)")
