@@ -211,6 +211,8 @@ def one(path, a):
                k: v for k, v in (rep.get("render") or {}).items() if k != "ranks"},
            "load_average_1min": os.getloadavg()[0]}
     stores = {"coefficients": {"store": "coefficients"}, "principal": {}}
+    if a.quick:
+        stores = {"principal": {}}
     # fidelity: bilinear lookups at measured directions and texel centres
     pts = lookups(f, a.lookups)
     log(f"{name}: {len(pts)} lookups, ground truth ...")
@@ -231,16 +233,20 @@ def one(path, a):
                             "rank": getattr(b, "rank", None) if k == "principal" else None,
                             "planes": len(b.plane_ids), "mip_levels": b.levels}
         del b
-    c, p = out["stores"]["coefficients"], out["stores"]["principal"]
-    out["rmse_ratio"] = p["rmse"] / c["rmse"]
-    out["psnr_change_db"] = p["psnr"] - c["psnr"]
-    log(f"{name}: principal {p['bytes_per_texel_view']:.2f} B/tv (coefficients "
-        f"{c['bytes_per_texel_view']:.2f}), RMSE x {out['rmse_ratio']:.4f}")
+    p = out["stores"]["principal"]
+    c = out["stores"].get("coefficients")
+    if c is not None:
+        out["rmse_ratio"] = p["rmse"] / c["rmse"]
+        out["psnr_change_db"] = p["psnr"] - c["psnr"]
+        log(f"{name}: principal {p['bytes_per_texel_view']:.2f} B/tv (coefficients "
+            f"{c['bytes_per_texel_view']:.2f}), RMSE x {out['rmse_ratio']:.4f}")
     if not a.no_load:
         out["load"] = {}
         specs = {"pwt principal": {"type": "pwt", "filename": pwt},
                  "pwt coefficients": {"type": "pwt", "filename": pwt, "store": "coefficients"},
                  "btf": {"type": "btf", "filename": path}}
+        if a.quick:
+            specs.pop("pwt coefficients")
         if a.read:
             specs["read input"] = {"type": "_read", "filename": path}
         for k, spec in specs.items():
@@ -258,6 +264,9 @@ def one(path, a):
             "pwt principal, sampling cosine": {"type": "pwt", "filename": pwt,
                                                "sampling": "cosine"},
         }
+        if a.quick:
+            specs.pop("pwt coefficients")
+            specs.pop("pwt principal, sampling cosine")
         if a.filter_type:
             for v in specs.values():
                 if v["type"] != "diffuse":
@@ -267,11 +276,42 @@ def one(path, a):
         ratios, times = render_times(mi, specs, tex_path, None, a)
         out["render"] = {"vs_diffuse_bitmap": ratios,
                          "sampling_btf_over_cosine": ratios["pwt principal"]
-                         / ratios["pwt principal, sampling cosine"],
+                         / ratios["pwt principal, sampling cosine"]
+                         if "pwt principal, sampling cosine" in ratios else None,
                          "seconds_do_not_quote": times,
                          "defaults": {"filter_type": specs["pwt principal"].filter_type,
                                       "sampling": specs["pwt principal"].sampling}}
     return out
+
+
+def sweep(path, a) -> list:
+    """``--sweep``: the default encode of ``path`` at each ratio: file bytes and RMSE, and
+    the render store the encoder chose (rank, bytes per texel and view, estimated RMSE
+    ratio) -- how the store follows the budget."""
+    out = []
+    for r in a.sweep:
+        pwt, rep = encoded(path, a.data, r)
+        rp = rep.get("render") or {}
+        out.append({"input": path, "ratio": r, "file_bytes": rep["bytes"], "rmse": rep["rmse"],
+                    "rank": rp.get("rank"), "render_bytes_per_texel_view":
+                        rp.get("bytes_per_texel_view"),
+                    "estimated_rmse_ratio": rp.get("estimated_rmse_ratio"),
+                    "file_bytes_per_texel_view": rep["bytes"] / (rep["ptm_rgb_bytes"] / 18.0)})
+        log(f"{os.path.basename(path)} ratio {r:g}: rank {out[-1]['rank']}, "
+            f"{out[-1]['render_bytes_per_texel_view']:.2f} B/tv")
+    return out
+
+
+def _sweep_table(rows) -> str:
+    lines = ["| input | --ratio | file B/tv | file RMSE | rank | render B/tv | render / file | "
+             "estimated RMSE ratio |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {os.path.splitext(os.path.basename(r['input']))[0]} | {r['ratio']:g} | "
+                     f"{r['file_bytes_per_texel_view']:.2f} | {r['rmse']:.5f} | {r['rank']} | "
+                     f"{r['render_bytes_per_texel_view']:.2f} | "
+                     f"{r['render_bytes_per_texel_view'] / r['file_bytes_per_texel_view']:.2f} | "
+                     f"{r['estimated_rmse_ratio']:.3f} |")
+    return "\n".join(lines) + "\n"
 
 
 def _table(res) -> str:
@@ -290,13 +330,16 @@ def _table(res) -> str:
     for r in rows:
         tv = r["width"] * r["height"] * r["n_views"]
         for k in ("coefficients", "principal"):
+            if k not in r["stores"]:
+                continue
             s = r["stores"][k]
             rank = f" (rank {s['rank']})" if s.get("rank") else f" ({s['planes']} planes)"
             lines.append(f"| {r['name']} | {r['width']}^2 x {r['n_views']} x {r['n_lights']} | "
                          f"{r['file_bytes'] / tv:.2f} | {k}{rank} | "
                          f"{s['bytes_per_texel_view']:.2f} | {s['over_file']:.1f} | "
                          f"{s['rmse']:.5f} | {s['psnr']:.2f} | "
-                         + (f"{r['rmse_ratio']:.3f} | {r['psnr_change_db']:+.2f} |"
+                         + ((f"{r['rmse_ratio']:.3f} | {r['psnr_change_db']:+.2f} |"
+                             if "rmse_ratio" in r else "- | - |")
                             if k == "principal" else "1 | 0 |"))
     if any("load" in r for r in rows):
         lines += ["", "Load, each in a fresh process (seconds, peak RSS):", "",
@@ -322,8 +365,10 @@ def _table(res) -> str:
             if "render" not in r:
                 continue
             v = r["render"]["vs_diffuse_bitmap"]
-            lines.append(f"| {r['name']} | " + " | ".join(f"{v[k]:.2f}" for k in keys)
-                         + f" | {r['render']['sampling_btf_over_cosine']:.3f} |")
+            sb = r["render"]["sampling_btf_over_cosine"]
+            lines.append(f"| {r['name']} | " + " | ".join(f"{v[k]:.2f}" if k in v else "-"
+                                                        for k in keys)
+                         + (f" | {sb:.3f} |" if sb is not None else " | - |"))
     return "\n".join(lines) + "\n"
 
 
@@ -340,10 +385,16 @@ def main(argv=None):
     p.add_argument("--no-render", action="store_true")
     p.add_argument("--no-load", action="store_true")
     p.add_argument("--read", action="store_true")
+    p.add_argument("--quick", action="store_true",
+                   help="the principal store only (no coefficient store, no cosine-sampling "
+                        "render): real-size inputs whose coefficient store takes GBs")
     p.add_argument("--filter-type", default=None,
                    help="the render's filter_type (default: the BSDFs' default)")
     p.add_argument("--variant", default="llvm_ad_rgb")
     p.add_argument("--append", action="store_true", help="add to the rows already in --out")
+    p.add_argument("--sweep", type=lambda x: [float(v) for v in x.split(",")], default=None,
+                   metavar="R1,R2,...", help="only encode each input at these ratios and "
+                                             "report the render store the encoder chose")
     p.add_argument("--out", default=os.path.join(HERE, "results", "render_store.json"))
     a = p.parse_args(argv)
     os.makedirs(a.data, exist_ok=True)
@@ -354,6 +405,15 @@ def main(argv=None):
     if a.append and os.path.exists(a.out):
         with open(a.out) as fh:
             res["rows"] = json.load(fh)["rows"]
+    if a.sweep:
+        rows = [x for path in a.inputs for x in sweep(path, a)]
+        os.makedirs(os.path.dirname(a.out), exist_ok=True)
+        with open(a.out, "w") as fh:
+            json.dump(dict(res, sweep=rows), fh, indent=1)
+        with open(os.path.splitext(a.out)[0] + ".md", "w") as fh:
+            fh.write(_sweep_table(rows))
+        print(_sweep_table(rows))
+        return
     for path in a.inputs:
         row = one(path, a)
         res["rows"] = [r for r in res["rows"] if r["input"] != path] + [row]

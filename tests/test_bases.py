@@ -224,8 +224,10 @@ def test_plugin_matches_decoder_with_tabulated_bases(variant, mixed_file):
     import mitsuba as mi
     path, b = mixed_file
     dec = open_pwt(path)
-    # bilinear: the exact value the decoder's is compared with
-    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+    # bilinear: the exact value the decoder's is compared with; the coefficient store
+    # evaluates the file's light functions between the measured lights too
+    bsdf = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
+                         "store": "coefficients"})
     vd = b.view_dirs.xyz()
     # measured lights, and unmeasured ones (barycentric interpolation of the tables)
     probe = Directions((12.0, 33.0, 51.0, 68.0), (40.0, 170.0, 250.0, 330.0))

@@ -55,11 +55,16 @@ def test_empty_circumcircles():
 
 
 def test_large_sets_are_fast():
-    """4000 directions: well under a second here (the quadratic version took 11 s)."""
-    pts = random_disk(4000, 1)
+    """4000 directions cost far less than 16 x 1000 (the quadratic version's growth; it
+    took 11 s): a ratio measured in one run, so a loaded machine does not fail it."""
+    small, pts = random_disk(1000, 2), random_disk(4000, 1)
+    t = time.perf_counter()
+    delaunay(small)
+    t_small = time.perf_counter() - t
     t = time.perf_counter()
     tris = delaunay(pts)
-    assert time.perf_counter() - t < 5.0
+    t_large = time.perf_counter() - t
+    assert t_large < 9.0 * t_small + 0.05, (t_large, t_small)
     assert len(tris) > 7800
 
 
