@@ -35,11 +35,9 @@ import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
-from .footprint import (bilinear_footprint, bilinear_footprint_scalar, stochastic_footprint,
-                        stochastic_footprint_scalar)
-from .gather import dyn_uint, gather_u
+from .gather import dyn_uint
 from .packets import WordParts
-from .texelstore import TexelStore
+from .texelstore import TexelStore, level_corners
 
 __all__ = ["ByteStore"]
 
@@ -104,28 +102,13 @@ class ByteStore:
         """Render-time bytes (with the packet padding)."""
         return self.data.nbytes() if self.jit else len(self.data)
 
-    def _corners(self, view, level, u, v, rnd):
-        if self.jit:
-            lvl = mi.UInt32(level)
-            base = mi.UInt32(view) * self.tile_texels + gather_u(self.lvl_off, lvl)
-            w, h = gather_u(self.lvl_w, lvl), gather_u(self.lvl_h, lvl)
-            if rnd is not None:
-                return stochastic_footprint(u, v, w, h, base, rnd)
-            return bilinear_footprint(u, v, w, h, base)
-        level = int(level)
-        base = int(view) * self.tile_texels + self.level_offset[level]
-        w, h = self.level_w[level], self.level_h[level]
-        if rnd is not None:
-            return stochastic_footprint_scalar(u, v, w, h, base, rnd)
-        return bilinear_footprint_scalar(u, v, w, h, base)
-
     def texel(self, view, level, u, v, active=True, rnd=None) -> list:
         """The ``planes`` levels of ``view`` at ``(u, v)`` in [0, 1)^2, bilinear and
         periodic (or, with ``rnd = (rx, ry)``, one texel chosen by its bilinear weight);
         ``level`` (integral float) picks the mip level."""
         k = self.planes
         out = [None] * k
-        for texel, wc in self._corners(view, level, u, v, rnd):
+        for texel, wc in level_corners(self, view, level, u, v, rnd):
             if self.jit:
                 words = self.data.read(texel, lambda w: True, active)
                 vals = []

@@ -118,6 +118,26 @@ class HalfRows:
         return out
 
 
+def level_corners(store, view, level, u, v, rnd=None):
+    """Texel indices and bilinear weights of the 4 corners of ``(u, v)`` in ``view``'s tile
+    at mip ``level`` of a store with the :meth:`TexelStore.layout` (``tile_texels``, the
+    level tables); with ``rnd`` one corner chosen by its weight
+    (:func:`stochastic_footprint`).  JIT variants per lane, scalar variants one lane."""
+    if dr.is_jit_v(mi.Float):
+        lvl = mi.UInt32(level)
+        base = mi.UInt32(view) * store.tile_texels + gather_u(store.lvl_off, lvl)
+        w, h = gather_u(store.lvl_w, lvl), gather_u(store.lvl_h, lvl)
+        if rnd is not None:
+            return stochastic_footprint(u, v, w, h, base, rnd)
+        return bilinear_footprint(u, v, w, h, base)
+    level = int(level)
+    base = int(view) * store.tile_texels + store.level_offset[level]
+    w, h = store.level_w[level], store.level_h[level]
+    if rnd is not None:
+        return stochastic_footprint_scalar(u, v, w, h, base, rnd)
+    return bilinear_footprint_scalar(u, v, w, h, base)
+
+
 def _even(n: int) -> int:
     return 2 * ((n + 1) // 2)
 
@@ -278,24 +298,6 @@ class TexelStore:
         """Render-time bytes of the store (half floats, with the packet padding)."""
         return self.data.nbytes() if self.jit else self.texels * self.channels * 2
 
-    def _footprint(self, view, level, u, v, rnd=None):
-        """Texel indices and bilinear weights of the 4 corners (JIT variants); with
-        ``rnd`` one corner chosen by its weight (:func:`stochastic_footprint`)."""
-        lvl = mi.UInt32(level)
-        base = mi.UInt32(view) * self.tile_texels + gather_u(self.lvl_off, lvl)
-        w, h = gather_u(self.lvl_w, lvl), gather_u(self.lvl_h, lvl)
-        if rnd is not None:
-            return stochastic_footprint(u, v, w, h, base, rnd)
-        return bilinear_footprint(u, v, w, h, base)
-
-    def _footprint_scalar(self, view, level, u, v, rnd=None):
-        level = int(level)
-        base = int(view) * self.tile_texels + self.level_offset[level]
-        w, h = self.level_w[level], self.level_h[level]
-        if rnd is not None:
-            return stochastic_footprint_scalar(u, v, w, h, base, rnd)
-        return bilinear_footprint_scalar(u, v, w, h, base)
-
     def fetch(self, view, level, u, v, active=True):
         """The ``P`` planes of ``view`` at ``(u, v)`` in [0, 1)^2, bilinear and periodic.
 
@@ -314,10 +316,7 @@ class TexelStore:
         (``filter_type`` stochastic): one texel chosen by its bilinear weight
         instead of the 4 (:func:`stochastic_footprint`).  Returns ``acc``.
         """
-        if self.jit:
-            corners = self._footprint(view, level, u, v, rnd)
-        else:
-            corners = self._footprint_scalar(view, level, u, v, rnd)
+        corners = level_corners(self, view, level, u, v, rnd)
         q = self.channels // 2
         if self.tile_unit is not None:               # each tile's own scale (from_chains)
             weight = weight * dr.gather(mi.Float, self.tile_unit, mi.UInt32(view))
