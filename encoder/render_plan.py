@@ -76,13 +76,7 @@ def _measure(f, progress) -> dict:
     """Truncation and rounding energies per rank over every view of file ``f``."""
     kind = f.kind
     n_planes = kind.plane_layout()["n_planes"]
-    used = [False] * n_planes
-    for i in range(f.n_views):
-        for k in kind.nonzero_planes(i):
-            used[k] = True
-    for k in kind.always_stored:
-        used[k] = True
-    plane_ids = [k for k in range(n_planes) if used[k]] or [0]
+    plane_ids = list(range(n_planes))          # as the plugin solves (pwt_bsdf._load)
     kmax = max(PR.RANKS)
     residual = {k: 0.0 for k in PR.RANKS}
     rounding = {k: 0.0 for k in PR.RANKS}
@@ -91,8 +85,16 @@ def _measure(f, progress) -> dict:
     bar = Progress(f.n_views, "render store: views", enabled=progress)
     for v0, v1 in PR.chunks_of(f.n_views, len(plane_ids) * hw * 4):
         views = list(range(v0, v1))
-        X = PR.decode(kind, views, plane_ids, f.path)
-        pr = PR.solve(X, PR.system(kind, views, plane_ids))
+        A = PR.system(kind, views, plane_ids)
+        packets = PR.decode_packets(kind, views, plane_ids, f.path)
+        if packets is None:
+            X = PR.decode(kind, views, plane_ids, f.path)
+            pr = PR.solve(X, A)
+        else:
+            # the plugin's subspace (from the packets' Gram), its energies measured exactly
+            X = PR.synthesise(*packets)
+            pr = PR.solve_gram(PR.packet_gram(*packets), A, G_eval=PR.gram(X))
+            del packets
         e = rounding_energy(PR.planes(pr, X, kmax))
         del X
         total += sum(pr.total)

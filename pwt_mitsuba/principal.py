@@ -24,6 +24,15 @@ the bias ``U lo`` (:func:`table_rows`).  A lookup blends the table rows of its 3
 corners (as the ground truth blends its measured lights), the 8-bit planes of its 4
 texels, and forms ``bias + T q``: ``k`` bytes per texel instead of 2 ``p`` (half floats).
 
+Kinds that store their planes as wavelet packets (``pwt``:
+:meth:`~pwt_mitsuba.kinds.base.Kind.view_packets`) are solved without synthesising
+their ``p`` planes: ``G`` is taken from the packets, each subband weighted by its
+synthesis energy (:func:`packet_gram`; exact for Haar, a subspace within 0.05-1.4 % of
+the exact one's truncation energy for CDF 9/7), and since the synthesis is linear,
+``P = synthesis(R Xc)`` synthesises ``k`` planes instead of ``p``
+(:func:`packet_planes`).  The encoder measures that subspace's energies with the
+exact Gram (``solve_gram(..., G_eval=)``).
+
 The encoder chooses ``k`` (:func:`choose_rank`, stored in the header's ``render`` field,
 :func:`render_field`), from the same solve run over the written file; the plugin solves
 again at load (deterministic: the same code and sizes give the same ``U``).
@@ -55,7 +64,9 @@ from .errors import BTFError
 from .subspace import cholqr
 
 __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
-           "colour_matrix", "system", "decode", "solve", "Principal", "planes", "quantise",
+           "colour_matrix", "system", "decode", "decode_packets", "gram", "packet_gram",
+           "synthesise",
+           "solve", "solve_gram", "Principal", "rotation", "planes", "packet_planes", "quantise",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "chunks_of"]
 
@@ -185,25 +196,104 @@ def _start(n: int, m: int):
     return [cols[j][i] if j < len(cols) else 0.0 for i in range(n) for j in range(m)]
 
 
+def gram(X):
+    """``G = X X^T`` ``[V, p, p]`` (float64) of planes ``X`` ``[V, p, H*W]``."""
+    V, p, _ = X.shape
+    G = dr.matmul(X, X, Bt=True)                                   # [V, p, p] float32
+    G = C.TensorXf64(C.Float64(G.array), shape=(V, p, p))
+    dr.eval(G)
+    return G
+
+
+def decode_packets(kind, views, plane_ids, path=None):
+    """The planes ``plane_ids`` of ``views`` as wavelet packets
+    (:meth:`~pwt_mitsuba.kinds.base.Kind.view_packets`): ``(Xc [V, p, S*h*w], wavelet,
+    (S, h, w))``, or ``None`` when the kind stores its planes as images."""
+    first = kind.view_packets(views[0])
+    if first is None:
+        return None
+    wavelet = first[1]
+    _, S, h, w, _ = first[0].shape
+    n = S * h * w
+    keep = C.UInt32(list(plane_ids))
+    p = len(plane_ids)
+    n_planes = kind.plane_layout()["n_planes"]
+    arrs = []
+    for i in views:
+        t = first[0] if i == views[0] else kind.view_packets(i)[0]
+        if not C.all_finite(t):
+            raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
+                                 "(NaN/Inf) values")
+        a = t.array
+        if p != n_planes:
+            idx = dr.arange(C.UInt32, p * n)
+            a = dr.gather(C.Float, a, dr.gather(C.UInt32, keep, idx // n) * n + idx % n)
+        dr.eval(a)
+        arrs.append(a)
+    Xc = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
+    return Xc, wavelet, (S, h, w)
+
+
+def synthesise(Xc, wavelet: str, bands):
+    """The planes ``[V, p, H*W]`` that packets ``Xc`` (:func:`decode_packets`) hold."""
+    from . import wavelets
+    S, h, w = bands
+    V, p, _ = Xc.shape
+    img = wavelets.wp_reconstruct(C.TensorXf(Xc.array, shape=(V * p, S, h, w, 1)), wavelet)
+    X = C.TensorXf(img.array, shape=(V, p, img.shape[1] * img.shape[2]))
+    dr.eval(X)
+    return X
+
+
+def packet_gram(Xc, wavelet: str, bands):
+    """``G' = Xc D Xc^T`` ``[V, p, p]`` (float64): the Gram of the planes that the
+    packets ``Xc`` ``[V, p, S*h*w]`` synthesise, with each subband weighted by its
+    synthesis function's energy ``D`` (:func:`~pwt_mitsuba.wavelets.synthesis_weights`)
+    and the cross terms of the (biorthogonal) synthesis left out: exact for Haar, within
+    a few % of :func:`gram` for CDF 9/7, and all a subspace needs -- an error in ``G``
+    moves the captured energy only to second order (measured: the rank-8 truncation
+    energy 0.05-1.4 % above the exact Gram's, issue 27)."""
+    from . import wavelets
+    S, h, w = bands
+    V, p, n = Xc.shape
+    depth = 0
+    while 4 ** depth < S:
+        depth += 1
+    sw = C.Float([math.sqrt(x) for x in wavelets.synthesis_weights(wavelet, depth)])
+    idx = dr.arange(C.UInt32, V * p * n)
+    Xw = C.TensorXf(Xc.array * dr.gather(C.Float, sw, (idx % n) // (h * w)), shape=(V, p, n))
+    return gram(Xw)
+
+
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
     """Orthogonal iteration on ``H = A X X^T A^T`` for every view of the batch.
 
     ``X`` ``[V, p, H*W]`` float32 planes, ``A`` ``[V, 3L, p]`` float64 (:func:`system`).
     """
     V, p, hw = X.shape
-    _, rows, p2 = A.shape
-    if p2 != p or A.shape[0] != V:
+    if A.shape[2] != p or A.shape[0] != V:
         raise ValueError(f"principal planes: system {tuple(A.shape)} does not match planes "
                          f"{tuple(X.shape)}")
+    return solve_gram(gram(X), A, iters=iters, block=block)
+
+
+def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None) -> Principal:
+    """:func:`solve` from the planes' Gram ``G`` ``[V, p, p]`` (float64; :func:`gram`,
+    :func:`packet_gram`).  ``captured`` and ``total`` are measured with ``G_eval``
+    (default ``G``): the exact Gram gives the exact energies of a subspace found from an
+    approximate one."""
+    V, p, p1 = G.shape
+    _, rows, p2 = A.shape
+    if p2 != p or p1 != p or A.shape[0] != V:
+        raise ValueError(f"principal planes: system {tuple(A.shape)} does not match the "
+                         f"Gram {tuple(G.shape)}")
     m = max(1, min(block, rows))
-    G = dr.matmul(X, X, Bt=True)                                   # [V, p, p] float32
-    G = C.TensorXf64(C.Float64(G.array), shape=(V, p, p))
-    dr.eval(G)
     U = C.TensorXf64(dr.tile(C.Float64(_start(rows, m)), V), shape=(V, rows, m))
     for _ in range(iters):
         B = dr.matmul(A, U, At=True)                               # A^T U   [V, p, m]
         U = cholqr(dr.matmul(A, dr.matmul(G, B)), V, rows, m)
         dr.eval(U)
+    G = G if G_eval is None else G_eval
     B = dr.matmul(A, U, At=True)
     GB = dr.matmul(G, B)
     # sums whose bits do not follow the thread count (the encoder's rank choice uses them)
@@ -234,14 +324,27 @@ def _first_columns(U, k: int):
     return C.TensorXf64(dr.gather(C.Float64, U.array, r * m + (idx - r * k)), shape=(V, rows, k))
 
 
-def planes(pr: Principal, X, k: int):
-    """Principal planes ``P = U_k^T A X`` ``[V, k, H*W]`` (float32) of the solved batch."""
+def rotation(pr: Principal, k: int):
+    """``R = U_k^T A`` ``[V, k, p]`` (float32): the planes' map to the principal planes."""
     Uk = _first_columns(pr.U, k)
     R = dr.matmul(Uk, pr.A, At=True)                               # [V, k, p]
-    R = C.TensorXf(C.Float(R.array), shape=R.shape)
-    P = dr.matmul(R, X)
+    return C.TensorXf(C.Float(R.array), shape=R.shape)
+
+
+def planes(pr: Principal, X, k: int):
+    """Principal planes ``P = U_k^T A X`` ``[V, k, H*W]`` (float32) of the solved batch."""
+    P = dr.matmul(rotation(pr, k), X)
     dr.eval(P)
     return P
+
+
+def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands):
+    """:func:`planes` from the packets ``Xc`` ``[V, p, S*h*w]`` (:func:`decode_packets`):
+    the synthesis is linear, so ``R X = synthesis(R Xc)`` -- ``k`` planes synthesised
+    instead of ``p``."""
+    Pc = dr.matmul(rotation(pr, k), Xc)                            # [V, k, S*h*w]
+    dr.eval(Pc)
+    return synthesise(Pc, wavelet, bands)
 
 
 def quantise(chain):

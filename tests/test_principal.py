@@ -115,6 +115,53 @@ def test_residual_is_the_explicit_truncation_error(files):
             assert pr.residual(4) > 1e-4 * sum(pr.total)      # the glossy data needs more
 
 
+@pytest.mark.parametrize("name", ["pwt", "glossy"])
+def test_packet_path_equals_the_image_path(files, name):
+    """The plugin's load path (issue 27): the packets synthesise the decoded planes, the
+    principal planes formed on the packets before the synthesis equal those formed on
+    the planes, and the packets' Gram is within a few % of the exact one, its subspace
+    capturing within 0.5 % of the truncation energy the exact Gram's captures."""
+    f = open_pwt(files[name])
+    views = list(range(f.n_views))
+    ids = _all_planes(f)
+    X = PR.decode(f.kind, views, ids)
+    Xc, wavelet, bands = PR.decode_packets(f.kind, views, ids)
+    d = PR.synthesise(Xc, wavelet, bands).array - X.array
+    assert float(dr.max(dr.abs(d), axis=None)[0]) <= 1e-5 * float(dr.max(dr.abs(X.array),
+                                                                          axis=None)[0])
+    A = PR.system(f.kind, views, ids)
+    G = PR.gram(X)
+    Gp = PR.packet_gram(Xc, wavelet, bands)
+    rel = math.sqrt(float(dr.sum((Gp.array - G.array) ** 2, axis=None)[0])
+                    / float(dr.sum(G.array ** 2, axis=None)[0]))
+    assert rel < 0.1          # 0 where the depth is 0 (8 x 8) or the wavelet Haar
+    exact = PR.solve_gram(G, A)
+    approx = PR.solve_gram(Gp, A, G_eval=G)
+    assert approx.total == pytest.approx(exact.total, rel=1e-9)
+    for k in (4, 8):
+        assert approx.residual(k) <= exact.residual(k) * 1.005 + 1e-9 * sum(exact.total)
+        a = PR.packet_planes(approx, Xc, k, wavelet, bands).array
+        b = PR.planes(approx, X, k).array
+        scale = float(dr.max(dr.abs(b), axis=None)[0])
+        assert float(dr.max(dr.abs(a - b), axis=None)[0]) <= 1e-5 * scale
+    # kinds that store images have no packets
+    assert PR.decode_packets(open_pwt(files["ptm-rgb"]).kind, views, [0]) is None
+
+
+def test_packet_gram_is_exact_for_haar():
+    """Haar packets are orthonormal: the packets' Gram is the planes' Gram."""
+    from pwt_mitsuba import wavelets as W
+    x = C.TensorXf(dr.sin(C.Float(dr.arange(C.UInt32, 3 * 16 * 16)) * 0.37),
+                   shape=(3, 16, 16, 1))
+    c = W.wp_decompose(x, "haar", 2)
+    Xc = C.TensorXf(c.array, shape=(1, 3, 16 * 16))
+    X = C.TensorXf(x.array, shape=(1, 3, 256))
+    Gp = PR.packet_gram(Xc, "haar", (16, 4, 4))
+    G = PR.gram(X)
+    assert float(dr.max(dr.abs(Gp.array - G.array), axis=None)[0]) <= 1e-4 * float(
+        dr.max(dr.abs(G.array), axis=None)[0])
+
+
 def test_quantise_covers_every_level():
     """One range per plane over all mip levels; levels decode within a step."""
     a = C.TensorXf(C.Float([0.0, 1.0, 2.0, 3.0, -1.0, -1.0, 5.0, 5.0]), shape=(2, 2, 2))

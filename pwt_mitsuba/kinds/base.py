@@ -190,6 +190,15 @@ class Kind:
         """The coefficient planes of view ``i``: tensor ``[n_planes, H, W]``."""
         raise NotImplementedError
 
+    def view_packets(self, i: int):
+        """View ``i``'s planes as wavelet packets, when the kind stores them so:
+        ``(coefficients [n_planes, 4**depth, H >> depth, W >> depth, 1], wavelet)`` with
+        ``wavelets.wp_reconstruct(coefficients, wavelet)`` equal to :meth:`view_planes`;
+        ``None`` for kinds that store the planes themselves (here).  Linear in the
+        planes, so a linear map of the planes can be applied before the synthesis
+        (:mod:`pwt_mitsuba.principal`)."""
+        return None
+
     def tabulated_functions(self, i: int) -> tuple:
         """``(K, values flat [light][K])``; none here."""
         return 0, []

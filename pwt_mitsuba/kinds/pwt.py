@@ -379,14 +379,10 @@ class PWTKind(Kind):
         nz = [x > 0 for x in C.to_numpy(m, "int32").tolist()]
         return sorted({band_ids[j] // ns for j, z in enumerate(nz) if z})
 
-    def coefficients(self, i: int, blob=None):
-        """Dequantised coefficient images of view ``i`` (payload ``blob``, default its own).
-
-        Returns a tensor ``[n_funcs, 3, H, W]`` in the opponent colour space
-        (:data:`OPPONENT`), one image per light basis function: the ``n_basis``
-        polynomials, then the ``pca_max`` tabulated functions of the view.
-        """
-        from .. import wavelets
+    def packets(self, i: int, blob=None):
+        """Dequantised wavelet packets of view ``i`` (payload ``blob``, default its own):
+        a tensor ``[n_funcs * 3, 4**depth, H >> depth, W >> depth, 1]``, zero in the
+        subbands the view does not store; :meth:`coefficients` is their synthesis."""
         blob = self.payload(i) if blob is None else blob
         ns = 4 ** self.depth
         h, w = self.height >> self.depth, self.width >> self.depth
@@ -403,8 +399,17 @@ class PWTKind(Kind):
             b_of = dr.gather(C.UInt32, bid, j)
             val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
             dr.scatter(flat, val, b_of * hw + (p - j * hw))
-        coeffs = C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
-        img = wavelets.wp_reconstruct(coeffs, self.wavelet)
+        return C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
+
+    def coefficients(self, i: int, blob=None):
+        """Dequantised coefficient images of view ``i`` (payload ``blob``, default its own).
+
+        Returns a tensor ``[n_funcs, 3, H, W]`` in the opponent colour space
+        (:data:`OPPONENT`), one image per light basis function: the ``n_basis``
+        polynomials, then the ``pca_max`` tabulated functions of the view.
+        """
+        from .. import wavelets
+        img = wavelets.wp_reconstruct(self.packets(i, blob), self.wavelet)
         return C.TensorXf(img.array, shape=(self.n_funcs, 3, self.height, self.width))
 
     # -- decoding ------------------------------------------------------------------
@@ -424,6 +429,9 @@ class PWTKind(Kind):
     def view_planes(self, i):
         c = self.coefficients(i)                                        # [nb, 3, H, W]
         return C.TensorXf(c.array, shape=(3 * self.n_funcs, self.height, self.width))
+
+    def view_packets(self, i):
+        return self.packets(i), self.wavelet
 
     def tabulated_functions(self, i):
         """The view's principal light functions, padded with zeros to ``pca_max``."""

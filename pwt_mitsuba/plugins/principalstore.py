@@ -20,6 +20,7 @@ import mitsuba as mi
 
 from .. import compute as C
 from .. import principal as PR
+from ..errors import BTFError
 from .bytestore import ByteStore
 from .mipmaps import mip_chain
 from .texelstore import HalfRows
@@ -29,13 +30,14 @@ __all__ = ["PrincipalStore", "build", "working_bytes"]
 
 def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
                   n_views: int) -> int:
-    """Peak bytes of a load beside the store: one chunk of decoded planes (float32), its
-    principal planes and pyramid, the systems and one view's decode temporaries."""
+    """Peak bytes of a load beside the store: one chunk of decoded planes (float32) and
+    its weighted copy (:func:`~pwt_mitsuba.principal.packet_gram`), its principal planes
+    and pyramid, the systems and one view's decode temporaries."""
     hw = height * width
     view = n_planes * hw * 4
     chunk = min(n_views, max(1, PR.CHUNK_BYTES // max(1, view)))
     system = chunk * 3 * n_lights * (n_planes + 2 * PR.BLOCK) * 8
-    return chunk * view + 3 * view + chunk * PR.BLOCK * hw * 4 * 2 + system
+    return 2 * chunk * view + 3 * view + chunk * PR.BLOCK * hw * 4 * 2 + system
 
 
 class PrincipalStore:
@@ -84,11 +86,23 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
     residual = total = 0.0
     for v0, v1 in PR.chunks_of(V, p * h * w * 4):
         views = list(range(v0, v1))
-        X = PR.decode(kind, views, plane_ids, path)
         A = PR.system(kind, views, plane_ids)
-        pr = PR.solve(X, A)
-        P = PR.planes(pr, X, rank)                              # [n, k, hw]
-        del X
+        if not C.all_finite(A):
+            raise BTFError(path, f"views {v0}-{v1 - 1}: the light functions have non-finite "
+                                 "(NaN/Inf) values")
+        packets = PR.decode_packets(kind, views, plane_ids, path)
+        if packets is not None:
+            # the planes as the file stores them: solved from the packets' Gram, k planes
+            # synthesised instead of p (principal.packet_planes)
+            Xc, wavelet_p, bands = packets
+            pr = PR.solve_gram(PR.packet_gram(Xc, wavelet_p, bands), A)
+            P = PR.packet_planes(pr, Xc, rank, wavelet_p, bands)     # [n, k, hw]
+            del Xc, packets
+        else:
+            X = PR.decode(kind, views, plane_ids, path)
+            pr = PR.solve(X, A)
+            P = PR.planes(pr, X, rank)                              # [n, k, hw]
+            del X
         residual += pr.residual(rank)
         total += sum(pr.total)
         n = v1 - v0

@@ -231,7 +231,10 @@ def make_class():
         def _load(self, f):
             n_planes = self._read_header(f)
             if self.store_kind == "principal":
-                self._scan_views(f, n_planes, table=False)
+                # no first pass: the store tabulates every light function itself, and a
+                # plane zero in every view adds zero rows to the solve
+                self.K, self.table = 0, None
+                self.plane_ids = list(range(n_planes))
                 self._store_principal(f, n_planes)
             else:
                 self._scan_views(f, n_planes)
