@@ -85,16 +85,15 @@ def _measure(f, progress) -> dict:
     bar = Progress(f.n_views, "render store: views", enabled=progress)
     for v0, v1 in PR.chunks_of(f.n_views, len(plane_ids) * hw * 4):
         views = list(range(v0, v1))
-        A = PR.system(kind, views, plane_ids)
-        packets = PR.decode_packets(kind, views, plane_ids, f.path)
-        if packets is None:
-            X = PR.decode(kind, views, plane_ids, f.path)
-            pr = PR.solve(X, A)
+        chunk = PR.read_chunk(kind, views, plane_ids, f.path)
+        if chunk.wavelet is None:
+            X = chunk.X
+            pr = PR.solve(X, chunk.A)
         else:
             # the plugin's subspace (from the packets' Gram), its energies measured exactly
-            X = PR.synthesise(*packets)
-            pr = PR.solve_gram(PR.packet_gram(*packets), A, G_eval=PR.gram(X))
-            del packets
+            X = PR.synthesise(*chunk.packets)
+            pr = PR.solve_gram(chunk.gram(), chunk.A, G_eval=PR.gram(X))
+        del chunk
         e = rounding_energy(PR.planes(pr, X, kmax))
         del X
         total += sum(pr.total)

@@ -64,7 +64,7 @@ from .errors import BTFError
 from .subspace import cholqr
 
 __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
-           "colour_matrix", "system", "decode", "decode_packets", "gram", "packet_gram",
+           "colour_matrix", "system", "decode", "decode_packets", "Chunk", "read_chunk", "gram", "packet_gram",
            "synthesise",
            "solve", "solve_gram", "Principal", "rotation", "planes", "packet_planes", "quantise",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
@@ -82,6 +82,8 @@ ITERATIONS = 24
 UNORM = 255
 #: the header's ``render`` field version this module writes and reads
 RENDER_VERSION = 1
+#: products summed by one kernel of :func:`packet_gram`
+GRAM_LANES = 1 << 22
 #: views solved at once hold at most this many bytes of float32 planes
 CHUNK_BYTES = 256 << 20
 
@@ -106,14 +108,15 @@ def chunks_of(n_views: int, view_bytes: int, limit: int = CHUNK_BYTES) -> list:
     return [(v0, min(n_views, v0 + per)) for v0 in range(0, n_views, per)]
 
 
-def system(kind, views, plane_ids):
+def system(kind, views, plane_ids, factors=None):
     """``A`` ``[V, 3L, p]`` (float64): RGB at the measured lights of the planes
-    ``plane_ids`` of each of ``views``."""
+    ``plane_ids`` of each of ``views`` (``factors``: their
+    :meth:`~pwt_mitsuba.kinds.base.Kind.light_factors`, when the caller has read them)."""
     nc = kind.plane_layout()["n_colour"]
     L = kind.n_lights
     arrs, nb = [], None
-    for i in views:
-        F = kind.light_factors(i)
+    for n_, i in enumerate(views):
+        F = kind.light_factors(i) if factors is None else factors[n_]
         nb = F.shape[1]
         arrs.append(F.array)
     F = C.Float64(dr.concat(arrs) if len(arrs) > 1 else arrs[0])           # [V, L, nb]
@@ -209,18 +212,49 @@ def decode_packets(kind, views, plane_ids, path=None):
     """The planes ``plane_ids`` of ``views`` as wavelet packets
     (:meth:`~pwt_mitsuba.kinds.base.Kind.view_packets`): ``(Xc [V, p, S*h*w], wavelet,
     (S, h, w))``, or ``None`` when the kind stores its planes as images."""
-    first = kind.view_packets(views[0])
-    if first is None:
-        return None
-    wavelet = first[1]
-    _, S, h, w, _ = first[0].shape
-    n = S * h * w
+    chunk = read_chunk(kind, views, plane_ids, path)
+    return None if chunk.wavelet is None else (chunk.X, chunk.wavelet, chunk.bands)
+
+
+class Chunk:
+    """What :func:`read_chunk` read of a run of views: the system ``A`` and the planes
+    ``X`` ``[V, p, n]`` -- images (``wavelet`` ``None``, ``n = H*W``) or wavelet
+    packets (``n = S*h*w``, ``bands = (S, h, w)``)."""
+
+    def __init__(self, A, X, wavelet, bands, held=None):
+        self.A, self.X, self.wavelet, self.bands, self.held = A, X, wavelet, bands, held
+
+    @property
+    def packets(self):
+        return (self.X, self.wavelet, self.bands)
+
+    def gram(self):
+        """:func:`packet_gram` of the packets (from the bands the views store)."""
+        return packet_gram(self.X, self.wavelet, self.bands, self.held)
+
+
+def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk:
+    """Views ``views`` read once each (a view's tables, light functions and planes come
+    from one decompressed payload): the system and the planes ``plane_ids``, as packets
+    where the kind stores them so and ``packets`` is true (non-finite values refused)."""
+    n_planes = kind.plane_layout()["n_planes"]
     keep = C.UInt32(list(plane_ids))
     p = len(plane_ids)
-    n_planes = kind.plane_layout()["n_planes"]
-    arrs = []
-    for i in views:
-        t = first[0] if i == views[0] else kind.view_packets(i)[0]
+    factors, arrs, held = [], [], []
+    wavelet = bands = None
+    where = {k: j for j, k in enumerate(plane_ids)}
+    for n_, i in enumerate(views):
+        factors.append(kind.light_factors(i))
+        got = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
+        if got is not None:
+            t, wavelet, ids = got
+            bands = tuple(t.shape[1:4])
+            n = bands[0] * bands[1] * bands[2]
+            S = bands[0]
+            held.extend((n_ * p + where[b // S]) * S + b % S for b in ids if b // S in where)
+        else:
+            t = kind.view_planes(i)
+            n = kind.width * kind.height
         if not C.all_finite(t):
             raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
                                  "(NaN/Inf) values")
@@ -230,25 +264,55 @@ def decode_packets(kind, views, plane_ids, path=None):
             a = dr.gather(C.Float, a, dr.gather(C.UInt32, keep, idx // n) * n + idx % n)
         dr.eval(a)
         arrs.append(a)
-    Xc = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
-    return Xc, wavelet, (S, h, w)
+    A = system(kind, views, plane_ids, factors)
+    if not C.all_finite(A):
+        raise BTFError(path, f"views {views[0]}-{views[-1]}: the light functions have "
+                             "non-finite (NaN/Inf) values")
+    X = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
+    return Chunk(A, X, wavelet, bands, held if wavelet is not None else None)
 
 
-def synthesise(Xc, wavelet: str, bands):
-    """The planes ``[V, p, H*W]`` that packets ``Xc`` (:func:`decode_packets`) hold."""
+def synthesise(Xc, wavelet: str, bands, levels: int = 1):
+    """The planes ``[V, p, H*W]`` that packets ``Xc`` (:func:`decode_packets`) hold.
+
+    With ``levels`` > 1, a list: the planes, then their mip levels ``l = 1 ..`` (at
+    most the packets' depth; ``[V, p, (H >> l) * (W >> l)]``) -- the synthesis passes
+    through them: level ``l`` is the low-pass node of the depth-``l`` packet tree times
+    ``2^-l``, what :func:`~pwt_mitsuba.plugins.mipmaps.mip_chain` computes from the
+    planes by analysis."""
     from . import wavelets
     S, h, w = bands
     V, p, _ = Xc.shape
-    img = wavelets.wp_reconstruct(C.TensorXf(Xc.array, shape=(V * p, S, h, w, 1)), wavelet)
-    X = C.TensorXf(img.array, shape=(V, p, img.shape[1] * img.shape[2]))
+    depth = 0
+    while 4 ** depth < S:
+        depth += 1
+    x = C.TensorXf(Xc.array, shape=(V * p, S, h, w, 1))
+    lows = {}
+    for lev in range(depth, 0, -1):
+        if lev < levels:
+            s_, hh, ww = x.shape[1], x.shape[2], x.shape[3]
+            n = hh * ww
+            idx = dr.arange(C.UInt32, V * p * n)
+            r = idx // n
+            low = dr.gather(C.Float, x.array, r * (s_ * n) + (idx - r * n)) * (0.5 ** lev)
+            dr.eval(low)
+            lows[lev] = C.TensorXf(low, shape=(V, p, n))
+        x = wavelets.wp_reconstruct(x, wavelet, levels=1)
+        if len(x.shape) == 4:
+            x = C.TensorXf(x.array, shape=(x.shape[0], 1) + tuple(x.shape[1:]))
+    X = C.TensorXf(x.array, shape=(V, p, x.shape[2] * x.shape[3]))
     dr.eval(X)
-    return X
+    if levels <= 1:
+        return X
+    return [X] + [lows[l] for l in sorted(lows)]
 
 
-def packet_gram(Xc, wavelet: str, bands):
+def packet_gram(Xc, wavelet: str, bands, held=None):
     """``G' = Xc D Xc^T`` ``[V, p, p]`` (float64): the Gram of the planes that the
     packets ``Xc`` ``[V, p, S*h*w]`` synthesise, with each subband weighted by its
-    synthesis function's energy ``D`` (:func:`~pwt_mitsuba.wavelets.synthesis_weights`)
+    synthesis function's energy ``D`` (:func:`~pwt_mitsuba.wavelets.synthesis_weights`;
+    ``held``: the bands ``(v * p + plane) * S + subband`` that may be non-zero, default
+    those that are)
     and the cross terms of the (biorthogonal) synthesis left out: exact for Haar, within
     a few % of :func:`gram` for CDF 9/7, and all a subspace needs -- an error in ``G``
     moves the captured energy only to second order (measured: the rank-8 truncation
@@ -256,13 +320,48 @@ def packet_gram(Xc, wavelet: str, bands):
     from . import wavelets
     S, h, w = bands
     V, p, n = Xc.shape
+    hb = h * w
     depth = 0
     while 4 ** depth < S:
         depth += 1
-    sw = C.Float([math.sqrt(x) for x in wavelets.synthesis_weights(wavelet, depth)])
-    idx = dr.arange(C.UInt32, V * p * n)
-    Xw = C.TensorXf(Xc.array * dr.gather(C.Float, sw, (idx % n) // (h * w)), shape=(V, p, n))
-    return gram(Xw)
+    weights = wavelets.synthesis_weights(wavelet, depth)
+    # a pwt view stores a few % of its (plane, subband) bands: sum only pairs of planes
+    # that both hold a subband (zero bands add exactly nothing)
+    if held is None:          # the bands holding a non-zero value
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(Xc.array), hb)   # [V * p * S]
+        held = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
+    else:                     # the bands ``(v * p + plane) * S + subband`` the views store
+        flags = [False] * (V * p * S)
+        for b in held:
+            flags[b] = True
+        held = flags
+    src_i, src_j, wgt, dst, dst_t = [], [], [], [], []
+    for v in range(V):
+        for sb in range(S):
+            ids = [i for i in range(p) if held[(v * p + i) * S + sb]]
+            for a_, i in enumerate(ids):
+                for j in ids[a_:]:
+                    src_i.append(((v * p + i) * S + sb) * hb)
+                    src_j.append(((v * p + j) * S + sb) * hb)
+                    wgt.append(weights[sb])
+                    dst.append(((v * p + i) * p + j) * S + sb)
+                    dst_t.append(((v * p + j) * p + i) * S + sb)
+    E = dr.zeros(C.Float64, V * p * p * S)
+    per = max(1, GRAM_LANES // hb)                  # pairs summed per kernel
+    for q0 in range(0, len(src_i), per):
+        q1 = min(len(src_i), q0 + per)
+        lane = dr.arange(C.UInt32, (q1 - q0) * hb)
+        pair = lane // hb
+        t = lane - pair * hb
+        a = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_i[q0:q1]), pair) + t)
+        b = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_j[q0:q1]), pair) + t)
+        e = C.Float64(C.block_sum(a * b, hb)) * C.Float64(wgt[q0:q1])
+        dr.scatter(E, e, C.UInt32(dst[q0:q1]))
+        dr.scatter(E, e, C.UInt32(dst_t[q0:q1]))
+        dr.eval(E)
+    G = C.TensorXf64(C.block_sum(E, S), shape=(V, p, p))
+    dr.eval(G)
+    return G
 
 
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
@@ -338,13 +437,13 @@ def planes(pr: Principal, X, k: int):
     return P
 
 
-def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands):
+def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 1):
     """:func:`planes` from the packets ``Xc`` ``[V, p, S*h*w]`` (:func:`decode_packets`):
     the synthesis is linear, so ``R X = synthesis(R Xc)`` -- ``k`` planes synthesised
-    instead of ``p``."""
+    instead of ``p``; with ``levels`` > 1 their mip levels too (:func:`synthesise`)."""
     Pc = dr.matmul(rotation(pr, k), Xc)                            # [V, k, S*h*w]
     dr.eval(Pc)
-    return synthesise(Pc, wavelet, bands)
+    return synthesise(Pc, wavelet, bands, levels)
 
 
 def quantise(chain):

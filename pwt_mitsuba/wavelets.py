@@ -226,14 +226,68 @@ def _level_forward(x, M, h, w, c, wavelet):
     return out
 
 
-def _level_inverse(x, M, h2, w2, c, wavelet):
-    """[M, 4, h2, w2, c] -> [M, 2 h2, 2 w2, c]."""
-    a, hh, v, dd = _unquad(x, M, h2 * w2 * c)
-    lo = _inverse_1d(a, v, M * h2, w2, c, wavelet)
-    hi = _inverse_1d(hh, dd, M * h2, w2, c, wavelet)
-    out = _inverse_1d(lo, hi, M, h2, 2 * w2 * c, wavelet)
+def _synthesis_1d(src_s, src_d, A, n, B, wavelet):
+    """Inverse lifting along the middle axis in **one kernel**: ``s`` and ``d``
+    ``[A, n, B]`` -> ``[A, 2 n, B]``.
+
+    ``src_s`` and ``src_d`` are ``(array, at)``: sample ``[a, k, b]`` of the sequence is
+    ``array[at(a * n * B + k * B + b)]`` (so a caller can read the children of a packet
+    level in place).  Every step of the scheme is expanded into the stencil of the
+    samples it reads (memoised by step and offset), so the intermediate sequences are
+    never stored: the same arithmetic as :func:`_inverse_1d`, one pass over memory
+    instead of one per lifting step."""
+    wavelet, steps = _steps(wavelet)
+    klo, khi = _scales(wavelet)
+    inv = tuple(reversed(steps))
+    p = dr.arange(C.UInt32, A * n * B)
+    a = p // (n * B)
+    r = p - a * (n * B)
+    k = r // B
+    b = r - k * B
+    base = a * (n * B) + b
+    memo = {}
+
+    def value(seq, j, off):
+        key = (seq, j, off % n)
+        if key in memo:
+            return memo[key]
+        if j == 0:
+            arr, at = src_s if seq == "s" else src_d
+            kk = k if off % n == 0 else (k + (off % n)) % n
+            v = dr.gather(C.Float, arr, at(base + kk * B)) * (1.0 / (klo if seq == "s" else khi))
+        else:
+            target, taps = inv[j - 1]
+            v = value(seq, j - 1, off)
+            if target == seq:
+                other = "d" if seq == "s" else "s"
+                for sh, w in taps:
+                    v = v + (-w) * value(other, j - 1, off + sh)
+        memo[key] = v
+        return v
+
+    out = dr.zeros(C.Float, A * 2 * n * B)
+    o = a * (2 * n * B) + (2 * k) * B + b
+    dr.scatter(out, value("s", len(inv), 0), o)
+    dr.scatter(out, value("d", len(inv), 0), o + B)
     dr.eval(out)
     return out
+
+
+def _level_inverse(x, M, h2, w2, c, wavelet):
+    """[M, 4, h2, w2, c] -> [M, 2 h2, 2 w2, c] (three fused passes, :func:`_synthesis_1d`)."""
+    blk = h2 * w2 * c
+
+    def child(i):
+        # sample f of child i ([M, blk] flat) in x ([M, 4, blk])
+        def at(f):
+            m = f // blk
+            return f + m * (3 * blk) + i * blk
+        return x, at
+
+    same = lambda f: f     # noqa: E731
+    lo = _synthesis_1d(child(0), child(2), M * h2, w2, c, wavelet)
+    hi = _synthesis_1d(child(1), child(3), M * h2, w2, c, wavelet)
+    return _synthesis_1d((lo, same), (hi, same), M, h2, 2 * w2 * c, wavelet)
 
 
 def wp_decompose(images, wavelet: str = "cdf97", depth: int = 2):

@@ -61,6 +61,8 @@ def files(tmp_path_factory):
     out["glossy"] = str(d / "g.pwt")
     out["glossy_report"] = encode_pwt(g, out["glossy"], target=Target("ratio", 0.5),
                                       progress=False)
+    out["deep"] = str(d / "deep.pwt")        # a packet tree of depth 2 (the default is 0 here)
+    encode_pwt(g, out["deep"], target=Target("ratio", 0.5), depth=2, progress=False)
     for kind in ("ptm-rgb", "ptm-lrgb"):
         out[kind] = str(d / f"{kind}.pwt")
         encode_ptm(b, out[kind], kind=kind, progress=False)
@@ -115,12 +117,12 @@ def test_residual_is_the_explicit_truncation_error(files):
             assert pr.residual(4) > 1e-4 * sum(pr.total)      # the glossy data needs more
 
 
-@pytest.mark.parametrize("name", ["pwt", "glossy"])
+@pytest.mark.parametrize("name", ["pwt", "glossy", "deep"])
 def test_packet_path_equals_the_image_path(files, name):
     """The plugin's load path (issue 27): the packets synthesise the decoded planes, the
     principal planes formed on the packets before the synthesis equal those formed on
     the planes, and the packets' Gram is within a few % of the exact one, its subspace
-    capturing within 0.5 % of the truncation energy the exact Gram's captures."""
+    leaving at most 2-10 % more truncation energy than the exact Gram's subspace."""
     f = open_pwt(files[name])
     views = list(range(f.n_views))
     ids = _all_planes(f)
@@ -132,20 +134,43 @@ def test_packet_path_equals_the_image_path(files, name):
     A = PR.system(f.kind, views, ids)
     G = PR.gram(X)
     Gp = PR.packet_gram(Xc, wavelet, bands)
+    # the stored bands (from the payloads) give the Gram the values give
+    chunk = PR.read_chunk(f.kind, views, ids)
+    assert float(dr.max(dr.abs(chunk.gram().array - Gp.array), axis=None)[0]) == 0.0
     rel = math.sqrt(float(dr.sum((Gp.array - G.array) ** 2, axis=None)[0])
                     / float(dr.sum(G.array ** 2, axis=None)[0]))
     assert rel < 0.1          # 0 where the depth is 0 (8 x 8) or the wavelet Haar
+    assert (rel > 1e-4) == (bands[0] > 1)
     exact = PR.solve_gram(G, A)
     approx = PR.solve_gram(Gp, A, G_eval=G)
     assert approx.total == pytest.approx(exact.total, rel=1e-9)
     for k in (4, 8):
-        assert approx.residual(k) <= exact.residual(k) * 1.005 + 1e-9 * sum(exact.total)
+        # 4 x 4 subbands (deep) are the worst case: the cross terms the packets' Gram
+        # leaves out grow as the subbands shrink (0.05-1.4 % at 32^2 and 400^2)
+        tol = 1.10 if bands[0] > 4 else 1.02
+        assert approx.residual(k) <= exact.residual(k) * tol + 1e-9 * sum(exact.total)
         a = PR.packet_planes(approx, Xc, k, wavelet, bands).array
         b = PR.planes(approx, X, k).array
         scale = float(dr.max(dr.abs(b), axis=None)[0])
         assert float(dr.max(dr.abs(a - b), axis=None)[0]) <= 1e-5 * scale
+    # the mip levels met on the way through the synthesis are the analysis pyramid's
+    from pwt_mitsuba.plugins.mipmaps import mip_chain
+    S, h, w = bands
+    if S > 1:
+        levels = 2 + (S >= 16)        # every level the tree holds
+        pyr = PR.packet_planes(approx, Xc, 4, wavelet, bands, levels)
+        assert len(pyr) == levels
+        P0 = C.TensorXf(dr.gather(C.Float, pyr[0].array,
+                                  dr.arange(C.UInt32, 4 * f.height * f.width)),
+                        shape=(4, f.height, f.width))
+        ref = mip_chain(P0, levels, wavelet)
+        for lev in range(1, levels):
+            n = 4 * (f.height >> lev) * (f.width >> lev)
+            got = dr.gather(C.Float, pyr[lev].array, dr.arange(C.UInt32, n))
+            assert float(dr.max(dr.abs(got - ref[lev].array), axis=None)[0]) <= \
+                1e-5 * float(dr.max(dr.abs(ref[lev].array), axis=None)[0])
     # kinds that store images have no packets
-    assert PR.decode_packets(open_pwt(files["ptm-rgb"]).kind, views, [0]) is None
+    assert PR.decode_packets(open_pwt(files["ptm-rgb"]).kind, [0], [0]) is None
 
 
 def test_packet_gram_is_exact_for_haar():
@@ -225,11 +250,13 @@ def test_principal_store_matches_the_file_at_measured_directions(variant, files,
         assert a.texture_bytes() == nbytes
 
 
-def test_principal_mip_levels_are_the_coefficient_levels_projected(variant, files):
+@pytest.mark.parametrize("name", ["glossy", "deep"])
+def test_principal_mip_levels_are_the_coefficient_levels_projected(variant, files, name):
     """A coarse level (``mip_bias``) of the principal store is the rank-k projection of the
-    coefficient store's level: the pyramid commutes with the planes' rotation."""
+    coefficient store's level: the pyramid commutes with the planes' rotation (``deep``:
+    the levels the packet tree holds are taken from the synthesis, the rest by analysis)."""
     import mitsuba as mi
-    path = files["glossy"]
+    path = files[name]
     f = open_pwt(path)
     pts = [((0.3 + 0.5 * (i % 7) / 7, 0.2 + 0.6 * (i % 5) / 5), p[1], p[2])
            for i, p in enumerate(_measured_points(f, 30 if variant == "scalar_rgb" else 200))]

@@ -192,8 +192,10 @@ class Kind:
 
     def view_packets(self, i: int):
         """View ``i``'s planes as wavelet packets, when the kind stores them so:
-        ``(coefficients [n_planes, 4**depth, H >> depth, W >> depth, 1], wavelet)`` with
-        ``wavelets.wp_reconstruct(coefficients, wavelet)`` equal to :meth:`view_planes`;
+        ``(coefficients [n_planes, 4**depth, H >> depth, W >> depth, 1], wavelet, held)``
+        with ``wavelets.wp_reconstruct(coefficients, wavelet)`` equal to
+        :meth:`view_planes` and ``held`` the bands ``plane * 4**depth + subband`` the view
+        stores (every other band is zero);
         ``None`` for kinds that store the planes themselves (here).  Linear in the
         planes, so a linear map of the planes can be applied before the synthesis
         (:mod:`pwt_mitsuba.principal`)."""

@@ -379,15 +379,18 @@ class PWTKind(Kind):
         nz = [x > 0 for x in C.to_numpy(m, "int32").tolist()]
         return sorted({band_ids[j] // ns for j, z in enumerate(nz) if z})
 
-    def packets(self, i: int, blob=None):
+    def packets(self, i: int, blob=None, held: list | None = None):
         """Dequantised wavelet packets of view ``i`` (payload ``blob``, default its own):
         a tensor ``[n_funcs * 3, 4**depth, H >> depth, W >> depth, 1]``, zero in the
-        subbands the view does not store; :meth:`coefficients` is their synthesis."""
+        subbands the view does not store (``held``, when given, receives the stored
+        band ids); :meth:`coefficients` is their synthesis."""
         blob = self.payload(i) if blob is None else blob
         ns = 4 ** self.depth
         h, w = self.height >> self.depth, self.width >> self.depth
         hw = h * w
         band_ids, q = self.quantised(i, blob)
+        if held is not None:
+            held.extend(band_ids)
         total = self.n_funcs * 3 * ns * hw
         flat = dr.zeros(C.Float, total)
         if q is not None:
@@ -431,7 +434,9 @@ class PWTKind(Kind):
         return C.TensorXf(c.array, shape=(3 * self.n_funcs, self.height, self.width))
 
     def view_packets(self, i):
-        return self.packets(i), self.wavelet
+        held = []
+        t = self.packets(i, held=held)
+        return t, self.wavelet, held
 
     def tabulated_functions(self, i):
         """The view's principal light functions, padded with zeros to ``pca_max``."""

@@ -20,7 +20,6 @@ import mitsuba as mi
 
 from .. import compute as C
 from .. import principal as PR
-from ..errors import BTFError
 from .bytestore import ByteStore
 from .mipmaps import mip_chain
 from .texelstore import HalfRows
@@ -86,37 +85,38 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
     residual = total = 0.0
     for v0, v1 in PR.chunks_of(V, p * h * w * 4):
         views = list(range(v0, v1))
-        A = PR.system(kind, views, plane_ids)
-        if not C.all_finite(A):
-            raise BTFError(path, f"views {v0}-{v1 - 1}: the light functions have non-finite "
-                                 "(NaN/Inf) values")
-        packets = PR.decode_packets(kind, views, plane_ids, path)
-        if packets is not None:
+        chunk = PR.read_chunk(kind, views, plane_ids, path)
+        if chunk.wavelet is not None:
             # the planes as the file stores them: solved from the packets' Gram, k planes
-            # synthesised instead of p (principal.packet_planes)
-            Xc, wavelet_p, bands = packets
-            pr = PR.solve_gram(PR.packet_gram(Xc, wavelet_p, bands), A)
-            P = PR.packet_planes(pr, Xc, rank, wavelet_p, bands)     # [n, k, hw]
-            del Xc, packets
+            # synthesised instead of p, their mip levels on the way when the pyramid is
+            # the file's wavelet's (principal.packet_planes)
+            pr = PR.solve_gram(chunk.gram(), chunk.A)
+            same = chunk.wavelet == wavelet
+            pyr = PR.packet_planes(pr, chunk.X, rank, chunk.wavelet, chunk.bands,
+                                   levels if same else 1)
+            pyr = pyr if isinstance(pyr, list) else [pyr]
         else:
-            X = PR.decode(kind, views, plane_ids, path)
-            pr = PR.solve(X, A)
-            P = PR.planes(pr, X, rank)                              # [n, k, hw]
-            del X
+            pr = PR.solve(chunk.X, chunk.A)
+            pyr = [PR.planes(pr, chunk.X, rank)]                   # [n, k, hw]
+        del chunk
         residual += pr.residual(rank)
         total += sum(pr.total)
-        n = v1 - v0
-        for j in range(n):
-            idx = dr.arange(C.UInt32, rank * h * w)
-            Pv = C.TensorXf(dr.gather(C.Float, P.array, j * rank * h * w + idx),
-                            shape=(rank, h, w))
-            q, lo, s = PR.quantise(mip_chain(Pv, levels, wavelet))
+        for j in range(v1 - v0):
+            chain = []
+            for lev, P in enumerate(pyr):
+                hl, wl = max(h >> lev, 1), max(w >> lev, 1)
+                n = rank * hl * wl
+                chain.append(C.TensorXf(dr.gather(C.Float, P.array, j * n + dr.arange(C.UInt32, n)),
+                                        shape=(rank, hl, wl)))
+            if len(chain) < levels:
+                chain += mip_chain(chain[-1], levels - len(chain) + 1, wavelet)[1:]
+            q, lo, s = PR.quantise(chain)
             store.write_tile(v0 + j, q)
             t = PR.table_rows(pr, j, rank, lo, s)
             dr.eval(t)
             rows.append(t)
             if progress is not None:
                 progress()
-        del P, pr, A
+        del pyr, pr
     table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
     return PrincipalStore(store, table, rank, L, residual, total)
