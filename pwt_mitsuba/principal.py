@@ -83,9 +83,9 @@ UNORM = 255
 #: the header's ``render`` field version this module writes and reads
 RENDER_VERSION = 1
 #: products summed by one kernel of :func:`packet_gram`
-GRAM_LANES = 1 << 22
+GRAM_LANES = 1 << 20
 #: views solved at once hold at most this many bytes of float32 planes
-CHUNK_BYTES = 256 << 20
+CHUNK_BYTES = 128 << 20
 
 
 def is_linear(kind) -> bool:

@@ -118,5 +118,6 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
             if progress is not None:
                 progress()
         del pyr, pr
+        dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
     table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
     return PrincipalStore(store, table, rank, L, residual, total)
