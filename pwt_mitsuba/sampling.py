@@ -69,7 +69,7 @@ from .errors import BTFError
 from .progress import Progress
 
 __all__ = ["SUBSET_SIDE", "GRID_RES", "Q_MAX", "Q_STEPS", "DEFINITION", "LUMINANCE", "SamplingTable", "texel_subset",
-           "gather_texels", "light_divisors", "luminance_row", "light_table", "cell_directions",
+           "gather_texels", "light_divisors", "luminance_row", "light_table", "light_rows", "cell_directions",
            "view_row"]
 
 #: the texel subset is a regular grid of at most this many texels per side
@@ -292,14 +292,24 @@ def light_table(btf, progress: bool = True) -> SamplingTable:
     Reads only the texel subset of each view (:meth:`~pwt_mitsuba.btf.BTF.texels`).
     Raises :class:`BTFError` naming the file for non-finite values.
     """
-    idx = texel_subset(btf.height, btf.width)
     bar = Progress(btf.n_views, f"sampling table: {btf.name}: views", enabled=progress)
+    q = light_rows(btf, range(btf.n_views), bar.update)
+    return SamplingTable(q, btf.n_views, btf.n_lights, btf.path)
+
+
+def light_rows(btf, views, on_view=None) -> list:
+    """The table rows of ``views``, one after the other (``n_lights`` integers each), as
+    :func:`light_table` measures them (a row depends on its view only: views measured
+    apart, e.g. by the workers of a distributed encode, join into the same table);
+    ``on_view()`` after each."""
+    idx = texel_subset(btf.height, btf.width)
     div = light_divisors(btf.light_dirs, btf.cosine_included)
     q = []
-    for i in range(btf.n_views):
+    for i in views:
         q.extend(row_of(btf, i, btf.texels(i, idx), div))
-        bar.update()
-    return SamplingTable(q, btf.n_views, btf.n_lights, btf.path)
+        if on_view is not None:
+            on_view()
+    return q
 
 
 def view_row(btf, view: int, tensor) -> list:

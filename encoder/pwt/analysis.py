@@ -37,7 +37,8 @@ from ..fit import fit_view, rows_tensor
 from .span import batch_span
 from .store import CoefficientStore, ViewReader, host
 
-__all__ = ["Analysis", "ViewStatistics", "analyse", "to_opponent_planes", "view_batches"]
+__all__ = ["Analysis", "ViewStatistics", "ViewParts", "analyse", "measure_views", "summarise",
+           "to_opponent_planes", "view_batches"]
 
 
 @dataclass(frozen=True)
@@ -171,18 +172,10 @@ def analyse(enc):
     The store holds the wavelet coefficients in ``enc.chunks``; the timings
     ``read_s`` (waiting for views) and ``fit_s`` go to ``enc.timings``.
     """
-    btf, lay = enc.btf, enc.layout
-    n_views = btf.n_views
-    analyser = _Analyser(enc)
-    store = CoefficientStore(n_views * lay.view_elements * 4, enc.spill_bytes)
-    analyser.step_per_band = dr.gather(C.Float, enc.step_multipliers_array,
-                                       dr.arange(C.UInt32, lay.n_bands) % lay.n_subbands)
+    parts, store, t_read, t_fit = measure_views(enc)
     try:
-        per_view, tables, t_read, t_fit = _fit_views(enc, analyser, store)
         t1 = time.perf_counter()
-        band_energy, band_sum, stats, projections = per_view
-        analysis = _summarise(enc, _concat(band_energy), _concat(band_sum), stats,
-                              {n: _concat(p) for n, p in projections.items()}, tables)
+        analysis = summarise(enc, parts)
     except BaseException:
         store.close()
         raise
@@ -191,18 +184,57 @@ def analyse(enc):
     return analysis, store
 
 
-def _fit_views(enc, analyser, store):
-    """The per-view loop of :func:`analyse`: batches of views, chunks into the store."""
+@dataclass
+class ViewParts:
+    """What :func:`measure_views` measures of consecutive views, before the summary:
+    per view its band energies and sums (``[view][band]``), its
+    :class:`ViewStatistics` (one array each), per tabulated basis its ``M = U^T V``
+    (``[view][n_span][K]``) and its stored tables."""
+
+    band_energy: object
+    band_sum: object
+    stats: list
+    projections: dict
+    tables: dict
+
+
+def measure_views(enc, first: int = 0, end: int | None = None, on_view=None) -> tuple:
+    """The per-view stage of :func:`analyse` on views ``first .. end - 1`` (default:
+    every view): ``(ViewParts, CoefficientStore, read seconds, fit seconds)``; the
+    store's chunks are ``enc.chunks`` counted from ``first``.  ``on_view()`` is called
+    after each view.  Every view's results depend on that view only (not on which
+    views are measured with it), so views measured apart, e.g. by Dask tasks
+    (:mod:`encoder.batch.views`), add up to the same analysis."""
+    lay = enc.layout
+    end = enc.btf.n_views if end is None else end
+    analyser = _Analyser(enc)
+    store = CoefficientStore((end - first) * lay.view_elements * 4, enc.spill_bytes)
+    analyser.step_per_band = dr.gather(C.Float, enc.step_multipliers_array,
+                                       dr.arange(C.UInt32, lay.n_bands) % lay.n_subbands)
+    try:
+        per_view, tables, t_read, t_fit = _fit_views(enc, analyser, store, first, end, on_view)
+        band_energy, band_sum, stats, projections = per_view
+        parts = ViewParts(_concat(band_energy), _concat(band_sum), stats,
+                          {n: _concat(p) for n, p in projections.items()}, tables)
+    except BaseException:
+        store.close()
+        raise
+    return parts, store, t_read, t_fit
+
+
+def _fit_views(enc, analyser, store, first, end, on_view):
+    """The per-view loop of :func:`measure_views`: batches of views, chunks into the store."""
     btf = enc.btf
     band_energy, band_sum, stats, pending = [], [], [], []
     projections = {b.name: [] for b in analyser.tabulated}
     tables = {b.name: [] for b in analyser.tabulated}
     t_read = t_fit = 0.0
-    prog = Progress(btf.n_views, "pwt-encode: fit", enabled=enc.progress)
-    reader = ViewReader(btf, ahead=2 * enc.views_per_chunk)
+    prog = Progress(end - first, "pwt-encode: fit", enabled=enc.progress)
+    reader = ViewReader(btf, ahead=2 * enc.views_per_chunk, first=first, end=end)
     chunk = 0
     try:
-        for v0, v1 in view_batches(btf.n_views, enc.views_per_chunk):
+        for b0, b1 in view_batches(end - first, enc.views_per_chunk):
+            v0, v1 = first + b0, first + b1
             t0 = time.perf_counter()
             ys = [reader.get(i) for i in range(v0, v1)]
             t1 = time.perf_counter()
@@ -224,22 +256,27 @@ def _fit_views(enc, analyser, store):
                 band_energy.append(e_b)
                 band_sum.append(sums)
                 stats.append(st)
-                if i + 1 == enc.chunks[chunk][1]:          # a store chunk is complete
+                if i + 1 - first == enc.chunks[chunk][1]:      # a store chunk is complete
                     arr = _concat(pending)
                     dr.eval(arr)
                     store.put(chunk, arr)
                     pending = []
                     chunk += 1
                 prog.update()
+                if on_view is not None:
+                    on_view()
             t_fit += time.perf_counter() - t1
     finally:
         reader.close()
     return (band_energy, band_sum, stats, projections), tables, t_read, t_fit
 
 
-def _summarise(enc, band_energy, band_sum, stats, projections, tables) -> Analysis:
-    """Per-view and per-subband statistics, read back in one transfer."""
+def summarise(enc, parts: ViewParts) -> Analysis:
+    """Per-view and per-subband statistics of every view's :class:`ViewParts`, read back
+    in one transfer."""
     btf, lay = enc.btf, enc.layout
+    band_energy, band_sum, stats = parts.band_energy, parts.band_sum, parts.stats
+    projections, tables = parts.projections, parts.tables
     n_views, ns = btf.n_views, lay.n_subbands
     dr.eval(band_energy, band_sum)       # band_energy is gathered by every rate-control step
     # importance per subband: light-varying energy (base functions k >= 1), sum and sum

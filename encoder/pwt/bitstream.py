@@ -25,8 +25,8 @@ from pwt_mitsuba.pwtfile import header_bytes
 from .allocation import choose
 from .store import host
 
-__all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "kept_bands", "header",
-           "header_size", "blocks_bytes", "lzma_block"]
+__all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "encode_chunk", "Coder",
+           "stored_counts", "kept_bands", "header", "header_size", "blocks_bytes", "lzma_block"]
 
 #: LZMA2 encoder settings of the view blocks.  The match finder, its depth and
 #: nice length only steer the encoder's search: the stream is plain LZMA2 that
@@ -88,13 +88,19 @@ def kept_bands(layout, degrees, principal_counts):
                       principal_counts)
 
 
-def _payload_fields(enc, allocation, choice, v) -> dict:
-    """Every basis's :meth:`~encoder.pwt.bases.LightBasis.payload_fields` for view ``v``."""
+def stored_counts(allocation, v) -> dict:
+    """Per tabulated basis name: the functions view ``v`` stores under ``allocation``."""
+    return {name: counts[v] for name, counts in allocation.stored_per_view.items()}
+
+
+def _payload_fields(enc, choice, stored, v) -> dict:
+    """Every basis's :meth:`~encoder.pwt.bases.LightBasis.payload_fields` for view ``v``
+    (``stored``: :func:`stored_counts`)."""
     fields = {}
     for name, basis in enc.bases.items():
         tables = enc.analysis.tables.get(name)
-        stored = tables[v][:allocation.stored_per_view[name][v]] if tables else ()
-        fields.update(basis.payload_fields(choice.choices[name], stored))
+        kept = tables[v][:stored[name]] if tables else ()
+        fields.update(basis.payload_fields(choice.choices[name], kept))
     return fields
 
 
@@ -192,44 +198,75 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
     flat = {name: host(c, "int32") for name, c in allocation.choices.items()}
     choices = [ViewChoice({name: t[v * ns3:(v + 1) * ns3] for name, t in flat.items()})
                for v in range(n_views)]
-    nbytes = (enc.bits + 7) // 8
-    futures, dist, coded = [], 0.0, 0
     prog = Progress(len(want), label or "pwt-encode: write",
                     enabled=enc.progress and label is not None)
-    pool = lzma_pool() if blocks else None
+    coder = Coder() if blocks else None
+    dist = 0.0
     for ci, (v0, v1) in enumerate(enc.chunks):
         if not any(v0 <= v < v1 for v in want):
             continue
-        cw = enc.store.get(ci)
-        q, step, band = quantise(enc, cw, delta)
-        # entropy coding first: LZMA (on the pool) runs while the exact distortion's
-        # kernels do
-        if blocks:
-            qi = C.Int32(q)
-            zigzag = C.UInt32((qi << 1) ^ (qi >> 31))
-            dr.eval(zigzag)
-            for v in range(v0, v1):
-                if v not in wanted:
-                    continue
-                c = choices[v]
-                planes = _view_planes(lay, zigzag, kept_bands(lay, *c.choices.values()),
-                                      v - v0, nbytes)
-                payload = pwt_payload(planes=planes, **_payload_fields(enc, allocation, c, v))
-                futures.append(pool.submit(lzma_block, payload))
-                del payload, planes
-                # at most a few views' payloads wait for the coder (a 400^2 x 151^2
-                # view's is tens of MB)
-                while len(futures) - coded > 2 * POOL_WORKERS:
-                    futures[coded].result()
-                    coded += 1
-                prog.update()
+        coded = [(v, choices[v], stored_counts(allocation, v)) for v in range(v0, v1)
+                 if v in wanted]
+        dv = encode_chunk(enc, allocation, enc.store.get(ci), delta, v0, v1, coded, coder,
+                          exact=exact, progress=prog)
         if exact:
-            dv = _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1)
             dist += sum(x for j, x in enumerate(dv) if v0 + j in wanted)
-    return Encoded(blocks=[f.result() for f in futures] if blocks else None,
+    return Encoded(blocks=coder.blocks() if blocks else None,
                    distortion=dist + enc.analysis.fit_residual_total if exact else None,
                    choices=choices,
                    estimated_bytes=[allocation.bytes_per_view[v] for v in want])
+
+
+class Coder:
+    """View payloads LZMA-coded on the shared pool (:func:`lzma_pool`), in submission
+    order; at most a few payloads wait for the coder (a 400^2 x 151^2 view's is tens of
+    MB)."""
+
+    def __init__(self):
+        self.pool = lzma_pool()
+        self.futures = []
+        self.coded = 0
+
+    def submit(self, payload: bytes) -> None:
+        self.futures.append(self.pool.submit(lzma_block, payload))
+        while len(self.futures) - self.coded > 2 * POOL_WORKERS:
+            self.futures[self.coded].result()
+            self.coded += 1
+
+    def blocks(self) -> list:
+        return [f.result() for f in self.futures]
+
+
+def encode_chunk(enc, allocation, cw, delta, v0, v1, coded, coder, *, exact=True,
+                 progress=None):
+    """One store chunk's part of :func:`encode_all`: the coefficients ``cw`` of views
+    ``v0 .. v1 - 1`` quantised at step ``delta``; the payload of every ``(v, ViewChoice,
+    stored counts)`` of ``coded`` to ``coder`` (a :class:`Coder`; ``None``: no entropy
+    coding), then with ``exact`` the exact squared error of every view of the chunk (a
+    host list; else ``None``).  ``allocation.choices`` and ``enc.analysis`` are indexed
+    by the same view numbers as ``v0``; a view's block and error depend on its own
+    coefficients and choices only."""
+    lay = enc.layout
+    nbytes = (enc.bits + 7) // 8
+    q, step, band = quantise(enc, cw, delta)
+    # entropy coding first: LZMA (on the pool) runs while the exact distortion's
+    # kernels do
+    if coder is not None:
+        qi = C.Int32(q)
+        zigzag = C.UInt32((qi << 1) ^ (qi >> 31))
+        dr.eval(zigzag)
+        for v, c, stored in coded:
+            planes = _view_planes(lay, zigzag, kept_bands(lay, *c.choices.values()),
+                                  v - v0, nbytes)
+            payload = pwt_payload(planes=planes, **_payload_fields(enc, c, stored, v))
+            del planes
+            coder.submit(payload)
+            del payload
+            if progress is not None:
+                progress.update()
+    if exact:
+        return _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1)
+    return None
 
 
 def header(enc, delta) -> dict:

@@ -35,7 +35,10 @@ from .options import resolve_options
 from .ratemodel import RateModel
 from .store import CoefficientStore, take_blocks
 
-__all__ = ["PWTEncoder", "Estimate"]
+__all__ = ["PWTEncoder", "Estimate", "MEASURE"]
+
+#: :class:`PWTEncoder`'s ``sampling`` default: measure the light-sampling table of the input
+MEASURE = object()
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,14 @@ class PWTEncoder:
 
     Options as :func:`encoder.pwt.encode_pwt`'s (checked by
     :func:`encoder.pwt.options.resolve_options`; ``sizes``: each light basis's
-    size option, ``max_degree`` and ``pca_components``).
+    size option, ``max_degree`` and ``pca_components``).  ``sampling``: the
+    light-sampling table the header stores (:data:`MEASURE`, the default: measured from
+    ``btf`` here; ``None``: none yet, e.g. measured by the workers of a distributed
+    encode, :mod:`encoder.batch.single`).
     """
 
     def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="auto",
-                 spill_bytes=1 << 30, progress=True, **sizes):
+                 spill_bytes=1 << 30, progress=True, sampling=MEASURE, **sizes):
         options = resolve_options(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
                                   spill_bytes=spill_bytes, progress=progress, **sizes)
         self.btf = btf
@@ -91,7 +97,7 @@ class PWTEncoder:
         self.synthesis_weights_array = C.Float(self.synthesis_weights)
         self.timings = {}
         # the light-sampling table of the raw data, stored in the header (sampling="btf")
-        self.sampling = light_table(btf, progress=progress)
+        self.sampling = light_table(btf, progress=progress) if sampling is MEASURE else sampling
         #: the header's render rank (the default until :func:`encoder.render_plan.plan_render`
         #: chooses it for the written file; the header's size does not depend on it)
         self.render_rank = DEFAULT_RANK
@@ -173,6 +179,13 @@ class PWTEncoder:
             arr = parts[0] if len(parts) == 1 else dr.concat(parts)
             dr.eval(arr)
             sub.store.put(j, arr)
+        sub.analysis = self.subset_analysis(views)
+        sub.rate_model = sub._rate_model()
+        return sub
+
+    def subset_analysis(self, views):
+        """The analysis of the (sorted) ``views`` alone, as :meth:`subset` sees it."""
+        lay = self.layout
         a = self.analysis
         band_energy = take_blocks(a.band_energy, views, lay.n_bands)
         dr.eval(band_energy)
@@ -181,11 +194,9 @@ class PWTEncoder:
         if projections:
             dr.eval(*projections.values())
         tables = {name: [t[v] for v in views] for name, t in a.tables.items()}
-        sub.analysis = dataclasses.replace(
+        return dataclasses.replace(
             a, band_energy=band_energy, projections=projections, tables=tables,
             fit_residual=[a.fit_residual[v] for v in views])
-        sub.rate_model = sub._rate_model()
-        return sub
 
     def close(self):
         """Release the coefficient store (and its spill file)."""

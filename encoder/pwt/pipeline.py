@@ -15,12 +15,12 @@ from .encoder import PWTEncoder
 from .options import DEFAULT_TARGET, Target, check_max_planes, ptm_rgb_bytes
 from .ratecontrol import RateResult, quality, rate_control
 
-__all__ = ["encode_pwt", "SAMPLING_TABLE_SHARE"]
+__all__ = ["encode_pwt", "LocalStages", "SAMPLING_TABLE_SHARE", "plan_sizes"]
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
                bits=16, basis="auto", max_planes=None, progress=True, inputs=(),
-               spill_bytes=1 << 30, render_budget=None, **sizes) -> dict:
+               spill_bytes=1 << 30, render_budget=None, stages=None, **sizes) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
     ``sizes`` are the light bases' size options (:mod:`encoder.pwt.bases`):
@@ -57,6 +57,10 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     rank within 5 % of the file's RMSE that fits the budget) and records it in the
     header; the report's ``render`` holds the choice, its bytes and estimated error.
 
+    ``stages`` says where the per-view stages run (:class:`LocalStages`, the default:
+    in this process; :class:`encoder.batch.single.DaskStages`: as Dask tasks, the rate
+    control here); the file is the same.
+
     Raises :class:`BTFError` with a clear message when a quality target cannot
     be met (e.g. the max-degree fit alone is too coarse) or a size budget is
     smaller than the smallest possible file.
@@ -65,12 +69,13 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     target = target or DEFAULT_TARGET
     budget = target.budget(btf) if target.is_size else None
     t_start = time.perf_counter()
-    sizes, planned = _plan_sizes(btf, size_options(sizes), target, basis)
-    enc = PWTEncoder(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
-                     spill_bytes=spill_bytes, progress=progress, **sizes)
-    table_note = _sampling_table_choice(enc, budget)
+    stages = stages or LocalStages()
+    sizes, planned = stages.plan_sizes(btf, size_options(sizes), target, basis)
+    enc = stages.encoder(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
+                         spill_bytes=spill_bytes, progress=progress, **sizes)
     try:
         enc.analyse()
+        table_note = _sampling_table_choice(enc, budget)
         result, report = rate_control(enc, target, budget, max_planes, path)
         report["sampling_table"] = table_note
         t0 = time.perf_counter()
@@ -92,6 +97,19 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
         enc.close()
 
 
+class LocalStages:
+    """Where :func:`encode_pwt` runs the stages that read the input's views: in this
+    process.  (:class:`encoder.batch.single.DaskStages` runs them as Dask tasks.)"""
+
+    def plan_sizes(self, btf, sizes, target, basis) -> tuple:
+        """:func:`plan_sizes` (``max_degree="auto"`` reads sample views)."""
+        return plan_sizes(btf, sizes, target, basis)
+
+    def encoder(self, btf, **options) -> PWTEncoder:
+        """The encoder whose :meth:`~PWTEncoder.analyse` reads every view."""
+        return PWTEncoder(btf, **options)
+
+
 #: a size-targeted file stores the sampling table only while it takes at most this share
 #: of the budget
 SAMPLING_TABLE_SHARE = 0.01
@@ -109,7 +127,7 @@ def _sampling_table_choice(enc, budget) -> str:
     return f"stored: {n} bytes"
 
 
-def _plan_sizes(btf, sizes, target, basis) -> tuple:
+def plan_sizes(btf, sizes, target, basis) -> tuple:
     """``(sizes, report)``: every basis's :meth:`~encoder.pwt.bases.LightBasis.plan` (the
     defaults chosen before the encoder starts, e.g. ``max_degree="auto"`` by held-out
     lights) and the report entries they add."""

@@ -53,9 +53,15 @@ class RateModel:
 
     def chunk_stats(self, chunk, delta) -> BandStats:
         """:class:`BandStats` of the views of store chunk ``chunk`` at step ``delta``."""
+        return self.array_stats(self.store.get(chunk), delta)
+
+    def array_stats(self, cw, delta) -> BandStats:
+        """:class:`BandStats` of the views whose coefficients ``cw`` holds (consecutive
+        views) at step ``delta``.  A view's statistics depend on its own coefficients
+        only, whatever views it is measured with (block sums whose bits depend on the data
+        only, integer counts)."""
         lay = self.layout
         texels, n_elem = lay.subband_texels, lay.view_elements
-        cw = self.store.get(chunk)
         views = dr.width(cw) // n_elem
         n_bands = views * lay.n_bands
         # candidate elements: per view, [0, n_base*3*ns*hw) and [n_span*3*ns*hw, n_elem)
@@ -116,17 +122,20 @@ class RateModel:
         if delta * 0.5 > self.max_scaled_coefficient:      # every coefficient quantises to 0
             out = self.zero_stats()
         else:
-            parts = [self.chunk_stats(ci, delta) for ci in range(len(self.chunks))]
-            if len(parts) == 1:
-                out = parts[0]
-            else:
-                out = BandStats(dr.concat([p.quantisation_error for p in parts]),
-                                dr.concat([p.bits for p in parts]))
+            out = self.measure(delta)
             self.n_stat_passes += 1
         if len(self.memo) >= _MEMO_SIZE:
             self.memo.pop(next(iter(self.memo)))
         self.memo[g] = out
         return out
+
+    def measure(self, delta) -> BandStats:
+        """:meth:`chunk_stats` of every chunk at step ``delta``, concatenated (one pass)."""
+        parts = [self.chunk_stats(ci, delta) for ci in range(len(self.chunks))]
+        if len(parts) == 1:
+            return parts[0]
+        return BandStats(dr.concat([p.quantisation_error for p in parts]),
+                         dr.concat([p.bits for p in parts]))
 
     def zero_stats(self) -> BandStats:
         """Stats of a step at which every coefficient quantises to 0: error = energy."""

@@ -103,16 +103,18 @@ class ViewReader:
     view is decoded without the finiteness check (a backend reduction that
     would wait for the encoder's queued kernels); the analysis
     (:func:`encoder.pwt.analysis.analyse`) counts non-finite values in its own
-    per-view statistics.  Errors (a corrupt view) are raised by :meth:`get`.
+    per-view statistics.  Errors (a corrupt view) are raised by :meth:`get`.  It reads
+    views ``first`` to ``end - 1`` (default: all).
     """
 
-    def __init__(self, btf: BTF, ahead: int):
+    def __init__(self, btf: BTF, ahead: int, first: int = 0, end: int | None = None):
         from concurrent.futures import ThreadPoolExecutor
         self.btf = btf
         self.ahead = max(1, int(ahead))
+        self.end = btf.n_views if end is None else end
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="pwt-read")
         self.futures = {}
-        self.next_view = 0
+        self.next_view = first
         import inspect
         try:          # a reader class that overrides view() may not take check_finite
             self.view_options = ({"check_finite": False}
@@ -129,7 +131,7 @@ class ViewReader:
 
     def get(self, i: int):
         drain()
-        while self.next_view < min(i + 1 + self.ahead, self.btf.n_views):
+        while self.next_view < min(i + 1 + self.ahead, self.end):
             self.futures[self.next_view] = self.pool.submit(self._load, self.next_view)
             self.next_view += 1
         try:
