@@ -28,10 +28,13 @@ from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.progress import Progress
 
 __all__ = ["require_distributed", "default_workers", "local_cluster", "connect", "worker_memory",
-           "run_tasks", "Outcome", "sweep_temporaries", "LOST_AFTER_S"]
+           "run_tasks", "gather_all", "check_alive", "Outcome", "sweep_temporaries",
+           "LOST_AFTER_S", "CONNECT_TIMEOUT"]
 
 #: seconds without a scheduler connection after which a batch gives up
 LOST_AFTER_S = 20.0
+#: how long :func:`connect` tries to reach a ``--scheduler``
+CONNECT_TIMEOUT = "10s"
 
 
 def require_distributed():
@@ -72,17 +75,18 @@ def local_cluster(workers: int, memory_limit: int | None = None):
 
 @contextlib.contextmanager
 def connect(scheduler=None, workers: int = 1, memory_limit: int | None = None,
-            log=None):
+            log=None, label="pwt-batch"):
     """A :class:`distributed.Client` (see the module docstring); ``log(text)`` gets one
-    line naming the cluster."""
+    line naming the cluster, after ``label``."""
     distributed = require_distributed()
     cluster = None
     try:
         if scheduler:
             try:
-                client = distributed.Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as e:
-                raise BTFError(scheduler, f"cannot reach the Dask scheduler: {e}") from None
+                client = distributed.Client(scheduler, timeout=CONNECT_TIMEOUT)
+            except (OSError, TimeoutError, ValueError) as e:
+                why = (str(e).strip().splitlines() or [type(e).__name__])[0]
+                raise BTFError(scheduler, f"cannot reach the Dask scheduler: {why}") from None
             what = f"scheduler {scheduler}"
         else:
             cluster = local_cluster(workers, memory_limit)
@@ -90,7 +94,7 @@ def connect(scheduler=None, workers: int = 1, memory_limit: int | None = None,
             what = f"local cluster of {workers} worker process{'es' if workers > 1 else ''}"
         link = getattr(client, "dashboard_link", None) if scheduler else None
         if log is not None:
-            log(f"pwt-batch: {what}" + (f", dashboard {link}" if link else ""))
+            log(f"{label}: {what}" + (f", dashboard {link}" if link else ""))
         try:
             yield client
         finally:
@@ -170,12 +174,7 @@ def run_tasks(client, tasks, describe, *, progress: bool, log, label="pwt-batch"
                         bar.stream.write("\r\033[K")
                     log(describe(key, out))
                 bar.update()
-            if client.status != "running":
-                lost_since = lost_since or time.monotonic()
-                if time.monotonic() - lost_since > LOST_AFTER_S or client.status == "closed":
-                    raise _lost(client)
-            else:
-                lost_since = None
+            lost_since = check_alive(client, lost_since)
     except (OSError, distributed.CancelledError) as e:
         if isinstance(e, BTFError):
             raise
@@ -188,10 +187,60 @@ def run_tasks(client, tasks, describe, *, progress: bool, log, label="pwt-batch"
     return outcomes
 
 
-def _lost(client) -> BTFError:
+def check_alive(client, lost_since, what=None):
+    """Raise the lost-scheduler error once ``client`` has been disconnected for
+    :data:`LOST_AFTER_S` (or is closed); returns the new ``lost_since`` (``None`` while
+    connected).  ``what``: the error's text (default: a batch's)."""
+    if client.status != "running":
+        lost_since = lost_since or time.monotonic()
+        if time.monotonic() - lost_since > LOST_AFTER_S or client.status == "closed":
+            raise _lost(client, what)
+        return lost_since
+    return None
+
+
+def _lost(client, what=None) -> BTFError:
     addr = getattr(getattr(client, "scheduler", None), "address", None)
-    return BTFError(addr, "lost the Dask scheduler; the finished outputs are kept, rerun with "
-                          "--resume for the rest")
+    return BTFError(addr, what or "lost the Dask scheduler; the finished outputs are kept, "
+                                  "rerun with --resume for the rest")
+
+
+def gather_all(client, futures, *, source=None, lost="lost the Dask scheduler") -> list:
+    """Wait for every future of ``futures`` and return their results in order; the first
+    that fails raises: a :class:`BTFError` as itself, anything else (a worker that died
+    every time it ran the task, ...) as a :class:`BTFError` naming ``source``.  A lost
+    scheduler raises one naming the scheduler, with the text ``lost``.  Unfinished
+    futures are cancelled when it raises."""
+    distributed = require_distributed()
+    futures = list(futures)
+    pending, lost_since = set(futures), None
+    try:
+        while pending:
+            try:
+                done, pending = distributed.wait(pending, timeout=1.0,
+                                                 return_when="FIRST_COMPLETED")
+            except (TimeoutError, distributed.TimeoutError):
+                done = ()
+            for fut in done:
+                if fut.status == "cancelled":
+                    raise _lost(client, lost)
+                if fut.status != "finished":
+                    exc = fut.exception()
+                    if isinstance(exc, BTFError):
+                        raise exc
+                    raise BTFError(source, _error_line(exc))
+            lost_since = check_alive(client, lost_since, lost)
+        return client.gather(futures)
+    except (OSError, distributed.CancelledError) as e:
+        if isinstance(e, BTFError):
+            raise
+        raise _lost(client, lost) from None
+    except BaseException:
+        left = [f for f in futures if f.status not in ("finished", "error")]
+        if left:
+            with contextlib.suppress(Exception):
+                client.cancel(left, force=True)
+        raise
 
 
 def sweep_temporaries(outputs) -> None:

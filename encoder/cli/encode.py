@@ -40,6 +40,15 @@ def _parser():
                    help="write view VIEW as an HP PTM 1.2 file instead (with --kind ptm-rgb/ptm-lrgb)")
     p.add_argument("--json", action="store_true", help="print the encoder report as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="--kind pwt: run the stages that read the views (fit, transform, "
+                        "rate-model passes, quantisation, LZMA) as tasks of this running "
+                        "Dask scheduler (e.g. tcp://host:8786), the rate control here; its "
+                        "workers read INPUT at the same path (a shared file system); the "
+                        "same bytes as without")
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="--kind pwt: the same on a local Dask cluster of N worker processes")
     return p
 
 
@@ -125,13 +134,13 @@ def check_options(a) -> None:
         _sizes(a)
 
 
-def _pwt(btf, a, crit, progress) -> dict:
+def _pwt(btf, a, crit, progress, stages=None) -> dict:
     from encoder.pwt import Target, encode_pwt
     target = Target(*crit[0]) if crit else DEFAULT_TARGET
     sizes = _sizes(a)
     return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
                       bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
-                      render_budget=a.render_budget, **sizes)
+                      render_budget=a.render_budget, stages=stages, **sizes)
 
 
 def _pca(btf, a, crit, progress) -> dict:
@@ -168,16 +177,27 @@ def _summary(a, rep) -> str:
     return line
 
 
-def encode(a, progress: bool, log=None) -> dict:
+def encode(a, progress: bool, log=None, client=None) -> dict:
     """Encode ``a.input`` into ``a.output`` with the parsed options ``a`` (the one code
     path of ``pwt-encode`` and of every ``pwt-batch encode`` task); returns the report.
-    ``log(text)`` receives the sanitiser's report (``--sanitize``)."""
+    ``log(text)`` receives the sanitiser's report (``--sanitize``).  ``client``: a Dask
+    client whose workers run the per-view stages of ``--kind pwt``
+    (:class:`encoder.batch.single.DaskStages`; the same bytes)."""
     check_output_path(a.output, inputs=[a.input])
     btf = open_btf(a.input)
     if a.sanitize:
         btf = SanitizedBTF(btf)
     check_options(a)
-    rep = ENCODERS[a.kind](btf, a, _criteria(a), progress)
+    if client is not None:
+        from encoder.batch.single import DaskStages
+        if a.kind != "pwt":
+            raise OptionError(None, f"--scheduler / --workers apply to --kind pwt only, not "
+                                    f"{a.kind}")
+        stages = DaskStages(client, a.input, sanitize=a.sanitize)
+        rep = _pwt(btf, a, _criteria(a), progress, stages=stages)
+        rep["tasks"] = dict(stages.counts)
+    else:
+        rep = ENCODERS[a.kind](btf, a, _criteria(a), progress)
     if a.sanitize:
         rep["sanitized_values"] = btf.total_replaced
         if log is not None:
@@ -190,6 +210,8 @@ def _main(argv):
     a = _parser().parse_args(argv)
     progress = not a.quiet and sys.stderr.isatty()
     if a.export_ptm is not None:
+        if a.scheduler or a.workers is not None:
+            fail("--export-ptm writes one view here; it takes no --scheduler / --workers")
         check_output_path(a.output, inputs=[a.input])
         btf = open_btf(a.input)
         if a.sanitize:
@@ -200,8 +222,12 @@ def _main(argv):
         if a.sanitize:
             print(btf.report(), file=sys.stderr)
         return 0
+    log = (lambda text: print(text, file=sys.stderr, flush=True))
     try:
-        rep = encode(a, progress, log=lambda text: print(text, file=sys.stderr))
+        if a.scheduler or a.workers is not None:
+            rep = _distributed(a, progress, log)
+        else:
+            rep = encode(a, progress, log=log)
     except OptionError as e:
         fail(str(e))
     if a.json:
@@ -209,6 +235,24 @@ def _main(argv):
     else:
         print(_summary(a, rep))
     return 0
+
+
+def _distributed(a, progress, log) -> dict:
+    """:func:`encode` with a Dask client: of ``--scheduler``, or of a local cluster of
+    ``--workers`` processes (:func:`encoder.batch.cluster.connect`); the options and the
+    output are checked before any connection."""
+    if a.workers is not None and a.workers < 1:
+        raise OptionError(None, f"--workers must be at least 1, got {a.workers}")
+    if a.kind != "pwt":
+        raise OptionError(None, f"--scheduler / --workers apply to --kind pwt only, not "
+                                f"{a.kind}")
+    check_options(a)
+    check_output_path(a.output, inputs=[a.input])
+    from encoder.batch.cluster import connect, require_distributed
+    require_distributed()
+    with connect(a.scheduler, workers=a.workers or 1, log=None if a.quiet else log,
+                 label="pwt-encode") as client:
+        return encode(a, progress, log=log, client=client)
 
 
 def main(argv=None) -> int:
