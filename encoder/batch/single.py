@@ -82,7 +82,8 @@ class DaskStages:
     ``groups``: how many groups of views (default: two per worker thread, at least 2);
     ``sanitize``: workers replace NaN / Inf values as ``--sanitize`` does.
     ``counts`` holds the tasks submitted per stage (``plan``, ``analyse``, ``stats``,
-    ``encode``), for reports and benchmarks.
+    ``encode``) and ``sent_bytes`` the bytes of their arguments (pickled, the groups'
+    futures left out: what the client sends), for reports and benchmarks.
     """
 
     def __init__(self, client, path, *, sanitize=False, groups=None):
@@ -92,13 +93,18 @@ class DaskStages:
         self.sanitize = bool(sanitize)
         self.groups = groups
         self.counts = {"plan": 0, "analyse": 0, "stats": 0, "encode": 0}
+        self.sent_bytes = 0
         self.run_id = uuid.uuid4().hex[:8]
 
     def job(self, options=None) -> dict:
         return {"input": self.path, "sanitize": self.sanitize, "options": options or {}}
 
     def submit(self, stage: str, fn, *args, **kwargs):
+        import pickle
+        from distributed import Future
         self.counts[stage] += 1
+        self.sent_bytes += len(pickle.dumps(([x for x in args if not isinstance(x, Future)],
+                                             kwargs)))
         key = f"pwt-encode-{stage}-{self.run_id}-{uuid.uuid4().hex[:8]}"
         return self.client.submit(fn, *args, key=key, pure=False, **kwargs)
 
