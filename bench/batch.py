@@ -7,8 +7,8 @@ in this process (issue 28).
 
 Test data: per material a synthetic 16 x 16 tile over the 81 UBO directions (``pwt-synth
 MATERIAL --size 16 --spp 2``, written as a DFMF with 8 components; made once in
-``--data``), brought to ``--size`` by ``pwt-convert --size`` with the layouts alternating
-``tiled`` (texels repeated) and ``warped`` (non-periodic, a seed per capture).
+``--data``), brought to ``--size`` by ``pwt-convert --size``: the first capture ``tiled``
+(texels repeated), the others ``warped`` (non-periodic, a seed each, no two alike).
 
 * **library**: the ``--captures`` inputs encoded with the default options, one by one in
   this process (``encoder.batch.tasks.encode_task``, what a pwt-batch task runs), then by
@@ -266,8 +266,10 @@ def main(argv=None):
     tiles = {m: _tile(a.data, m) for m in a.materials}
     inputs = []
     for i in range(a.captures):
-        m = a.materials[(i // 2) % len(a.materials)]
-        inputs.append(_capture(a.data, tiles[m], m, a.size, ("tiled", "warped")[i % 2], i))
+        m = a.materials[i % len(a.materials)]
+        # per material one tiled capture, then warped ones (a seed each: no two alike)
+        layout = "tiled" if i < len(a.materials) else "warped"
+        inputs.append(_capture(a.data, tiles[m], m, a.size, layout, i))
     single = _capture(a.data, tiles[a.materials[0]], a.materials[0], a.single_size, "warped", 0)
     import tempfile
     from encoder.batch.cluster import connect

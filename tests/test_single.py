@@ -103,3 +103,32 @@ def test_options_that_cannot_be_distributed_are_refused(capture, tmp_path, capsy
         lines = err.strip().splitlines()
         assert rc == 2 and len(lines) == 1 and want in lines[0], (argv, err)
     assert not out.exists()
+
+
+def test_a_scheduler_that_goes_away_is_one_line_and_no_output(capture, tmp_path, capsys,
+                                                              monkeypatch):
+    """The scheduler stops once the sizes are planned: the encode ends in one line within
+    LOST_AFTER_S, and no output (nor temporary) is left."""
+    import encoder.batch.cluster as cl
+    from encoder.batch.cluster import local_cluster
+    from encoder.batch.single import DaskStages
+    monkeypatch.setattr(cl, "LOST_AFTER_S", 0.5)
+    c = local_cluster(1)
+    addr = c.scheduler_address
+    planned = DaskStages.plan_sizes
+
+    def plan_then_stop(self, *args):
+        out = planned(self, *args)
+        c.close()
+        return out
+    monkeypatch.setattr(DaskStages, "plan_sizes", plan_then_stop)
+    out = tmp_path / "x.pwt"
+    try:
+        rc, err = cli("encode", [str(capture), "-o", str(out), "--scheduler", addr,
+                                 "--quiet"], capsys)
+    finally:
+        c.close()
+    lines = err.strip().splitlines()
+    assert rc == 2 and len(lines) == 1, err
+    assert "lost the Dask scheduler; no output was written" in lines[0], err
+    assert not os.listdir(tmp_path)

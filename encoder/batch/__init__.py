@@ -12,6 +12,9 @@ module                 job
 :mod:`~.memory`        a task's peak memory, from the encoder's measured peaks
 :mod:`~.report`        the batch table (JSON and Markdown)
 :mod:`~.worker`        the local cluster's worker set-up
+:mod:`~.single`        one capture distributed by views (``pwt-encode --scheduler``): the
+                       per-view stages as tasks, the rate control on the client
+:mod:`~.views`         what those tasks run on a worker (a run of views measured and kept)
 =====================  ====================================================================
 
 Workers read inputs and write outputs by path: every worker must see the same file

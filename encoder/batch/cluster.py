@@ -9,6 +9,9 @@
   mid-task (killed, out of memory) is Dask's to handle: the task reruns on another
   worker, up to ``distributed.scheduler.allowed-failures`` times; after that it is one
   failed task.  A lost scheduler is one :class:`~pwt_mitsuba.errors.BTFError`.
+* :func:`gather_all` -- the results of futures that must all succeed (the tasks of one
+  distributed encode, :mod:`encoder.batch.single`): the first failure or a lost
+  scheduler is one :class:`~pwt_mitsuba.errors.BTFError`.
 
 Every output a task writes is atomic (:mod:`pwt_mitsuba.atomic`); a worker killed
 mid-write leaves a hidden temporary that :func:`sweep_temporaries` removes when the batch
