@@ -88,11 +88,11 @@ def _measure(f, progress) -> dict:
         chunk = PR.read_chunk(kind, views, plane_ids, f.path)
         if chunk.wavelet is None:
             X = chunk.X
-            pr = PR.solve(X, chunk.A)
+            pr = chunk.solve()
         else:
             # the plugin's subspace (from the packets' Gram), its energies measured exactly
             X = PR.synthesise(*chunk.packets)
-            pr = PR.solve_gram(chunk.gram(), chunk.A, G_eval=PR.gram(X))
+            pr = chunk.solve(G_eval=PR.gram(X))
         del chunk
         e = rounding_energy(PR.planes(pr, X, kmax))
         del X

@@ -12,10 +12,12 @@ the kind's colour transform -- exactly what ``pwt-eval`` scores.  Rendering need
   (``H`` is never formed: ``H V = A (G (A^T V))``), batched over views, with a block of
   :data:`BLOCK` columns whose first ``k`` are used (orthogonal iteration keeps the
   columns nested, so every ``k <= BLOCK`` is served by one solve);
-* principal planes ``P = U^T Y = R X`` ``[k, H*W]``, ``R = U^T A`` ``[k, p]``: ``U P``
-  is the best rank-``k`` approximation of ``Y`` that the iteration found, and its error
-  ``|Y - U P|^2 = trace(H) - sum_j u_j^T H u_j`` is known without forming ``U P``
-  (:attr:`Principal.captured`, :attr:`Principal.total`).
+* principal planes ``P = U^T Y = R X`` ``[k, H*W]``, ``R = U^T A`` ``[k, p]``.  ``H``
+  is centred (the planes' means over the texels taken out of ``G``), so the model is
+  affine: ``U P`` plus a per-light :func:`offset`, the mean outside ``U``'s span, which
+  the table's bias column holds at no cost -- the best rank-``k`` affine approximation
+  of ``Y`` that the iteration found; its error ``trace(H) - sum_j u_j^T H u_j`` is known
+  without forming it (:attr:`Principal.captured`, :attr:`Principal.total`).
 
 The ``pwt`` BSDF stores ``P`` as 8-bit planes (:func:`quantise`: per view and plane a
 range ``[lo, lo + s]`` over every stored mip level, so ``P ~ lo + s q / 255``) and a
@@ -48,7 +50,9 @@ Example
 >>> P = planes(pr, X, 1)
 >>> Y = [1.0, 2.0, 3.0, 4.0, 2.0, 4.0, 6.0, 8.0, 3.0, 6.0, 9.0, 12.0]
 >>> U = [pr.column(0, r, 0) for r in range(3)]
->>> max(abs(U[r] * float(P.array[t]) - Y[r * 4 + t]) for r in range(3) for t in range(4)) < 1e-5
+>>> b = offset(pr, 1)                                          # the mean outside U's span
+>>> max(abs(U[r] * float(P.array[t]) + float(b[r]) - Y[r * 4 + t])
+...     for r in range(3) for t in range(4)) < 1e-5
 True
 """
 
@@ -66,7 +70,8 @@ from .subspace import cholqr
 __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "colour_matrix", "system", "decode", "decode_packets", "Chunk", "read_chunk", "gram", "packet_gram",
            "synthesise",
-           "solve", "solve_gram", "Principal", "rotation", "planes", "packet_planes", "quantise",
+           "solve", "solve_gram", "centre", "plane_means", "packet_means", "Principal",
+           "offset", "rotation", "planes", "packet_planes", "quantise",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "chunks_of"]
 
@@ -164,12 +169,16 @@ class Principal:
     """The solve of a batch of views (:func:`solve`).
 
     ``U`` ``[V, 3L, BLOCK]`` (float64, orthonormal columns, zero columns where a view's
-    values have lower rank), ``A`` the system, ``captured[v][j] = u_j^T H u_j`` and
-    ``total[v] = trace(H) = |Y|^2`` (host floats).
+    values have lower rank), ``A`` the system, ``ybar`` ``[V, 3L]`` the views' mean
+    values over their texels (``None``: not centred), ``captured[v][j] = u_j^T H u_j``
+    and ``total[v] = trace(H)`` (host floats), ``H`` the centred ``Y Y^T``.  The model
+    of a view is affine: ``Y ~ ybar 1^T + U_k (P - U_k^T ybar 1^T)`` with ``P = U_k^T Y``
+    (:func:`planes`), i.e. ``U_k P`` plus the :func:`offset` ``(I - U_k U_k^T) ybar``.
     """
 
-    def __init__(self, U, A, captured, total):
+    def __init__(self, U, A, captured, total, ybar=None):
         self.U, self.A, self.captured, self.total = U, A, captured, total
+        self.ybar = ybar
 
     @property
     def n_views(self) -> int:
@@ -188,8 +197,50 @@ class Principal:
         return out
 
     def residual(self, k: int) -> float:
-        """``sum_v |Y_v - U_k P_v|^2``: the rank-``k`` truncation energy of the batch."""
+        """``sum_v |Y_v - U_k P_v - offset_v 1^T|^2``: the rank-``k`` affine model's
+        truncation energy of the batch."""
         return sum(max(0.0, t - math.fsum(c[:k])) for c, t in zip(self.captured, self.total))
+
+
+def offset(pr: Principal, k: int):
+    """``(I - U_k U_k^T) ybar`` ``[V, 3L]`` (float64): what the rank-``k`` planes add to
+    ``U_k P`` at every texel (zeros when the solve was not centred)."""
+    V, rows, _ = pr.U.shape
+    if pr.ybar is None:
+        return dr.zeros(C.Float64, V * rows)
+    cache = pr.__dict__.setdefault("_offsets", {})
+    if k in cache:
+        return cache[k]
+    Uk = _first_columns(pr.U, k)
+    yb = C.TensorXf64(pr.ybar, shape=(V, rows, 1))
+    proj = dr.matmul(Uk, dr.matmul(Uk, yb, At=True))               # [V, 3L, 1]
+    out = pr.ybar - proj.array
+    dr.eval(out)
+    cache[k] = out
+    return out
+
+
+def plane_means(X):
+    """Mean over the texels of each plane ``[V, p]`` (float64, flat) of ``X`` ``[V, p, n]``."""
+    V, p, n = X.shape
+    return C.block_sum(C.Float64(X.array), n) / n
+
+
+def packet_means(Xc, wavelet: str, bands):
+    """:func:`plane_means` of the planes packets ``Xc`` synthesise: the low-pass band's
+    mean over the wavelet's DC gain to the depth
+    (:func:`~pwt_mitsuba.wavelets.lowpass_gain`)."""
+    from .wavelets import lowpass_gain
+    S, h, w = bands
+    V, p, n = Xc.shape
+    depth = 0
+    while 4 ** depth < S:
+        depth += 1
+    hb = h * w
+    idx = dr.arange(C.UInt32, V * p * hb)
+    r = idx // hb
+    low = dr.gather(C.Float, Xc.array, r * n + (idx - r * hb))
+    return C.block_sum(C.Float64(low), hb) * (1.0 / (lowpass_gain(wavelet) ** depth * hb))
 
 
 def _start(n: int, m: int):
@@ -231,6 +282,15 @@ class Chunk:
     def gram(self):
         """:func:`packet_gram` of the packets (from the bands the views store)."""
         return packet_gram(self.X, self.wavelet, self.bands, self.held)
+
+    def solve(self, G_eval=None) -> Principal:
+        """The centred solve of the chunk: from the packets' Gram and means where it has
+        packets (``G_eval``: the exact Gram to measure with), else from its planes."""
+        if self.wavelet is None:
+            return solve(self.X, self.A)
+        S, h, w = self.bands
+        return solve_gram(self.gram(), self.A, G_eval=G_eval,
+                          means=packet_means(*self.packets), texels=S * h * w)
 
 
 def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk:
@@ -277,8 +337,8 @@ def synthesise(Xc, wavelet: str, bands, levels: int = 1):
 
     With ``levels`` > 1, a list: the planes, then their mip levels ``l = 1 ..`` (at
     most the packets' depth; ``[V, p, (H >> l) * (W >> l)]``) -- the synthesis passes
-    through them: level ``l`` is the low-pass node of the depth-``l`` packet tree times
-    ``2^-l``, what :func:`~pwt_mitsuba.plugins.mipmaps.mip_chain` computes from the
+    through them: level ``l`` is the low-pass node of the depth-``l`` packet tree over
+    the wavelet's DC gain to the ``l`` (:func:`~pwt_mitsuba.wavelets.lowpass_gain`), what :func:`~pwt_mitsuba.plugins.mipmaps.mip_chain` computes from the
     planes by analysis."""
     from . import wavelets
     S, h, w = bands
@@ -287,6 +347,7 @@ def synthesise(Xc, wavelet: str, bands, levels: int = 1):
     while 4 ** depth < S:
         depth += 1
     x = C.TensorXf(Xc.array, shape=(V * p, S, h, w, 1))
+    g = wavelets.lowpass_gain(wavelet)
     lows = {}
     for lev in range(depth, 0, -1):
         if lev < levels:
@@ -294,7 +355,7 @@ def synthesise(Xc, wavelet: str, bands, levels: int = 1):
             n = hh * ww
             idx = dr.arange(C.UInt32, V * p * n)
             r = idx // n
-            low = dr.gather(C.Float, x.array, r * (s_ * n) + (idx - r * n)) * (0.5 ** lev)
+            low = dr.gather(C.Float, x.array, r * (s_ * n) + (idx - r * n)) * g ** -lev
             dr.eval(low)
             lows[lev] = C.TensorXf(low, shape=(V, p, n))
         x = wavelets.wp_reconstruct(x, wavelet, levels=1)
@@ -365,7 +426,7 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
 
 
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
-    """Orthogonal iteration on ``H = A X X^T A^T`` for every view of the batch.
+    """Orthogonal iteration on the centred ``H = A X X^T A^T`` for every view of the batch.
 
     ``X`` ``[V, p, H*W]`` float32 planes, ``A`` ``[V, 3L, p]`` float64 (:func:`system`).
     """
@@ -373,19 +434,45 @@ def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
     if A.shape[2] != p or A.shape[0] != V:
         raise ValueError(f"principal planes: system {tuple(A.shape)} does not match planes "
                          f"{tuple(X.shape)}")
-    return solve_gram(gram(X), A, iters=iters, block=block)
+    return solve_gram(gram(X), A, iters=iters, block=block, means=plane_means(X), texels=hw)
 
 
-def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None) -> Principal:
+def centre(G, means, texels: int):
+    """``G - n m m^T``: the Gram of the planes less their means ``m`` ``[V, p]`` (flat,
+    float64) over ``n = texels``."""
+    V, p, _ = G.shape
+    idx = dr.arange(C.UInt32, V * p * p)
+    v = idx // (p * p)
+    i = (idx // p) % p
+    j = idx % p
+    mm = dr.gather(C.Float64, means, v * p + i) * dr.gather(C.Float64, means, v * p + j)
+    out = C.TensorXf64(G.array - float(texels) * mm, shape=G.shape)
+    dr.eval(out)
+    return out
+
+
+def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None,
+               means=None, texels: int = 0) -> Principal:
     """:func:`solve` from the planes' Gram ``G`` ``[V, p, p]`` (float64; :func:`gram`,
     :func:`packet_gram`).  ``captured`` and ``total`` are measured with ``G_eval``
     (default ``G``): the exact Gram gives the exact energies of a subspace found from an
-    approximate one."""
+    approximate one.  With the planes' ``means`` (:func:`plane_means`,
+    :func:`packet_means`) over ``texels`` texels both Grams are centred first and the
+    model is affine (:class:`Principal`): the mean costs nothing (the table's bias
+    holds it) and frees a column."""
     V, p, p1 = G.shape
     _, rows, p2 = A.shape
     if p2 != p or p1 != p or A.shape[0] != V:
         raise ValueError(f"principal planes: system {tuple(A.shape)} does not match the "
                          f"Gram {tuple(G.shape)}")
+    ybar = None
+    if means is not None:
+        G = centre(G, means, texels)
+        if G_eval is not None:
+            G_eval = centre(G_eval, means, texels)
+        yb = dr.matmul(A, C.TensorXf64(means, shape=(V, p, 1)))    # [V, 3L, 1]
+        ybar = yb.array
+        dr.eval(ybar)
     m = max(1, min(block, rows))
     U = C.TensorXf64(dr.tile(C.Float64(_start(rows, m)), V), shape=(V, rows, m))
     for _ in range(iters):
@@ -402,7 +489,7 @@ def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None) -
     dr.eval(cap, tot)
     cap_h = C.to_numpy(cap, "float64").reshape(V, m).tolist()
     tot_h = [max(0.0, x) for x in C.to_numpy(tot, "float64").tolist()]
-    return Principal(U, A, [[max(0.0, x) for x in r] for r in cap_h], tot_h)
+    return Principal(U, A, [[max(0.0, x) for x in r] for r in cap_h], tot_h, ybar)
 
 
 def _columns_major(vals, V, p, m):
@@ -476,7 +563,8 @@ def quantise(chain):
 
 def table_rows(pr: Principal, v: int, k: int, lo, s):
     """View ``v``'s table ``[L][3 (k + 1)]`` (flat ``C.Float``): per light and RGB channel
-    ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then the bias ``sum_j U lo_j``."""
+    ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then the bias ``sum_j U lo_j``
+    plus the :func:`offset` (the affine model's mean outside the planes' span)."""
     _, rows, m = pr.U.shape
     L = rows // 3
     n = 3 * (k + 1)
@@ -489,7 +577,7 @@ def table_rows(pr: Principal, v: int, k: int, lo, s):
     sc = C.Float64([x / UNORM for x in s] + [0.0])
     out = dr.gather(C.Float64, pr.U.array, base + dr.minimum(j, k - 1)) * \
         dr.gather(C.Float64, sc, j)
-    bias = C.Float64(0.0)
+    bias = dr.gather(C.Float64, offset(pr, k), v * rows + l * 3 + c)
     for jj in range(k):
         bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * lo[jj]
     return C.Float(dr.select(j == k, bias, out))

@@ -47,7 +47,7 @@ from . import compute as C
 from .errors import BTFError
 
 __all__ = ["WAVELETS", "wp_decompose", "wp_reconstruct", "subband_paths", "subband_index",
-           "subband", "synthesis_weights", "max_depth", "check_shape"]
+           "subband", "synthesis_weights", "lowpass_gain", "max_depth", "check_shape"]
 
 _ALPHA, _BETA, _GAMMA, _DELTA = -1.586134342059924, -0.052980118572961, \
     0.882911075530934, 0.443506852043971
@@ -91,6 +91,22 @@ def _scales(wavelet):
         e_lo += sum(v * v for v in s)
         e_hi += sum(v * v for v in d)
     return 1.0 / math.sqrt(e_lo), 1.0 / math.sqrt(e_hi)
+
+
+@lru_cache(maxsize=None)
+def lowpass_gain(wavelet: str) -> float:
+    """What one 2-D level's low-pass band (``a``) makes of a constant image of 1: the
+    product of both axes' DC gains (2 for Haar, 1.922 for CDF 9/7, 1.391 for CDF 5/3 --
+    the analysis filters have unit L2 norm, not unit DC gain).  Dividing by it keeps an
+    image's mean (:func:`pwt_mitsuba.plugins.mipmaps.mip_chain`).
+
+    >>> round(lowpass_gain("haar"), 6), round(lowpass_gain("cdf97"), 4)
+    (2.0, 1.9223)
+    """
+    wavelet, steps = _steps(wavelet)
+    s, _ = _lift_list([1.0] * 16, steps)
+    klo, _ = _scales(wavelet)
+    return (s[0] * klo) ** 2
 
 
 def _steps(wavelet):

@@ -94,8 +94,9 @@ def test_system_times_planes_is_the_decoded_view(files, name):
 
 
 def test_residual_is_the_explicit_truncation_error(files):
-    """``Principal.residual(k)`` equals ``|Y - U_k U_k^T Y|^2`` formed explicitly, falls
-    with k, and the analytic BTF (rank 2 per view) is captured by 2 columns."""
+    """``Principal.residual(k)`` equals the affine model's ``|Y - U_k P - offset|^2``
+    formed explicitly, falls with k, and the analytic BTF (rank 2 per view) is captured
+    by 2 columns."""
     for name, low_rank in (("glossy", False), ("pwt", True)):
         f = open_pwt(files[name])
         views = list(range(f.n_views))
@@ -108,7 +109,12 @@ def test_residual_is_the_explicit_truncation_error(files):
         for k in (4, 8):
             P = PR.planes(pr, X, k)
             Uk = PR._first_columns(pr.U, k)
-            d = dr.matmul(C.TensorXf(C.Float(Uk.array), shape=Uk.shape), P).array - Y.array
+            V, rows, _ = Uk.shape
+            hw = X.shape[2]
+            off = PR.offset(pr, k)                               # [V * rows]
+            lane = dr.arange(C.UInt32, V * rows * hw)
+            d = dr.matmul(C.TensorXf(C.Float(Uk.array), shape=Uk.shape), P).array - Y.array \
+                + C.Float(dr.gather(C.Float64, off, lane // hw))
             explicit = float(dr.sum(C.Float64(d * d), axis=None)[0])
             assert explicit == pytest.approx(pr.residual(k), rel=2e-3, abs=1e-6 * sum(pr.total))
         if low_rank:
@@ -134,6 +140,11 @@ def test_packet_path_equals_the_image_path(files, name):
     A = PR.system(f.kind, views, ids)
     G = PR.gram(X)
     Gp = PR.packet_gram(Xc, wavelet, bands)
+    # the packets' means are the planes' (the low-pass keeps the mean)
+    mx = PR.plane_means(X)
+    mp = PR.packet_means(Xc, wavelet, bands)
+    assert float(dr.max(dr.abs(mx - mp), axis=None)[0]) <= 1e-5 * float(
+        dr.max(dr.abs(mx), axis=None)[0]) + 1e-9
     # the stored bands (from the payloads) give the Gram the values give
     chunk = PR.read_chunk(f.kind, views, ids)
     assert float(dr.max(dr.abs(chunk.gram().array - Gp.array), axis=None)[0]) == 0.0

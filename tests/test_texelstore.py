@@ -258,3 +258,21 @@ def test_half_bits_match_numpy(variant):
     x[(np.abs(x) < 2.0 ** -14) | (np.abs(x) > 65504.0)] = 0.0
     got = C.to_numpy(half_bits(C.Float(x)), "uint32").astype(np.uint16)
     assert np.array_equal(got, x.astype(np.float16).view(np.uint16))
+
+
+@pytest.mark.parametrize("wavelet", ["haar", "cdf53", "cdf97"])
+def test_mip_levels_keep_the_mean(wavelet):
+    """Every mip level has the mean of level 0 (the low-pass is divided by its DC gain,
+    not by 2: CDF 9/7's coarsest of 5 levels was 15 % too dark, CDF 5/3's 73 %)."""
+    import drjit as dr
+    from pwt_mitsuba import compute as C
+    from pwt_mitsuba.plugins.mipmaps import mip_chain
+    n = 2 * 32 * 32
+    x = C.TensorXf(1.0 + 0.5 * dr.sin(C.Float(dr.arange(C.UInt32, n)) * 0.37),
+                   shape=(2, 32, 32))
+    chain = mip_chain(x, 6, wavelet)
+    m0 = [float(v) for v in dr.block_sum(x.array, 32 * 32)]
+    for lev, t in enumerate(chain):
+        side = 32 >> lev
+        m = [float(v) / (side * side) * 1024 for v in dr.block_sum(t.array, side * side)]
+        assert m == pytest.approx(m0, rel=1e-5), (wavelet, lev)

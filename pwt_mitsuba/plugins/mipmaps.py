@@ -6,7 +6,9 @@ plugin stores all levels of all views in one
 
 The coarse levels are **partial reconstructions of the wavelet tree**: level
 ``l`` is the low-pass band of ``l`` analysis steps of the file's own wavelet,
-divided by 2**l.  For a perfect-reconstruction wavelet this equals
+divided by its DC gain to the ``l``-th power
+(:func:`~pwt_mitsuba.wavelets.lowpass_gain`: 2 for Haar, 1.922 for CDF 9/7), so
+every level keeps the image's mean.  For a perfect-reconstruction wavelet this equals
 reconstructing only the top of the stored packet tree (analysis undoes
 synthesis exactly), and it is a better minification than box-filtered
 mipmaps; PTM and PCA files (no wavelet) use Haar, i.e. box filtering.
@@ -42,14 +44,16 @@ def mip_chain(planes, levels: int, wavelet: str):
     """``[P, H, W]`` planes -> list of ``levels`` tensors ``[P, H >> l, W >> l]``."""
     out = [planes]
     cur = planes
+    inv = 1.0 / wavelets.lowpass_gain(wavelet)
     for _ in range(1, levels):
         p, h, w = cur.shape
         c = wavelets.wp_decompose(C.TensorXf(cur.array, shape=(p, h, w, 1)), wavelet, 1)
-        # subband 0 of each plane ([P, 4, h/2, w/2, 1]) is the low-pass band; /2 keeps the mean
+        # subband 0 of each plane ([P, 4, h/2, w/2, 1]) is the low-pass band; dividing by
+        # its DC gain keeps the mean
         n = (h // 2) * (w // 2)
         idx = dr.arange(C.UInt32, p * n)
         k = idx // n
-        low = dr.gather(C.Float, c.array, k * (4 * n) + (idx - k * n)) * 0.5
+        low = dr.gather(C.Float, c.array, k * (4 * n) + (idx - k * n)) * inv
         cur = C.TensorXf(low, shape=(p, h // 2, w // 2))
         dr.eval(cur)
         out.append(cur)

@@ -86,17 +86,16 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
     for v0, v1 in PR.chunks_of(V, p * h * w * 4):
         views = list(range(v0, v1))
         chunk = PR.read_chunk(kind, views, plane_ids, path)
+        pr = chunk.solve()
         if chunk.wavelet is not None:
             # the planes as the file stores them: solved from the packets' Gram, k planes
             # synthesised instead of p, their mip levels on the way when the pyramid is
             # the file's wavelet's (principal.packet_planes)
-            pr = PR.solve_gram(chunk.gram(), chunk.A)
             same = chunk.wavelet == wavelet
             pyr = PR.packet_planes(pr, chunk.X, rank, chunk.wavelet, chunk.bands,
                                    levels if same else 1)
             pyr = pyr if isinstance(pyr, list) else [pyr]
         else:
-            pr = PR.solve(chunk.X, chunk.A)
             pyr = [PR.planes(pr, chunk.X, rank)]                   # [n, k, hw]
         del chunk
         residual += pr.residual(rank)
