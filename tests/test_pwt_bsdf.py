@@ -79,10 +79,11 @@ def test_matches_decoder_at_measured_directions(variant, pwt_file):
 
 
 def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
-    """Level l = low-pass band of l analysis steps of the file's wavelet (/ 2**l), which for a
-    perfect-reconstruction wavelet is the partial reconstruction of the stored tree."""
+    """Level l = low-pass band of l analysis steps of the file's wavelet (over its DC gain to
+    the l, which keeps the mean), which for a perfect-reconstruction wavelet is the partial
+    reconstruction of the stored tree."""
     from pwt_mitsuba import compute as C
-    from pwt_mitsuba.wavelets import wp_decompose
+    from pwt_mitsuba.wavelets import lowpass_gain, wp_decompose
     path, b = pwt_file
     dec = open_btf(path)
     ctx = mi.BSDFContext()
@@ -92,7 +93,8 @@ def test_mip_levels_are_partial_reconstructions(variant, pwt_file):
         low = wp_decompose(full, dec.kind.wavelet, level)      # [lights, 4**l, 8>>l, 8>>l, 3]
         n = 8 >> level
         i, j = (1, 0) if n > 1 else (0, 0)               # a texel centre of that level
-        want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / 2 ** level
+        want = float(low.array[(((2 * 4 ** level + 0) * n + j) * n + i) * 3]) / \
+            lowpass_gain(dec.kind.wavelet) ** level
         uv = ((i + 0.5) / n, (j + 0.5) / n)
         if footprint is None:                             # mip_bias alone picks the level
             bsdf = mi.load_dict({"type": "pwt", "filename": path, "store": "coefficients", "mip_bias": float(level),
