@@ -110,12 +110,14 @@ def ssim(ref, test) -> float:
     h, w = ref.shape[0], ref.shape[1]
     x, y = _luma_display(ref), _luma_display(test)
     mx, my = _blur(x, h, w), _blur(y, h, w)
+    # the per-pixel index clamped to 1: float32 cancellation in E[x^2] - E[x]^2 could put
+    # a near-identical pair's index a few ulps above it
     sxx = _blur(x * x, h, w) - mx * mx
     syy = _blur(y * y, h, w) - my * my
     sxy = _blur(x * y, h, w) - mx * my
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-    return _scalar(dr.mean(s, axis=None))
+    return min(1.0, _scalar(dr.mean(dr.minimum(s, 1.0), axis=None)))
 
 
 def flip(ref, test):

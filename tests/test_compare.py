@@ -72,7 +72,7 @@ def test_compare_end_to_end(tiny, tmp_path):
     assert pwt["btf_rmse"] < ptm["btf_rmse"]
     assert pwt["image_rmse"] < ptm["image_rmse"]
     for e in (pwt, ptm):
-        assert 0 < e["image_rmse"] < 0.2 and 0 < e["flip"] < 0.5 and 0.5 < e["ssim"] < 1.0
+        assert 0 < e["image_rmse"] < 0.2 and 0 < e["flip"] < 0.5 and 0.5 < e["ssim"] <= 1.0
         assert e["render_time_vs_gt"] > 0
     assert "| PWT |" in (out / "report.md").read_text()
     assert rep["methods"]["pwt"]["image_rmse"] == pwt["image_rmse"]
