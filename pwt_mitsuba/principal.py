@@ -279,6 +279,17 @@ class Chunk:
     def packets(self):
         return (self.X, self.wavelet, self.bands)
 
+    def nonzero_planes(self) -> list:
+        """Indices (into the chunk's planes) of the planes non-zero in some view: from the
+        stored bands for packets, from the values for images."""
+        V, p, n = self.X.shape
+        if self.held is not None:
+            S = self.bands[0]
+            return sorted({(b // S) % p for b in self.held})
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(self.X.array), n)     # [V * p]
+        flags = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
+        return sorted({j % p for j, f in enumerate(flags) if f})
+
     def gram(self):
         """:func:`packet_gram` of the packets (from the bands the views store)."""
         return packet_gram(self.X, self.wavelet, self.bands, self.held)

@@ -83,9 +83,11 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
     store = ByteStore(V, rank, h, w, levels)
     rows = []
     residual = total = 0.0
+    used = set(kind.always_stored)
     for v0, v1 in PR.chunks_of(V, p * h * w * 4):
         views = list(range(v0, v1))
         chunk = PR.read_chunk(kind, views, plane_ids, path)
+        used.update(plane_ids[k] for k in chunk.nonzero_planes())
         pr = chunk.solve()
         if chunk.wavelet is not None:
             # the planes as the file stores them: solved from the packets' Gram, k planes
@@ -119,4 +121,7 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
         del pyr, pr
         dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
     table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
-    return PrincipalStore(store, table, rank, L, residual, total)
+    out = PrincipalStore(store, table, rank, L, residual, total)
+    #: the planes non-zero in some view (what the solve used; the others add zero rows)
+    out.planes_used = sorted(used) or [plane_ids[0]]
+    return out

@@ -352,6 +352,7 @@ def make_class():
                            enabled=self.n_views * hw * p > PROGRESS_HALVES)
             self.principal = build_principal(f, self.plane_ids, self.rank, self.levels,
                                              self.wavelet, progress=bar, path=self.filename)
+            self.plane_ids = self.principal.planes_used
             self.channels = self.rank
 
         def _principal_bytes(self, levels: int) -> int:
