@@ -157,7 +157,7 @@ class DistributedEncoder(PWTEncoder):
         super().__init__(btf, progress=progress, sampling=None, **options)
         self.stages = stages
         self.job = stages.job({"wavelet": self.wavelet, "depth": self.depth, "bits": self.bits,
-                               "basis": self.basis_mode, "spill_bytes": self.spill_bytes,
+                               "coder": self.coder, "basis": self.basis_mode, "spill_bytes": self.spill_bytes,
                                **{b.option: b.size for b in self.bases.values()}})
         self.view_ids = list(range(btf.n_views))
         self.groups, self.futures, self.owner = [], [], True

@@ -214,7 +214,7 @@ def encode_task(group: ViewGroup, delta: float, coded: list, *, blocks=True,
     _new_scope()
     enc = group.enc
     alloc = _Choices(enc, group.end - group.first, coded)
-    coder = Coder() if blocks else None
+    coder = Coder(enc.coder) if blocks else None
     dist = []
     with group.lock:
         for ci, (c0, c1) in enumerate(enc.chunks):

@@ -19,7 +19,7 @@ from encoder.cli.common import fail, planes_arg, run
 from encoder.ptm import PTM_KINDS
 from encoder.pwt.bases import BASES, BASIS_MODES
 from encoder.render_plan import RENDER_BUDGET
-from encoder.pwt.options import DEFAULT_TARGET, TARGETS
+from encoder.pwt.options import CODERS, DEFAULT_CODER, DEFAULT_TARGET, TARGETS
 from pwt_mitsuba.atomic import check_output_path
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
@@ -62,6 +62,10 @@ def add_encoding_options(p) -> None:
                    help="wavelet packet levels (default: subbands of >= 16 x 16, at most 3)")
     p.add_argument("--bits", type=int, default=16,
                    help="integer width of quantised coefficients (limits the finest step)")
+    p.add_argument("--coder", default=DEFAULT_CODER, choices=CODERS,
+                   help="entropy coder of the coefficients (pwt): lzma (LZMA2 on byte planes) "
+                        "or range (per-band Laplace models, range coded); default "
+                        f"{DEFAULT_CODER}")
     p.add_argument("--basis", default="auto", choices=BASIS_MODES,
                    help="light basis of each subband: "
                         + ", ".join(cls.label for cls in BASES.values())
@@ -139,7 +143,7 @@ def _pwt(btf, a, crit, progress, stages=None) -> dict:
     target = Target(*crit[0]) if crit else DEFAULT_TARGET
     sizes = _sizes(a)
     return encode_pwt(btf, a.output, target=target, wavelet=a.wavelet, depth=a.depth,
-                      bits=a.bits, basis=a.basis, max_planes=a.max_planes, progress=progress,
+                      bits=a.bits, basis=a.basis, coder=a.coder, max_planes=a.max_planes, progress=progress,
                       render_budget=a.render_budget, stages=stages, **sizes)
 
 

@@ -18,7 +18,8 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba import container, wavelets
 from pwt_mitsuba.progress import Progress
-from pwt_mitsuba.kinds import LZMA_FILTERS, band_order, pwt_header, pwt_payload
+from pwt_mitsuba.kinds import (LZMA_CODEC, LZMA_FILTERS, RANGE_CODEC, band_order, pwt_header,
+                               pwt_payload, range_block)
 from pwt_mitsuba.principal import render_field
 from pwt_mitsuba.pwtfile import header_bytes
 
@@ -42,6 +43,10 @@ ENCODE_FILTERS = [dict(LZMA_FILTERS[0], mode=lzma.MODE_NORMAL, mf=lzma.MF_HC3, n
 HEADER_MARGIN_BYTES = 16
 POOL_WORKERS = max(1, min(8, os.cpu_count() or 1))
 _POOL = None
+
+
+#: ``--coder`` -> the header's ``codec``
+CODECS = {"lzma": LZMA_CODEC, "range": RANGE_CODEC}
 
 
 def lzma_block(payload: bytes) -> bytes:
@@ -129,6 +134,23 @@ def _view_planes(layout, zigzag, bands, view_in_chunk, nbytes) -> bytes:
                     for i in range(nbytes))
 
 
+def _view_integers(layout, qi, bands, view_in_chunk):
+    """A view's kept bands' integers, ``[bands, hw]`` (numpy ``int32``)."""
+    import numpy as np
+    texels = layout.subband_texels
+    if not bands:
+        return np.zeros((0, texels), dtype=np.int32)
+    p = dr.arange(C.UInt32, len(bands) * texels)
+    j = p // texels
+    src = (dr.gather(C.UInt32, C.UInt32(bands), j) * texels + (p - j * texels)
+           + view_in_chunk * layout.view_elements)
+    return C.to_numpy(dr.gather(C.Int32, qi, src), "int32").reshape(len(bands), texels)
+
+
+def _range_block(q, fields) -> bytes:
+    return range_block(q=q, compress=lzma_block, **fields)
+
+
 def _chunk_distortion(enc, allocation, cw, q, step, band, v0, v1) -> list:
     """Exact squared error of every view of a chunk (host list).
 
@@ -200,7 +222,7 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
                for v in range(n_views)]
     prog = Progress(len(want), label or "pwt-encode: write",
                     enabled=enc.progress and label is not None)
-    coder = Coder() if blocks else None
+    coder = Coder(enc.coder) if blocks else None
     dist = 0.0
     for ci, (v0, v1) in enumerate(enc.chunks):
         if not any(v0 <= v < v1 for v in want):
@@ -218,17 +240,22 @@ def encode_all(enc, delta, kappa, caps=None, label=None, *, views=None, exact=Tr
 
 
 class Coder:
-    """View payloads LZMA-coded on the shared pool (:func:`lzma_pool`), in submission
-    order; at most a few payloads wait for the coder (a 400^2 x 151^2 view's is tens of
-    MB)."""
+    """View blocks coded on the shared pool (:func:`lzma_pool`), in submission order;
+    at most a few payloads wait for the coder (a 400^2 x 151^2 view's is tens of MB).
+    ``coder``: ``lzma`` (:func:`submit` a payload) or ``range`` (:func:`submit` the
+    integers and the tables' fields)."""
 
-    def __init__(self):
+    def __init__(self, coder="lzma"):
         self.pool = lzma_pool()
+        self.coder = coder
         self.futures = []
         self.coded = 0
 
-    def submit(self, payload: bytes) -> None:
-        self.futures.append(self.pool.submit(lzma_block, payload))
+    def submit(self, payload, fields=None) -> None:
+        if self.coder == "range":
+            self.futures.append(self.pool.submit(_range_block, payload, fields))
+        else:
+            self.futures.append(self.pool.submit(lzma_block, payload))
         while len(self.futures) - self.coded > 2 * POOL_WORKERS:
             self.futures[self.coded].result()
             self.coded += 1
@@ -251,7 +278,17 @@ def encode_chunk(enc, allocation, cw, delta, v0, v1, coded, coder, *, exact=True
     q, step, band = quantise(enc, cw, delta)
     # entropy coding first: LZMA (on the pool) runs while the exact distortion's
     # kernels do
-    if coder is not None:
+    if coder is not None and coder.coder == "range":
+        qi = C.Int32(q)
+        dr.eval(qi)
+        for v, c, stored in coded:
+            ints = _view_integers(lay, qi, kept_bands(lay, *c.choices.values()), v - v0)
+            fields = _payload_fields(enc, c, stored, v)
+            coder.submit(ints, fields)
+            del ints
+            if progress is not None:
+                progress.update()
+    elif coder is not None:
         qi = C.Int32(q)
         zigzag = C.UInt32((qi << 1) ^ (qi >> 31))
         dr.eval(zigzag)
@@ -279,7 +316,7 @@ def header(enc, delta) -> dict:
                       subband_scale=enc.step_multipliers, bits=enc.bits,
                       basis_mode=enc.basis_mode, cosine_included=btf.cosine_included,
                       meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling,
-                      render=render_field(enc.render_rank), **fields)
+                      render=render_field(enc.render_rank), codec=CODECS[enc.coder], **fields)
 
 
 def header_size(enc) -> int:

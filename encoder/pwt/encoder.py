@@ -31,7 +31,7 @@ from .analysis import analyse
 from .bases import BASES, selected
 from .bitstream import Encoded, encode_all, header, header_size
 from .layout import CHUNK_ELEMENTS, BandLayout, chunk_ranges
-from .options import resolve_options
+from .options import DEFAULT_CODER, resolve_options
 from .ratemodel import RateModel
 from .store import CoefficientStore, take_blocks
 
@@ -61,14 +61,17 @@ class PWTEncoder:
     """
 
     def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="auto",
-                 spill_bytes=1 << 30, progress=True, sampling=MEASURE, **sizes):
+                 coder=DEFAULT_CODER, spill_bytes=1 << 30, progress=True, sampling=MEASURE,
+                 **sizes):
         options = resolve_options(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
-                                  spill_bytes=spill_bytes, progress=progress, **sizes)
+                                  coder=coder, spill_bytes=spill_bytes, progress=progress,
+                                  **sizes)
         self.btf = btf
         self.options = options
         self.wavelet = options.wavelet
         self.depth = options.depth
         self.bits = options.bits
+        self.coder = options.coder
         self.basis_mode = options.basis_mode
         self.progress = options.progress
         self.spill_bytes = options.spill_bytes

@@ -20,8 +20,8 @@ from pwt_mitsuba.errors import BTFError
 from ..ptm import ptm_rgb_bytes
 from .bases import BASES, BASIS_MODES, selected, size_options
 
-__all__ = ["TARGETS", "DEFAULT_TARGET", "Target", "EncoderOptions", "ptm_rgb_bytes",
-           "default_depth", "resolve_options", "check_max_planes"]
+__all__ = ["TARGETS", "DEFAULT_TARGET", "CODERS", "DEFAULT_CODER", "Target", "EncoderOptions",
+           "ptm_rgb_bytes", "default_depth", "resolve_options", "check_max_planes"]
 
 TARGETS = ("psnr", "rmse", "energy", "size", "ratio")
 
@@ -55,6 +55,11 @@ class Target:
 
 #: the stopping criterion when none is given: a quarter of the PTM-RGB size
 DEFAULT_TARGET = Target("ratio", 0.25)
+#: ``--coder``: ``lzma`` (LZMA2 on zig-zag byte planes, codec ``lzma2-raw``) or ``range``
+#: (per-band discretised Laplace models, range coded, codec ``range-laplace-v1``;
+#: :mod:`pwt_mitsuba.kinds.rangecode`)
+CODERS = ("lzma", "range")
+DEFAULT_CODER = "lzma"
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,7 @@ class EncoderOptions:
     depth: int
     bits: int
     basis_mode: str          # one of BASIS_MODES
+    coder: str               # one of CODERS: how the view blocks are entropy coded
     sizes: dict              # basis name -> its checked size (0: absent; the base: >= 0)
     spill_bytes: int
     progress: bool
@@ -83,7 +89,8 @@ def default_depth(width: int, height: int) -> int:
 
 
 def resolve_options(btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="auto",
-                    spill_bytes=1 << 30, progress=True, **sizes) -> EncoderOptions:
+                    coder=DEFAULT_CODER, spill_bytes=1 << 30, progress=True,
+                    **sizes) -> EncoderOptions:
     """Check and default the encoder options for ``btf`` (errors name the CLI flag).
 
     ``sizes``: each light basis's size option (``max_degree``,
@@ -105,7 +112,10 @@ def resolve_options(btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="au
         raise BTFError(btf.path, e.problem) from None
     if not 2 <= int(bits) <= 24:
         raise BTFError(btf.path, f"--bits {bits} is out of range [2, 24]")
+    if coder not in CODERS:
+        raise BTFError(btf.path, f"unknown --coder {coder!r}; use one of {', '.join(CODERS)}")
     return EncoderOptions(wavelet=wavelet, depth=int(depth), bits=int(bits), basis_mode=basis,
+                          coder=coder,
                           sizes=checked, spill_bytes=spill_bytes, progress=progress)
 
 

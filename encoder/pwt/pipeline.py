@@ -12,14 +12,14 @@ from ..render_plan import plan_render
 from .allocation import channel_maxima
 from .bases import BASES, selected, size_options
 from .encoder import PWTEncoder
-from .options import DEFAULT_TARGET, Target, check_max_planes, ptm_rgb_bytes
+from .options import DEFAULT_CODER, DEFAULT_TARGET, Target, check_max_planes, ptm_rgb_bytes
 from .ratecontrol import RateResult, quality, rate_control
 
 __all__ = ["encode_pwt", "LocalStages", "SAMPLING_TABLE_SHARE", "plan_sizes"]
 
 
 def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97", depth=None,
-               bits=16, basis="auto", max_planes=None, progress=True, inputs=(),
+               bits=16, basis="auto", coder=None, max_planes=None, progress=True, inputs=(),
                spill_bytes=1 << 30, render_budget=None, stages=None, **sizes) -> dict:
     """Encode ``btf`` into a ``.pwt`` file at ``path``; returns a report dict.
 
@@ -72,7 +72,7 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     stages = stages or LocalStages()
     sizes, planned = stages.plan_sizes(btf, size_options(sizes), target, basis)
     enc = stages.encoder(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
-                         spill_bytes=spill_bytes, progress=progress, **sizes)
+                         coder=coder or DEFAULT_CODER, spill_bytes=spill_bytes, progress=progress, **sizes)
     try:
         enc.analyse()
         table_note = _sampling_table_choice(enc, budget)
@@ -166,7 +166,7 @@ def _file_report(enc, result: RateResult, size, path, planned) -> dict:
         **quality(result.distortion, a.n_values, a.peak, a.energy),
         "path": os.fspath(path), "bytes": size, "ptm_rgb_bytes": ptm, "planes": planes,
         "ratio_vs_ptm_rgb": size / ptm, "delta": result.delta, "wavelet": enc.wavelet,
-        "depth": enc.depth, "bits": enc.bits,
+        "depth": enc.depth, "bits": enc.bits, "coder": enc.coder,
         **{b.option: b.size for b in enc.bases.values()},
         "degree_histogram": hist, "basis": enc.basis_mode, "basis_use": uses,
         "fit_residual_mse": a.fit_residual_total / a.n_values, "peak": a.peak,

@@ -70,7 +70,10 @@ from .base import Kind, base_header, monomial_exponents, monomial_rows, n_monomi
 from .pca import PCAKind, pca_block, pca_header
 from .ptm import PTMLRGBKind, PTMRGBKind, ptm_block, ptm_header
 from .pwt import (
+    CODECS,
+    LZMA_CODEC,
     LZMA_FILTERS,
+    RANGE_CODEC,
     OPPONENT,
     PCA_SCALE,
     PWTKind,
@@ -78,6 +81,7 @@ from .pwt import (
     pwt_block,
     pwt_header,
     pwt_payload,
+    range_block,
     quantise_functions,
     tabulated_basis,
 )
@@ -85,8 +89,8 @@ from .pwt import (
 __all__ = ["Kind", "PWTKind", "PTMRGBKind", "PTMLRGBKind", "PCAKind", "KIND_CLASSES", "KINDS",
            "kind_class", "base_header", "pwt_header", "pwt_payload", "pwt_block", "band_order",
            "quantise_functions", "tabulated_basis", "ptm_header", "ptm_block", "pca_header",
-           "pca_block", "OPPONENT", "LZMA_FILTERS", "PCA_SCALE", "n_monomials",
-           "monomial_exponents", "monomial_rows", "ptm_rows"]
+           "pca_block", "OPPONENT", "LZMA_FILTERS", "CODECS", "LZMA_CODEC", "RANGE_CODEC",
+           "range_block", "PCA_SCALE", "n_monomials", "monomial_exponents", "monomial_rows", "ptm_rows"]
 
 #: the kinds, by the header's ``kind``
 KIND_CLASSES = {c.name: c for c in (PWTKind, PTMRGBKind, PTMLRGBKind, PCAKind)}

@@ -17,6 +17,7 @@ import drjit as dr
 from .. import compute as C
 from .. import limits as L
 from ..errors import BTFError
+from . import rangecode
 from .base import Kind, base_header, monomial_exponents, monomial_rows, n_monomials
 
 #: tabulated light functions are stored as int16 = round(value * PCA_SCALE)
@@ -29,12 +30,17 @@ OPPONENT = ((1 / math.sqrt(3), 1 / math.sqrt(3), 1 / math.sqrt(3)),
 
 #: the LZMA2 raw stream settings of ``pwt`` view blocks
 LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0}]
+#: the header's ``codec``: the whole payload LZMA2-coded (byte planes), or
+#: :data:`RANGE_CODEC` (tables LZMA2-coded, coefficients range coded)
+LZMA_CODEC = "lzma2-raw"
+RANGE_CODEC = rangecode.CODEC
+CODECS = (LZMA_CODEC, RANGE_CODEC)
 
 
 # -- writing ------------------------------------------------------------------------
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
                basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
-               cosine_included=True, meta=None, sampling=None, render=None):
+               cosine_included=True, meta=None, sampling=None, render=None, codec=LZMA_CODEC):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
@@ -45,15 +51,18 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     ``basis_mode`` records the encoder's ``--basis`` (informative);
     ``sampling`` (every kind) is the :class:`~pwt_mitsuba.sampling.SamplingTable` of
     the raw data, for ``sampling="btf"``; ``render`` (every kind) the render store the
-    encoder chose (:func:`pwt_mitsuba.principal.render_field`).
+    encoder chose (:func:`pwt_mitsuba.principal.render_field`); ``codec`` one of
+    :data:`CODECS` (how the view blocks are coded).
     """
+    if codec not in CODECS:
+        raise ValueError(f"unknown codec {codec!r}")
     h = base_header("pwt", name, width, height, view_dirs, light_dirs, cosine_included, meta,
                     sampling, render)
     h.update({"wavelet": wavelet, "depth": int(depth), "max_degree": int(max_degree),
               "light_coords": "paraboloid", "colour": "opponent",
               "basis": [[float(x) for x in r] for r in basis], "shells": [int(s) for s in shells],
               "step": float(step), "subband_scale": [float(x) for x in subband_scale],
-              "bits": int(bits), "codec": "lzma2-raw",
+              "bits": int(bits), "codec": codec,
               "light_bases": ["poly", "pca"] if pca_max else ["poly"],
               "pca_max": int(pca_max), "pca_scale": PCA_SCALE,
               "basis_mode": basis_mode or ("auto" if pca_max else "poly"),
@@ -65,7 +74,11 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
                         "pca u8[subband][channel] (k > 0: the view's first k tabulated "
                         "functions), u8 K, int16 functions[K][light], then zig-zag integers "
                         "as bits/8 byte planes in [subband][channel][basis][row][column] "
-                        "order"})
+                        "order" if codec == LZMA_CODEC else
+                        "block = u32 T, T bytes of LZMA2 (degrees int8[subband][channel], pca "
+                        "u8[subband][channel], u8 K, int16 functions[K][light], per stored "
+                        "band u8 scale index, per stored band u32 zig-zag median), then "
+                        "the range coder's u32 words (per-band discretised Laplace models)"})
     return h
 
 
@@ -117,6 +130,18 @@ def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
     """One PWT view block: LZMA2 raw stream of :func:`pwt_payload`."""
     return lzma.compress(pwt_payload(degrees, planes, pca, functions), format=lzma.FORMAT_RAW,
                          filters=LZMA_FILTERS)
+
+
+def range_block(degrees, q, pca=None, functions=(), compress=None) -> bytes:
+    """One range-coded PWT view block (codec :data:`RANGE_CODEC`): ``q`` the stored
+    bands' integers (``[bands, hw]``, :func:`band_order`), the tables as
+    :func:`pwt_payload`'s; ``compress`` the LZMA2 raw compressor of the tables (default:
+    :data:`LZMA_FILTERS`; any settings :data:`LZMA_FILTERS` decodes)."""
+    side, words = rangecode.encode_bands(q)
+    tables = pwt_payload(degrees, side, pca, functions)
+    t = (compress(tables) if compress is not None else
+         lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS))
+    return struct.pack("<I", len(t)) + t + words
 
 
 def band_order(n_subbands: int, cum, first_tabulated: int, degrees, counts) -> list:
@@ -181,6 +206,9 @@ class PWTKind(Kind):
                 return float(default)
             return L.check_number(path, key, h[key])
 
+        self.codec = h.get("codec", LZMA_CODEC)
+        if self.codec not in CODECS:
+            raise ValueError(f"codec {self.codec!r} is not one of {', '.join(CODECS)}")
         self.wavelet = h["wavelet"]
         if not isinstance(self.wavelet, str):
             raise ValueError(f"wavelet must be a string, not {self.wavelet!r}")
@@ -229,15 +257,30 @@ class PWTKind(Kind):
         self.cum = [0]
         for s in self.shells:
             self.cum.append(self.cum[-1] + s)
-        # the largest payload a view block may decompress to (every band stored)
+        # the largest payload a view block may decompress to (every band stored); range
+        # coded: the largest tables part (its coefficients are decoded in quantised())
+        per_band = (rangecode.SIDE_BYTES_PER_BAND if self.codec == RANGE_CODEC else
+                    (self.bits + 7) // 8 * (hw // ns))
         self.max_payload = (2 * 3 * ns + 1 + 2 * self.pca_max * self.n_lights
-                            + (self.bits + 7) // 8 * self.n_funcs * 3 * hw)
+                            + per_band * self.n_funcs * 3 * ns)
         self.render_wavelet = self.wavelet
         self.exponents = monomial_exponents(self.max_degree)
 
     def check_block(self, i, blob):
-        return L.lzma_bounded(self.path, f"view {i} block", blob, self.max_payload,
-                              format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+        """The payload of view ``i``'s block; range coded: its decompressed tables then
+        the range coder's words (decoded by :meth:`quantised`)."""
+        if self.codec == LZMA_CODEC:
+            return L.lzma_bounded(self.path, f"view {i} block", blob, self.max_payload,
+                                  format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+        if len(blob) < 4:
+            raise BTFError(self.path, f"view {i} block is too short for its table length")
+        (t,) = struct.unpack_from("<I", blob)
+        if t > len(blob) - 4:
+            raise BTFError(self.path, f"view {i} block's tables ({t} bytes) overrun the block "
+                                      f"({len(blob)} bytes)")
+        tables = L.lzma_bounded(self.path, f"view {i} block's tables", blob[4:4 + t],
+                                self.max_payload, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+        return tables + blob[4 + t:]
 
     # -- the light basis ---------------------------------------------------------
     def poly_rows(self, dirs):
@@ -349,8 +392,10 @@ class PWTKind(Kind):
         hw = (self.height >> self.depth) * (self.width >> self.depth)
         degs, pca, _, _, body = self.tables(i, blob)
         band_ids = self._band_ids(i, degs, pca)
-        nb = (self.bits + 7) // 8
         n = len(band_ids) * hw
+        if self.codec == RANGE_CODEC:
+            return band_ids, self._range_decode(i, body, len(band_ids), hw)
+        nb = (self.bits + 7) // 8
         if len(body) != n * nb:
             raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
                                       f"expected {n * nb}")
@@ -362,6 +407,19 @@ class PWTKind(Kind):
             u |= planes[b].astype(np.uint32) << np.uint32(8 * b)
         uz = C.UInt32(u)
         return band_ids, C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
+
+    def _range_decode(self, i, body, n_bands, hw):
+        """The ``Int32`` integers of a range-coded body (``None``: no band stored)."""
+        side = rangecode.SIDE_BYTES_PER_BAND * n_bands
+        if len(body) < side:
+            raise BTFError(self.path, f"view {i} block is too short for the tables of its "
+                                      f"{n_bands} stored bands")
+        try:
+            q = rangecode.decode_bands(body[:side], body[side:], n_bands, hw,
+                                       (1 << (self.bits + 1)) - 1)
+        except rangecode.StreamError as e:
+            raise BTFError(self.path, f"view {i}: {e}") from None
+        return C.Int32(q) if n_bands else None
 
     def nonzero_planes(self, i: int) -> list:
         """The coefficient planes ``k * 3 + ch`` (light function k, opponent channel ch)
