@@ -39,8 +39,9 @@ def capture(tmp_path_factory):
     return p
 
 
-@pytest.mark.parametrize("options", [[], ["--psnr", "36", "--basis", "poly"]],
-                         ids=["default", "psnr-poly"])
+@pytest.mark.parametrize("options", [[], ["--psnr", "36", "--basis", "poly"],
+                                     ["--coder", "range"]],
+                         ids=["default", "psnr-poly", "range"])
 def test_distributed_encode_writes_the_local_bytes(cluster, capture, tmp_path, capsys,
                                                    options):
     local, dist = tmp_path / "local.pwt", tmp_path / "dist.pwt"

@@ -284,6 +284,7 @@ def encode_chunk(enc, allocation, cw, delta, v0, v1, coded, coder, *, exact=True
         for v, c, stored in coded:
             ints = _view_integers(lay, qi, kept_bands(lay, *c.choices.values()), v - v0)
             fields = _payload_fields(enc, c, stored, v)
+            fields["shape"] = (lay.subband_height, lay.subband_width)
             coder.submit(ints, fields)
             del ints
             if progress is not None:

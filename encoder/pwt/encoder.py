@@ -78,6 +78,8 @@ class PWTEncoder:
         #: the light bases of this encoding, by name in registry order (absent ones: size 0)
         self.bases = {name: cls(btf, options.sizes[name], selected(self.basis_mode, name))
                       for name, cls in BASES.items()}
+        for b in self.bases.values():
+            b.use_coder(self.coder)
         self.base = next(iter(self.bases.values()))
         self.layout = BandLayout(n_base=self.base.n_stored,
                                  n_tabulated=tuple(b.n_stored for b in self.bases.values()

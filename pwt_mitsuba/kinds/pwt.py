@@ -40,7 +40,8 @@ CODECS = (LZMA_CODEC, RANGE_CODEC)
 # -- writing ------------------------------------------------------------------------
 def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, max_degree,
                basis, shells, step, subband_scale, bits, pca_max=0, basis_mode=None,
-               cosine_included=True, meta=None, sampling=None, render=None, codec=LZMA_CODEC):
+               cosine_included=True, meta=None, sampling=None, render=None, codec=LZMA_CODEC,
+               pca_scale=PCA_SCALE):
     """Header of a ``pwt`` file.
 
     ``basis`` is the n_monomials(max_degree) x n_basis matrix T (list of rows)
@@ -52,7 +53,8 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     ``sampling`` (every kind) is the :class:`~pwt_mitsuba.sampling.SamplingTable` of
     the raw data, for ``sampling="btf"``; ``render`` (every kind) the render store the
     encoder chose (:func:`pwt_mitsuba.principal.render_field`); ``codec`` one of
-    :data:`CODECS` (how the view blocks are coded).
+    :data:`CODECS` (how the view blocks are coded); ``pca_scale`` the tabulated functions'
+    scale (:func:`quantise_functions`).
     """
     if codec not in CODECS:
         raise ValueError(f"unknown codec {codec!r}")
@@ -64,7 +66,7 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
               "step": float(step), "subband_scale": [float(x) for x in subband_scale],
               "bits": int(bits), "codec": codec,
               "light_bases": ["poly", "pca"] if pca_max else ["poly"],
-              "pca_max": int(pca_max), "pca_scale": PCA_SCALE,
+              "pca_max": int(pca_max), "pca_scale": float(pca_scale),
               "basis_mode": basis_mode or ("auto" if pca_max else "poly"),
               "pca_functions": "int16 / pca_scale, then modified Gram-Schmidt (twice, "
                                "float64) over the measured lights",
@@ -82,9 +84,10 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     return h
 
 
-def quantise_functions(functions) -> list:
-    """Tabulated light functions as stored: int16 values (lists of ints)."""
-    return [[max(-32767, min(32767, int(round(x * PCA_SCALE)))) for x in f] for f in functions]
+def quantise_functions(functions, scale: float = PCA_SCALE) -> list:
+    """Tabulated light functions as stored: int16 values ``round(value * scale)`` (lists
+    of ints)."""
+    return [[max(-32767, min(32767, int(round(x * scale)))) for x in f] for f in functions]
 
 
 def tabulated_basis(stored, scale: float = PCA_SCALE) -> list:
@@ -132,12 +135,13 @@ def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
                          filters=LZMA_FILTERS)
 
 
-def range_block(degrees, q, pca=None, functions=(), compress=None) -> bytes:
+def range_block(degrees, q, shape, pca=None, functions=(), compress=None) -> bytes:
     """One range-coded PWT view block (codec :data:`RANGE_CODEC`): ``q`` the stored
-    bands' integers (``[bands, hw]``, :func:`band_order`), the tables as
+    bands' integers (``[bands, h * w]``, :func:`band_order`; ``shape`` = ``(h, w)``, a
+    subband's rows and columns), the tables as
     :func:`pwt_payload`'s; ``compress`` the LZMA2 raw compressor of the tables (default:
     :data:`LZMA_FILTERS`; any settings :data:`LZMA_FILTERS` decodes)."""
-    side, words = rangecode.encode_bands(q)
+    side, words = rangecode.encode_bands(q, *shape)
     tables = pwt_payload(degrees, side, pca, functions)
     t = (compress(tables) if compress is not None else
          lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS))
@@ -394,7 +398,7 @@ class PWTKind(Kind):
         band_ids = self._band_ids(i, degs, pca)
         n = len(band_ids) * hw
         if self.codec == RANGE_CODEC:
-            return band_ids, self._range_decode(i, body, len(band_ids), hw)
+            return band_ids, self._range_decode(i, body, len(band_ids))
         nb = (self.bits + 7) // 8
         if len(body) != n * nb:
             raise BTFError(self.path, f"view {i} holds {len(body)} coefficient bytes, "
@@ -408,14 +412,15 @@ class PWTKind(Kind):
         uz = C.UInt32(u)
         return band_ids, C.Int32(uz >> 1) ^ (-C.Int32(uz & 1))
 
-    def _range_decode(self, i, body, n_bands, hw):
+    def _range_decode(self, i, body, n_bands):
         """The ``Int32`` integers of a range-coded body (``None``: no band stored)."""
         side = rangecode.SIDE_BYTES_PER_BAND * n_bands
         if len(body) < side:
             raise BTFError(self.path, f"view {i} block is too short for the tables of its "
                                       f"{n_bands} stored bands")
         try:
-            q = rangecode.decode_bands(body[:side], body[side:], n_bands, hw,
+            q = rangecode.decode_bands(body[:side], body[side:], n_bands,
+                                       self.height >> self.depth, self.width >> self.depth,
                                        (1 << (self.bits + 1)) - 1)
         except rangecode.StreamError as e:
             raise BTFError(self.path, f"view {i}: {e}") from None

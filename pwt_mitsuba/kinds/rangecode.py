@@ -24,15 +24,15 @@ import math
 
 import numpy as np
 
-__all__ = ["CODEC", "N_SCALES", "SIDE_BYTES_PER_BAND", "StreamError", "encode_bands",
-           "decode_bands", "scale_indices", "alphabet"]
+__all__ = ["CODEC", "N_SCALES", "SIDE_BYTES_PER_BAND", "PERIODS", "StreamError",
+           "encode_bands", "decode_bands", "scale_indices", "predictor", "alphabet"]
 
 #: the header's ``codec`` of range-coded blocks
 CODEC = "range-laplace-v1"
 #: scale indices 0 (zero band) .. N_SCALES - 1
 N_SCALES = 64
-#: per band: u8 scale index, u32 zig-zag median
-SIDE_BYTES_PER_BAND = 5
+#: per band: u8 predictor mode, u8 scale indices of its two parts, u32 zig-zag median
+SIDE_BYTES_PER_BAND = 7
 _MU0 = 1.0 / 32.0                 # E|y| of scale index 1
 _RATIO = 1.189207115002721        # 2 ** 0.25, as a literal (no pow)
 _TAIL = 2.0 ** -18                # the alphabet ends where the Laplace tail is below this
@@ -80,6 +80,15 @@ def _model(z: int):
     return m
 
 
+def _alphabets():
+    """``A_z`` of every scale index (0 for index 0), an ``int64`` array (cached)."""
+    m = _MODELS.get("A")
+    if m is None:
+        m = _MODELS["A"] = np.array([_model(z)[0] if z else 0 for z in range(N_SCALES)],
+                                    dtype=np.int64)
+    return m
+
+
 def _uniform():
     m = _MODELS.get("u16")
     if m is None:
@@ -89,36 +98,164 @@ def _uniform():
 
 
 def scale_indices(y):
-    """The scale index of each band of ``y`` (``[bands, hw]``, medians removed): 0 for an
-    all-zero band, else the index whose ``E|y|`` is nearest in log scale to the band's
-    mean magnitude (the fit of the one-parameter family)."""
+    """The scale index of each row of ``y`` (``[parts, n]``): 0 for an all-zero row, else
+    the index whose ``E|y|`` is nearest in log scale to the row's mean magnitude (the fit
+    of the one-parameter family)."""
     ma = np.abs(y).mean(axis=1) if y.shape[1] else np.zeros(y.shape[0])
     with np.errstate(divide="ignore"):
         z = np.rint(4.0 * np.log2(np.maximum(ma, 1e-30) / _MU0)) + 1
     return np.where(ma > 0, np.clip(z, 1, N_SCALES - 1), 0).astype(np.uint8)
 
 
-def encode_bands(q) -> tuple:
-    """``(side, words)`` of a view's bands ``q`` (int array ``[bands, hw]``): ``side`` the
-    ``u8`` scale indices then the ``u32`` zig-zag medians (bytes), ``words`` the range
-    coder's output (bytes, little-endian ``u32``).
+def _entropies():
+    """Bits per symbol of each scale index's model (0 for index 0; cached)."""
+    m = _MODELS.get("H")
+    if m is None:
+        h = [0.0]
+        for z in range(1, N_SCALES):
+            _, probs = _pmf(z)
+            p = probs / probs.sum()
+            h.append(float(-(p * np.log2(p)).sum()))
+        m = _MODELS["H"] = np.array(h)
+    return m
 
-    The stream holds, for each scale index in increasing order, the symbols of the bands
-    with that index (band order, then texel order), then every escaped value (the same
-    order) as its zig-zag value's low 16 bits, then their high bits.
+
+def _cost(y):
+    """Estimated bits of each row of ``y`` (``[parts, n]``) under its scale index."""
+    return _entropies()[scale_indices(y)] * y.shape[1]
+
+
+def predictor(mode: int) -> tuple:
+    """``(axis, P)`` of a band's predictor ``mode`` (0: none -> ``(None, 0)``): the band's
+    rows (axis 0; modes 1..127) or columns (axis 1; modes 129..255) from ``P`` on are coded
+    as their difference with the row / column ``P`` before."""
+    if mode == 0:
+        return None, 0
+    return (0, mode) if mode < 128 else (1, mode - 128)
+
+
+#: the predictor periods the encoder tries (each below the band's size)
+PERIODS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 16)
+
+
+def _split(x, mode):
+    """``(first, residual)`` of bands ``x`` (``[n, h, w]``) under predictor ``mode``:
+    ``[n, P * w]`` (or ``h * P``) and the differences ``[n, rest]``."""
+    axis, p = predictor(mode)
+    if axis is None:
+        return x.reshape(len(x), -1), x[:, :0, 0]
+    if axis == 1:
+        x = x.transpose(0, 2, 1)
+    first = x[:, :p]
+    res = x[:, p:] - x[:, :-p]
+    return first.reshape(len(x), -1), res.reshape(len(x), -1)
+
+
+def _join(first, res, mode, h, w):
+    """Bands ``[n, h, w]`` from :func:`_split`'s parts (cumulative sums per period)."""
+    axis, p = predictor(mode)
+    n = len(first)
+    if axis is None:
+        return first.reshape(n, h, w)
+    rows, cols = (h, w) if axis == 0 else (w, h)
+    c = -(-rows // p)
+    full = np.zeros((n, c * p, cols), dtype=np.int64)
+    full[:, :p] = first.reshape(n, p, cols)
+    full[:, p:rows] = res.reshape(n, rows - p, cols)
+    x = np.cumsum(full.reshape(n, c, p, cols), axis=1).reshape(n, c * p, cols)[:, :rows]
+    return x if axis == 0 else x.transpose(0, 2, 1)
+
+
+def _part_sizes(mode, h, w) -> tuple:
+    """``(first, residual)`` symbol counts of a band under predictor ``mode``."""
+    axis, p = predictor(mode)
+    n1 = h * w if axis is None else p * (w, h)[axis]
+    return n1, h * w - n1
+
+
+def _first_sizes(h, w):
+    """The first part's size of every mode (an ``int64`` array of 256; cached)."""
+    m = _MODELS.get(("n1", h, w))
+    if m is None:
+        m = _MODELS[("n1", h, w)] = np.array(
+            [_part_sizes(k, h, w)[0] if predictor(k)[1] < (h, w)[predictor(k)[0] or 0]
+             or k == 0 else 0 for k in range(256)], dtype=np.int64)
+    return m
+
+
+def _stream_order(z1, z2, n1, hw):
+    """``(index, z, sizes)``: the flat ``(band, part)`` positions of the coded symbols in
+    stream order (by scale index, then band, then part), and the coded parts' scale
+    indices and sizes in that order."""
+    nb = len(z1)
+    n2 = hw - n1
+    band = np.concatenate([np.arange(nb), np.arange(nb)])
+    part = np.concatenate([np.zeros(nb, np.int64), np.ones(nb, np.int64)])
+    z = np.concatenate([z1, z2]).astype(np.int64)
+    size = np.concatenate([n1, n2]).astype(np.int64)
+    start = band * hw + np.where(part == 1, np.concatenate([n1, n1]), 0)
+    keep = (z > 0) & (size > 0)
+    band, part, z, size, start = band[keep], part[keep], z[keep], size[keep], start[keep]
+    order = np.lexsort((part, band, z))
+    z, size, start = z[order], size[order], start[order]
+    ends = np.cumsum(size)
+    idx = np.repeat(start - (ends - size), size) + np.arange(int(ends[-1]) if len(ends) else 0)
+    return idx, z, size
+
+
+def _modes(h, w):
+    return ([0] + [p for p in PERIODS if p < h] + [128 + p for p in PERIODS if p < w])
+
+
+def encode_bands(q, h, w) -> tuple:
+    """``(side, words)`` of a view's bands ``q`` (int array ``[bands, h * w]``): ``side``
+    per band the ``u8`` predictor modes, then the ``u8`` scale indices of their first
+    parts, then of their residuals, then the ``u32`` zig-zag medians (bytes); ``words`` the
+    range coder's output (bytes, little-endian ``u32``).
+
+    Each band's predictor (:func:`predictor`) is the mode of the fewest estimated bits.
+    The stream holds, for each scale index in increasing order, the symbols of the parts
+    with that index (band order, first part before residual, then texel order), then
+    every escaped value (the same order) as its zig-zag value's low 16 bits, then their
+    high bits.
     """
     import constriction
     q = np.asarray(q, dtype=np.int64)
     nb, hw = q.shape
     means = (np.partition(q, (hw - 1) // 2, axis=1)[:, (hw - 1) // 2] if hw and nb
              else np.zeros(nb, dtype=np.int64))
-    y = q - means[:, None]
-    zs = scale_indices(y)
+    x = (q - means[:, None]).reshape(nb, h, w)
+    modes = np.zeros(nb, dtype=np.uint8)
+    best = np.full(nb, np.inf)
+    for m in _modes(h, w) if nb else ():
+        f, r = _split(x, m)
+        c = _cost(f) + (_cost(r) if r.shape[1] else 0.0) + (0.0 if m == 0 else 2.0)
+        better = c < best
+        modes[better], best[better] = m, c[better]
+    # every band's parts, flat in (band, part) order, and their scale indices
+    n1 = _first_sizes(h, w)[modes]
+    off = np.concatenate([[0], np.cumsum(np.full(nb, hw))[:-1]]).astype(np.int64)
+    flat = np.empty(nb * hw, dtype=np.int64)
+    z1 = np.zeros(nb, dtype=np.uint8)
+    z2 = np.zeros(nb, dtype=np.uint8)
+    for m in np.unique(modes).tolist():
+        rows = np.flatnonzero(modes == m)
+        f, r = _split(x[rows], m)
+        z1[rows] = scale_indices(f)
+        flat[off[rows][:, None] + np.arange(f.shape[1])] = f
+        if r.shape[1]:
+            z2[rows] = scale_indices(r)
+            flat[off[rows][:, None] + f.shape[1] + np.arange(r.shape[1])] = r
     enc = constriction.stream.queue.RangeEncoder()
+    idx, zk, sk = _stream_order(z1, z2, n1, hw)
+    vals = flat[idx]
     escaped = []
-    for z in np.unique(zs[zs > 0]).tolist():
+    at = 0
+    for z in np.unique(zk).tolist():
+        n = int(sk[zk == z].sum())
         a, cat, _ = _model(z)
-        yz = y[zs == z].reshape(-1)
+        yz = vals[at:at + n]
+        at += n
         esc = np.abs(yz) > a
         enc.encode(np.where(esc, 2 * a + 1, yz + a).astype(np.int32), cat)
         if esc.any():
@@ -129,57 +266,68 @@ def encode_bands(q) -> tuple:
         enc.encode(np.concatenate([u & 0xFFFF, u >> 16]).astype(np.int32), _uniform())
     zm = ((means << 1) ^ (means >> 63)).astype(np.uint32)
     words = enc.get_compressed().astype("<u4").tobytes()
-    return zs.tobytes() + zm.astype("<u4").tobytes(), words
+    return (modes.tobytes() + z1.tobytes() + z2.tobytes() + zm.astype("<u4").tobytes(),
+            words)
 
 
 class StreamError(ValueError):
     """A range-coded stream that does not decode (the reader names the file)."""
 
 
-def decode_bands(side: bytes, words: bytes, nb: int, hw: int, limit: int):
-    """The ``[nb * hw]`` ``int32`` integers :func:`encode_bands` coded; ``limit``: the
+def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int):
+    """The ``[nb * h * w]`` ``int32`` integers :func:`encode_bands` coded; ``limit``: the
     largest magnitude a value may have (the file's ``bits``).  Raises
     :class:`StreamError` on a stream that does not decode."""
     import constriction
+    hw = h * w
     if len(side) != SIDE_BYTES_PER_BAND * nb:
         raise StreamError(f"{len(side)} bytes of band tables, expected "
                           f"{SIDE_BYTES_PER_BAND * nb}")
     if len(words) % 4:
         raise StreamError(f"a range-coded stream of {len(words)} bytes (not whole words)")
-    zs = np.frombuffer(side, dtype=np.uint8, count=nb)
-    if nb and int(zs.max()) >= N_SCALES:
-        raise StreamError(f"scale index {int(zs.max())} (at most {N_SCALES - 1})")
-    zm = np.frombuffer(side, dtype="<u4", count=nb, offset=nb).astype(np.int64)
+    modes, z1, z2 = (np.frombuffer(side, dtype=np.uint8, count=nb, offset=k * nb)
+                     for k in range(3))
+    zm = np.frombuffer(side, dtype="<u4", count=nb, offset=3 * nb).astype(np.int64)
     means = (zm >> 1) ^ -(zm & 1)
-    out = np.repeat(means, hw).reshape(nb, hw)
-    w = np.frombuffer(words, dtype="<u4").astype(np.uint32)
+    if nb and max(int(z1.max()), int(z2.max())) >= N_SCALES:
+        raise StreamError(f"scale index {max(int(z1.max()), int(z2.max()))} (at most "
+                          f"{N_SCALES - 1})")
+    for m in np.unique(modes).tolist():
+        axis, p = predictor(m)
+        if axis is not None and p >= (h, w)[axis]:
+            raise StreamError(f"predictor mode {m} (period {p}) for bands of {h} x {w}")
+    n1 = _first_sizes(h, w)[modes]
+    idx, zk, sk = _stream_order(z1, z2, n1, hw)
+    total = len(idx)
+    vals = np.empty(total, dtype=np.int64)
+    w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
     try:
-        dec = constriction.stream.queue.RangeDecoder(w)
-        escs = []
-        for z in np.unique(zs[zs > 0]).tolist():
+        dec = constriction.stream.queue.RangeDecoder(w32)
+        at = 0
+        a_sym = np.empty(total, dtype=np.int64)
+        for z in np.unique(zk).tolist():
+            n = int(sk[zk == z].sum())
             a, cat, _ = _model(z)
-            rows = np.flatnonzero(zs == z)
-            y = np.asarray(dec.decode(cat, len(rows) * hw), dtype=np.int64) - a
-            esc = y == a + 1
-            if esc.any():
-                escs.append((rows, esc))
-            out[rows] += y.reshape(len(rows), hw)
-        n_esc = sum(int(e.sum()) for _, e in escs)
+            vals[at:at + n] = np.asarray(dec.decode(cat, n), dtype=np.int64) - a
+            a_sym[at:at + n] = a
+            at += n
+        esc = vals == a_sym + 1
+        n_esc = int(esc.sum())
         if n_esc:
             u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
             u = u[:n_esc] | (u[n_esc:] << 16)
-            vals = (u >> 1) ^ -(u & 1)
-            at = 0
-            for rows, esc in escs:
-                a = _model(int(zs[rows[0]]))[0]
-                e2 = esc.reshape(len(rows), hw)
-                n = int(e2.sum())
-                sub = out[rows]
-                sub[e2] += vals[at:at + n] - (a + 1)
-                out[rows] = sub
-                at += n
-    except (ValueError, RuntimeError, OverflowError) as e:
+            vals[esc] = (u >> 1) ^ -(u & 1)
+    except (ValueError, RuntimeError, OverflowError, AssertionError) as e:
         raise StreamError(f"range-coded stream does not decode ({e})") from None
+    flat = np.zeros(nb * hw, dtype=np.int64)
+    flat[idx] = vals
+    flat = flat.reshape(nb, hw)
+    out = np.empty((nb, h, w), dtype=np.int64)
+    for m in np.unique(modes).tolist():
+        rows = np.flatnonzero(modes == m)
+        k1, _ = _part_sizes(m, h, w)
+        out[rows] = _join(flat[rows, :k1], flat[rows, k1:], m, h, w)
+    out = out.reshape(nb, hw) + means[:, None]
     if out.size and int(np.abs(out).max()) > limit:
         raise StreamError(f"a coefficient of magnitude {int(np.abs(out).max())} (the header's "
                           f"bits allow {limit})")

@@ -60,6 +60,9 @@ class LightBasis:
     #: estimated LZMA bytes per stored table value (tabulated bases)
     value_bytes: ClassVar[float] = 0.0
 
+    def use_coder(self, coder: str) -> None:
+        """Adapt to the entropy coder ``coder`` (``--coder``; default: nothing)."""
+
     def __init__(self, btf, size: int, selected: bool):
         self.btf = btf
         self.size = int(size)            # the checked value of ``option``

@@ -25,7 +25,7 @@ import drjit as dr
 from pwt_mitsuba import compute as C
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.errors import BTFError
-from pwt_mitsuba.kinds import quantise_functions, tabulated_basis
+from pwt_mitsuba.kinds import PCA_SCALE, quantise_functions, tabulated_basis
 
 from ...ptm import ptm_rgb_bytes
 from pwt_mitsuba.subspace import batch_top_eigvecs
@@ -39,6 +39,11 @@ __all__ = ["PrincipalFunctions", "DEFAULT_PCA_COMPONENTS", "BASIS_VALUE_BYTES",
 DEFAULT_PCA_COMPONENTS = 8
 #: estimated LZMA bytes per stored int16 principal function value
 BASIS_VALUE_BYTES = 1.6
+#: ``--coder range`` stores the functions at this scale (``pca_scale``; 12 bits): a
+#: function moves by ~1e-3 of its norm, which loses ~1e-6 of its energy, and its LZMA
+#: bytes drop by ~1/3 (measured: :data:`RANGE_VALUE_BYTES`)
+RANGE_FUNCTION_SCALE = 2047.0
+RANGE_VALUE_BYTES = 1.2
 
 
 def default_pca_components(btf: BTF, target) -> int:
@@ -92,6 +97,7 @@ class PrincipalFunctions(LightBasis):
     none = 0
     tabulated = True
     value_bytes = BASIS_VALUE_BYTES
+    function_scale = PCA_SCALE
 
     @classmethod
     def plan(cls, btf, value, target, selected: bool) -> tuple:
@@ -142,8 +148,9 @@ class PrincipalFunctions(LightBasis):
         G = C.TensorXf(grams[0] if c == 1 else dr.concat(grams), shape=(c, L, L))
         stored_all, flat = [], []
         for vecs in batch_top_eigvecs(G, K):
-            stored = quantise_functions([[r[j] for r in vecs] for j in range(K)])
-            funcs = tabulated_basis(stored)                             # orthonormal, K x L
+            stored = quantise_functions([[r[j] for r in vecs] for j in range(K)],
+                                        self.function_scale)
+            funcs = tabulated_basis(stored, self.function_scale)        # orthonormal, K x L
             stored_all.append(stored)
             flat += [funcs[j][l] for l in range(L) for j in range(K)]
         return T64(F64(flat), shape=(c, L, K)), stored_all
@@ -157,7 +164,12 @@ class PrincipalFunctions(LightBasis):
         return self.btf.n_lights
 
     def header_fields(self) -> dict:
-        return {"pca_max": self.size}
+        return {"pca_max": self.size, "pca_scale": self.function_scale}
+
+    def use_coder(self, coder: str) -> None:
+        """The stored functions' scale and their estimated bytes for ``coder``."""
+        if coder == "range":
+            self.function_scale, self.value_bytes = RANGE_FUNCTION_SCALE, RANGE_VALUE_BYTES
 
     def payload_fields(self, choices: list, tables: list) -> dict:
         return {"pca": choices, "functions": tables}

@@ -1,0 +1,179 @@
+"""The range-coded coefficient stream (pwt_mitsuba/kinds/rangecode.py, codec
+range-laplace-v1): exact round trips, its rate against the bands' entropy, files
+written with ``coder="range"`` against LZMA ones, and crafted hostile blocks."""
+
+import lzma
+import struct
+
+import numpy as np
+import pytest
+
+from pwt_mitsuba.errors import BTFError
+from pwt_mitsuba.kinds import LZMA_FILTERS, RANGE_CODEC, rangecode
+from pwt_mitsuba.pwtfile import open_pwt, write_pwt
+from encoder.evaluate import evaluate
+from encoder.pwt import Target, encode_pwt
+from pwt_mitsuba import compute as C
+from pwt_mitsuba.btf import FunctionBTF
+from conftest import glossy_btf
+
+
+def _entropy_bytes(q):
+    total = 0.0
+    for row in q:
+        _, c = np.unique(row, return_counts=True)
+        total -= (c * np.log2(c / c.sum())).sum()
+    return total / 8
+
+
+def test_bands_round_trip_exactly_near_their_entropy():
+    rng = np.random.default_rng(7)
+    hw = 256
+    scales = np.exp(rng.uniform(-2.5, 4.0, 60))
+    q = np.round(rng.laplace(0.0, scales[:, None], (60, hw))).astype(np.int64)
+    q[3] = 0                                   # an all-zero band: nothing coded
+    q[4] = -17                                 # a constant band: its median only
+    q[5, :] += 300                             # an offset band (median 300)
+    q[6, 10] = 40000                           # escapes, both signs, beyond 16 bits
+    q[6, 11] = -70000
+    side, words = rangecode.encode_bands(q, 16, 16)
+    assert len(side) == rangecode.SIDE_BYTES_PER_BAND * 60 and len(words) % 4 == 0
+    out = rangecode.decode_bands(side, words, 60, 16, 16, 1 << 20)
+    assert out.dtype == np.int32 and (out.reshape(60, hw) == q).all()
+    zs = np.frombuffer(side[60:120], np.uint8)
+    assert zs[3] == 0 and zs[4] == 0 and zs[5] > 0
+    # Laplace bands: within 6 % of the bands' empirical entropy (which no model without
+    # side information reaches on 256 samples; LZMA on byte planes is ~25 % above it)
+    lap = [j for j in range(60) if j not in (3, 4, 6) and scales[j] < 12]
+    _, w_lap = rangecode.encode_bands(q[lap], 16, 16)
+    assert len(w_lap) < 1.06 * _entropy_bytes(q[lap]) + 8, (len(w_lap), _entropy_bytes(q[lap]))
+    # the same input always gives the same bytes
+    assert rangecode.encode_bands(q, 16, 16) == (side, words)
+
+
+@pytest.mark.parametrize("shape", [(16, 16), (50, 50), (8, 24)])
+def test_periodic_and_striped_bands_are_predicted(shape):
+    """Stripes (each row like the last) and tiles (a period of 4 texels, not dividing 50)
+    cost a fraction of an unpredicted band, and decode exactly."""
+    h, w = shape
+    rng = np.random.default_rng(3)
+    row = np.round(rng.laplace(0, 20.0, w))
+    stripes = np.tile(row, (h, 1)) + np.round(rng.laplace(0, 0.3, (h, w)))
+    tile = np.round(rng.laplace(0, 20.0, (4, 4)))
+    tiled = np.tile(tile, (-(-h // 4), -(-w // 4)))[:h, :w]
+    noise = np.round(rng.laplace(0, 20.0, (h, w)))
+    q = np.stack([stripes, tiled.T if h == w else tiled, noise]).reshape(3, h * w)
+    side, words = rangecode.encode_bands(q, h, w)
+    out = rangecode.decode_bands(side, words, 3, h, w, 1 << 20).reshape(3, h * w)
+    assert (out == q).all()
+    modes = np.frombuffer(side[:3], np.uint8).tolist()
+    assert modes[0] == 1 and modes[2] == 0 and rangecode.predictor(modes[1])[1] == 4
+    sizes = [len(rangecode.encode_bands(q[j:j + 1], h, w)[1]) for j in range(3)]
+    assert sizes[0] < 0.4 * sizes[2] and sizes[1] < 0.4 * sizes[2], sizes
+
+
+def measured_btf(size=32, n_views=4, noise=0.04):
+    """:func:`conftest.glossy_btf` with a measurement's noise (multiplicative, Gaussian,
+    fixed seeds): what a capture or the synthetic generator's Monte-Carlo gives."""
+    g = glossy_btf(size=size, n_views=n_views)
+
+    def view(i):
+        v = g.view(i)
+        r = np.random.default_rng(100 + i).standard_normal(dr_width(v)).astype(np.float32)
+        return C.TensorXf(v.array * C.Float(1.0 + noise * r), shape=v.shape)
+
+    return FunctionBTF(view, g.view_dirs, g.light_dirs, size, size, name="measured")
+
+
+def dr_width(t) -> int:
+    n = 1
+    for x in t.shape:
+        n *= x
+    return n
+
+
+@pytest.fixture(scope="module")
+def coded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("range")
+    b = measured_btf()
+    out = {}
+    for coder in ("lzma", "range"):
+        p = d / f"{coder}.pwt"
+        rep = encode_pwt(b, p, target=Target("psnr", 34.0), depth=1, max_degree=4,
+                         coder=coder, progress=False)
+        out[coder] = (p, rep)
+    return b, out
+
+
+def test_range_file_decodes_to_the_encoders_error_in_fewer_bytes(coded):
+    b, out = coded
+    (pl, rl), (pr, rr) = out["lzma"], out["range"]
+    assert open_pwt(pl).header["codec"] == "lzma2-raw"
+    f = open_pwt(pr)
+    assert f.header["codec"] == RANGE_CODEC and rr["coder"] == "range"
+    ev = evaluate(b, f)
+    assert abs(ev["rmse"] - rr["rmse"]) <= 1e-6 * rr["rmse"] + 1e-9
+    assert rr["psnr"] >= 34.0 and rl["psnr"] >= 34.0
+    # the same target in fewer bytes (measured: -13 % on this analytic BTF)
+    assert rr["bytes"] < 0.93 * rl["bytes"], (rr["bytes"], rl["bytes"])
+
+
+def _blocks(path):
+    f = open_pwt(path)
+    return f.header, [f._c.block(i) for i in range(f.n_views)]
+
+
+def _tables(header, block):
+    (t,) = struct.unpack_from("<I", block)
+    return lzma.decompress(block[4:4 + t], format=lzma.FORMAT_RAW, filters=LZMA_FILTERS), \
+        block[4 + t:]
+
+
+def _pack(tables, words):
+    t = lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+    return struct.pack("<I", len(t)) + t + words
+
+
+def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
+    _, out = coded
+    header, blocks = _blocks(out["range"][0])
+    f = open_pwt(out["range"][0])
+    n_bands = len(f.kind.stored_bands(0))
+    tables, words = _tables(header, blocks[0])
+    side0 = len(tables) - rangecode.SIDE_BYTES_PER_BAND * n_bands   # where z starts
+    mode_at, z_at, zm_at = side0, side0 + n_bands, side0 + 3 * n_bands
+    big = bytearray(tables)
+    big[zm_at:zm_at + 4] = struct.pack("<I", 0xFFFFFFFE)             # median 2^31 - 1
+    bad_z = bytearray(tables)
+    bad_z[z_at] = 200
+    bad_mode = bytearray(tables)
+    bad_mode[mode_at] = 16                                        # period 16: the whole band
+    bomb = lzma.compress(bytes(64 << 20), format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
+    cases = {
+        "overrun": (struct.pack("<I", 1 << 30) + blocks[0][4:], "overrun the block"),
+        "short": (b"\x01", "too short for its table length"),
+        "bomb": (struct.pack("<I", len(bomb)) + bomb + words, "expands to more than"),
+        "scale": (_pack(bytes(bad_z), words), "scale index 200"),
+        "mode": (_pack(bytes(bad_mode), words), "predictor mode 16"),
+        "median": (_pack(bytes(big), words), "magnitude"),
+        "words": (_pack(tables, words[:-1]), "not whole words"),
+        "side": (_pack(tables[:side0 + 3], b""), "too short for the tables"),
+    }
+    for name, (blk, match) in cases.items():
+        p = tmp_path / f"{name}.pwt"
+        write_pwt(p, header, [blk] + blocks[1:])
+        with pytest.raises(BTFError, match=match) as e:
+            open_pwt(p).view(0)
+        msg = str(e.value)
+        assert str(p) in msg and "\n" not in msg, (name, msg)
+    # garbage words decode to some integers or fail cleanly, never crash or hang
+    rng = np.random.default_rng(1)
+    for k in range(4):
+        junk = rng.integers(0, 1 << 32, len(words) // 4, dtype=np.uint64).astype("<u4")
+        p = tmp_path / f"junk{k}.pwt"
+        write_pwt(p, header, [_pack(tables, junk.tobytes())] + blocks[1:])
+        try:
+            v = open_pwt(p).view(0)
+            assert v.shape[0] == f.n_lights
+        except BTFError as e:
+            assert str(p) in str(e)
