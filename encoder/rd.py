@@ -55,6 +55,7 @@ from .evaluate import evaluate
 from .pca import encode_pca
 from .ptm import PTM_KINDS, encode_ptm, ptm_rgb_bytes
 from .pwt import Target, encode_pwt
+from .pwt.options import DEFAULT_CODER
 
 __all__ = ["rate_distortion", "plot_rd", "rd_markdown", "dfmf_components", "DEFAULT_RATIOS",
            "DEFAULT_COMPONENTS", "DEFAULT_WAVELETS", "DEFAULT_BASES", "COLOURS"]
@@ -134,7 +135,7 @@ def _score(btf, path, method, setting, extra=None):
 
 def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELETS,
                     components=DEFAULT_COMPONENTS, bases=DEFAULT_BASES, workdir=None,
-                    progress=False, log=None, dfmf=True, **pwt_options) -> dict:
+                    progress=False, log=None, dfmf=True, coders=None, **pwt_options) -> dict:
     """Encode ``btf`` with every method and setting and score each file.
 
     Parameters
@@ -147,6 +148,9 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
         PWT ``--basis`` modes (``poly``, ``pca``, ``auto``), one curve each per
         wavelet; ``poly`` curves are named ``pwt-<wavelet>``, the others
         ``pwt-<wavelet>-<basis>``.
+    coders : names
+        PWT ``--coder`` values, one curve each per wavelet and basis mode (default: the
+        default coder); ``range`` curves are named with a ``-range`` suffix.
     components : ints
         Per-view PCA component counts, one point each.
     dfmf : bool
@@ -191,8 +195,9 @@ def rate_distortion(btf: BTF, *, ratios=DEFAULT_RATIOS, wavelets=DEFAULT_WAVELET
             f"RMSE {pt['rmse']:.5g}  PSNR {pt['psnr']:.2f} dB")
 
     try:
-        _pwt_curves(btf, ratios, wavelets, bases, workdir, progress, add, skipped, say,
-                    pwt_options)
+        for coder in coders or (DEFAULT_CODER,):
+            _pwt_curves(btf, ratios, wavelets, bases, workdir, progress, add, skipped, say,
+                        dict(pwt_options, coder=coder))
         _baseline_points(btf, components, workdir, progress, add, skipped)
         if dfmf:
             _dfmf_curve(btf, ratios, workdir, progress, add, skipped, say)
@@ -212,7 +217,8 @@ def _pwt_curves(btf, ratios, wavelets, bases, workdir, progress, add, skipped, s
     """One PWT point per wavelet, basis mode and ratio (see :func:`rate_distortion`)."""
     for w in wavelets:
         for basis in bases:
-            name = f"pwt-{w}" if basis == "poly" else f"pwt-{w}-{basis}"
+            name = (f"pwt-{w}" if basis == "poly" else f"pwt-{w}-{basis}") + \
+                ("-range" if pwt_options.get("coder") == "range" else "")
             for r in ratios:
                 out = os.path.join(workdir, f"{name}-r{r:g}.pwt")
                 t0 = time.perf_counter()

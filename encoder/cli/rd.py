@@ -23,6 +23,7 @@ from pwt_mitsuba.atomic import atomic_output, check_output_path, is_stream_outpu
 from pwt_mitsuba.errors import BTFError
 from pwt_mitsuba.formats import open_btf
 from pwt_mitsuba.wavelets import WAVELETS
+from encoder.pwt.options import CODERS, DEFAULT_CODER
 
 
 def _parser():
@@ -50,6 +51,9 @@ def _parser():
                         "largest K whose file fits the ratio's budget)")
     p.add_argument("--bases", nargs="+", default=["poly", "auto"], choices=("poly", "pca", "auto"),
                    help="PWT --basis modes, one curve each per wavelet (default: poly auto)")
+    p.add_argument("--coders", nargs="+", default=None, choices=CODERS,
+                   help="PWT entropy coders (pwt-encode --coder), one curve each per "
+                        f"wavelet and basis mode (default: {DEFAULT_CODER})")
     p.add_argument("--pca-components", type=int, default=None,
                    help="PWT principal light functions per view (--bases pca/auto; "
                         "default: scaled with each point's budget, as pwt-encode)")
@@ -83,7 +87,7 @@ def _main(argv):
         opts["pca_components"] = a.pca_components
     rd = rate_distortion(btf, ratios=a.ratios, wavelets=a.wavelets, components=a.components,
                          bases=a.bases, workdir=a.keep, log=log, dfmf=not a.no_dfmf,
-                         **opts)
+                         coders=a.coders, **opts)
     plot_rd(rd, a.output, title=a.title, inputs=[a.input])
     if a.json:
         with atomic_output(a.json, inputs=[a.input]) as tmp:
