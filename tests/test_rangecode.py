@@ -177,3 +177,13 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
             assert v.shape[0] == f.n_lights
         except BTFError as e:
             assert str(p) in str(e)
+
+
+def test_size_targets_hit_with_the_range_coder(tmp_path):
+    """The size search calibrates on the range coder's real bytes: the file fits the
+    budget and uses at least 97.5 % of it, as with LZMA."""
+    b = measured_btf(n_views=3)
+    rep = encode_pwt(b, tmp_path / "s.pwt", target=Target("ratio", 0.25), depth=1,
+                     max_degree=4, coder="range", progress=False)
+    assert 0.975 * rep["budget_bytes"] <= rep["bytes"] <= rep["budget_bytes"]
+    assert rep["bytes"] == (tmp_path / "s.pwt").stat().st_size

@@ -158,6 +158,10 @@ def _join(first, res, mode, h, w):
     if axis is None:
         return first.reshape(n, h, w)
     rows, cols = (h, w) if axis == 0 else (w, h)
+    if p == 1:                                 # each row (column) from the one before
+        x = np.concatenate([first.reshape(n, 1, cols), res.reshape(n, rows - 1, cols)], 1)
+        x = np.cumsum(x, axis=1)
+        return x if axis == 0 else x.transpose(0, 2, 1)
     c = -(-rows // p)
     full = np.zeros((n, c * p, cols), dtype=np.int64)
     full[:, :p] = first.reshape(n, p, cols)
@@ -292,28 +296,32 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int)
     if nb and max(int(z1.max()), int(z2.max())) >= N_SCALES:
         raise StreamError(f"scale index {max(int(z1.max()), int(z2.max()))} (at most "
                           f"{N_SCALES - 1})")
-    for m in np.unique(modes).tolist():
-        axis, p = predictor(m)
-        if axis is not None and p >= (h, w)[axis]:
-            raise StreamError(f"predictor mode {m} (period {p}) for bands of {h} x {w}")
     n1 = _first_sizes(h, w)[modes]
+    if nb and not n1.all():
+        m = int(modes[np.flatnonzero(n1 == 0)[0]])
+        raise StreamError(f"predictor mode {m} (period {predictor(m)[1]}) for bands of "
+                          f"{h} x {w}")
     idx, zk, sk = _stream_order(z1, z2, n1, hw)
     total = len(idx)
     vals = np.empty(total, dtype=np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
+    # zk is sorted: one decode call per scale index
+    heads = np.flatnonzero(np.diff(zk, prepend=-1)) if len(zk) else np.zeros(0, np.int64)
+    counts = np.add.reduceat(sk, heads) if len(zk) else np.zeros(0, np.int64)
     try:
         dec = constriction.stream.queue.RangeDecoder(w32)
         at = 0
-        a_sym = np.empty(total, dtype=np.int64)
-        for z in np.unique(zk).tolist():
-            n = int(sk[zk == z].sum())
+        escs = []
+        for z, n in zip(zk[heads].tolist(), counts.tolist()):
             a, cat, _ = _model(z)
-            vals[at:at + n] = np.asarray(dec.decode(cat, n), dtype=np.int64) - a
-            a_sym[at:at + n] = a
+            sym = dec.decode(cat, n)
+            np.subtract(sym, a, out=vals[at:at + n], casting="unsafe")
+            if sym.max() == 2 * a + 1:
+                escs.append(np.flatnonzero(sym == 2 * a + 1) + at)
             at += n
-        esc = vals == a_sym + 1
-        n_esc = int(esc.sum())
-        if n_esc:
+        if escs:
+            esc = np.concatenate(escs)
+            n_esc = len(esc)
             u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
             u = u[:n_esc] | (u[n_esc:] << 16)
             vals[esc] = (u >> 1) ^ -(u & 1)
@@ -322,11 +330,17 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int)
     flat = np.zeros(nb * hw, dtype=np.int64)
     flat[idx] = vals
     flat = flat.reshape(nb, hw)
-    out = np.empty((nb, h, w), dtype=np.int64)
-    for m in np.unique(modes).tolist():
-        rows = np.flatnonzero(modes == m)
-        k1, _ = _part_sizes(m, h, w)
-        out[rows] = _join(flat[rows, :k1], flat[rows, k1:], m, h, w)
+    if not modes.any():
+        out = flat
+    else:
+        out = np.empty((nb, h, w), dtype=np.int64)
+        by_mode = np.argsort(modes, kind="stable")
+        sm = modes[by_mode]
+        cuts = np.flatnonzero(np.diff(sm, prepend=-1)).tolist() + [nb]
+        for c0, c1 in zip(cuts[:-1], cuts[1:]):
+            m, rows = int(sm[c0]), by_mode[c0:c1]
+            k1 = int(n1[rows[0]])
+            out[rows] = _join(flat[rows, :k1], flat[rows, k1:], m, h, w)
     out = out.reshape(nb, hw) + means[:, None]
     if out.size and int(np.abs(out).max()) > limit:
         raise StreamError(f"a coefficient of magnitude {int(np.abs(out).max())} (the header's "
