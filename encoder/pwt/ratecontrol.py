@@ -168,7 +168,7 @@ class _SizeSearch:
         self.enc, self.sub, self.budget, self.lo, self.hi = enc, sub, budget, lo, hi
         self.aim = budget * SIZE_AIM                 # what the model's searches solve for
         self.caps, self.t_start = caps, t_start
-        self.kappa, self.delta, self.best = 1.0, None, None
+        self.kappa, self.delta, self.best, self.best_size = 1.0, None, None, 0
 
     def sample_bytes(self, x):
         """File bytes at step ``x`` by the sample's model, scaled to all views."""
@@ -208,7 +208,10 @@ class _SizeSearch:
                            "estimated_bytes": enc.header_bytes + sum(r.estimated_bytes)})
             if size <= budget and (self.best is None or r.distortion < self.best.distortion):
                 self.best = RateResult(delta, r.distortion, r.blocks, r.choices)
-            if self.best is not None and size >= 0.975 * budget:
+                self.best_size = size
+            if self.best is not None and self.best_size >= 0.975 * budget:
+                # (the best file, not this round's: a round past the budget after one
+                # far below it must not end the search)
                 break
             if size <= budget and (delta <= lo * (1.0 + 1e-9) or (
                     len(rounds) > 1 and delta == rounds[-2]["delta"])):
