@@ -40,8 +40,10 @@ DEFAULT_PCA_COMPONENTS = 8
 #: estimated LZMA bytes per stored int16 principal function value
 BASIS_VALUE_BYTES = 1.6
 #: ``--coder range`` stores the functions at this scale (``pca_scale``; 12 bits): a
-#: function moves by ~1e-3 of its norm, which loses ~1e-6 of its energy, and its LZMA
-#: bytes drop by ~1/3 (measured: :data:`RANGE_VALUE_BYTES`)
+#: function moves by ~1e-3 of its norm, which loses ~1e-6 of its energy; LZMA then takes
+#: 1.52 bytes a value instead of 1.88 (corduroy 32^2, each view's functions alone).
+#: :data:`RANGE_VALUE_BYTES` is the allocation's estimate (the size search's kappa
+#: calibrates it with the rest)
 RANGE_FUNCTION_SCALE = 2047.0
 RANGE_VALUE_BYTES = 1.2
 
