@@ -31,7 +31,7 @@ from .analysis import analyse
 from .bases import BASES, selected
 from .bitstream import Encoded, encode_all, header, header_size
 from .layout import CHUNK_ELEMENTS, BandLayout, chunk_ranges
-from .options import resolve_options
+from .options import DEFAULT_CODER, resolve_options
 from .ratemodel import RateModel
 from .store import CoefficientStore, take_blocks
 
@@ -61,20 +61,25 @@ class PWTEncoder:
     """
 
     def __init__(self, btf: BTF, *, wavelet="cdf97", depth=None, bits=16, basis="auto",
-                 spill_bytes=1 << 30, progress=True, sampling=MEASURE, **sizes):
+                 coder=DEFAULT_CODER, spill_bytes=1 << 30, progress=True, sampling=MEASURE,
+                 **sizes):
         options = resolve_options(btf, wavelet=wavelet, depth=depth, bits=bits, basis=basis,
-                                  spill_bytes=spill_bytes, progress=progress, **sizes)
+                                  coder=coder, spill_bytes=spill_bytes, progress=progress,
+                                  **sizes)
         self.btf = btf
         self.options = options
         self.wavelet = options.wavelet
         self.depth = options.depth
         self.bits = options.bits
+        self.coder = options.coder
         self.basis_mode = options.basis_mode
         self.progress = options.progress
         self.spill_bytes = options.spill_bytes
         #: the light bases of this encoding, by name in registry order (absent ones: size 0)
         self.bases = {name: cls(btf, options.sizes[name], selected(self.basis_mode, name))
                       for name, cls in BASES.items()}
+        for b in self.bases.values():
+            b.use_coder(self.coder)
         self.base = next(iter(self.bases.values()))
         self.layout = BandLayout(n_base=self.base.n_stored,
                                  n_tabulated=tuple(b.n_stored for b in self.bases.values()
