@@ -66,6 +66,7 @@ from . import compute as C
 from . import linalg
 from .errors import BTFError
 from .subspace import cholqr
+from .wavelets import packet_depth
 
 __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "colour_matrix", "system", "decode", "decode_packets", "Chunk", "read_chunk", "gram", "packet_gram",
@@ -142,27 +143,31 @@ def system(kind, views, plane_ids, factors=None):
     return C.TensorXf64(val, shape=(V, rows, p))
 
 
+def _checked_planes(t, i, keep, n_planes: int, path):
+    """View ``i``'s planes (or packets) ``t`` ``[n_planes, ...]``: non-finite values
+    refused, the rows ``keep`` taken (all of them: ``t`` itself), evaluated (flat)."""
+    if not C.all_finite(t):
+        raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
+                             "(NaN/Inf) values")
+    a = t.array
+    p = dr.width(keep)
+    if p != n_planes:
+        n = dr.width(a) // n_planes
+        idx = dr.arange(C.UInt32, p * n)
+        a = dr.gather(C.Float, a, dr.gather(C.UInt32, keep, idx // n) * n + idx % n)
+    dr.eval(a)
+    return a
+
+
 def decode(kind, views, plane_ids, path=None):
     """The planes ``plane_ids`` of ``views``: ``[V, p, H*W]`` float32 (non-finite values
     refused)."""
     hw = kind.width * kind.height
     n_planes = kind.plane_layout()["n_planes"]
     keep = C.UInt32(list(plane_ids))
-    p = len(plane_ids)
-    arrs = []
-    for i in views:
-        t = kind.view_planes(i)
-        if not C.all_finite(t):
-            raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
-                                 "(NaN/Inf) values")
-        if p == n_planes:
-            a = t.array
-        else:
-            idx = dr.arange(C.UInt32, p * hw)
-            a = dr.gather(C.Float, t.array, dr.gather(C.UInt32, keep, idx // hw) * hw + idx % hw)
-        dr.eval(a)
-        arrs.append(a)
-    return C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, hw))
+    arrs = [_checked_planes(kind.view_planes(i), i, keep, n_planes, path) for i in views]
+    return C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0],
+                      shape=(len(views), len(plane_ids), hw))
 
 
 class Principal:
@@ -179,6 +184,7 @@ class Principal:
     def __init__(self, U, A, captured, total, ybar=None):
         self.U, self.A, self.captured, self.total = U, A, captured, total
         self.ybar = ybar
+        self._offsets = {}          # offset() per rank
 
     @property
     def n_views(self) -> int:
@@ -208,15 +214,14 @@ def offset(pr: Principal, k: int):
     V, rows, _ = pr.U.shape
     if pr.ybar is None:
         return dr.zeros(C.Float64, V * rows)
-    cache = pr.__dict__.setdefault("_offsets", {})
-    if k in cache:
-        return cache[k]
+    if k in pr._offsets:
+        return pr._offsets[k]
     Uk = _first_columns(pr.U, k)
     yb = C.TensorXf64(pr.ybar, shape=(V, rows, 1))
     proj = dr.matmul(Uk, dr.matmul(Uk, yb, At=True))               # [V, 3L, 1]
     out = pr.ybar - proj.array
     dr.eval(out)
-    cache[k] = out
+    pr._offsets[k] = out
     return out
 
 
@@ -233,9 +238,7 @@ def packet_means(Xc, wavelet: str, bands):
     from .wavelets import lowpass_gain
     S, h, w = bands
     V, p, n = Xc.shape
-    depth = 0
-    while 4 ** depth < S:
-        depth += 1
+    depth = packet_depth(S)
     hb = h * w
     idx = dr.arange(C.UInt32, V * p * hb)
     r = idx // hb
@@ -326,15 +329,7 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk
         else:
             t = kind.view_planes(i)
             n = kind.width * kind.height
-        if not C.all_finite(t):
-            raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
-                                 "(NaN/Inf) values")
-        a = t.array
-        if p != n_planes:
-            idx = dr.arange(C.UInt32, p * n)
-            a = dr.gather(C.Float, a, dr.gather(C.UInt32, keep, idx // n) * n + idx % n)
-        dr.eval(a)
-        arrs.append(a)
+        arrs.append(_checked_planes(t, i, keep, n_planes, path))
     A = system(kind, views, plane_ids, factors)
     if not C.all_finite(A):
         raise BTFError(path, f"views {views[0]}-{views[-1]}: the light functions have "
@@ -354,9 +349,7 @@ def synthesise(Xc, wavelet: str, bands, levels: int = 1):
     from . import wavelets
     S, h, w = bands
     V, p, _ = Xc.shape
-    depth = 0
-    while 4 ** depth < S:
-        depth += 1
+    depth = packet_depth(S)
     x = C.TensorXf(Xc.array, shape=(V * p, S, h, w, 1))
     g = wavelets.lowpass_gain(wavelet)
     lows = {}
@@ -393,9 +386,7 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
     S, h, w = bands
     V, p, n = Xc.shape
     hb = h * w
-    depth = 0
-    while 4 ** depth < S:
-        depth += 1
+    depth = packet_depth(S)
     weights = wavelets.synthesis_weights(wavelet, depth)
     # a pwt view stores a few % of its (plane, subband) bands: sum only pairs of planes
     # that both hold a subband (zero bands add exactly nothing)

@@ -47,7 +47,8 @@ from . import compute as C
 from .errors import BTFError
 
 __all__ = ["WAVELETS", "wp_decompose", "wp_reconstruct", "subband_paths", "subband_index",
-           "subband", "synthesis_weights", "lowpass_gain", "max_depth", "check_shape"]
+           "subband", "synthesis_weights", "lowpass_gain", "packet_depth", "max_depth",
+           "check_shape"]
 
 _ALPHA, _BETA, _GAMMA, _DELTA = -1.586134342059924, -0.052980118572961, \
     0.882911075530934, 0.443506852043971
@@ -343,6 +344,20 @@ def wp_decompose(images, wavelet: str = "cdf97", depth: int = 2):
     return C.TensorXf(x, shape=(n, m // n, h, w, c))
 
 
+def packet_depth(n_subbands: int) -> int:
+    """The depth ``D`` of a packet tree of ``4**D`` subbands (refused otherwise).
+
+    >>> packet_depth(1), packet_depth(64)
+    (0, 3)
+    """
+    depth = 0
+    while 4 ** depth < n_subbands:
+        depth += 1
+    if 4 ** depth != n_subbands:
+        raise BTFError(None, f"{n_subbands} subbands is not a power of 4")
+    return depth
+
+
 def wp_reconstruct(coeffs, wavelet: str = "cdf97", levels: int | None = None):
     """Inverse of :func:`wp_decompose` (depth read from the subband count).
 
@@ -362,11 +377,7 @@ def wp_reconstruct(coeffs, wavelet: str = "cdf97", levels: int | None = None):
         raise BTFError(None, f"wp_reconstruct expects [N, S, h, w, C] coefficients, got shape "
                              f"{tuple(coeffs.shape)}")
     n, s, h, w, c = coeffs.shape
-    depth = 0
-    while 4 ** depth < s:
-        depth += 1
-    if 4 ** depth != s:
-        raise BTFError(None, f"{s} subbands is not a power of 4")
+    depth = packet_depth(s)
     levels = depth if levels is None else int(levels)
     if not 0 <= levels <= depth:
         raise BTFError(None, f"cannot undo {levels} of {depth} levels")
