@@ -14,10 +14,11 @@ plugins need to interpolate between measured directions inside a kernel:
   area plus the triangles' heights, not texels x triangles;
 * at most :data:`~pwt_mitsuba.limits.MAX_DIRECTIONS` directions, checked
   first (duplicates and the limit raise :class:`BTFError` naming ``path``);
-* a table of the hull's radius around its centroid (``n_angles`` entries),
-  used to pull a direction outside the measured range (grazing, below the
-  horizon) radially back onto the hull, so lookups there stay finite and vary
-  continuously.
+* a table of the hull's radius around its centroid (``n_angles`` entries, over
+  the *diamond angle* of :func:`diamond_angle`: a monotonic stand-in for the
+  polar angle that costs one division instead of an ``atan2``), used to pull a
+  direction outside the measured range (grazing, below the horizon) radially
+  back onto the hull, so lookups there stay finite and vary continuously.
 
 At lookup time (:meth:`pwt_mitsuba.plugins.dirtables.DirectionTables.weights`) the
 barycentric weights are computed exactly from the triangle's row of
@@ -49,7 +50,7 @@ from .directions import Directions
 from .errors import BTFError
 from .limits import MAX_DIRECTIONS
 
-__all__ = ["DirectionMap", "MAX_DIRECTIONS"]
+__all__ = ["DirectionMap", "MAX_DIRECTIONS", "diamond_angle", "diamond_ray"]
 
 #: hull triangles on each side of a texel's angle compared for texels outside the hull
 _HULL_REACH = 3
@@ -64,6 +65,35 @@ _CHUNK = 1 << 22
 #: _MAPS_KEPT (a map is a list of res^2 ints, read only)
 _MAPS = {}
 _MAPS_KEPT = 8
+
+
+def diamond_angle(dx, dy):
+    """The diamond angle of the vector ``(dx, dy)``, in [0, 4): where the ray through it
+    meets the square ``|x| + |y| = 1``, counted counter-clockwise from ``(1, 0)`` (1 at
+    ``(0, 1)``, 2 at ``(-1, 0)``, 3 at ``(0, -1)``).  Monotonic in the polar angle, one
+    division and no ``atan2``: the hull radius table is indexed by it.  Dr.Jit arrays of
+    any backend, or Python floats.
+
+    >>> [diamond_angle(x, y) for x, y in ((1, 0), (1, 1), (0, 2), (-1, 0), (0, -1), (1, -1))]
+    [0.0, 0.5, 1.0, 2.0, 3.0, 3.5]
+    """
+    if isinstance(dx, (int, float)) and isinstance(dy, (int, float)):
+        t = dy / max(abs(dx) + abs(dy), 1e-30)
+        return float(t if dx >= 0 and dy >= 0 else 4.0 + t if dx >= 0 else 2.0 - t)
+    t = dy / dr.maximum(dr.abs(dx) + dr.abs(dy), 1e-30)
+    return dr.select(dx >= 0, dr.select(dy >= 0, t, 4.0 + t), 2.0 - t)
+
+
+def diamond_ray(a: float) -> tuple:
+    """The point of the square ``|x| + |y| = 1`` at diamond angle ``a`` (the inverse of
+    :func:`diamond_angle`).
+
+    >>> [diamond_ray(a) for a in (0.0, 0.5, 1.5, 2.5, 3.5)]
+    [(1.0, 0.0), (0.5, 0.5), (-0.5, 0.5), (-0.5, -0.5), (0.5, -0.5)]
+    """
+    a = a % 4.0
+    t = a if a < 1.0 else 2.0 - a if a < 3.0 else a - 4.0
+    return ((1.0 - abs(t)) * (1.0 if a < 1.0 or a >= 3.0 else -1.0), t)
 
 
 class DirectionMap:
@@ -134,7 +164,8 @@ class DirectionMap:
         return t if t > 0 and -1e-9 <= s <= 1 + 1e-9 else float("inf")
 
     def _hull_radii(self, cx, cy, hull, pts):
-        """Per ray angle 2 pi k / n_angles: the distance from (cx, cy) to the hull.
+        """Per ray of diamond angle 4 k / n_angles (:func:`diamond_angle`): the distance
+        from (cx, cy) to the hull.
 
         The hull is counter-clockwise around its centroid, so its vertices'
         angles increase around the circle: the edge a ray crosses is found by
@@ -149,7 +180,8 @@ class DirectionMap:
         sa = [ang[(k0 + k) % h] for k in range(h)]
         out = []
         for k in range(self.n_angles):
-            a = 2 * math.pi * k / self.n_angles
+            rx, ry = diamond_ray(4.0 * k / self.n_angles)
+            a = math.atan2(ry, rx) % (2 * math.pi)
             dx, dy = math.cos(a), math.sin(a)
             e = bisect.bisect_right(sa, a) - 1          # edge order[e] -> order[e + 1]
             best = float("inf")
@@ -327,7 +359,7 @@ class DirectionMap:
         du, dv = mu - self.centroid[0], mv - self.centroid[1]
         th = dr.atan2(dv, du)
         th = dr.select(th < 0, th + 2 * math.pi, th)
-        s = th * (self.n_angles / (2 * math.pi))
+        s = diamond_angle(du, dv) * (self.n_angles / 4.0)
         k = C.UInt32(dr.clip(C.Int32(dr.floor(s)), 0, self.n_angles - 1))
         f = dr.clip(s - C.Float(k), 0.0, 1.0)
         hr = C.Float(list(self.hull_radius) + [self.hull_radius[0]])
@@ -373,10 +405,7 @@ class DirectionMap:
         """Host version of the kernels' hull clamp: ``(u', v', outside)``."""
         du, dv = u - self.centroid[0], v - self.centroid[1]
         r = math.hypot(du, dv)
-        ang = math.atan2(dv, du)
-        if ang < 0:
-            ang += 2 * math.pi
-        s = ang * (self.n_angles / (2 * math.pi))
+        s = diamond_angle(du, dv) * (self.n_angles / 4.0)
         k = min(max(int(math.floor(s)), 0), self.n_angles - 1)
         f = min(max(s - k, 0.0), 1.0)
         hr = self.hull_radius

@@ -35,9 +35,8 @@ import drjit as dr
 import mitsuba as mi
 
 from .. import compute as C
-from .gather import dyn_uint
 from .packets import WordParts
-from .texelstore import TexelStore, level_corners
+from .texelstore import TexelStore, level_corners, level_records
 
 __all__ = ["ByteStore"]
 
@@ -59,9 +58,7 @@ class ByteStore:
             self.data = WordParts.zeros(self.texels, self.words)
         else:
             self.data = bytearray(self.texels * self.words * 4)
-        self.lvl_w = dyn_uint(self.level_w)
-        self.lvl_h = dyn_uint(self.level_h)
-        self.lvl_off = dyn_uint(self.level_offset)
+        self.lvl_rec = level_records(self)
 
     def write_tile(self, tile: int, levels) -> None:
         """Tile ``tile`` from ``levels[l]``: ``[planes, h_l, w_l]`` tensors of integer

@@ -8,13 +8,14 @@ called after ``mi.set_variant``.
 
 from __future__ import annotations
 
-import math
 import struct
 
 import drjit as dr
 import mitsuba as mi
 
-from .gather import dyn_float, dyn_uint, gather_f, gather_u, jit
+from ..dirmap import diamond_angle
+from .gather import dyn_uint, gather_u, jit
+from .packets import WordParts
 
 __all__ = ["DirectionTables", "light_paraboloid_clamped"]
 
@@ -53,7 +54,15 @@ class DirectionTables:
         if self.n > 0xFFFF:       # records hold 16-bit indices (limits.MAX_DIRECTIONS: 4096)
             raise ValueError(f"{self.n} directions: at most 65535 fit a triangle record")
         self.i1 = int(verts[1])           # the degenerate sets' second direction
-        self.hull = dyn_float(list(t["hull_radius"]) + [t["hull_radius"][0]])
+        hull = list(t["hull_radius"]) + [t["hull_radius"][0]]
+        if jit():
+            # entries k and k + 1 side by side: the clamp reads both with one packet
+            bits = [struct.unpack("<I", struct.pack("<f", x))[0] for x in hull]
+            self.hull = WordParts(mi.UInt32([b for k in range(len(hull) - 1)
+                                             for b in (bits[k], bits[k + 1])]),
+                                  len(hull) - 1, 2)
+        else:
+            self.hull = [float(x) for x in hull]
         n_tri, rows = len(verts) // 3, t["barycentric_rows"]
         if not jit():
             self.map_bits = 32
@@ -89,19 +98,24 @@ class DirectionTables:
     def clamp(self, u, v):
         """Pull (u, v) radially onto the measured hull when outside it.
 
-        Returns ``(u', v', outside)``.
+        Returns ``(u', v', outside)``.  The hull radius is read at the direction's
+        diamond angle (:func:`~pwt_mitsuba.dirmap.diamond_angle`: one division, no
+        ``atan2``; JIT variants read both table entries with one packet gather) and
+        compared squared, so a direction inside pays no square root.
         """
         du, dv = u - self.cx, v - self.cy
-        r = dr.sqrt(du * du + dv * dv)
-        ang = dr.atan2(dv, du)
-        ang = dr.select(ang < 0, ang + 2 * math.pi, ang)
-        s = ang * (self.n_angles / (2 * math.pi))
+        r2 = du * du + dv * dv
+        s = diamond_angle(du, dv) * (self.n_angles / 4.0)
         k = mi.UInt32(dr.clip(mi.Int32(dr.floor(s)), 0, self.n_angles - 1))
         f = dr.clip(s - mi.Float(k), 0.0, 1.0)
-        rh = dr.lerp(gather_f(self.hull, k), gather_f(self.hull, k + 1), f)
-        rh = rh * (1.0 - 1e-5)
-        outside = r > rh
-        sc = dr.select(outside, rh / dr.maximum(r, 1e-12), 1.0)
+        if jit():
+            pair = self.hull.read(k, lambda w: True)
+            h0, h1 = (dr.reinterpret_array(mi.Float, pair[w]) for w in (0, 1))
+        else:
+            h0, h1 = self.hull[int(k)], self.hull[int(k) + 1]
+        rh = dr.lerp(h0, h1, f) * (1.0 - 1e-5)
+        outside = r2 > rh * rh
+        sc = dr.select(outside, rh * dr.rsqrt(dr.maximum(r2, 1e-24)), 1.0)
         return self.cx + du * sc, self.cy + dv * sc, outside
 
     def _triangle(self, texel):

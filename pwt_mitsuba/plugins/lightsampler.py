@@ -17,6 +17,7 @@ import mitsuba as mi
 from .. import compute as C
 from .choice import choose
 from .gather import gather_f, gather_u, jit
+from .packets import WordParts
 
 __all__ = ["LightSampler", "alias_tables"]
 
@@ -59,7 +60,13 @@ class LightSampler:
         # host arrays, indexed like the lists gather_f reads)
         if jit():
             self.pdf_t = mi.Float(C.to_numpy(d["pdf"]))
-            self.prob, self.alias = mi.Float(prob), mi.UInt32(alias)
+            # a cell's probability (float32 bits) and alias side by side: one packet read
+            n = len(prob)
+            words = dr.zeros(mi.UInt32, 2 * n)
+            idx = dr.arange(mi.UInt32, n)
+            dr.scatter(words, dr.reinterpret_array(mi.UInt32, mi.Float(prob)), 2 * idx)
+            dr.scatter(words, mi.UInt32(alias), 2 * idx + 1)
+            self.alias_rec = WordParts(words, n, 2)
         else:
             self.pdf_t = array("f", C.to_numpy(d["pdf"]).tobytes())
             self.prob, self.alias = array("f", prob), array("I", alias)
@@ -75,8 +82,12 @@ class LightSampler:
         """Density of :meth:`sample` at local ``wo`` (upper hemisphere) for view corners
         ``views`` = ``((i0, i1, i2), (a0, a1, a2))`` (a single view: ``a1 = a2 = 0``
         given as Python zeros reads one table entry)."""
+        return self._density(views, self._cell(mi.warp.cosine_hemisphere_to_square(wo)),
+                             wo, active)
+
+    def _density(self, views, cell, wo, active):
+        """:meth:`pdf` at ``wo`` whose grid cell is ``cell``."""
         (v0, v1, v2), (a0, a1, a2) = views
-        cell = self._cell(mi.warp.cosine_hemisphere_to_square(wo))
         g = self.res * self.res
         mix = a0 * gather_f(self.pdf_t, v0 * g + cell)
         if not (isinstance(a1, (int, float)) and a1 == 0 and isinstance(a2, (int, float))
@@ -87,7 +98,11 @@ class LightSampler:
         return dr.select(active & (wo.z > 0), cos * (self.c + (1.0 - self.c) * mix), 0.0)
 
     def sample(self, views, sample1, sample2, active=True):
-        """A local direction in the upper hemisphere and its density :meth:`pdf`."""
+        """A local direction in the upper hemisphere and its density :meth:`pdf`.
+
+        The density is read at the cell of the point the direction is mapped from
+        (the alias table's cell, or the cosine-weighted sample's), not found again by
+        inverting the map: one inverse mapping and its table read fewer."""
         (v0, v1, v2), (a0, a1, a2) = views
         use_cos = sample1 < self.c
         s = dr.clip((sample1 - self.c) / (1.0 - self.c), 0.0, 1.0) if self.c < 1.0 else sample1
@@ -98,10 +113,15 @@ class LightSampler:
         x = sample2.x * g
         k = dr.clip(dr.floor(x), 0, g - 1)
         f = x - k
-        k = mi.UInt32(k) if jit() else int(k)
-        p = gather_f(self.prob, view * g + k)
+        if jit():
+            k = mi.UInt32(k)
+            rec = self.alias_rec.read(view * g + k, lambda w: True, active)
+            p, alias = dr.reinterpret_array(mi.Float, rec[0]), rec[1]
+        else:
+            k = int(k)
+            p, alias = gather_f(self.prob, view * g + k), gather_u(self.alias, view * g + k)
         take = f < p
-        cell = dr.select(take, k, gather_u(self.alias, view * g + k))
+        cell = dr.select(take, k, alias)
         f = dr.select(take, f / dr.maximum(p, 1e-30), (f - p) / dr.maximum(1.0 - p, 1e-30))
         f = dr.clip(f, 0.0, 0.99999994)
         i = cell % r
@@ -110,8 +130,10 @@ class LightSampler:
         # and sample2.x = 0.5 puts f exactly at 0 (the left edge of column 0's cells)
         st = dr.clip(mi.Point2f((mi.Float(i) + f) * (1.0 / r),
                                 (mi.Float(j) + sample2.y) * (1.0 / r)), _INSIDE, 1.0 - _INSIDE)
-        wo = mi.warp.square_to_cosine_hemisphere(dr.select(use_cos, sample2, st))
-        return wo, self.pdf(views, wo, active)
+        st = dr.select(use_cos, sample2, st)
+        wo = mi.warp.square_to_cosine_hemisphere(st)
+        # the cell of st itself (rounding may have put (i + f) / r in the next cell)
+        return wo, self._density(views, self._cell(st), wo, active)
 
 
 def alias_tables(pdf, n: int) -> tuple:

@@ -445,14 +445,14 @@ def make_class():
         def _level(self, si):
             if self.levels == 1:
                 return mi.Float(0.0)
-            a = self.uvmap(mi.Point2f(si.duv_dx.x, si.duv_dx.y))
-            b = self.uvmap(mi.Point2f(si.duv_dy.x, si.duv_dy.y))
-            o = self.uvmap(mi.Point2f(0.0, 0.0))
-            ax, ay = (a.x - o.x) * self.w, (a.y - o.y) * self.h
-            bx, by = (b.x - o.x) * self.w, (b.y - o.y) * self.h
-            fp = dr.maximum(dr.sqrt(ax * ax + ay * ay), dr.sqrt(bx * bx + by * by))
+            a = self.uvmap.linear(si.duv_dx)
+            b = self.uvmap.linear(si.duv_dy)
+            ax, ay = a.x * self.w, a.y * self.h
+            bx, by = b.x * self.w, b.y * self.h
+            # log2 of the longer footprint axis in texels, from its square (no sqrt)
+            fp2 = dr.maximum(ax * ax + ay * ay, bx * bx + by * by)
             # no footprint (Mitsuba's path integrator passes none to BSDFs): mip_bias alone
-            lod = dr.select(fp > 0, dr.log2(dr.maximum(fp, 1e-20)), 0.0) + self.mip_bias
+            lod = dr.select(fp2 > 0, 0.5 * dr.log2(dr.maximum(fp2, 1e-38)), 0.0) + self.mip_bias
             return dr.clip(dr.round(lod), 0.0, float(self.levels - 1))
 
         def _coefficients(self, b):

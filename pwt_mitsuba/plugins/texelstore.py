@@ -58,7 +58,6 @@ import mitsuba as mi
 from .. import compute as C
 from .footprint import (bilinear_footprint, bilinear_footprint_scalar, stochastic_footprint,
                         stochastic_footprint_scalar)
-from .gather import dyn_uint, gather_u
 from .halffloat import HALF_SCALE, HalfBlocks, chain_scale, half_bits, to_words, widen_half
 from .packets import WordParts
 
@@ -118,6 +117,17 @@ class HalfRows:
         return out
 
 
+def level_records(store):
+    """The level table of a store with the :meth:`TexelStore.layout` as 4-word records
+    ``(offset, width, height, 0)`` per level, read with one packet gather by
+    :func:`level_corners` (JIT variants; ``None`` in scalar variants)."""
+    if not dr.is_jit_v(mi.Float):
+        return None
+    words = [x for l in range(len(store.level_offset))
+             for x in (store.level_offset[l], store.level_w[l], store.level_h[l], 0)]
+    return WordParts(mi.UInt32(words), len(store.level_offset), 4)
+
+
 def level_corners(store, view, level, u, v, rnd=None):
     """Texel indices and bilinear weights of the 4 corners of ``(u, v)`` in ``view``'s tile
     at mip ``level`` of a store with the :meth:`TexelStore.layout` (``tile_texels``, the
@@ -125,8 +135,9 @@ def level_corners(store, view, level, u, v, rnd=None):
     (:func:`stochastic_footprint`).  JIT variants per lane, scalar variants one lane."""
     if dr.is_jit_v(mi.Float):
         lvl = mi.UInt32(level)
-        base = mi.UInt32(view) * store.tile_texels + gather_u(store.lvl_off, lvl)
-        w, h = gather_u(store.lvl_w, lvl), gather_u(store.lvl_h, lvl)
+        rec = store.lvl_rec.read(lvl, lambda w: w < 3)        # one packet: offset, w, h
+        base = mi.UInt32(view) * store.tile_texels + rec[0]
+        w, h = rec[1], rec[2]
         if rnd is not None:
             return stochastic_footprint(u, v, w, h, base, rnd)
         return bilinear_footprint(u, v, w, h, base)
@@ -181,9 +192,7 @@ class TexelStore:
             self.unit = HALF_SCALE if self.jit else 1.0
             if self.jit:
                 self.tile_unit = mi.Float(self.tile_scales)
-        self.lvl_w = dyn_uint(self.level_w)
-        self.lvl_h = dyn_uint(self.level_h)
-        self.lvl_off = dyn_uint(self.level_offset)
+        self.lvl_rec = level_records(self)
 
     @staticmethod
     def layout(n_tiles: int, planes: int, height: int, width: int, levels: int):

@@ -57,6 +57,14 @@ class UVMap:
             return mi.Point2f(a * uv.x + b * uv.y + c, d * uv.x + e * uv.y + f)
         return mi.Point2f(uv.x * self.su + self.ou, uv.y * self.sv + self.ov)
 
+    def linear(self, d):
+        """The transform's linear part applied to the uv differential ``d`` (a footprint
+        vector: the offset is left out)."""
+        if self.m is not None:
+            (a, b, _), (c, e, _) = self.m
+            return mi.Point2f(a * d.x + b * d.y, c * d.x + e * d.y)
+        return mi.Point2f(d.x * self.su, d.y * self.sv)
+
     def __repr__(self):
         if self.m is not None:
             return f"to_uv={self.m}"
