@@ -190,6 +190,13 @@ def render_times(mi, specs, tex_path, uv, a):
         {k: sorted(v) for k, v in times.items()}
 
 
+def median_ratios(times) -> dict:
+    """Per key the median of its rounds over the median of ``diffuse+bitmap``'s."""
+    import statistics
+    d = statistics.median(times["diffuse+bitmap"])
+    return {k: statistics.median(v) / d for k, v in times.items()}
+
+
 def one(path, a):
     import mitsuba as mi
     import pwt_mitsuba
@@ -211,7 +218,7 @@ def one(path, a):
                k: v for k, v in (rep.get("render") or {}).items() if k != "ranks"},
            "load_average_1min": os.getloadavg()[0]}
     stores = {"coefficients": {"store": "coefficients"}, "principal": {}}
-    if a.quick:
+    if a.quick or a.no_coefficients:
         stores = {"principal": {}}
     # fidelity: bilinear lookups at measured directions and texel centres
     pts = lookups(f, a.lookups)
@@ -245,7 +252,7 @@ def one(path, a):
         specs = {"pwt principal": {"type": "pwt", "filename": pwt},
                  "pwt coefficients": {"type": "pwt", "filename": pwt, "store": "coefficients"},
                  "btf": {"type": "btf", "filename": path}}
-        if a.quick:
+        if a.quick or a.no_coefficients:
             specs.pop("pwt coefficients")
         if a.read:
             specs["read input"] = {"type": "_read", "filename": path}
@@ -264,8 +271,9 @@ def one(path, a):
             "pwt principal, sampling cosine": {"type": "pwt", "filename": pwt,
                                                "sampling": "cosine"},
         }
-        if a.quick:
+        if a.quick or a.no_coefficients:
             specs.pop("pwt coefficients")
+        if a.quick:
             specs.pop("pwt principal, sampling cosine")
         if a.filter_type:
             for v in specs.values():
@@ -275,6 +283,7 @@ def one(path, a):
         log(f"{name}: all-BTF scene, {a.width} x {a.height}, {a.spp} spp, {a.rounds} rounds")
         ratios, times = render_times(mi, specs, tex_path, None, a)
         out["render"] = {"vs_diffuse_bitmap": ratios,
+                         "median_vs_diffuse_bitmap": median_ratios(times),
                          "sampling_btf_over_cosine": ratios["pwt principal"]
                          / ratios["pwt principal, sampling cosine"]
                          if "pwt principal, sampling cosine" in ratios else None,
@@ -356,7 +365,8 @@ def _table(res) -> str:
             lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
     if any("render" in r for r in rows):
         keys = ["btf", "pwt coefficients", "pwt principal", "pwt principal, sampling cosine"]
-        lines += ["", "All-BTF scene render time / diffuse+bitmap (defaults: filter_type "
+        lines += ["", "All-BTF scene render time / diffuse+bitmap, minimum over the rounds "
+                  "(in brackets: median over median; defaults: filter_type "
                   f"{rows[0]['render']['defaults']['filter_type']}, sampling "
                   f"{rows[0]['render']['defaults']['sampling']}):", "",
                   "| input | " + " | ".join(keys) + " | sampling btf / cosine |",
@@ -365,9 +375,11 @@ def _table(res) -> str:
             if "render" not in r:
                 continue
             v = r["render"]["vs_diffuse_bitmap"]
+            m = r["render"].get("median_vs_diffuse_bitmap", {})
             sb = r["render"]["sampling_btf_over_cosine"]
-            lines.append(f"| {r['name']} | " + " | ".join(f"{v[k]:.2f}" if k in v else "-"
-                                                        for k in keys)
+            lines.append(f"| {r['name']} | " + " | ".join(
+                (f"{v[k]:.2f}" + (f" ({m[k]:.2f})" if k in m else "")) if k in v else "-"
+                for k in keys)
                          + (f" | {sb:.3f} |" if sb is not None else " | - |"))
     return "\n".join(lines) + "\n"
 
@@ -388,6 +400,9 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true",
                    help="the principal store only (no coefficient store, no cosine-sampling "
                         "render): real-size inputs whose coefficient store takes GBs")
+    p.add_argument("--no-coefficients", action="store_true",
+                   help="leave out the coefficient store (fidelity, load and render) but keep "
+                        "the cosine-sampling render: real-size render timings")
     p.add_argument("--filter-type", default=None,
                    help="the render's filter_type (default: the BSDFs' default)")
     p.add_argument("--variant", default="llvm_ad_rgb")
