@@ -138,8 +138,8 @@ class DirectionTables:
     def local_weights(self, w):
         """:meth:`weights` of a local direction ``w`` in the upper hemisphere (its
         paraboloid coordinates)."""
-        d = 1.0 + dr.maximum(w.z, 0.0)
-        return self.weights(w.x / d, w.y / d)
+        d = 1.0 / (1.0 + dr.maximum(w.z, 0.0))
+        return self.weights(w.x * d, w.y * d)
 
     def weights(self, u, v, clamped: bool = False):
         """Indices ``(i0, i1, i2)`` and weights ``(w0, w1, w2)`` (sum 1, >= 0).
@@ -175,12 +175,14 @@ def light_paraboloid_clamped(tables: DirectionTables, wo, cosine_included: bool)
     makes the value fall continuously to zero at the horizon.
     """
     z = dr.maximum(wo.z, 0.0)
-    d = 1.0 + z
-    u, v = wo.x / d, wo.y / d
+    d = 1.0 / (1.0 + z)
+    u, v = wo.x * d, wo.y * d
     uc, vc, outside = tables.clamp(u, v)
     factor = mi.Float(1.0)
     if cosine_included:
+        # z / z_c with z_c = (1 - r^2) / (1 + r^2), the clamped point's cosine (at least
+        # 1e-6): one division
         r2 = uc * uc + vc * vc
-        zc = (1.0 - r2) / (1.0 + r2)
-        factor = dr.select(outside, z / dr.maximum(zc, 1e-6), 1.0)
+        factor = dr.select(outside, z * (1.0 + r2) /
+                           dr.maximum(1.0 - r2, 1e-6 * (1.0 + r2)), 1.0)
     return uc, vc, factor
