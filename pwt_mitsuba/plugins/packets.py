@@ -29,7 +29,12 @@ class WordParts:
     of ``P``.  A record of ``words`` words is therefore split into parts, each
     kept in its own array: ``8 * (words // 8)`` words read as packets of 8,
     then the remainder padded to a power of two (at most 3 words of padding
-    per record).
+    per record).  When the parts add up to a multiple of 8 words (a record of
+    9-16 words padded to 16, e.g. a principal table row of 14), they are kept
+    side by side in *one* array instead, a record per 64-byte cache line: the
+    same bytes, but a record read touches one line, not one per part (the parts'
+    arrays would put them in two lines far apart; in the all-BTF scene the table
+    reads are the lookup's cache misses).
 
     >>> [(p.offset, p.width, p.packet) for p in WordParts.plan(9)]
     [(0, 8, 8), (8, 1, 1)]
@@ -57,11 +62,20 @@ class WordParts:
 
     def __init__(self, data, records: int, words: int):
         """``data``: ``UInt32`` words ``[record][words]``."""
-        self.records, self.words = records, words
-        self.parts = self.plan(words)
+        self._setup(records, words)
+        self.flat = True if self.one_array else None
         # every part is a copy Dr.Jit allocates itself, even a part that is the whole
         # record: gathers from the array made from the host buffer were measured
         # 1.5-2.5 x slower (same values, same indices)
+        if self.flat is not None:
+            # one array: the parts' words are the record's words in order, then padding
+            idx = dr.arange(mi.UInt32, records * self.stride)
+            r = idx // self.stride
+            w = idx - r * self.stride
+            flat = dr.gather(mi.UInt32, data, r * words + dr.minimum(w, words - 1))
+            self.flat = dr.select(w < words, flat, 0)
+            dr.eval(self.flat)
+            return
         for part in self.parts:
             idx = dr.arange(mi.UInt32, records * part.width)
             r = idx // part.width
@@ -70,12 +84,25 @@ class WordParts:
             part.data = dr.select(w < words, part.data, 0)
             dr.eval(part.data)
 
+    def _setup(self, records: int, words: int):
+        self.records, self.words = records, words
+        self.parts = self.plan(words)
+        #: words per record, padding included
+        self.stride = sum(p.width for p in self.parts)
+        #: the single array of :meth:`plan`'s parts side by side (see the class doc), or
+        #: None (each part in its own ``part.data``); set by the constructors
+        self.flat = None
+        self.one_array = len(self.parts) > 1 and self.stride % _MAX_PACKET == 0
+
     @classmethod
     def zeros(cls, records: int, words: int) -> "WordParts":
         """All-zero parts, to be filled with :meth:`write` (no host copy)."""
         self = cls.__new__(cls)
-        self.records, self.words = records, words
-        self.parts = cls.plan(words)
+        self._setup(records, words)
+        if self.one_array:
+            self.flat = dr.zeros(mi.UInt32, records * self.stride)
+            dr.eval(self.flat)
+            return self
         for part in self.parts:
             part.data = dr.zeros(mi.UInt32, records * part.width)
             dr.eval(part.data)
@@ -93,8 +120,11 @@ class WordParts:
             j = idx - r * part.width
             w = j + part.offset
             val = dr.select(w < self.words, word(r, dr.minimum(w, self.words - 1)), 0)
-            dr.scatter(part.data, val, (first + r) * part.width + j)
-        dr.eval(*[part.data for part in self.parts])
+            if self.flat is not None:
+                dr.scatter(self.flat, val, (first + r) * self.stride + w)
+            else:
+                dr.scatter(part.data, val, (first + r) * part.width + j)
+        dr.eval(self.flat if self.flat is not None else [part.data for part in self.parts])
 
     def nbytes(self) -> int:
         return self.records * sum(p.width for p in self.parts) * 4
@@ -112,11 +142,18 @@ class WordParts:
                 ws = [w for w in range(first, min(first + part.packet, self.words)) if want(w)]
                 if not ws:
                     continue
-                index = record * n + j if n > 1 else record
+                if self.flat is not None:
+                    # the record's packets in the one array (offsets are multiples of the
+                    # packet, and so is the stride)
+                    src = self.flat
+                    index = record * (self.stride // part.packet) + first // part.packet
+                else:
+                    src = part.data
+                    index = record * n + j if n > 1 else record
                 if part.packet == 1:
-                    out[first] = dr.gather(mi.UInt32, part.data, index, active)
+                    out[first] = dr.gather(mi.UInt32, src, index, active)
                     continue
-                vals = dr.gather(mi.ArrayXu, part.data, index, active,
+                vals = dr.gather(mi.ArrayXu, src, index, active,
                                  shape=(part.packet, dr.width(index)))
                 for w in ws:
                     out[w] = vals[w - first]
