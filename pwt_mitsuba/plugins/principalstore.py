@@ -5,12 +5,14 @@ Built from a ``.pwt`` file at load (:func:`build`, the maths in
 views' rank-``k`` principal planes solved, each view's mip pyramid formed and
 quantised to 8 bits into a :class:`~pwt_mitsuba.plugins.bytestore.ByteStore`, and
 the per-light table ``[view * n_lights + light][3 (k + 1)]`` (the scaled principal
-directions, then the bias, per RGB channel) kept as half floats
-(:class:`~pwt_mitsuba.plugins.texelstore.HalfRows`).
+directions, then the bias, per RGB channel) kept as 16-bit integers with a scale per
+row (:class:`~pwt_mitsuba.plugins.fixedrows.FixedRows`: one 64-byte line a row at
+rank 8).
 
 :meth:`PrincipalStore.value` is a lookup: per view corner, the texel footprint's
 levels ``q`` (:meth:`ByteStore.texel`) and the blend of the table rows of the light
-corners ``T``; channel ``c`` is ``T[c][k] + sum_j T[c][j] q_j``.
+corners ``T``; channel ``c`` is ``T[c][k] + sum_j T[c][j] q_j / 255`` (the table keeps
+each plane's weight at full level, so that a row's entries share one fixed-point scale).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from .. import compute as C
 from .. import principal as PR
 from .bytestore import ByteStore
 from .mipmaps import mip_chain
-from .texelstore import HalfRows
+from .fixedrows import FixedRows
 
 __all__ = ["PrincipalStore", "build", "working_bytes"]
 
@@ -42,7 +44,7 @@ def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
 class PrincipalStore:
     """Planes and table of every view (see the module doc)."""
 
-    def __init__(self, store: ByteStore, table: HalfRows, rank: int, n_lights: int,
+    def __init__(self, store: ByteStore, table: FixedRows, rank: int, n_lights: int,
                  residual: float, total: float):
         self.store, self.table, self.rank, self.n_lights = store, table, rank, n_lights
         #: the rank-k truncation energy of the file's values at the measured lights, and
@@ -64,9 +66,13 @@ class PrincipalStore:
             row = self.table.blend([(vi * L + li, wl) for li, wl in lights], active)
             for c in range(3):
                 base = c * (k + 1)
-                val = row[base + k]
-                for j in range(k):
+                # the table holds each plane's weight at full level (x 255, see build), so
+                # that a row's entries share one scale: bias + (sum_j w_j q_j) / 255
+                val = row[base] * q[0]
+                for j in range(1, k):
                     val = dr.fma(row[base + j], q[j], val) if jit else val + row[base + j] * q[j]
+                val = (dr.fma(val, 1.0 / PR.UNORM, row[base + k]) if jit
+                       else val * (1.0 / PR.UNORM) + row[base + k])
                 val = val * wv
                 acc[c] = val if acc[c] is None else acc[c] + val
         return acc
@@ -114,13 +120,17 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
             q, lo, s = PR.quantise(chain)
             store.write_tile(v0 + j, q)
             t = PR.table_rows(pr, j, rank, lo, s)
+            # each plane's weight at full level (x 255): a row's entries then share the
+            # fixed-point scale with the bias (FixedRows' one exponent per row)
+            col = dr.arange(C.UInt32, dr.width(t)) % (rank + 1)
+            t = dr.select(col < rank, t * PR.UNORM, t)
             dr.eval(t)
             rows.append(t)
             if progress is not None:
                 progress()
         del pyr, pr
         dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
-    table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
+    table = FixedRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
     out = PrincipalStore(store, table, rank, L, residual, total)
     #: the planes non-zero in some view (what the solve used; the others add zero rows)
     out.planes_used = sorted(used) or [plane_ids[0]]
