@@ -72,7 +72,7 @@ __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "colour_matrix", "system", "decode", "decode_packets", "Chunk", "read_chunk", "gram", "packet_gram",
            "synthesise",
            "solve", "solve_gram", "centre", "plane_means", "packet_means", "Principal",
-           "offset", "rotation", "planes", "packet_planes", "quantise",
+           "offset", "rotation", "planes", "packet_planes", "quantise", "quantise_views",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "chunks_of"]
 
@@ -143,10 +143,11 @@ def system(kind, views, plane_ids, factors=None):
     return C.TensorXf64(val, shape=(V, rows, p))
 
 
-def _checked_planes(t, i, keep, n_planes: int, path):
+def _checked_planes(t, i, keep, n_planes: int, path, check: bool = True):
     """View ``i``'s planes (or packets) ``t`` ``[n_planes, ...]``: non-finite values
-    refused, the rows ``keep`` taken (all of them: ``t`` itself), evaluated (flat)."""
-    if not C.all_finite(t):
+    refused (when ``check``), the rows ``keep`` taken (all of them: ``t`` itself),
+    evaluated (flat)."""
+    if check and not C.all_finite(t):
         raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
                              "(NaN/Inf) values")
     a = t.array
@@ -194,6 +195,20 @@ class Principal:
         """``U[v, row, j]`` (host float; for tests and small checks)."""
         _, rows, m = self.U.shape
         return float(self.U.array[(v * rows + row) * m + j])
+
+    def views(self, v0: int, v1: int) -> "Principal":
+        """The solve of views ``v0 .. v1 - 1`` alone (the same columns, system and
+        energies; the views are solved independently)."""
+        V, rows, m = self.U.shape
+        p = self.A.shape[2]
+
+        def rows_of(a, n):
+            return dr.gather(type(a), a, v0 * n + dr.arange(C.UInt32, (v1 - v0) * n))
+        U = C.TensorXf64(rows_of(self.U.array, rows * m), shape=(v1 - v0, rows, m))
+        A = C.TensorXf64(rows_of(self.A.array, rows * p), shape=(v1 - v0, rows, p))
+        ybar = None if self.ybar is None else rows_of(self.ybar, rows)
+        dr.eval(U, A, ybar)
+        return Principal(U, A, self.captured[v0:v1], self.total[v0:v1], ybar)
 
     def rank(self, tol: float = 1e-9) -> int:
         """The largest number of columns any view fills (energy above ``tol`` x its total)."""
@@ -297,20 +312,32 @@ class Chunk:
         """:func:`packet_gram` of the packets (from the bands the views store)."""
         return packet_gram(self.X, self.wavelet, self.bands, self.held)
 
+    def moments(self):
+        """``(G, means, texels)``: what the centred solve needs of the planes -- their
+        Gram, means over the texels and texel count; from the packets where the chunk
+        has packets (:func:`packet_gram`, :func:`packet_means`), else from its planes."""
+        if self.wavelet is None:
+            return gram(self.X), plane_means(self.X), self.X.shape[2]
+        S, h, w = self.bands
+        return self.gram(), packet_means(*self.packets), S * h * w
+
     def solve(self, G_eval=None) -> Principal:
         """The centred solve of the chunk: from the packets' Gram and means where it has
         packets (``G_eval``: the exact Gram to measure with), else from its planes."""
-        if self.wavelet is None:
-            return solve(self.X, self.A)
-        S, h, w = self.bands
-        return solve_gram(self.gram(), self.A, G_eval=G_eval,
-                          means=packet_means(*self.packets), texels=S * h * w)
+        if self.A.shape[2] != self.X.shape[1] or self.A.shape[0] != self.X.shape[0]:
+            raise ValueError(f"principal planes: system {tuple(self.A.shape)} does not "
+                             f"match planes {tuple(self.X.shape)}")
+        G, means, texels = self.moments()
+        return solve_gram(G, self.A, G_eval=G_eval, means=means, texels=texels)
 
 
-def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk:
+def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
+               system_too: bool = True, check: bool = True) -> Chunk:
     """Views ``views`` read once each (a view's tables, light functions and planes come
-    from one decompressed payload): the system and the planes ``plane_ids``, as packets
-    where the kind stores them so and ``packets`` is true (non-finite values refused)."""
+    from one decompressed payload): the system (``A`` ``None`` unless ``system_too``)
+    and the planes ``plane_ids``, as packets where the kind stores them so and
+    ``packets`` is true (non-finite values refused, unless ``check`` is false: views
+    already read and checked)."""
     n_planes = kind.plane_layout()["n_planes"]
     keep = C.UInt32(list(plane_ids))
     p = len(plane_ids)
@@ -318,7 +345,8 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk
     wavelet = bands = None
     where = {k: j for j, k in enumerate(plane_ids)}
     for n_, i in enumerate(views):
-        factors.append(kind.light_factors(i))
+        if system_too:
+            factors.append(kind.light_factors(i))
         got = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
         if got is not None:
             t, wavelet, ids = got
@@ -329,9 +357,9 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk
         else:
             t = kind.view_planes(i)
             n = kind.width * kind.height
-        arrs.append(_checked_planes(t, i, keep, n_planes, path))
-    A = system(kind, views, plane_ids, factors)
-    if not C.all_finite(A):
+        arrs.append(_checked_planes(t, i, keep, n_planes, path, check))
+    A = system(kind, views, plane_ids, factors) if system_too else None
+    if A is not None and not C.all_finite(A):
         raise BTFError(path, f"views {views[0]}-{views[-1]}: the light functions have "
                              "non-finite (NaN/Inf) values")
     X = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
@@ -535,17 +563,19 @@ def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 
     return synthesise(Pc, wavelet, bands, levels)
 
 
-def quantise(chain):
-    """8-bit planes of one view's mip pyramid ``chain[l]`` ``[k, h_l, w_l]`` (float32).
+def quantise_views(levels):
+    """8-bit planes of the mip pyramids of ``V`` views, ``levels[l]`` ``[V, k, n_l]``
+    (float32, level ``l``'s ``n_l`` texels of each view's ``k`` planes).
 
-    Returns ``(q, lo, s)``: ``q[l]`` the integer levels (as float32, 0 .. 255) of level
-    ``l``, and per plane ``lo`` and ``s`` (host floats) with ``P ~ lo + s q / 255`` on
-    every level (the range covers all levels: a wavelet low-pass may leave level 0's).
+    Returns ``(q, lo, s)``: ``q[l]`` ``[V, k, n_l]`` the integer levels (as float32,
+    0 .. 255) of level ``l``, and per view and plane ``lo`` and ``s`` (``C.Float``
+    ``[V * k]``) with ``P ~ lo + s q / 255`` on every level (the range covers all
+    levels: a wavelet low-pass may leave level 0's).  One kernel per level; nothing
+    is read back.
     """
-    k = chain[0].shape[0]
     lo = hi = None
-    for t in chain:
-        n = t.shape[1] * t.shape[2]
+    for t in levels:
+        n = t.shape[2]
         a = dr.block_reduce(dr.ReduceOp.Min, t.array, n)
         b = dr.block_reduce(dr.ReduceOp.Max, t.array, n)
         lo = a if lo is None else dr.minimum(lo, a)
@@ -554,34 +584,52 @@ def quantise(chain):
     inv = dr.select(s > 0, UNORM / dr.select(s > 0, s, 1.0), 0.0)
     dr.eval(lo, s, inv)
     out = []
-    for t in chain:
-        n = t.shape[1] * t.shape[2]
-        j = dr.arange(C.UInt32, k * n) // n
+    for t in levels:
+        n = t.shape[2]
+        j = dr.arange(C.UInt32, dr.width(t.array)) // n
         q = dr.clip(dr.round((t.array - dr.gather(C.Float, lo, j)) * dr.gather(C.Float, inv, j)),
                     0.0, float(UNORM))
         out.append(C.TensorXf(q, shape=t.shape))
-    return out, [float(x) for x in lo], [float(x) for x in s]
+    return out, lo, s
 
 
-def table_rows(pr: Principal, v: int, k: int, lo, s):
-    """View ``v``'s table ``[L][3 (k + 1)]`` (flat ``C.Float``): per light and RGB channel
-    ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then the bias ``sum_j U lo_j``
-    plus the :func:`offset` (the affine model's mean outside the planes' span)."""
-    _, rows, m = pr.U.shape
+def quantise(chain):
+    """:func:`quantise_views` of one view's mip pyramid ``chain[l]`` ``[k, h_l, w_l]``:
+    ``(q, lo, s)`` with ``q[l]`` shaped like ``chain[l]`` and ``lo``, ``s`` host floats
+    per plane."""
+    k = chain[0].shape[0]
+    q, lo, s = quantise_views([C.TensorXf(t.array, shape=(1, k, t.shape[1] * t.shape[2]))
+                               for t in chain])
+    return ([C.TensorXf(x.array, shape=t.shape) for x, t in zip(q, chain)],
+            [float(x) for x in lo], [float(x) for x in s])
+
+
+def table_rows(pr: Principal, k: int, lo, s):
+    """The tables of every view of ``pr``, ``[V][L][3 (k + 1)]`` (flat ``C.Float``): per
+    view, light and RGB channel ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then
+    the bias ``sum_j U lo_j`` plus the :func:`offset` (the affine model's mean outside
+    the planes' span); ``lo``, ``s`` ``[V * k]`` per view and plane
+    (:func:`quantise_views`)."""
+    V, rows, m = pr.U.shape
     L = rows // 3
     n = 3 * (k + 1)
-    idx = dr.arange(C.UInt32, L * n)
-    l = idx // n
-    rem = idx - l * n
+    idx = dr.arange(C.UInt32, V * L * n)
+    vl = idx // n
+    rem = idx - vl * n
+    v = vl // L
+    l = vl - v * L
     c = rem // (k + 1)
     j = rem - c * (k + 1)
-    base = (v * rows + l * 3 + c) * m
-    sc = C.Float64([x / UNORM for x in s] + [0.0])
-    out = dr.gather(C.Float64, pr.U.array, base + dr.minimum(j, k - 1)) * \
-        dr.gather(C.Float64, sc, j)
-    bias = dr.gather(C.Float64, offset(pr, k), v * rows + l * 3 + c)
+    row = v * rows + l * 3 + c
+    base = row * m
+    jk = dr.minimum(j, k - 1)
+    sc = dr.select(j == k, 0.0, C.Float64(dr.gather(C.Float, s, v * k + jk)) / UNORM)
+    out = dr.gather(C.Float64, pr.U.array, base + jk) * sc
+    bias = dr.gather(C.Float64, offset(pr, k), row)
+    lo64 = C.Float64(lo)
     for jj in range(k):
-        bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * lo[jj]
+        bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * \
+            dr.gather(C.Float64, lo64, v * k + jj)
     return C.Float(dr.select(j == k, bias, out))
 
 

@@ -270,6 +270,49 @@ class PWTKind(Kind):
         self.render_wavelet = self.wavelet
         self.exponents = monomial_exponents(self.max_degree)
 
+    # -- reading ahead ---------------------------------------------------------------
+    #: payloads decompressed ahead of :meth:`payload` (:meth:`read_ahead`)
+    AHEAD = 3
+
+    def read_ahead(self, views) -> None:
+        """Decompress the payloads of ``views`` (the order :meth:`payload` will ask for
+        them, repeats allowed) in a background thread, :data:`AHEAD` views ahead:
+        Python's ``lzma`` releases the GIL, so the decompression overlaps the caller's
+        work.  The blocks are read from the file here (in the caller's thread), only
+        the decompression runs beside it; a bad block raises when its payload is asked
+        for.  ``None`` stops it (and drops what was read ahead)."""
+        old = getattr(self, "_ahead", None)
+        if old is not None:
+            old["pool"].shutdown(wait=True, cancel_futures=True)
+        self._ahead = None
+        if views is None:
+            return
+        from concurrent.futures import ThreadPoolExecutor
+        self._ahead = {"pool": ThreadPoolExecutor(max_workers=1), "order": list(views),
+                       "next": 0, "pending": []}
+        self._submit()
+
+    def _submit(self):
+        """Keep :data:`AHEAD` payloads of the read-ahead order in flight."""
+        a = self._ahead
+        while len(a["pending"]) < self.AHEAD and a["next"] < len(a["order"]):
+            i = a["order"][a["next"]]
+            a["next"] += 1
+            a["pending"].append((i, a["pool"].submit(self.check_block, i, self._blocks(i))))
+
+    def payload(self, i: int) -> bytes:
+        """:meth:`Kind.payload`, from the read-ahead (:meth:`read_ahead`) when it is the
+        next view there."""
+        a = getattr(self, "_ahead", None)
+        if (a is None or not a["pending"] or a["pending"][0][0] != i
+                or (self._last is not None and self._last[0] == i)):
+            return super().payload(i)
+        _, fut = a["pending"].pop(0)
+        blob = fut.result()
+        self._last = (i, blob)
+        self._submit()
+        return blob
+
     def check_block(self, i, blob):
         """The payload of view ``i``'s block; range coded: its decompressed tables then
         the range coder's words (decoded by :meth:`quantised`)."""

@@ -98,6 +98,49 @@ class ByteStore:
                 x = dr.select(j < k, x, 0)
                 self.data[first * n:(first + m) * n] = C.to_numpy(x, "uint8").tobytes()
 
+    def write_tiles(self, tile: int, levels) -> None:
+        """Tiles ``tile .. tile + n - 1`` from ``levels[l]``: ``[n, planes, h_l * w_l]``
+        tensors of integer levels 0 .. 255 (float32,
+        :func:`pwt_mitsuba.principal.quantise_views`); what :meth:`write_tile` writes
+        for each tile, in one kernel (JIT variants) whatever ``n`` (the first tile is
+        opaque, so every run of tiles reuses it)."""
+        if len(levels) != self.levels:
+            raise ValueError(f"byte store: {len(levels)} levels given, {self.levels} expected")
+        n, k = levels[0].shape[0], self.planes
+        if tile < 0 or tile + n > self.n_tiles:
+            raise ValueError(f"byte store: tiles {tile} .. {tile + n - 1} of {self.n_tiles}")
+        for l, t in enumerate(levels):
+            m = self.level_h[l] * self.level_w[l]
+            if tuple(t.shape) != (n, k, m):
+                raise ValueError(f"byte store: tiles {tile} .. {tile + n - 1} level {l} of "
+                                 f"shape {tuple(t.shape)}, expected {(n, k, m)}")
+        if not self.jit:
+            for i in range(n):
+                self.write_tile(tile + i, [
+                    C.TensorXf(dr.gather(C.Float, t.array, i * k * t.shape[2]
+                                         + dr.arange(C.UInt32, k * t.shape[2])),
+                               shape=(k, self.level_h[l], self.level_w[l]))
+                    for l, t in enumerate(levels)])
+            return
+        per = self.tile_texels
+
+        def word(r, w):
+            r, w = C.UInt32(r), C.UInt32(w)
+            t = r // per
+            rem = r - t * per                        # the texel within its tile
+            out = C.UInt32(0)
+            for l, q in enumerate(levels):
+                m = self.level_h[l] * self.level_w[l]
+                at = rem - self.level_offset[l]
+                inside = (rem >= self.level_offset[l]) & (rem < self.level_offset[l] + m)
+                for b in range(4):
+                    j = 4 * w + b
+                    x = dr.gather(C.Float, q.array, (t * k + dr.minimum(j, k - 1)) * m + at,
+                                  inside & (j < k))
+                    out = out | (C.UInt32(dr.clip(x, 0.0, 255.0)) << (8 * b))
+            return mi.UInt32(out)
+        self.data.write(dr.opaque(mi.UInt32, tile * per), n * per, word)
+
     def nbytes(self) -> int:
         """Render-time bytes (with the packet padding)."""
         return self.data.nbytes() if self.jit else len(self.data)

@@ -31,11 +31,13 @@ def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
                   n_views: int) -> int:
     """Peak bytes of a load beside the store: one chunk of decoded planes (float32) and
     its weighted copy (:func:`~pwt_mitsuba.principal.packet_gram`), its principal planes
-    and pyramid, the systems and one view's decode temporaries."""
+    and pyramid, one view's decode temporaries, and the systems, Grams and solve of
+    every view (:func:`build` solves them at once) with a chunk's copy of them."""
     hw = height * width
     view = n_planes * hw * 4
     chunk = min(n_views, max(1, PR.CHUNK_BYTES // max(1, view)))
-    system = chunk * 3 * n_lights * (n_planes + 2 * PR.BLOCK) * 8
+    system = (n_views + chunk) * (3 * n_lights * (n_planes + 2 * PR.BLOCK)
+                                  + 2 * n_planes * n_planes) * 8
     return 2 * chunk * view + 3 * view + chunk * PR.BLOCK * hw * 4 * 2 + system
 
 
@@ -76,19 +78,56 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
           path=None) -> PrincipalStore:
     """The store of file ``f`` (a :class:`~pwt_mitsuba.pwtfile.PWTBTF` of a linear kind):
     the planes ``plane_ids``, ``rank`` principal planes, ``levels`` mip levels of the
-    ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view."""
+    ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view.
+
+    Two passes over chunks of views: the first reads each view's system, Gram and means
+    (views checked), then every view is solved at once (the solve's kernels are as many
+    for 151 views as for 3); the second decodes the planes again (one chunk's planes are
+    kept when there is only one) and writes each chunk's 8-bit planes and tables with a
+    kernel per mip level, whatever the chunk's size."""
     kind = f.kind
+    V, h, w = f.n_views, f.height, f.width
+    chunks = PR.chunks_of(V, len(plane_ids) * h * w * 4)
+    ahead = getattr(kind, "read_ahead", None)
+    if ahead is not None:                # the views' payloads, both passes
+        ahead(list(range(V)) * (2 if len(chunks) > 1 else 1))
+    try:
+        return _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks)
+    finally:
+        if ahead is not None:
+            ahead(None)
+
+
+def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
+    """:func:`build` over the chunks of views ``chunks``."""
     V, L, h, w = f.n_views, f.n_lights, f.height, f.width
     p = len(plane_ids)
     store = ByteStore(V, rank, h, w, levels)
+    used = set(kind.always_stored)
+    systems, grams, means, kept = [], [], [], None
+    texels = 0
+    for v0, v1 in chunks:
+        chunk = PR.read_chunk(kind, list(range(v0, v1)), plane_ids, path)
+        used.update(plane_ids[k] for k in chunk.nonzero_planes())
+        G, m, texels = chunk.moments()
+        dr.eval(m)
+        systems.append(chunk.A.array)
+        grams.append(G.array)
+        means.append(m)
+        if len(chunks) == 1:
+            kept = chunk
+        del chunk
+    pr_all = PR.solve_gram(_joined(grams, (V, p, p)), _joined(systems, (V, 3 * L, p)),
+                           means=dr.concat(means) if len(means) > 1 else means[0],
+                           texels=texels)
+    del systems, grams, means
     rows = []
     residual = total = 0.0
-    used = set(kind.always_stored)
-    for v0, v1 in PR.chunks_of(V, p * h * w * 4):
-        views = list(range(v0, v1))
-        chunk = PR.read_chunk(kind, views, plane_ids, path)
-        used.update(plane_ids[k] for k in chunk.nonzero_planes())
-        pr = chunk.solve()
+    for v0, v1 in chunks:
+        chunk = kept if kept is not None else PR.read_chunk(
+            kind, list(range(v0, v1)), plane_ids, path, system_too=False, check=False)
+        kept = None
+        pr = pr_all.views(v0, v1) if len(chunks) > 1 else pr_all
         if chunk.wavelet is not None:
             # the planes as the file stores them: solved from the packets' Gram, k planes
             # synthesised instead of p, their mip levels on the way when the pyramid is
@@ -102,26 +141,33 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
         del chunk
         residual += pr.residual(rank)
         total += sum(pr.total)
-        for j in range(v1 - v0):
-            chain = []
-            for lev, P in enumerate(pyr):
-                hl, wl = max(h >> lev, 1), max(w >> lev, 1)
-                n = rank * hl * wl
-                chain.append(C.TensorXf(dr.gather(C.Float, P.array, j * n + dr.arange(C.UInt32, n)),
-                                        shape=(rank, hl, wl)))
-            if len(chain) < levels:
-                chain += mip_chain(chain[-1], levels - len(chain) + 1, wavelet)[1:]
-            q, lo, s = PR.quantise(chain)
-            store.write_tile(v0 + j, q)
-            t = PR.table_rows(pr, j, rank, lo, s)
-            dr.eval(t)
-            rows.append(t)
-            if progress is not None:
+        n = v1 - v0
+        if len(pyr) < levels:
+            last = pyr[-1]
+            lev = len(pyr) - 1
+            hl, wl = max(h >> lev, 1), max(w >> lev, 1)
+            more = mip_chain(C.TensorXf(last.array, shape=(n * rank, hl, wl)),
+                             levels - len(pyr) + 1, wavelet)[1:]
+            pyr += [C.TensorXf(t.array, shape=(n, rank, t.shape[1] * t.shape[2])) for t in more]
+        q, lo, s = PR.quantise_views(pyr)
+        del pyr
+        store.write_tiles(v0, q)
+        del q
+        t = PR.table_rows(pr, rank, lo, s)
+        dr.eval(t)
+        rows.append(t)
+        if progress is not None:
+            for _ in range(n):
                 progress()
-        del pyr, pr
+        del pr
         dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
     table = HalfRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
     out = PrincipalStore(store, table, rank, L, residual, total)
     #: the planes non-zero in some view (what the solve used; the others add zero rows)
     out.planes_used = sorted(used) or [plane_ids[0]]
     return out
+
+
+def _joined(arrays, shape):
+    """The chunks' flat ``C.Float64`` arrays as one tensor of ``shape``."""
+    return C.TensorXf64(dr.concat(arrays) if len(arrays) > 1 else arrays[0], shape=shape)
