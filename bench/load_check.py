@@ -25,6 +25,9 @@ def main():
     ap.add_argument("out")
     ap.add_argument("--against")
     ap.add_argument("--variant", default="llvm_ad_rgb")
+    ap.add_argument("--btf", help="ground truth: also the RMSE of the store's lookups "
+                                  "against its btf BSDF (bench/render_store.py's lookups)")
+    ap.add_argument("--lookups", type=int, default=1 << 18)
     a = ap.parse_args()
     import numpy as np
     import mitsuba as mi
@@ -47,6 +50,19 @@ def main():
     out = {"table": got["table"], "bytes": np.concatenate(words).view(np.uint8)}
     np.savez(a.out, **out)
     print(f"wrote {a.out}: {out['bytes'].size} bytes, {out['table'].size} table values")
+    if a.btf:
+        sys.path.insert(0, HERE)
+        from render_store import evaluate, lookups, rmse_psnr
+        from pwt_mitsuba.formats import open_btf
+        with open_btf(a.btf) as f:
+            pts = lookups(f, a.lookups)
+            gt = evaluate(mi, mi.load_dict({"type": "btf", "filename": a.btf,
+                                            "filter_type": "bilinear"}), f, pts)
+            vals = evaluate(mi, mi.load_dict({"type": "pwt", "filename": a.file,
+                                              "filter_type": "bilinear"}), f, pts)
+        rmse, psnr = rmse_psnr(vals, gt, max(gt))
+        print(f"RMSE against the ground truth at {len(pts)} lookups: {rmse!r} "
+              f"(PSNR {psnr:.4f} dB)")
     if a.against:
         ref = np.load(a.against)
         db = ref["bytes"].astype(np.int32) - out["bytes"].astype(np.int32)

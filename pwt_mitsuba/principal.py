@@ -88,8 +88,10 @@ ITERATIONS = 24
 UNORM = 255
 #: the header's ``render`` field version this module writes and reads
 RENDER_VERSION = 1
-#: products summed by one kernel of :func:`packet_gram`
-GRAM_LANES = 1 << 20
+#: band values one matmul of :func:`packet_gram` reads
+GRAM_LANES = 1 << 22
+#: the counts a (view, subband)'s held planes are padded to (:func:`packet_gram`)
+PAD_ROWS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
 #: views solved at once hold at most this many bytes of float32 planes
 CHUNK_BYTES = 128 << 20
 
@@ -426,33 +428,60 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
         for b in held:
             flags[b] = True
         held = flags
-    src_i, src_j, wgt, dst, dst_t = [], [], [], [], []
-    for v in range(V):
-        for sb in range(S):
-            ids = [i for i in range(p) if held[(v * p + i) * S + sb]]
-            for a_, i in enumerate(ids):
-                for j in ids[a_:]:
-                    src_i.append(((v * p + i) * S + sb) * hb)
-                    src_j.append(((v * p + j) * S + sb) * hb)
-                    wgt.append(weights[sb])
-                    dst.append(((v * p + i) * p + j) * S + sb)
-                    dst_t.append(((v * p + j) * p + i) * S + sb)
+    # per (view, subband), the Gram of its held planes' bands: one batched matmul per
+    # group of (view, subband)s whose held planes pad to the same count
     E = dr.zeros(C.Float64, V * p * p * S)
-    per = max(1, GRAM_LANES // hb)                  # pairs summed per kernel
-    for q0 in range(0, len(src_i), per):
-        q1 = min(len(src_i), q0 + per)
-        lane = dr.arange(C.UInt32, (q1 - q0) * hb)
-        pair = lane // hb
-        t = lane - pair * hb
-        a = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_i[q0:q1]), pair) + t)
-        b = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_j[q0:q1]), pair) + t)
-        e = C.Float64(C.block_sum(a * b, hb)) * C.Float64(wgt[q0:q1])
-        dr.scatter(E, e, C.UInt32(dst[q0:q1]))
-        dr.scatter(E, e, C.UInt32(dst_t[q0:q1]))
-        dr.eval(E)
+    for P, groups in _held_groups(held, V, p, S).items():
+        per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
+        for g0 in range(0, len(groups), per):
+            part = groups[g0:g0 + per]
+            B = _packed_bands(Xc.array, part, P, p, S, hb)   # [n, P, hb]
+            Gb = dr.matmul(B, B, Bt=True)                     # [n, P, P] float32
+            src, wgt, dst, dst_t = [], [], [], []
+            for g, (v, sb, ids) in enumerate(part):
+                for a_, i in enumerate(ids):
+                    for b_ in range(a_, len(ids)):
+                        j = ids[b_]
+                        src.append((g * P + a_) * P + b_)
+                        wgt.append(weights[sb])
+                        dst.append(((v * p + i) * p + j) * S + sb)
+                        dst_t.append(((v * p + j) * p + i) * S + sb)
+            e = C.Float64(dr.gather(C.Float, Gb.array, C.UInt32(src))) * C.Float64(wgt)
+            dr.scatter(E, e, C.UInt32(dst))
+            dr.scatter(E, e, C.UInt32(dst_t))
+            dr.eval(E)
     G = C.TensorXf64(C.block_sum(E, S), shape=(V, p, p))
     dr.eval(G)
     return G
+
+
+def _held_groups(held, V: int, p: int, S: int) -> dict:
+    """The (view, subband)s with a held band (``held[(v * p + plane) * S + subband]``),
+    as ``{P: [(v, subband, planes held)]}``, ``P`` the count their held planes pad to
+    (:data:`PAD_ROWS`, else ``p``)."""
+    out = {}
+    for v in range(V):
+        for sb in range(S):
+            ids = [i for i in range(p) if held[(v * p + i) * S + sb]]
+            if ids:
+                P = next((r for r in PAD_ROWS if r >= len(ids)), p)
+                out.setdefault(min(P, p), []).append((v, sb, ids))
+    return out
+
+
+def _packed_bands(x, groups, P: int, p: int, S: int, hb: int):
+    """``[n, P, hb]``: per group ``(v, subband, planes)`` of :func:`_held_groups`, the
+    bands of its planes in that subband from the packets ``x`` (flat ``[V, p, S, hb]``),
+    then zero rows."""
+    rows, ok = [], []
+    for v, sb, ids in groups:
+        rows += [((v * p + i) * S + sb) * hb for i in ids] + [0] * (P - len(ids))
+        ok += [1] * len(ids) + [0] * (P - len(ids))
+    lane = dr.arange(C.UInt32, len(rows) * hb)
+    r = lane // hb
+    B = dr.gather(C.Float, x, dr.gather(C.UInt32, C.UInt32(rows), r) + (lane - r * hb),
+                  dr.gather(C.UInt32, C.UInt32(ok), r) > 0)
+    return C.TensorXf(B, shape=(len(groups), P, hb))
 
 
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
@@ -554,13 +583,53 @@ def planes(pr: Principal, X, k: int):
     return P
 
 
-def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 1):
+def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 1,
+                  held=None):
     """:func:`planes` from the packets ``Xc`` ``[V, p, S*h*w]`` (:func:`decode_packets`):
     the synthesis is linear, so ``R X = synthesis(R Xc)`` -- ``k`` planes synthesised
-    instead of ``p``; with ``levels`` > 1 their mip levels too (:func:`synthesise`)."""
-    Pc = dr.matmul(rotation(pr, k), Xc)                            # [V, k, S*h*w]
+    instead of ``p``; with ``levels`` > 1 their mip levels too (:func:`synthesise`).
+    ``held`` (the bands ``(v * p + plane) * S + subband`` that may be non-zero,
+    :attr:`Chunk.held`): ``R Xc`` sums only those, per (view, subband) one product of
+    its held planes' bands (:func:`packet_gram`'s groups)."""
+    R = rotation(pr, k)                                            # [V, k, p]
+    if held is None:
+        Pc = dr.matmul(R, Xc)                                      # [V, k, S*h*w]
+    else:
+        Pc = _held_rotation(R, Xc, bands, held)
     dr.eval(Pc)
     return synthesise(Pc, wavelet, bands, levels)
+
+
+def _held_rotation(R, Xc, bands, held):
+    """``R Xc`` ``[V, k, S*h*w]`` from the held bands alone (``held`` as in
+    :func:`packet_planes`; the other bands are zero)."""
+    S, h, w = bands
+    V, p, n = Xc.shape
+    k = R.shape[1]
+    hb = h * w
+    flags = [False] * (V * p * S)
+    for b in held:
+        flags[b] = True
+    Pc = dr.zeros(C.Float, V * k * n)
+    for P, groups in _held_groups(flags, V, p, S).items():
+        per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
+        for g0 in range(0, len(groups), per):
+            part = groups[g0:g0 + per]
+            B = _packed_bands(Xc.array, part, P, p, S, hb)   # [m, P, hb]
+            cols, ok, dst = [], [], []
+            for v, sb, ids in part:
+                for j in range(k):
+                    cols += [(v * k + j) * p + i for i in ids] + [0] * (P - len(ids))
+                    ok += [1] * len(ids) + [0] * (P - len(ids))
+                    dst.append(((v * k + j) * S + sb) * hb)
+            Rb = C.TensorXf(dr.gather(C.Float, R.array, C.UInt32(cols), C.UInt32(ok) > 0),
+                            shape=(len(part), k, P))
+            Pb = dr.matmul(Rb, B)                              # [m, k, hb]
+            lane = dr.arange(C.UInt32, len(dst) * hb)
+            r = lane // hb
+            dr.scatter(Pc, Pb.array, dr.gather(C.UInt32, C.UInt32(dst), r) + (lane - r * hb))
+            dr.eval(Pc)
+    return C.TensorXf(Pc, shape=(V, k, n))
 
 
 def quantise_views(levels):

@@ -134,7 +134,7 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
             # the file's wavelet's (principal.packet_planes)
             same = chunk.wavelet == wavelet
             pyr = PR.packet_planes(pr, chunk.X, rank, chunk.wavelet, chunk.bands,
-                                   levels if same else 1)
+                                   levels if same else 1, held=chunk.held)
             pyr = pyr if isinstance(pyr, list) else [pyr]
         else:
             pyr = [PR.planes(pr, chunk.X, rank)]                   # [n, k, hw]
