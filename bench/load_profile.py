@@ -57,7 +57,9 @@ def main():
     stages += [(PS, n) for n in ("mip_chain",) if hasattr(PS, n)]
     for mod, n in stages:
         setattr(mod, n, timed(n, getattr(mod, n)))
-    for cls, n in ((PR.Chunk, "solve"), (PR.Chunk, "moments"), (PR.Chunk, "nonzero_planes"),
+    from pwt_mitsuba.kinds.pwt import PWTKind
+    for cls, n in ((PWTKind, "payload"), (PWTKind, "packets"), (PWTKind, "light_factors"),
+                   (PR.Chunk, "solve"), (PR.Chunk, "moments"), (PR.Chunk, "nonzero_planes"),
                    (BS.ByteStore, "write_tile"), (BS.ByteStore, "write_tiles")):
         if hasattr(cls, n):
             setattr(cls, n, timed(n, getattr(cls, n)))
@@ -95,6 +97,8 @@ def main():
     for n, t in sorted(times.items(), key=lambda x: -x[1]):
         print(f"{n:18s} {t:8.2f} s  {100 * t / total:5.1f} %")
     print(f"{'total':18s} {total:8.2f} s")
+    with open("/proc/self/status") as f:
+        print([line.strip() for line in f if line.startswith("VmHWM")][0])
     if prof is not None:
         import pstats
         pstats.Stats(prof).sort_stats("cumulative").print_stats(40)

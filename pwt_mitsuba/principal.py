@@ -431,24 +431,27 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
     # per (view, subband), the Gram of its held planes' bands: one batched matmul per
     # group of (view, subband)s whose held planes pad to the same count
     E = dr.zeros(C.Float64, V * p * p * S)
+    wt = C.Float64(list(weights))
     for P, groups in _held_groups(held, V, p, S).items():
         per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
         for g0 in range(0, len(groups), per):
-            part = groups[g0:g0 + per]
-            B = _packed_bands(Xc.array, part, P, p, S, hb)   # [n, P, hb]
+            tab = _group_tables(groups[g0:g0 + per], P)
+            B = _packed_bands(Xc.array, tab, P, p, S, hb)    # [n, P, hb]
             Gb = dr.matmul(B, B, Bt=True)                     # [n, P, P] float32
-            src, wgt, dst, dst_t = [], [], [], []
-            for g, (v, sb, ids) in enumerate(part):
-                for a_, i in enumerate(ids):
-                    for b_ in range(a_, len(ids)):
-                        j = ids[b_]
-                        src.append((g * P + a_) * P + b_)
-                        wgt.append(weights[sb])
-                        dst.append(((v * p + i) * p + j) * S + sb)
-                        dst_t.append(((v * p + j) * p + i) * S + sb)
-            e = C.Float64(dr.gather(C.Float, Gb.array, C.UInt32(src))) * C.Float64(wgt)
-            dr.scatter(E, e, C.UInt32(dst))
-            dr.scatter(E, e, C.UInt32(dst_t))
+            # entry (a, b), a <= b, of group g: planes i, j of its subband
+            view, sub, cnt, plane = tab
+            lane = dr.arange(C.UInt32, dr.width(Gb.array))
+            g = lane // (P * P)
+            rem = lane - g * (P * P)
+            a = rem // P
+            b = rem - a * P
+            ok = (a <= b) & (b < dr.gather(C.UInt32, cnt, g))
+            v, sb = dr.gather(C.UInt32, view, g), dr.gather(C.UInt32, sub, g)
+            i = dr.gather(C.UInt32, plane, g * P + a, ok)
+            j = dr.gather(C.UInt32, plane, g * P + b, ok)
+            e = C.Float64(Gb.array) * dr.gather(C.Float64, wt, sb)
+            dr.scatter(E, e, ((v * p + i) * p + j) * S + sb, ok)
+            dr.scatter(E, e, ((v * p + j) * p + i) * S + sb, ok)
             dr.eval(E)
     G = C.TensorXf64(C.block_sum(E, S), shape=(V, p, p))
     dr.eval(G)
@@ -469,19 +472,32 @@ def _held_groups(held, V: int, p: int, S: int) -> dict:
     return out
 
 
-def _packed_bands(x, groups, P: int, p: int, S: int, hb: int):
-    """``[n, P, hb]``: per group ``(v, subband, planes)`` of :func:`_held_groups`, the
-    bands of its planes in that subband from the packets ``x`` (flat ``[V, p, S, hb]``),
-    then zero rows."""
-    rows, ok = [], []
+def _group_tables(groups, P: int):
+    """Device tables of groups ``(v, subband, planes)`` (:func:`_held_groups`) of ``P``
+    rows: ``(view, subband, count)`` per group and the ``P`` planes of each (0 past
+    its count)."""
+    view, sub, cnt, plane = [], [], [], []
     for v, sb, ids in groups:
-        rows += [((v * p + i) * S + sb) * hb for i in ids] + [0] * (P - len(ids))
-        ok += [1] * len(ids) + [0] * (P - len(ids))
-    lane = dr.arange(C.UInt32, len(rows) * hb)
+        view.append(v)
+        sub.append(sb)
+        cnt.append(len(ids))
+        plane += ids + [0] * (P - len(ids))
+    return C.UInt32(view), C.UInt32(sub), C.UInt32(cnt), C.UInt32(plane)
+
+
+def _packed_bands(x, tables, P: int, p: int, S: int, hb: int):
+    """``[n, P, hb]``: per group of ``tables`` (:func:`_group_tables`), the bands of its
+    planes in its subband from the packets ``x`` (flat ``[V, p, S, hb]``), then zero
+    rows."""
+    view, sub, cnt, plane = tables
+    lane = dr.arange(C.UInt32, dr.width(view) * P * hb)
     r = lane // hb
-    B = dr.gather(C.Float, x, dr.gather(C.UInt32, C.UInt32(rows), r) + (lane - r * hb),
-                  dr.gather(C.UInt32, C.UInt32(ok), r) > 0)
-    return C.TensorXf(B, shape=(len(groups), P, hb))
+    g = r // P
+    ok = r - g * P < dr.gather(C.UInt32, cnt, g)
+    band = (dr.gather(C.UInt32, view, g) * p + dr.gather(C.UInt32, plane, r)) * S + \
+        dr.gather(C.UInt32, sub, g)
+    B = dr.gather(C.Float, x, band * hb + (lane - r * hb), ok)
+    return C.TensorXf(B, shape=(dr.width(view), P, hb))
 
 
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
@@ -614,20 +630,26 @@ def _held_rotation(R, Xc, bands, held):
     for P, groups in _held_groups(flags, V, p, S).items():
         per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
         for g0 in range(0, len(groups), per):
-            part = groups[g0:g0 + per]
-            B = _packed_bands(Xc.array, part, P, p, S, hb)   # [m, P, hb]
-            cols, ok, dst = [], [], []
-            for v, sb, ids in part:
-                for j in range(k):
-                    cols += [(v * k + j) * p + i for i in ids] + [0] * (P - len(ids))
-                    ok += [1] * len(ids) + [0] * (P - len(ids))
-                    dst.append(((v * k + j) * S + sb) * hb)
-            Rb = C.TensorXf(dr.gather(C.Float, R.array, C.UInt32(cols), C.UInt32(ok) > 0),
-                            shape=(len(part), k, P))
+            tab = _group_tables(groups[g0:g0 + per], P)
+            B = _packed_bands(Xc.array, tab, P, p, S, hb)    # [m, P, hb]
+            view, sub, cnt, plane = tab
+            m = dr.width(view)
+            # R's columns of each group's planes, zero past its count
+            lane = dr.arange(C.UInt32, m * k * P)
+            g = lane // (k * P)
+            rem = lane - g * (k * P)
+            j = rem // P
+            a = rem - j * P
+            ok = a < dr.gather(C.UInt32, cnt, g)
+            col = (dr.gather(C.UInt32, view, g) * k + j) * p + dr.gather(C.UInt32, plane, g * P + a)
+            Rb = C.TensorXf(dr.gather(C.Float, R.array, col, ok), shape=(m, k, P))
             Pb = dr.matmul(Rb, B)                              # [m, k, hb]
-            lane = dr.arange(C.UInt32, len(dst) * hb)
-            r = lane // hb
-            dr.scatter(Pc, Pb.array, dr.gather(C.UInt32, C.UInt32(dst), r) + (lane - r * hb))
+            lane = dr.arange(C.UInt32, m * k * hb)
+            gk = lane // hb
+            g = gk // k
+            j = gk - g * k
+            row = (dr.gather(C.UInt32, view, g) * k + j) * S + dr.gather(C.UInt32, sub, g)
+            dr.scatter(Pc, Pb.array, row * hb + (lane - gk * hb))
             dr.eval(Pc)
     return C.TensorXf(Pc, shape=(V, k, n))
 

@@ -117,6 +117,7 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
         if len(chunks) == 1:
             kept = chunk
         del chunk
+        dr.flush_malloc_cache()        # the chunk's planes, before the next one's
     pr_all = PR.solve_gram(_joined(grams, (V, p, p)), _joined(systems, (V, 3 * L, p)),
                            means=dr.concat(means) if len(means) > 1 else means[0],
                            texels=texels)
