@@ -252,14 +252,22 @@ def packet_means(Xc, wavelet: str, bands):
     """:func:`plane_means` of the planes packets ``Xc`` synthesise: the low-pass band's
     mean over the wavelet's DC gain to the depth
     (:func:`~pwt_mitsuba.wavelets.lowpass_gain`)."""
+    V, p, _ = Xc.shape
+    return _low_means(Xc.array, None, V, p, wavelet, bands)
+
+
+def _low_means(x, row, V: int, p: int, wavelet: str, bands):
+    """:func:`packet_means` of ``V`` views of ``p`` planes whose band ``b`` is the run
+    ``row[b]`` of ``x`` (``row`` ``None``: run ``b``, dense packets)."""
     from .wavelets import lowpass_gain
     S, h, w = bands
-    V, p, n = Xc.shape
     depth = packet_depth(S)
     hb = h * w
     idx = dr.arange(C.UInt32, V * p * hb)
     r = idx // hb
-    low = dr.gather(C.Float, Xc.array, r * n + (idx - r * hb))
+    band = r * S                                       # subband 0 of each plane
+    run = band if row is None else dr.gather(C.UInt32, row, band)
+    low = dr.gather(C.Float, x, run * hb + (idx - r * hb))
     return C.block_sum(C.Float64(low), hb) * (1.0 / (lowpass_gain(wavelet) ** depth * hb))
 
 
@@ -290,10 +298,29 @@ def decode_packets(kind, views, plane_ids, path=None):
 class Chunk:
     """What :func:`read_chunk` read of a run of views: the system ``A`` and the planes
     ``X`` ``[V, p, n]`` -- images (``wavelet`` ``None``, ``n = H*W``) or wavelet
-    packets (``n = S*h*w``, ``bands = (S, h, w)``)."""
+    packets (``n = S*h*w``, ``bands = (S, h, w)``).  Packets read from their stored
+    bands alone (``stored``: ``(values, row)``, the bands ``held`` one ``h*w`` run
+    each in that order then a zero run, and ``row[band]`` a band's run, the zero run
+    for bands not held) are made dense only when ``X`` is asked for."""
 
-    def __init__(self, A, X, wavelet, bands, held=None):
-        self.A, self.X, self.wavelet, self.bands, self.held = A, X, wavelet, bands, held
+    def __init__(self, A, X, wavelet, bands, held=None, stored=None, shape=None):
+        self.A, self._X, self.wavelet, self.bands, self.held = A, X, wavelet, bands, held
+        self.stored = stored
+        self.shape = tuple(X.shape) if X is not None else tuple(shape)
+
+    @property
+    def X(self):
+        if self._X is None:
+            values, _ = self.stored
+            V, p, n = self.shape
+            hb = self.bands[1] * self.bands[2]
+            flat = dr.zeros(C.Float, V * p * n)
+            lane = dr.arange(C.UInt32, len(self.held) * hb)
+            r = lane // hb
+            dr.scatter(flat, dr.gather(C.Float, values, lane),
+                       dr.gather(C.UInt32, C.UInt32(self.held), r) * hb + (lane - r * hb))
+            self._X = C.TensorXf(flat, shape=self.shape)
+        return self._X
 
     @property
     def packets(self):
@@ -302,7 +329,7 @@ class Chunk:
     def nonzero_planes(self) -> list:
         """Indices (into the chunk's planes) of the planes non-zero in some view: from the
         stored bands for packets, from the values for images."""
-        V, p, n = self.X.shape
+        V, p, n = self.shape
         if self.held is not None:
             S = self.bands[0]
             return sorted({(b // S) % p for b in self.held})
@@ -310,9 +337,17 @@ class Chunk:
         flags = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
         return sorted({j % p for j, f in enumerate(flags) if f})
 
+    def _source(self):
+        """``(values, row)`` the bands are read from: the stored runs, or the dense
+        packets (``row`` ``None``: a band's run is its index)."""
+        return self.stored if self.stored is not None else (self.X.array, None)
+
     def gram(self):
         """:func:`packet_gram` of the packets (from the bands the views store)."""
-        return packet_gram(self.X, self.wavelet, self.bands, self.held)
+        V, p, _ = self.shape
+        return _held_gram(*self._source(), V, p, self.bands, _flags(self.held, V * p *
+                                                                    self.bands[0]),
+                          self.wavelet)
 
     def moments(self):
         """``(G, means, texels)``: what the centred solve needs of the planes -- their
@@ -321,16 +356,46 @@ class Chunk:
         if self.wavelet is None:
             return gram(self.X), plane_means(self.X), self.X.shape[2]
         S, h, w = self.bands
-        return self.gram(), packet_means(*self.packets), S * h * w
+        V, p, _ = self.shape
+        return self.gram(), _low_means(*self._source(), V, p, self.wavelet, self.bands), \
+            S * h * w
 
     def solve(self, G_eval=None) -> Principal:
         """The centred solve of the chunk: from the packets' Gram and means where it has
         packets (``G_eval``: the exact Gram to measure with), else from its planes."""
-        if self.A.shape[2] != self.X.shape[1] or self.A.shape[0] != self.X.shape[0]:
+        if self.A.shape[2] != self.shape[1] or self.A.shape[0] != self.shape[0]:
             raise ValueError(f"principal planes: system {tuple(self.A.shape)} does not "
-                             f"match planes {tuple(self.X.shape)}")
+                             f"match planes {self.shape}")
         G, means, texels = self.moments()
         return solve_gram(G, self.A, G_eval=G_eval, means=means, texels=texels)
+
+    def principal_planes(self, pr: Principal, k: int, levels: int = 1) -> list:
+        """The chunk's rank-``k`` principal planes ``[V, k, H*W]`` and, for packets and
+        ``levels`` > 1, their mip levels on the way (:func:`packet_planes`,
+        :func:`planes`): a list of levels."""
+        if self.wavelet is None:
+            return [planes(pr, self.X, k)]
+        V, p, _ = self.shape
+        Pc = _held_rotation(rotation(pr, k), *self._source(), V, p, self.bands,
+                            _flags(self.held, V * p * self.bands[0]))
+        out = synthesise(Pc, self.wavelet, self.bands, levels)
+        return out if isinstance(out, list) else [out]
+
+
+def _stored_runs(val, i, ids, S: int, hb: int, where, path, check: bool):
+    """View ``i``'s stored bands ``val`` (``ids``: their ``plane * S + subband``) of the
+    planes in ``where`` (plane -> index among the chunk's planes): ``(runs, kept ids)``,
+    non-finite values refused when ``check``."""
+    if check and not C.all_finite(C.TensorXf(val, shape=(dr.width(val),))):
+        raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
+                             "(NaN/Inf) values")
+    kept = [r for r, b in enumerate(ids) if b // S in where]
+    if len(kept) < len(ids):
+        lane = dr.arange(C.UInt32, len(kept) * hb)
+        r = lane // hb
+        val = dr.gather(C.Float, val, dr.gather(C.UInt32, C.UInt32(kept), r) * hb
+                        + (lane - r * hb))
+    return val, [ids[r] for r in kept]
 
 
 def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
@@ -338,20 +403,31 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
     """Views ``views`` read once each (a view's tables, light functions and planes come
     from one decompressed payload): the system (``A`` ``None`` unless ``system_too``)
     and the planes ``plane_ids``, as packets where the kind stores them so and
-    ``packets`` is true (non-finite values refused, unless ``check`` is false: views
-    already read and checked)."""
+    ``packets`` is true -- from the bands the views store where the kind gives them
+    (:meth:`~pwt_mitsuba.kinds.pwt.PWTKind.view_bands`; non-finite values refused,
+    unless ``check`` is false: views already read and checked)."""
     n_planes = kind.plane_layout()["n_planes"]
     keep = C.UInt32(list(plane_ids))
     p = len(plane_ids)
     factors, arrs, held = [], [], []
     wavelet = bands = None
     where = {k: j for j, k in enumerate(plane_ids)}
+    by_bands = packets and hasattr(kind, "view_bands")
     for n_, i in enumerate(views):
         if system_too:
             factors.append(kind.light_factors(i))
-        got = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
-        if got is not None:
-            t, wavelet, ids = got
+        if by_bands:
+            val, wavelet, ids, bands = kind.view_bands(i)
+            S = bands[0]
+            if val is not None:
+                val, ids = _stored_runs(val, i, ids, S, bands[1] * bands[2], where, path,
+                                        check)
+                held.extend((n_ * p + where[b // S]) * S + b % S for b in ids)
+                arrs.append(val)
+            continue
+        pk = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
+        if pk is not None:
+            t, wavelet, ids = pk
             bands = tuple(t.shape[1:4])
             n = bands[0] * bands[1] * bands[2]
             S = bands[0]
@@ -364,6 +440,16 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
     if A is not None and not C.all_finite(A):
         raise BTFError(path, f"views {views[0]}-{views[-1]}: the light functions have "
                              "non-finite (NaN/Inf) values")
+    if by_bands:
+        S, hb = bands[0], bands[1] * bands[2]
+        arrs.append(dr.zeros(C.Float, hb))                 # the run of the bands not held
+        values = dr.concat(arrs) if len(arrs) > 1 else arrs[0]
+        row = [len(held)] * (len(views) * p * S)
+        for r, b in enumerate(held):
+            row[b] = r
+        dr.eval(values)
+        return Chunk(A, None, wavelet, bands, held, (values, C.UInt32(row)),
+                     (len(views), p, S * hb))
     X = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
     return Chunk(A, X, wavelet, bands, held if wavelet is not None else None)
 
@@ -412,31 +498,45 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
     a few % of :func:`gram` for CDF 9/7, and all a subspace needs -- an error in ``G``
     moves the captured energy only to second order (measured: the rank-8 truncation
     energy 0.05-1.4 % above the exact Gram's, issue 27)."""
-    from . import wavelets
     S, h, w = bands
     V, p, n = Xc.shape
+    hb = h * w
+    if held is None:          # the bands holding a non-zero value
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(Xc.array), hb)   # [V * p * S]
+        flags = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
+    else:                     # the bands ``(v * p + plane) * S + subband`` the views store
+        flags = _flags(held, V * p * S)
+    return _held_gram(Xc.array, None, V, p, bands, flags, wavelet)
+
+
+def _flags(held, n: int) -> list:
+    """``n`` flags, true at the indices ``held``."""
+    out = [False] * n
+    for b in held:
+        out[b] = True
+    return out
+
+
+def _held_gram(x, row, V: int, p: int, bands, held, wavelet: str):
+    """:func:`packet_gram` of ``V`` views of ``p`` planes whose band ``b`` is the run
+    ``row[b]`` of ``x`` (``row`` ``None``: run ``b``), ``held[b]`` true for the bands
+    that may be non-zero."""
+    from . import wavelets
+    S, h, w = bands
     hb = h * w
     depth = packet_depth(S)
     weights = wavelets.synthesis_weights(wavelet, depth)
     # a pwt view stores a few % of its (plane, subband) bands: sum only pairs of planes
-    # that both hold a subband (zero bands add exactly nothing)
-    if held is None:          # the bands holding a non-zero value
-        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(Xc.array), hb)   # [V * p * S]
-        held = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
-    else:                     # the bands ``(v * p + plane) * S + subband`` the views store
-        flags = [False] * (V * p * S)
-        for b in held:
-            flags[b] = True
-        held = flags
-    # per (view, subband), the Gram of its held planes' bands: one batched matmul per
-    # group of (view, subband)s whose held planes pad to the same count
+    # that both hold a subband (zero bands add exactly nothing); per (view, subband),
+    # the Gram of its held planes' bands: one batched matmul per group of (view,
+    # subband)s whose held planes pad to the same count
     E = dr.zeros(C.Float64, V * p * p * S)
     wt = C.Float64(list(weights))
     for P, groups in _held_groups(held, V, p, S).items():
         per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
         for g0 in range(0, len(groups), per):
             tab = _group_tables(groups[g0:g0 + per], P)
-            B = _packed_bands(Xc.array, tab, P, p, S, hb)    # [n, P, hb]
+            B = _packed_bands(x, row, tab, P, p, S, hb)      # [n, P, hb]
             Gb = dr.matmul(B, B, Bt=True)                     # [n, P, P] float32
             # entry (a, b), a <= b, of group g: planes i, j of its subband
             view, sub, cnt, plane = tab
@@ -485,10 +585,10 @@ def _group_tables(groups, P: int):
     return C.UInt32(view), C.UInt32(sub), C.UInt32(cnt), C.UInt32(plane)
 
 
-def _packed_bands(x, tables, P: int, p: int, S: int, hb: int):
+def _packed_bands(x, row, tables, P: int, p: int, S: int, hb: int):
     """``[n, P, hb]``: per group of ``tables`` (:func:`_group_tables`), the bands of its
-    planes in its subband from the packets ``x`` (flat ``[V, p, S, hb]``), then zero
-    rows."""
+    planes in its subband, then zero rows; band ``b`` ``(v * p + plane) * S + subband``
+    is the run ``row[b]`` of ``x`` (``row`` ``None``: run ``b``, dense packets)."""
     view, sub, cnt, plane = tables
     lane = dr.arange(C.UInt32, dr.width(view) * P * hb)
     r = lane // hb
@@ -496,6 +596,8 @@ def _packed_bands(x, tables, P: int, p: int, S: int, hb: int):
     ok = r - g * P < dr.gather(C.UInt32, cnt, g)
     band = (dr.gather(C.UInt32, view, g) * p + dr.gather(C.UInt32, plane, r)) * S + \
         dr.gather(C.UInt32, sub, g)
+    if row is not None:
+        band = dr.gather(C.UInt32, row, band, ok)
     B = dr.gather(C.Float, x, band * hb + (lane - r * hb), ok)
     return C.TensorXf(B, shape=(dr.width(view), P, hb))
 
@@ -611,27 +713,25 @@ def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 
     if held is None:
         Pc = dr.matmul(R, Xc)                                      # [V, k, S*h*w]
     else:
-        Pc = _held_rotation(R, Xc, bands, held)
+        V, p, _ = Xc.shape
+        Pc = _held_rotation(R, Xc.array, None, V, p, bands, _flags(held, V * p * bands[0]))
     dr.eval(Pc)
     return synthesise(Pc, wavelet, bands, levels)
 
 
-def _held_rotation(R, Xc, bands, held):
-    """``R Xc`` ``[V, k, S*h*w]`` from the held bands alone (``held`` as in
-    :func:`packet_planes`; the other bands are zero)."""
+def _held_rotation(R, x, row, V: int, p: int, bands, held):
+    """``R Xc`` ``[V, k, S*h*w]`` from the bands ``held[b]`` flags (the others are
+    zero), band ``b`` the run ``row[b]`` of ``x`` (``row`` ``None``: run ``b``)."""
     S, h, w = bands
-    V, p, n = Xc.shape
     k = R.shape[1]
     hb = h * w
-    flags = [False] * (V * p * S)
-    for b in held:
-        flags[b] = True
+    n = S * hb
     Pc = dr.zeros(C.Float, V * k * n)
-    for P, groups in _held_groups(flags, V, p, S).items():
+    for P, groups in _held_groups(held, V, p, S).items():
         per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
         for g0 in range(0, len(groups), per):
             tab = _group_tables(groups[g0:g0 + per], P)
-            B = _packed_bands(Xc.array, tab, P, p, S, hb)    # [m, P, hb]
+            B = _packed_bands(x, row, tab, P, p, S, hb)      # [m, P, hb]
             view, sub, cnt, plane = tab
             m = dr.width(view)
             # R's columns of each group's planes, zero past its count
@@ -648,8 +748,8 @@ def _held_rotation(R, Xc, bands, held):
             gk = lane // hb
             g = gk // k
             j = gk - g * k
-            row = (dr.gather(C.UInt32, view, g) * k + j) * S + dr.gather(C.UInt32, sub, g)
-            dr.scatter(Pc, Pb.array, row * hb + (lane - gk * hb))
+            out = (dr.gather(C.UInt32, view, g) * k + j) * S + dr.gather(C.UInt32, sub, g)
+            dr.scatter(Pc, Pb.array, out * hb + (lane - gk * hb))
             dr.eval(Pc)
     return C.TensorXf(Pc, shape=(V, k, n))
 

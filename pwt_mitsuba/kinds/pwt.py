@@ -485,29 +485,39 @@ class PWTKind(Kind):
         nz = [x > 0 for x in C.to_numpy(m, "int32").tolist()]
         return sorted({band_ids[j] // ns for j, z in enumerate(nz) if z})
 
+    def bands(self, i: int, blob=None):
+        """The bands view ``i`` (payload ``blob``, default its own) stores, dequantised:
+        ``(band ids, values)``, the ids ``plane * 4**depth + subband`` in storage order
+        and ``values`` (``C.Float``, one ``(H >> depth) * (W >> depth)`` run per band;
+        ``None`` when no band is stored)."""
+        blob = self.payload(i) if blob is None else blob
+        ns = 4 ** self.depth
+        hw = (self.height >> self.depth) * (self.width >> self.depth)
+        band_ids, q = self.quantised(i, blob)
+        if q is None:
+            return band_ids, None
+        scale = C.Float([self.step * x for x in self.subband_scale])
+        j = dr.arange(C.UInt32, len(band_ids) * hw) // hw
+        return band_ids, C.Float(q) * dr.gather(C.Float, scale,
+                                                dr.gather(C.UInt32, C.UInt32(band_ids), j) % ns)
+
     def packets(self, i: int, blob=None, held: list | None = None):
         """Dequantised wavelet packets of view ``i`` (payload ``blob``, default its own):
         a tensor ``[n_funcs * 3, 4**depth, H >> depth, W >> depth, 1]``, zero in the
         subbands the view does not store (``held``, when given, receives the stored
-        band ids); :meth:`coefficients` is their synthesis."""
-        blob = self.payload(i) if blob is None else blob
+        band ids); :meth:`coefficients` is their synthesis, :meth:`bands` the bands it
+        stores."""
         ns = 4 ** self.depth
         h, w = self.height >> self.depth, self.width >> self.depth
         hw = h * w
-        band_ids, q = self.quantised(i, blob)
+        band_ids, val = self.bands(i, blob)
         if held is not None:
             held.extend(band_ids)
-        total = self.n_funcs * 3 * ns * hw
-        flat = dr.zeros(C.Float, total)
-        if q is not None:
-            n = len(band_ids) * hw
-            scale = C.Float([self.step * x for x in self.subband_scale])
-            bid = C.UInt32(band_ids)
-            p = dr.arange(C.UInt32, n)
+        flat = dr.zeros(C.Float, self.n_funcs * 3 * ns * hw)
+        if val is not None:
+            p = dr.arange(C.UInt32, len(band_ids) * hw)
             j = p // hw
-            b_of = dr.gather(C.UInt32, bid, j)
-            val = C.Float(q) * dr.gather(C.Float, scale, b_of % ns)
-            dr.scatter(flat, val, b_of * hw + (p - j * hw))
+            dr.scatter(flat, val, dr.gather(C.UInt32, C.UInt32(band_ids), j) * hw + (p - j * hw))
         return C.TensorXf(flat, shape=(self.n_funcs * 3, ns, h, w, 1))
 
     def coefficients(self, i: int, blob=None):
@@ -538,6 +548,13 @@ class PWTKind(Kind):
     def view_planes(self, i):
         c = self.coefficients(i)                                        # [nb, 3, H, W]
         return C.TensorXf(c.array, shape=(3 * self.n_funcs, self.height, self.width))
+
+    def view_bands(self, i):
+        """:meth:`view_packets` as the stored bands alone: ``(values, wavelet, band ids,
+        (4**depth, H >> depth, W >> depth))`` (:meth:`bands`)."""
+        ids, val = self.bands(i)
+        return val, self.wavelet, ids, (4 ** self.depth, self.height >> self.depth,
+                                        self.width >> self.depth)
 
     def view_packets(self, i):
         held = []

@@ -129,16 +129,9 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
             kind, list(range(v0, v1)), plane_ids, path, system_too=False, check=False)
         kept = None
         pr = pr_all.views(v0, v1) if len(chunks) > 1 else pr_all
-        if chunk.wavelet is not None:
-            # the planes as the file stores them: solved from the packets' Gram, k planes
-            # synthesised instead of p, their mip levels on the way when the pyramid is
-            # the file's wavelet's (principal.packet_planes)
-            same = chunk.wavelet == wavelet
-            pyr = PR.packet_planes(pr, chunk.X, rank, chunk.wavelet, chunk.bands,
-                                   levels if same else 1, held=chunk.held)
-            pyr = pyr if isinstance(pyr, list) else [pyr]
-        else:
-            pyr = [PR.planes(pr, chunk.X, rank)]                   # [n, k, hw]
+        # packets: k planes synthesised instead of p, their mip levels on the way when
+        # the pyramid is the file's wavelet's (principal.packet_planes)
+        pyr = chunk.principal_planes(pr, rank, levels if chunk.wavelet == wavelet else 1)
         del chunk
         residual += pr.residual(rank)
         total += sum(pr.total)
