@@ -58,7 +58,7 @@ def main():
     for mod, n in stages:
         setattr(mod, n, timed(n, getattr(mod, n)))
     from pwt_mitsuba.kinds.pwt import PWTKind
-    for cls, n in ((PWTKind, "payload"), (PWTKind, "packets"), (PWTKind, "light_factors"),
+    for cls, n in ((PWTKind, "payload"), (PWTKind, "bands"), (PWTKind, "quantised"), (PWTKind, "light_factors"), (PR.Chunk, "principal_planes"),
                    (PR.Chunk, "solve"), (PR.Chunk, "moments"), (PR.Chunk, "nonzero_planes"),
                    (BS.ByteStore, "write_tile"), (BS.ByteStore, "write_tiles")):
         if hasattr(cls, n):
