@@ -315,10 +315,11 @@ class Chunk:
             V, p, n = self.shape
             hb = self.bands[1] * self.bands[2]
             flat = dr.zeros(C.Float, V * p * n)
-            lane = dr.arange(C.UInt32, len(self.held) * hb)
-            r = lane // hb
-            dr.scatter(flat, dr.gather(C.Float, values, lane),
-                       dr.gather(C.UInt32, C.UInt32(self.held), r) * hb + (lane - r * hb))
+            if self.held:
+                lane = dr.arange(C.UInt32, len(self.held) * hb)
+                r = lane // hb
+                dr.scatter(flat, dr.gather(C.Float, values, lane),
+                           dr.gather(C.UInt32, C.UInt32(self.held), r) * hb + (lane - r * hb))
             self._X = C.TensorXf(flat, shape=self.shape)
         return self._X
 
@@ -384,12 +385,14 @@ class Chunk:
 
 def _stored_runs(val, i, ids, S: int, hb: int, where, path, check: bool):
     """View ``i``'s stored bands ``val`` (``ids``: their ``plane * S + subband``) of the
-    planes in ``where`` (plane -> index among the chunk's planes): ``(runs, kept ids)``,
-    non-finite values refused when ``check``."""
+    planes in ``where`` (plane -> index among the chunk's planes): ``(runs, kept ids)``
+    (``runs`` ``None`` when none is kept), non-finite values refused when ``check``."""
     if check and not C.all_finite(C.TensorXf(val, shape=(dr.width(val),))):
         raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
                              "(NaN/Inf) values")
     kept = [r for r, b in enumerate(ids) if b // S in where]
+    if not kept:
+        return None, []
     if len(kept) < len(ids):
         lane = dr.arange(C.UInt32, len(kept) * hb)
         r = lane // hb
@@ -423,7 +426,8 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
                 val, ids = _stored_runs(val, i, ids, S, bands[1] * bands[2], where, path,
                                         check)
                 held.extend((n_ * p + where[b // S]) * S + b % S for b in ids)
-                arrs.append(val)
+                if val is not None:
+                    arrs.append(val)
             continue
         pk = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
         if pk is not None:

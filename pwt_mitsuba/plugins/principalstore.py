@@ -1,10 +1,11 @@
 """The ``pwt`` BSDF's principal-plane store: ``k`` 8-bit planes per view and a table per light.
 
 Built from a ``.pwt`` file at load (:func:`build`, the maths in
-:mod:`pwt_mitsuba.principal`): per chunk of views, the planes are decoded, the
-views' rank-``k`` principal planes solved, each view's mip pyramid formed and
-quantised to 8 bits into a :class:`~pwt_mitsuba.plugins.bytestore.ByteStore`, and
-the per-light table ``[view * n_lights + light][3 (k + 1)]`` (the scaled principal
+:mod:`pwt_mitsuba.principal`) in two passes over chunks of views: the first reads
+each view's system and the Gram of its stored bands, then every view is solved at
+once; the second decodes the bands again and, per chunk, forms the views' rank-``k``
+principal planes and mip pyramids, quantises them to 8 bits into a
+:class:`~pwt_mitsuba.plugins.bytestore.ByteStore` and writes the per-light table ``[view * n_lights + light][3 (k + 1)]`` (the scaled principal
 directions, then the bias, per RGB channel) kept as half floats
 (:class:`~pwt_mitsuba.plugins.texelstore.HalfRows`).
 
