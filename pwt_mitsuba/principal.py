@@ -21,7 +21,7 @@ the kind's colour transform -- exactly what ``pwt-eval`` scores.  Rendering need
 
 The ``pwt`` BSDF stores ``P`` as 8-bit planes (:func:`quantise`: per view and plane a
 range ``[lo, lo + s]`` over every stored mip level, so ``P ~ lo + s q / 255``) and a
-table per view and measured light, ``3 (k + 1)`` half floats: ``U diag(s / 255)`` and
+table per view and measured light, ``3 (k + 1)`` values: ``U diag(s / 255)`` and
 the bias ``U lo`` (:func:`table_rows`).  A lookup blends the table rows of its 3 light
 corners (as the ground truth blends its measured lights), the 8-bit planes of its 4
 texels, and forms ``bias + T q``: ``k`` bytes per texel instead of 2 ``p`` (half floats).
@@ -72,7 +72,7 @@ __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "colour_matrix", "system", "decode", "decode_packets", "Chunk", "read_chunk", "gram", "packet_gram",
            "synthesise",
            "solve", "solve_gram", "centre", "plane_means", "packet_means", "Principal",
-           "offset", "rotation", "planes", "packet_planes", "quantise",
+           "offset", "rotation", "planes", "packet_planes", "quantise", "quantise_views",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "chunks_of"]
 
@@ -88,8 +88,10 @@ ITERATIONS = 24
 UNORM = 255
 #: the header's ``render`` field version this module writes and reads
 RENDER_VERSION = 1
-#: products summed by one kernel of :func:`packet_gram`
-GRAM_LANES = 1 << 20
+#: band values one matmul of :func:`packet_gram` reads
+GRAM_LANES = 1 << 22
+#: the counts a (view, subband)'s held planes are padded to (:func:`packet_gram`)
+PAD_ROWS = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64)
 #: views solved at once hold at most this many bytes of float32 planes
 CHUNK_BYTES = 128 << 20
 
@@ -143,10 +145,11 @@ def system(kind, views, plane_ids, factors=None):
     return C.TensorXf64(val, shape=(V, rows, p))
 
 
-def _checked_planes(t, i, keep, n_planes: int, path):
+def _checked_planes(t, i, keep, n_planes: int, path, check: bool = True):
     """View ``i``'s planes (or packets) ``t`` ``[n_planes, ...]``: non-finite values
-    refused, the rows ``keep`` taken (all of them: ``t`` itself), evaluated (flat)."""
-    if not C.all_finite(t):
+    refused (when ``check``), the rows ``keep`` taken (all of them: ``t`` itself),
+    evaluated (flat)."""
+    if check and not C.all_finite(t):
         raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
                              "(NaN/Inf) values")
     a = t.array
@@ -195,6 +198,20 @@ class Principal:
         _, rows, m = self.U.shape
         return float(self.U.array[(v * rows + row) * m + j])
 
+    def views(self, v0: int, v1: int) -> "Principal":
+        """The solve of views ``v0 .. v1 - 1`` alone (the same columns, system and
+        energies; the views are solved independently)."""
+        V, rows, m = self.U.shape
+        p = self.A.shape[2]
+
+        def rows_of(a, n):
+            return dr.gather(type(a), a, v0 * n + dr.arange(C.UInt32, (v1 - v0) * n))
+        U = C.TensorXf64(rows_of(self.U.array, rows * m), shape=(v1 - v0, rows, m))
+        A = C.TensorXf64(rows_of(self.A.array, rows * p), shape=(v1 - v0, rows, p))
+        ybar = None if self.ybar is None else rows_of(self.ybar, rows)
+        dr.eval(U, A, ybar)
+        return Principal(U, A, self.captured[v0:v1], self.total[v0:v1], ybar)
+
     def rank(self, tol: float = 1e-9) -> int:
         """The largest number of columns any view fills (energy above ``tol`` x its total)."""
         out = 0
@@ -235,14 +252,22 @@ def packet_means(Xc, wavelet: str, bands):
     """:func:`plane_means` of the planes packets ``Xc`` synthesise: the low-pass band's
     mean over the wavelet's DC gain to the depth
     (:func:`~pwt_mitsuba.wavelets.lowpass_gain`)."""
+    V, p, _ = Xc.shape
+    return _low_means(Xc.array, None, V, p, wavelet, bands)
+
+
+def _low_means(x, row, V: int, p: int, wavelet: str, bands):
+    """:func:`packet_means` of ``V`` views of ``p`` planes whose band ``b`` is the run
+    ``row[b]`` of ``x`` (``row`` ``None``: run ``b``, dense packets)."""
     from .wavelets import lowpass_gain
     S, h, w = bands
-    V, p, n = Xc.shape
     depth = packet_depth(S)
     hb = h * w
     idx = dr.arange(C.UInt32, V * p * hb)
     r = idx // hb
-    low = dr.gather(C.Float, Xc.array, r * n + (idx - r * hb))
+    band = r * S                                       # subband 0 of each plane
+    run = band if row is None else dr.gather(C.UInt32, row, band)
+    low = dr.gather(C.Float, x, run * hb + (idx - r * hb))
     return C.block_sum(C.Float64(low), hb) * (1.0 / (lowpass_gain(wavelet) ** depth * hb))
 
 
@@ -273,10 +298,30 @@ def decode_packets(kind, views, plane_ids, path=None):
 class Chunk:
     """What :func:`read_chunk` read of a run of views: the system ``A`` and the planes
     ``X`` ``[V, p, n]`` -- images (``wavelet`` ``None``, ``n = H*W``) or wavelet
-    packets (``n = S*h*w``, ``bands = (S, h, w)``)."""
+    packets (``n = S*h*w``, ``bands = (S, h, w)``).  Packets read from their stored
+    bands alone (``stored``: ``(values, row)``, the bands ``held`` one ``h*w`` run
+    each in that order then a zero run, and ``row[band]`` a band's run, the zero run
+    for bands not held) are made dense only when ``X`` is asked for."""
 
-    def __init__(self, A, X, wavelet, bands, held=None):
-        self.A, self.X, self.wavelet, self.bands, self.held = A, X, wavelet, bands, held
+    def __init__(self, A, X, wavelet, bands, held=None, stored=None, shape=None):
+        self.A, self._X, self.wavelet, self.bands, self.held = A, X, wavelet, bands, held
+        self.stored = stored
+        self.shape = tuple(X.shape) if X is not None else tuple(shape)
+
+    @property
+    def X(self):
+        if self._X is None:
+            values, _ = self.stored
+            V, p, n = self.shape
+            hb = self.bands[1] * self.bands[2]
+            flat = dr.zeros(C.Float, V * p * n)
+            if self.held:
+                lane = dr.arange(C.UInt32, len(self.held) * hb)
+                r = lane // hb
+                dr.scatter(flat, dr.gather(C.Float, values, lane),
+                           dr.gather(C.UInt32, C.UInt32(self.held), r) * hb + (lane - r * hb))
+            self._X = C.TensorXf(flat, shape=self.shape)
+        return self._X
 
     @property
     def packets(self):
@@ -285,7 +330,7 @@ class Chunk:
     def nonzero_planes(self) -> list:
         """Indices (into the chunk's planes) of the planes non-zero in some view: from the
         stored bands for packets, from the values for images."""
-        V, p, n = self.X.shape
+        V, p, n = self.shape
         if self.held is not None:
             S = self.bands[0]
             return sorted({(b // S) % p for b in self.held})
@@ -293,35 +338,100 @@ class Chunk:
         flags = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
         return sorted({j % p for j, f in enumerate(flags) if f})
 
+    def _source(self):
+        """``(values, row)`` the bands are read from: the stored runs, or the dense
+        packets (``row`` ``None``: a band's run is its index)."""
+        return self.stored if self.stored is not None else (self.X.array, None)
+
     def gram(self):
         """:func:`packet_gram` of the packets (from the bands the views store)."""
-        return packet_gram(self.X, self.wavelet, self.bands, self.held)
+        V, p, _ = self.shape
+        return _held_gram(*self._source(), V, p, self.bands, _flags(self.held, V * p *
+                                                                    self.bands[0]),
+                          self.wavelet)
+
+    def moments(self):
+        """``(G, means, texels)``: what the centred solve needs of the planes -- their
+        Gram, means over the texels and texel count; from the packets where the chunk
+        has packets (:func:`packet_gram`, :func:`packet_means`), else from its planes."""
+        if self.wavelet is None:
+            return gram(self.X), plane_means(self.X), self.X.shape[2]
+        S, h, w = self.bands
+        V, p, _ = self.shape
+        return self.gram(), _low_means(*self._source(), V, p, self.wavelet, self.bands), \
+            S * h * w
 
     def solve(self, G_eval=None) -> Principal:
         """The centred solve of the chunk: from the packets' Gram and means where it has
         packets (``G_eval``: the exact Gram to measure with), else from its planes."""
+        if self.A.shape[2] != self.shape[1] or self.A.shape[0] != self.shape[0]:
+            raise ValueError(f"principal planes: system {tuple(self.A.shape)} does not "
+                             f"match planes {self.shape}")
+        G, means, texels = self.moments()
+        return solve_gram(G, self.A, G_eval=G_eval, means=means, texels=texels)
+
+    def principal_planes(self, pr: Principal, k: int, levels: int = 1) -> list:
+        """The chunk's rank-``k`` principal planes ``[V, k, H*W]`` and, for packets and
+        ``levels`` > 1, their mip levels on the way (:func:`packet_planes`,
+        :func:`planes`): a list of levels."""
         if self.wavelet is None:
-            return solve(self.X, self.A)
-        S, h, w = self.bands
-        return solve_gram(self.gram(), self.A, G_eval=G_eval,
-                          means=packet_means(*self.packets), texels=S * h * w)
+            return [planes(pr, self.X, k)]
+        V, p, _ = self.shape
+        Pc = _held_rotation(rotation(pr, k), *self._source(), V, p, self.bands,
+                            _flags(self.held, V * p * self.bands[0]))
+        out = synthesise(Pc, self.wavelet, self.bands, levels)
+        return out if isinstance(out, list) else [out]
 
 
-def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk:
+def _stored_runs(val, i, ids, S: int, hb: int, where, path, check: bool):
+    """View ``i``'s stored bands ``val`` (``ids``: their ``plane * S + subband``) of the
+    planes in ``where`` (plane -> index among the chunk's planes): ``(runs, kept ids)``
+    (``runs`` ``None`` when none is kept), non-finite values refused when ``check``."""
+    if check and not C.all_finite(C.TensorXf(val, shape=(dr.width(val),))):
+        raise BTFError(path, f"view {i}: the coefficient planes have non-finite "
+                             "(NaN/Inf) values")
+    kept = [r for r, b in enumerate(ids) if b // S in where]
+    if not kept:
+        return None, []
+    if len(kept) < len(ids):
+        lane = dr.arange(C.UInt32, len(kept) * hb)
+        r = lane // hb
+        val = dr.gather(C.Float, val, dr.gather(C.UInt32, C.UInt32(kept), r) * hb
+                        + (lane - r * hb))
+    return val, [ids[r] for r in kept]
+
+
+def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
+               system_too: bool = True, check: bool = True) -> Chunk:
     """Views ``views`` read once each (a view's tables, light functions and planes come
-    from one decompressed payload): the system and the planes ``plane_ids``, as packets
-    where the kind stores them so and ``packets`` is true (non-finite values refused)."""
+    from one decompressed payload): the system (``A`` ``None`` unless ``system_too``)
+    and the planes ``plane_ids``, as packets where the kind stores them so and
+    ``packets`` is true -- from the bands the views store where the kind gives them
+    (:meth:`~pwt_mitsuba.kinds.pwt.PWTKind.view_bands`; non-finite values refused,
+    unless ``check`` is false: views already read and checked)."""
     n_planes = kind.plane_layout()["n_planes"]
     keep = C.UInt32(list(plane_ids))
     p = len(plane_ids)
     factors, arrs, held = [], [], []
     wavelet = bands = None
     where = {k: j for j, k in enumerate(plane_ids)}
+    by_bands = packets and hasattr(kind, "view_bands")
     for n_, i in enumerate(views):
-        factors.append(kind.light_factors(i))
-        got = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
-        if got is not None:
-            t, wavelet, ids = got
+        if system_too:
+            factors.append(kind.light_factors(i))
+        if by_bands:
+            val, wavelet, ids, bands = kind.view_bands(i)
+            S = bands[0]
+            if val is not None:
+                val, ids = _stored_runs(val, i, ids, S, bands[1] * bands[2], where, path,
+                                        check)
+                held.extend((n_ * p + where[b // S]) * S + b % S for b in ids)
+                if val is not None:
+                    arrs.append(val)
+            continue
+        pk = kind.view_packets(i) if packets and (n_ == 0 or wavelet is not None) else None
+        if pk is not None:
+            t, wavelet, ids = pk
             bands = tuple(t.shape[1:4])
             n = bands[0] * bands[1] * bands[2]
             S = bands[0]
@@ -329,11 +439,21 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True) -> Chunk
         else:
             t = kind.view_planes(i)
             n = kind.width * kind.height
-        arrs.append(_checked_planes(t, i, keep, n_planes, path))
-    A = system(kind, views, plane_ids, factors)
-    if not C.all_finite(A):
+        arrs.append(_checked_planes(t, i, keep, n_planes, path, check))
+    A = system(kind, views, plane_ids, factors) if system_too else None
+    if A is not None and not C.all_finite(A):
         raise BTFError(path, f"views {views[0]}-{views[-1]}: the light functions have "
                              "non-finite (NaN/Inf) values")
+    if by_bands:
+        S, hb = bands[0], bands[1] * bands[2]
+        arrs.append(dr.zeros(C.Float, hb))                 # the run of the bands not held
+        values = dr.concat(arrs) if len(arrs) > 1 else arrs[0]
+        row = [len(held)] * (len(views) * p * S)
+        for r, b in enumerate(held):
+            row[b] = r
+        dr.eval(values)
+        return Chunk(A, None, wavelet, bands, held, (values, C.UInt32(row)),
+                     (len(views), p, S * hb))
     X = C.TensorXf(dr.concat(arrs) if len(arrs) > 1 else arrs[0], shape=(len(views), p, n))
     return Chunk(A, X, wavelet, bands, held if wavelet is not None else None)
 
@@ -382,49 +502,108 @@ def packet_gram(Xc, wavelet: str, bands, held=None):
     a few % of :func:`gram` for CDF 9/7, and all a subspace needs -- an error in ``G``
     moves the captured energy only to second order (measured: the rank-8 truncation
     energy 0.05-1.4 % above the exact Gram's, issue 27)."""
-    from . import wavelets
     S, h, w = bands
     V, p, n = Xc.shape
+    hb = h * w
+    if held is None:          # the bands holding a non-zero value
+        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(Xc.array), hb)   # [V * p * S]
+        flags = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
+    else:                     # the bands ``(v * p + plane) * S + subband`` the views store
+        flags = _flags(held, V * p * S)
+    return _held_gram(Xc.array, None, V, p, bands, flags, wavelet)
+
+
+def _flags(held, n: int) -> list:
+    """``n`` flags, true at the indices ``held``."""
+    out = [False] * n
+    for b in held:
+        out[b] = True
+    return out
+
+
+def _held_gram(x, row, V: int, p: int, bands, held, wavelet: str):
+    """:func:`packet_gram` of ``V`` views of ``p`` planes whose band ``b`` is the run
+    ``row[b]`` of ``x`` (``row`` ``None``: run ``b``), ``held[b]`` true for the bands
+    that may be non-zero."""
+    from . import wavelets
+    S, h, w = bands
     hb = h * w
     depth = packet_depth(S)
     weights = wavelets.synthesis_weights(wavelet, depth)
     # a pwt view stores a few % of its (plane, subband) bands: sum only pairs of planes
-    # that both hold a subband (zero bands add exactly nothing)
-    if held is None:          # the bands holding a non-zero value
-        m = dr.block_reduce(dr.ReduceOp.Max, dr.abs(Xc.array), hb)   # [V * p * S]
-        held = [x > 0 for x in C.to_numpy(m, "float32").tolist()]
-    else:                     # the bands ``(v * p + plane) * S + subband`` the views store
-        flags = [False] * (V * p * S)
-        for b in held:
-            flags[b] = True
-        held = flags
-    src_i, src_j, wgt, dst, dst_t = [], [], [], [], []
-    for v in range(V):
-        for sb in range(S):
-            ids = [i for i in range(p) if held[(v * p + i) * S + sb]]
-            for a_, i in enumerate(ids):
-                for j in ids[a_:]:
-                    src_i.append(((v * p + i) * S + sb) * hb)
-                    src_j.append(((v * p + j) * S + sb) * hb)
-                    wgt.append(weights[sb])
-                    dst.append(((v * p + i) * p + j) * S + sb)
-                    dst_t.append(((v * p + j) * p + i) * S + sb)
+    # that both hold a subband (zero bands add exactly nothing); per (view, subband),
+    # the Gram of its held planes' bands: one batched matmul per group of (view,
+    # subband)s whose held planes pad to the same count
     E = dr.zeros(C.Float64, V * p * p * S)
-    per = max(1, GRAM_LANES // hb)                  # pairs summed per kernel
-    for q0 in range(0, len(src_i), per):
-        q1 = min(len(src_i), q0 + per)
-        lane = dr.arange(C.UInt32, (q1 - q0) * hb)
-        pair = lane // hb
-        t = lane - pair * hb
-        a = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_i[q0:q1]), pair) + t)
-        b = dr.gather(C.Float, Xc.array, dr.gather(C.UInt32, C.UInt32(src_j[q0:q1]), pair) + t)
-        e = C.Float64(C.block_sum(a * b, hb)) * C.Float64(wgt[q0:q1])
-        dr.scatter(E, e, C.UInt32(dst[q0:q1]))
-        dr.scatter(E, e, C.UInt32(dst_t[q0:q1]))
-        dr.eval(E)
+    wt = C.Float64(list(weights))
+    for P, groups in _held_groups(held, V, p, S).items():
+        per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
+        for g0 in range(0, len(groups), per):
+            tab = _group_tables(groups[g0:g0 + per], P)
+            B = _packed_bands(x, row, tab, P, p, S, hb)      # [n, P, hb]
+            Gb = dr.matmul(B, B, Bt=True)                     # [n, P, P] float32
+            # entry (a, b), a <= b, of group g: planes i, j of its subband
+            view, sub, cnt, plane = tab
+            lane = dr.arange(C.UInt32, dr.width(Gb.array))
+            g = lane // (P * P)
+            rem = lane - g * (P * P)
+            a = rem // P
+            b = rem - a * P
+            ok = (a <= b) & (b < dr.gather(C.UInt32, cnt, g))
+            v, sb = dr.gather(C.UInt32, view, g), dr.gather(C.UInt32, sub, g)
+            i = dr.gather(C.UInt32, plane, g * P + a, ok)
+            j = dr.gather(C.UInt32, plane, g * P + b, ok)
+            e = C.Float64(Gb.array) * dr.gather(C.Float64, wt, sb)
+            dr.scatter(E, e, ((v * p + i) * p + j) * S + sb, ok)
+            dr.scatter(E, e, ((v * p + j) * p + i) * S + sb, ok)
+            dr.eval(E)
     G = C.TensorXf64(C.block_sum(E, S), shape=(V, p, p))
     dr.eval(G)
     return G
+
+
+def _held_groups(held, V: int, p: int, S: int) -> dict:
+    """The (view, subband)s with a held band (``held[(v * p + plane) * S + subband]``),
+    as ``{P: [(v, subband, planes held)]}``, ``P`` the count their held planes pad to
+    (:data:`PAD_ROWS`, else ``p``)."""
+    out = {}
+    for v in range(V):
+        for sb in range(S):
+            ids = [i for i in range(p) if held[(v * p + i) * S + sb]]
+            if ids:
+                P = next((r for r in PAD_ROWS if r >= len(ids)), p)
+                out.setdefault(min(P, p), []).append((v, sb, ids))
+    return out
+
+
+def _group_tables(groups, P: int):
+    """Device tables of groups ``(v, subband, planes)`` (:func:`_held_groups`) of ``P``
+    rows: ``(view, subband, count)`` per group and the ``P`` planes of each (0 past
+    its count)."""
+    view, sub, cnt, plane = [], [], [], []
+    for v, sb, ids in groups:
+        view.append(v)
+        sub.append(sb)
+        cnt.append(len(ids))
+        plane += ids + [0] * (P - len(ids))
+    return C.UInt32(view), C.UInt32(sub), C.UInt32(cnt), C.UInt32(plane)
+
+
+def _packed_bands(x, row, tables, P: int, p: int, S: int, hb: int):
+    """``[n, P, hb]``: per group of ``tables`` (:func:`_group_tables`), the bands of its
+    planes in its subband, then zero rows; band ``b`` ``(v * p + plane) * S + subband``
+    is the run ``row[b]`` of ``x`` (``row`` ``None``: run ``b``, dense packets)."""
+    view, sub, cnt, plane = tables
+    lane = dr.arange(C.UInt32, dr.width(view) * P * hb)
+    r = lane // hb
+    g = r // P
+    ok = r - g * P < dr.gather(C.UInt32, cnt, g)
+    band = (dr.gather(C.UInt32, view, g) * p + dr.gather(C.UInt32, plane, r)) * S + \
+        dr.gather(C.UInt32, sub, g)
+    if row is not None:
+        band = dr.gather(C.UInt32, row, band, ok)
+    B = dr.gather(C.Float, x, band * hb + (lane - r * hb), ok)
+    return C.TensorXf(B, shape=(dr.width(view), P, hb))
 
 
 def solve(X, A, iters: int = ITERATIONS, block: int = BLOCK) -> Principal:
@@ -526,26 +705,72 @@ def planes(pr: Principal, X, k: int):
     return P
 
 
-def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 1):
+def packet_planes(pr: Principal, Xc, k: int, wavelet: str, bands, levels: int = 1,
+                  held=None):
     """:func:`planes` from the packets ``Xc`` ``[V, p, S*h*w]`` (:func:`decode_packets`):
     the synthesis is linear, so ``R X = synthesis(R Xc)`` -- ``k`` planes synthesised
-    instead of ``p``; with ``levels`` > 1 their mip levels too (:func:`synthesise`)."""
-    Pc = dr.matmul(rotation(pr, k), Xc)                            # [V, k, S*h*w]
+    instead of ``p``; with ``levels`` > 1 their mip levels too (:func:`synthesise`).
+    ``held`` (the bands ``(v * p + plane) * S + subband`` that may be non-zero,
+    :attr:`Chunk.held`): ``R Xc`` sums only those, per (view, subband) one product of
+    its held planes' bands (:func:`packet_gram`'s groups)."""
+    R = rotation(pr, k)                                            # [V, k, p]
+    if held is None:
+        Pc = dr.matmul(R, Xc)                                      # [V, k, S*h*w]
+    else:
+        V, p, _ = Xc.shape
+        Pc = _held_rotation(R, Xc.array, None, V, p, bands, _flags(held, V * p * bands[0]))
     dr.eval(Pc)
     return synthesise(Pc, wavelet, bands, levels)
 
 
-def quantise(chain):
-    """8-bit planes of one view's mip pyramid ``chain[l]`` ``[k, h_l, w_l]`` (float32).
+def _held_rotation(R, x, row, V: int, p: int, bands, held):
+    """``R Xc`` ``[V, k, S*h*w]`` from the bands ``held[b]`` flags (the others are
+    zero), band ``b`` the run ``row[b]`` of ``x`` (``row`` ``None``: run ``b``)."""
+    S, h, w = bands
+    k = R.shape[1]
+    hb = h * w
+    n = S * hb
+    Pc = dr.zeros(C.Float, V * k * n)
+    for P, groups in _held_groups(held, V, p, S).items():
+        per = max(1, GRAM_LANES // (P * hb))                # groups per matmul
+        for g0 in range(0, len(groups), per):
+            tab = _group_tables(groups[g0:g0 + per], P)
+            B = _packed_bands(x, row, tab, P, p, S, hb)      # [m, P, hb]
+            view, sub, cnt, plane = tab
+            m = dr.width(view)
+            # R's columns of each group's planes, zero past its count
+            lane = dr.arange(C.UInt32, m * k * P)
+            g = lane // (k * P)
+            rem = lane - g * (k * P)
+            j = rem // P
+            a = rem - j * P
+            ok = a < dr.gather(C.UInt32, cnt, g)
+            col = (dr.gather(C.UInt32, view, g) * k + j) * p + dr.gather(C.UInt32, plane, g * P + a)
+            Rb = C.TensorXf(dr.gather(C.Float, R.array, col, ok), shape=(m, k, P))
+            Pb = dr.matmul(Rb, B)                              # [m, k, hb]
+            lane = dr.arange(C.UInt32, m * k * hb)
+            gk = lane // hb
+            g = gk // k
+            j = gk - g * k
+            out = (dr.gather(C.UInt32, view, g) * k + j) * S + dr.gather(C.UInt32, sub, g)
+            dr.scatter(Pc, Pb.array, out * hb + (lane - gk * hb))
+            dr.eval(Pc)
+    return C.TensorXf(Pc, shape=(V, k, n))
 
-    Returns ``(q, lo, s)``: ``q[l]`` the integer levels (as float32, 0 .. 255) of level
-    ``l``, and per plane ``lo`` and ``s`` (host floats) with ``P ~ lo + s q / 255`` on
-    every level (the range covers all levels: a wavelet low-pass may leave level 0's).
+
+def quantise_views(levels):
+    """8-bit planes of the mip pyramids of ``V`` views, ``levels[l]`` ``[V, k, n_l]``
+    (float32, level ``l``'s ``n_l`` texels of each view's ``k`` planes).
+
+    Returns ``(q, lo, s)``: ``q[l]`` ``[V, k, n_l]`` the integer levels (as float32,
+    0 .. 255) of level ``l``, and per view and plane ``lo`` and ``s`` (``C.Float``
+    ``[V * k]``) with ``P ~ lo + s q / 255`` on every level (the range covers all
+    levels: a wavelet low-pass may leave level 0's).  One kernel per level; nothing
+    is read back.
     """
-    k = chain[0].shape[0]
     lo = hi = None
-    for t in chain:
-        n = t.shape[1] * t.shape[2]
+    for t in levels:
+        n = t.shape[2]
         a = dr.block_reduce(dr.ReduceOp.Min, t.array, n)
         b = dr.block_reduce(dr.ReduceOp.Max, t.array, n)
         lo = a if lo is None else dr.minimum(lo, a)
@@ -554,41 +779,60 @@ def quantise(chain):
     inv = dr.select(s > 0, UNORM / dr.select(s > 0, s, 1.0), 0.0)
     dr.eval(lo, s, inv)
     out = []
-    for t in chain:
-        n = t.shape[1] * t.shape[2]
-        j = dr.arange(C.UInt32, k * n) // n
+    for t in levels:
+        n = t.shape[2]
+        j = dr.arange(C.UInt32, dr.width(t.array)) // n
         q = dr.clip(dr.round((t.array - dr.gather(C.Float, lo, j)) * dr.gather(C.Float, inv, j)),
                     0.0, float(UNORM))
         out.append(C.TensorXf(q, shape=t.shape))
-    return out, [float(x) for x in lo], [float(x) for x in s]
+    return out, lo, s
 
 
-def table_rows(pr: Principal, v: int, k: int, lo, s):
-    """View ``v``'s table ``[L][3 (k + 1)]`` (flat ``C.Float``): per light and RGB channel
-    ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then the bias ``sum_j U lo_j``
-    plus the :func:`offset` (the affine model's mean outside the planes' span)."""
-    _, rows, m = pr.U.shape
+def quantise(chain):
+    """:func:`quantise_views` of one view's mip pyramid ``chain[l]`` ``[k, h_l, w_l]``:
+    ``(q, lo, s)`` with ``q[l]`` shaped like ``chain[l]`` and ``lo``, ``s`` host floats
+    per plane."""
+    k = chain[0].shape[0]
+    q, lo, s = quantise_views([C.TensorXf(t.array, shape=(1, k, t.shape[1] * t.shape[2]))
+                               for t in chain])
+    return ([C.TensorXf(x.array, shape=t.shape) for x, t in zip(q, chain)],
+            [float(x) for x in lo], [float(x) for x in s])
+
+
+def table_rows(pr: Principal, k: int, lo, s):
+    """The tables of every view of ``pr``, ``[V][L][3 (k + 1)]`` (flat ``C.Float``): per
+    view, light and RGB channel ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then
+    the bias ``sum_j U lo_j`` plus the :func:`offset` (the affine model's mean outside
+    the planes' span); ``lo``, ``s`` ``[V * k]`` per view and plane
+    (:func:`quantise_views`)."""
+    V, rows, m = pr.U.shape
     L = rows // 3
     n = 3 * (k + 1)
-    idx = dr.arange(C.UInt32, L * n)
-    l = idx // n
-    rem = idx - l * n
+    idx = dr.arange(C.UInt32, V * L * n)
+    vl = idx // n
+    rem = idx - vl * n
+    v = vl // L
+    l = vl - v * L
     c = rem // (k + 1)
     j = rem - c * (k + 1)
-    base = (v * rows + l * 3 + c) * m
-    sc = C.Float64([x / UNORM for x in s] + [0.0])
-    out = dr.gather(C.Float64, pr.U.array, base + dr.minimum(j, k - 1)) * \
-        dr.gather(C.Float64, sc, j)
-    bias = dr.gather(C.Float64, offset(pr, k), v * rows + l * 3 + c)
+    row = v * rows + l * 3 + c
+    base = row * m
+    jk = dr.minimum(j, k - 1)
+    sc = dr.select(j == k, 0.0, C.Float64(dr.gather(C.Float, s, v * k + jk)) / UNORM)
+    out = dr.gather(C.Float64, pr.U.array, base + jk) * sc
+    bias = dr.gather(C.Float64, offset(pr, k), row)
+    lo64 = C.Float64(lo)
     for jj in range(k):
-        bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * lo[jj]
+        bias = bias + dr.gather(C.Float64, pr.U.array, base + jj) * \
+            dr.gather(C.Float64, lo64, v * k + jj)
     return C.Float(dr.select(j == k, bias, out))
 
 
 def store_bytes(k: int, n_views: int, n_lights: int, height: int, width: int,
                 levels: int) -> int:
     """Bytes of a rank-``k`` store: 8-bit planes of every level (``k / 4`` words per
-    texel) and the half-float table rows (``3 (k + 1)`` halves, packets of words)."""
+    texel) and the table rows (``3 (k + 1)`` 16-bit values, packets of words: the plugin's
+    ``FixedRows``, as many bytes as half floats)."""
     texels = sum(max(height >> l, 1) * max(width >> l, 1) for l in range(levels))
     return n_views * (texels * packet_words((k + 3) // 4)
                       + n_lights * packet_words((3 * (k + 1) + 1) // 2)) * 4
