@@ -85,7 +85,8 @@ def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
           path=None) -> PrincipalStore:
     """The store of file ``f`` (a :class:`~pwt_mitsuba.pwtfile.PWTBTF` of a linear kind):
     the planes ``plane_ids``, ``rank`` principal planes, ``levels`` mip levels of the
-    ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view.
+    ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view
+    and pass (``2 n_views`` calls).
 
     Two passes over chunks of views: the first reads each view's system, Gram and means
     (views checked), then every view is solved at once (the solve's kernels are as many
@@ -125,6 +126,9 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
             kept = chunk
         del chunk
         dr.flush_malloc_cache()        # the chunk's planes, before the next one's
+        if progress is not None:       # the first pass's views (a 400^2 file: ~30 s)
+            for _ in range(v1 - v0):
+                progress()
     pr_all = PR.solve_gram(_joined(grams, (V, p, p)), _joined(systems, (V, 3 * L, p)),
                            means=dr.concat(means) if len(means) > 1 else means[0],
                            texels=texels)

@@ -348,7 +348,8 @@ def make_class():
                              f"texels, {self.rank} principal planes of {p}, "
                              f"{self.levels} mip levels)")
             dr.flush_malloc_cache()
-            bar = Progress(self.n_views, f"pwt: {self.name}: views",
+            # both passes of the build (principalstore.build: the solve's, then the planes')
+            bar = Progress(2 * self.n_views, f"pwt: {self.name}: views x 2 passes",
                            enabled=self.n_views * hw * p > PROGRESS_HALVES)
             self.principal = build_principal(f, self.plane_ids, self.rank, self.levels,
                                              self.wavelet, progress=bar, path=self.filename)
