@@ -21,10 +21,11 @@ the kind's colour transform -- exactly what ``pwt-eval`` scores.  Rendering need
 
 The ``pwt`` BSDF stores ``P`` as 8-bit planes (:func:`quantise`: per view and plane a
 range ``[lo, lo + s]`` over every stored mip level, so ``P ~ lo + s q / 255``) and a
-table per view and measured light, ``3 (k + 1)`` values: ``U diag(s / 255)`` and
-the bias ``U lo`` (:func:`table_rows`).  A lookup blends the table rows of its 3 light
-corners (as the ground truth blends its measured lights), the 8-bit planes of its 4
-texels, and forms ``bias + T q``: ``k`` bytes per texel instead of 2 ``p`` (half floats).
+table per view and measured light, ``3 (k + 1)`` values: ``U diag(s)`` (each plane's
+weight at full level) and the bias ``U lo`` (:func:`table_rows`).  A lookup blends the
+table rows of its 3 light corners (as the ground truth blends its measured lights), the
+8-bit planes of its 4 texels, and forms ``bias + T q / 255``: ``k`` bytes per texel
+instead of 2 ``p`` (half floats).
 
 Kinds that store their planes as wavelet packets (``pwt``:
 :meth:`~pwt_mitsuba.kinds.base.Kind.view_packets`) are solved without synthesising
@@ -801,7 +802,8 @@ def quantise(chain):
 
 def table_rows(pr: Principal, k: int, lo, s):
     """The tables of every view of ``pr``, ``[V][L][3 (k + 1)]`` (flat ``C.Float``): per
-    view, light and RGB channel ``c``, ``U[l*3 + c, j] * s_j / 255`` for ``j < k``, then
+    view, light and RGB channel ``c``, ``U[l*3 + c, j] * s_j`` for ``j < k`` (plane ``j``'s
+    weight at full level: a lookup divides its sum by 255 once), then
     the bias ``sum_j U lo_j`` plus the :func:`offset` (the affine model's mean outside
     the planes' span); ``lo``, ``s`` ``[V * k]`` per view and plane
     (:func:`quantise_views`)."""
@@ -818,7 +820,7 @@ def table_rows(pr: Principal, k: int, lo, s):
     row = v * rows + l * 3 + c
     base = row * m
     jk = dr.minimum(j, k - 1)
-    sc = dr.select(j == k, 0.0, C.Float64(dr.gather(C.Float, s, v * k + jk)) / UNORM)
+    sc = dr.select(j == k, 0.0, C.Float64(dr.gather(C.Float, s, v * k + jk)))
     out = dr.gather(C.Float64, pr.U.array, base + jk) * sc
     bias = dr.gather(C.Float64, offset(pr, k), row)
     lo64 = C.Float64(lo)

@@ -57,10 +57,8 @@ class DirectionTables:
         hull = list(t["hull_radius"]) + [t["hull_radius"][0]]
         if jit():
             # entries k and k + 1 side by side: the clamp reads both with one packet
-            bits = [struct.unpack("<I", struct.pack("<f", x))[0] for x in hull]
-            self.hull = WordParts(mi.UInt32([b for k in range(len(hull) - 1)
-                                             for b in (bits[k], bits[k + 1])]),
-                                  len(hull) - 1, 2)
+            pairs = mi.Float([x for k in range(len(hull) - 1) for x in hull[k:k + 2]])
+            self.hull = WordParts(dr.reinterpret_array(mi.UInt32, pairs), len(hull) - 1, 2)
         else:
             self.hull = [float(x) for x in hull]
         n_tri, rows = len(verts) // 3, t["barycentric_rows"]

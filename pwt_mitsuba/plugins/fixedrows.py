@@ -41,8 +41,15 @@ __all__ = ["FixedRows", "FIXED_MAX"]
 FIXED_MAX = 32767
 
 
+def _pow2(e, Float, UInt32):
+    """``2^e`` for integer ``e`` within float32's normal exponents, from its bits (``Float``,
+    ``UInt32``: the array types to build it in)."""
+    return dr.reinterpret_array(Float, UInt32(e + 127) << 23)
+
+
 class FixedRows:
-    """A table of ``rows`` x ``n`` values, 16-bit integers with a float32 scale per row.
+    """A table of ``rows`` x ``n`` values (``n`` odd), 16-bit integers with a power-of-two
+    scale per row.
 
     :meth:`blend` returns ``sum_i w_i * row(r_i)`` for a few (row, weight) pairs per
     lane, as :class:`~pwt_mitsuba.plugins.texelstore.HalfRows` does.  ``values``: the
@@ -69,12 +76,13 @@ class FixedRows:
         e = C.Int32(dr.clip(e, -126.0, 127.0))
         idx = dr.arange(C.UInt32, rows * n)
         row = idx // n
-        inv = dr.reinterpret_array(C.Float, C.UInt32(127 - dr.gather(C.Int32, e, row)) << 23)
-        q = C.Int32(dr.clip(dr.round(values * inv), -FIXED_MAX, FIXED_MAX))
+        e_of = dr.gather(C.Int32, e, row)
+        q = C.Int32(dr.clip(dr.round(values * _pow2(-e_of, C.Float, C.UInt32)),
+                            -FIXED_MAX, FIXED_MAX))
         self.jit = dr.is_jit_v(mi.Float)
         if not self.jit:
             # scalar variants: the values as the JIT read gives them, q * 2^e in float32
-            unit = dr.reinterpret_array(C.Float, C.UInt32(dr.gather(C.Int32, e, row) + 127) << 23)
+            unit = _pow2(e_of, C.Float, C.UInt32)
             self.data = array("f", C.to_numpy(C.Float(q) * unit, "float32").tobytes())
             return
         widx = dr.arange(C.UInt32, rows * self.words)
@@ -109,7 +117,7 @@ class FixedRows:
                         vals.append(mi.Float(x >> 16))
                     else:                      # the last half: the row's exponent
                         e = x >> 16
-                ws = dr.reinterpret_array(mi.Float, mi.UInt32(e + 127) << 23) * w
+                ws = _pow2(e, mi.Float, mi.UInt32) * w
             else:
                 i = int(r) * n
                 ws = w

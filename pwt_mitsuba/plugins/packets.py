@@ -33,8 +33,9 @@ class WordParts:
     9-16 words padded to 16, e.g. a principal table row of 14), they are kept
     side by side in *one* array instead, a record per 64-byte cache line: the
     same bytes, but a record read touches one line, not one per part (the parts'
-    arrays would put them in two lines far apart; in the all-BTF scene the table
-    reads are the lookup's cache misses).
+    arrays would put them in two lines far apart).  In the all-BTF scene this
+    measured no faster: there a table read costs its instructions, not its misses
+    (a table 16 x smaller measured the same).
 
     >>> [(p.offset, p.width, p.packet) for p in WordParts.plan(9)]
     [(0, 8, 8), (8, 1, 1)]
@@ -63,11 +64,10 @@ class WordParts:
     def __init__(self, data, records: int, words: int):
         """``data``: ``UInt32`` words ``[record][words]``."""
         self._setup(records, words)
-        self.flat = True if self.one_array else None
         # every part is a copy Dr.Jit allocates itself, even a part that is the whole
         # record: gathers from the array made from the host buffer were measured
         # 1.5-2.5 x slower (same values, same indices)
-        if self.flat is not None:
+        if self.one_array:
             # one array: the parts' words are the record's words in order, then padding
             idx = dr.arange(mi.UInt32, records * self.stride)
             r = idx // self.stride

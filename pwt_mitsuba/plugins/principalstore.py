@@ -69,8 +69,8 @@ class PrincipalStore:
             row = self.table.blend([(vi * L + li, wl) for li, wl in lights], active)
             for c in range(3):
                 base = c * (k + 1)
-                # the table holds each plane's weight at full level (x 255, see build), so
-                # that a row's entries share one scale: bias + (sum_j w_j q_j) / 255
+                # the table holds each plane's weight at full level (principal.table_rows),
+                # so that a row's entries share one scale: bias + (sum_j w_j q_j) / 255
                 val = row[base] * q[0]
                 for j in range(1, k):
                     val = dr.fma(row[base + j], q[j], val) if jit else val + row[base + j] * q[j]
@@ -158,11 +158,9 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
         del pyr
         store.write_tiles(v0, q)
         del q
+        # each plane's weight at full level: a row's entries share the fixed-point
+        # scale with the bias (FixedRows' one exponent per row)
         t = PR.table_rows(pr, rank, lo, s)
-        # each plane's weight at full level (x 255): a row's entries then share the
-        # fixed-point scale with the bias (FixedRows' one exponent per row)
-        col = dr.arange(C.UInt32, dr.width(t)) % (rank + 1)
-        t = dr.select(col < rank, t * PR.UNORM, t)
         dr.eval(t)
         rows.append(t)
         if progress is not None:
