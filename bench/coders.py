@@ -1,68 +1,198 @@
-"""Both entropy coders side by side (issue 29): per material, PWT with ``--coder lzma``
-and ``--coder range`` at the same size budget (RMSE at equal bytes), ``--coder range``
-at the LZMA file's RMSE (bytes at equal RMSE), and the load time of both files (open
-and decode every view), all in one run.
+"""Both entropy coders side by side (issue 29), as rate-distortion curves in one run.
 
-``PYTHONPATH=. python bench/coders.py BTF... [--ratio 0.25] [--json out.json]``
+Per input, :func:`encoder.rd.rate_distortion` encodes PWT with the encoder's defaults
+(CDF 9/7, ``--basis auto``) at every ``--ratios`` budget with ``--coder lzma`` and with
+``--coder range``, and scores every file with ``pwt-eval``'s function; it adds PTM-RGB and
+the DFMF curve (float16 YUV, the largest K that fits each budget).  From the curves:
+
+* **bytes at equal RMSE** (goal 1): at each LZMA point, the range curve's bytes at that
+  RMSE (piecewise linear in log bytes over log RMSE between the two range points around
+  it; a point outside the range curve's span is not compared), and the saving
+  ``1 - range / lzma``;
+* **RMSE at equal bytes**: each coder's RMSE at the same ``--ratio``;
+* **goal 2**: each coder's RMSE at 5 % of PTM-RGB's bytes against PTM-RGB's;
+* **goal 3**: the DFMF curve's RMSE at the PWT file's bytes at 25 % (the same log-log
+  interpolation) over the PWT file's RMSE;
+* **load**: open and decode every view of both 25 % files (``PWTKind.packets``), the
+  minimum of 3 alternated runs in this process, as a ratio.
+
+``PYTHONPATH=. python bench/coders.py BTF... [--ratios ...] [--out bench/results/coders]``
+writes ``<out>.json`` (every point) and ``<out>.md`` (the tables).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import platform
 import sys
 import tempfile
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
 
-from encoder.pwt import Target, encode_pwt  # noqa: E402
+from encoder.rd import rate_distortion  # noqa: E402
+from pwt_mitsuba.atomic import atomic_output  # noqa: E402
 from pwt_mitsuba.formats import open_btf  # noqa: E402
+
+RATIOS = (0.05, 0.1, 0.15, 0.25, 0.35, 0.5)
+LZMA, RANGE = "pwt-cdf97-auto", "pwt-cdf97-auto-range"
+
+
+def log(s):
+    print(s, file=sys.stderr, flush=True)
+
+
+def at_rmse(curve, rmse):
+    """Bytes of ``curve`` (``[(bytes, rmse)]``) at ``rmse`` by log-log interpolation
+    between the two points around it (``None`` outside the curve's span)."""
+    pts = sorted(curve, key=lambda p: p[1])
+    for (b0, e0), (b1, e1) in zip(pts, pts[1:]):
+        if e0 <= rmse <= e1 and e1 > e0:
+            t = (math.log(rmse) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return math.exp(math.log(b0) + t * (math.log(b1) - math.log(b0)))
+    if pts and any(abs(e - rmse) <= 1e-12 * rmse for _, e in pts):
+        return min(b for b, e in pts if abs(e - rmse) <= 1e-12 * rmse)
+    return None
+
+
+def at_bytes(curve, nbytes):
+    """RMSE of ``curve`` at ``nbytes`` (log-log; ``None`` outside its span)."""
+    pts = sorted(curve)
+    for (b0, e0), (b1, e1) in zip(pts, pts[1:]):
+        if b0 <= nbytes <= b1 and b1 > b0:
+            t = (math.log(nbytes) - math.log(b0)) / (math.log(b1) - math.log(b0))
+            return math.exp(math.log(e0) + t * (math.log(e1) - math.log(e0)))
+    return None
 
 
 def load_s(path) -> float:
     t = time.perf_counter()
     f = open_btf(path)
-    for i in range(f.n_views):
-        f.kind.packets(i)
+    try:
+        for i in range(f.n_views):
+            f.kind.packets(i)
+    finally:
+        f.close()
     return time.perf_counter() - t
 
 
-def main(argv=None):
-    p = argparse.ArgumentParser()
-    p.add_argument("inputs", nargs="+")
-    p.add_argument("--ratio", type=float, default=0.25)
-    p.add_argument("--json")
-    a = p.parse_args(argv)
+def measure(path, ratios, dfmf, keep):
+    btf = open_btf(path)
+    name = os.path.basename(path).split(".")[0]
+    work = os.path.join(keep, name) if keep else tempfile.mkdtemp(prefix="pwt-coders-")
+    log(f"{name}: curves of both coders ...")
+    rd = rate_distortion(btf, ratios=ratios, wavelets=("cdf97",), bases=("auto",),
+                         components=(), coders=("lzma", "range"), dfmf=dfmf, workdir=work,
+                         log=lambda s: log(f"  {s}"))
+    pts = rd["points"]
+    curve = {m: [(p["bytes"], p["rmse"]) for p in pts if p["method"] == m]
+             for m in (LZMA, RANGE, "dfmf")}
+    by = {(p["method"], p["setting"]): p for p in pts}
+    ptm = next(p for p in pts if p["method"] == "ptm-rgb")
     rows = []
-    with tempfile.TemporaryDirectory() as d:
-        for src in a.inputs:
-            btf = open_btf(src)
-            name = os.path.basename(src).split(".")[0]
-            row = {"input": name, "ratio": a.ratio}
-            for coder in ("lzma", "range"):
-                out = os.path.join(d, f"{name}-{coder}.pwt")
-                t = time.perf_counter()
-                r = encode_pwt(btf, out, target=Target("ratio", a.ratio), coder=coder,
-                               progress=False)
-                row[coder] = {"bytes": r["bytes"], "rmse": r["rmse"],
-                              "encode_s": time.perf_counter() - t}
-                load_s(out)                                  # warm-up
-                row[coder]["load_s"] = min(load_s(out) for _ in range(2))
-            out = os.path.join(d, f"{name}-range-q.pwt")
-            r = encode_pwt(btf, out, target=Target("rmse", row["lzma"]["rmse"]), coder="range",
-                           progress=False)
-            row["range_equal_rmse"] = {"bytes": r["bytes"], "rmse": r["rmse"]}
-            row["bytes_saved_at_equal_rmse"] = 1 - r["bytes"] / row["lzma"]["bytes"]
-            row["rmse_drop_at_equal_bytes"] = 1 - row["range"]["rmse"] / row["lzma"]["rmse"]
-            row["load_ratio_range_vs_lzma"] = row["range"]["load_s"] / row["lzma"]["load_s"]
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    if a.json:
-        with open(a.json, "w") as f:
-            json.dump({"load_avg": os.getloadavg(), "rows": rows}, f, indent=1)
+    for r in ratios:
+        lz, rg = by.get((LZMA, f"ratio {r:g}")), by.get((RANGE, f"ratio {r:g}"))
+        if lz is None or rg is None:
+            continue
+        b = at_rmse(curve[RANGE], lz["rmse"])
+        rows.append({"ratio": r, "lzma_bytes": lz["bytes"], "lzma_rmse": lz["rmse"],
+                     "range_bytes": rg["bytes"], "range_rmse": rg["rmse"],
+                     "range_bytes_at_lzma_rmse": b,
+                     "saved_at_equal_rmse": None if b is None else 1 - b / lz["bytes"],
+                     "rmse_drop_at_equal_budget": 1 - rg["rmse"] / lz["rmse"],
+                     "lzma_encode_s": lz["encode_s"], "range_encode_s": rg["encode_s"]})
+    out = {"input": name, "width": rd["width"], "height": rd["height"],
+           "n_views": rd["n_views"], "n_lights": rd["n_lights"],
+           "ptm_rgb_bytes": rd["ptm_rgb_bytes"], "ptm_rgb_rmse": ptm["rmse"], "rows": rows,
+           "points": pts, "skipped": rd["skipped"]}
+    for coder, m in (("lzma", LZMA), ("range", RANGE)):
+        p5 = by.get((m, f"ratio {0.05:g}"))
+        if p5:
+            out[f"{coder}_5pc_rmse_over_ptm"] = p5["rmse"] / ptm["rmse"]
+        p25 = by.get((m, f"ratio {0.25:g}"))
+        if p25 and curve["dfmf"]:
+            d = at_bytes(curve["dfmf"], p25["bytes"])
+            out[f"{coder}_25pc_dfmf_rmse"] = d
+            out[f"{coder}_25pc_dfmf_over_pwt"] = None if d is None else d / p25["rmse"]
+    files = {c: os.path.join(work, f"{m}-r0.25.pwt") for c, m in (("lzma", LZMA),
+                                                                  ("range", RANGE))}
+    if all(os.path.exists(f) for f in files.values()):
+        for f in files.values():
+            load_s(f)                                       # warm-up (kernels, cache)
+        t = {c: [] for c in files}
+        for _ in range(3):
+            for c, f in files.items():
+                t[c].append(load_s(f))
+        out["load_s"] = {c: min(v) for c, v in t.items()}
+        out["load_range_over_lzma"] = out["load_s"]["range"] / out["load_s"]["lzma"]
+    return out
+
+
+def pc(x):
+    return "-" if x is None else f"{100 * x:+.1f} %"
+
+
+def markdown(res) -> str:
+    m = res["machine"]
+    lines = [
+        f"Both coders (`bench/coders.py`, {m}, {res['date']}, load average "
+        f"{res['load_avg']:.1f} at the start): PWT with the encoder's defaults (CDF 9/7, "
+        "`--basis auto`) at each budget with `--coder lzma` (today's default) and "
+        "`--coder range`; RMSE over every value (`pwt-eval`).  *Saved at equal RMSE*: the "
+        "range curve's bytes at the LZMA file's RMSE (log-log interpolation between the two "
+        "range points around it), against the LZMA file's bytes.", "",
+        "| input | budget | LZMA bytes, RMSE | range bytes, RMSE | range bytes at LZMA's RMSE "
+        "| saved at equal RMSE | RMSE at equal budget | encode range / LZMA |",
+        "|---|---|---|---|---|---|---|---|"]
+    for o in res["inputs"]:
+        for r in o["rows"]:
+            b = r["range_bytes_at_lzma_rmse"]
+            lines.append(
+                f"| {o['input']} | {r['ratio']:g} | {r['lzma_bytes']}, {r['lzma_rmse']:.5g} | "
+                f"{r['range_bytes']}, {r['range_rmse']:.5g} | "
+                f"{'-' if b is None else round(b)} | **{pc(r['saved_at_equal_rmse'])}** | "
+                f"{pc(-r['rmse_drop_at_equal_budget'])} | "
+                f"{r['range_encode_s'] / r['lzma_encode_s']:.2f} |")
+    lines += ["", "| input | PTM-RGB RMSE | RMSE at 5 %: LZMA / range (x PTM-RGB) | "
+              "DFMF RMSE at the 25 % file's bytes / PWT's: LZMA, range | "
+              "load range / LZMA (25 %) |", "|---|---|---|---|---|"]
+    for o in res["inputs"]:
+        f5 = " / ".join(f"{o[k]:.3f}" if k in o else "-"
+                        for k in ("lzma_5pc_rmse_over_ptm", "range_5pc_rmse_over_ptm"))
+        f25 = ", ".join(f"{o[k]:.2f} x" if o.get(k) else "-"
+                        for k in ("lzma_25pc_dfmf_over_pwt", "range_25pc_dfmf_over_pwt"))
+        ld = f"{o['load_range_over_lzma']:.2f}" if "load_range_over_lzma" in o else "-"
+        lines.append(f"| {o['input']} | {o['ptm_rgb_rmse']:.5g} | {f5} | {f25} | {ld} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("inputs", nargs="+")
+    p.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS))
+    p.add_argument("--no-dfmf", action="store_true", help="no DFMF curve (goal 3)")
+    p.add_argument("--keep", help="keep the encoded files in this folder")
+    p.add_argument("--out", default=os.path.join(HERE, "results", "coders"),
+                   help="write OUT.json and OUT.md (default: bench/results/coders)")
+    a = p.parse_args(argv)
+    ratios = sorted(set(a.ratios) | {0.05, 0.25})
+    res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
+           "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0],
+           "ratios": ratios, "inputs": []}
+    for path in a.inputs:
+        res["inputs"].append(measure(path, ratios, not a.no_dfmf, a.keep))
+        with atomic_output(a.out + ".json") as tmp:
+            with open(tmp, "w") as f:
+                json.dump(res, f, indent=1)
+    with atomic_output(a.out + ".md") as tmp:
+        with open(tmp, "w") as f:
+            f.write(markdown(res))
+    print(markdown(res))
 
 
 if __name__ == "__main__":

@@ -114,8 +114,9 @@ def test_range_file_decodes_to_the_encoders_error_in_fewer_bytes(coded):
     ev = evaluate(b, f)
     assert abs(ev["rmse"] - rr["rmse"]) <= 1e-6 * rr["rmse"] + 1e-9
     assert rr["psnr"] >= 34.0 and rl["psnr"] >= 34.0
-    # the same target in fewer bytes (measured: -13 % on this analytic BTF)
-    assert rr["bytes"] < 0.93 * rl["bytes"], (rr["bytes"], rl["bytes"])
+    # the same target in fewer bytes (measured: 0.74 x on this analytic BTF; 0.87 x with
+    # the principal functions at a fixed 12 bits, before function_scales)
+    assert rr["bytes"] < 0.80 * rl["bytes"], (rr["bytes"], rl["bytes"])
 
 
 def _blocks(path):
@@ -187,3 +188,43 @@ def test_size_targets_hit_with_the_range_coder(tmp_path):
                      max_degree=4, coder="range", progress=False)
     assert 0.975 * rep["budget_bytes"] <= rep["bytes"] <= rep["budget_bytes"]
     assert rep["bytes"] == (tmp_path / "s.pwt").stat().st_size
+
+
+def test_function_scales_give_each_function_the_same_share():
+    """Rate-distortion precision of the principal functions (``--coder range``): the
+    scale follows ``sqrt(K L lambda_k / (12 share R))``, so each function's rounding adds
+    the same ``share R / K`` of error, strong functions are finer than the fixed 12 bits
+    and weak ones coarser, clamped to [31, 32767]."""
+    from encoder.pwt.bases.principal import MIN_FUNCTION_SCALE, function_scales
+    L, K, share = 12, 3, 0.01
+    lam = [4.0e4, 1.0e2, 1.0, 0.5, 0.25] + [0.05] * (L - 5)
+    G = C.TensorXf(C.Float([lam[i] if i == j else 0.0 for i in range(L) for j in range(L)]),
+                   shape=(1, L, L))
+    vecs = [[[1.0 if i == k else 0.0 for k in range(K)] for i in range(L)]]
+    (sc,) = function_scales(G, vecs, share)
+    rest = sum(lam[K:])
+    want = [min(32767.0, max(MIN_FUNCTION_SCALE, (K * L * x / (12 * share * rest)) ** 0.5))
+            for x in lam[:K]]
+    assert sc == pytest.approx(want, rel=1e-5)
+    assert sc[0] > 2047.0 > sc[2] and sc[0] > sc[1] > sc[2]
+    # each function's rounding error is the same share of the truncation energy
+    for x, s in zip(lam[:K], sc):
+        if MIN_FUNCTION_SCALE < s < 32767.0:
+            assert x * L / (12 * s * s) == pytest.approx(share * rest / K, rel=1e-4)
+
+
+def test_range_files_store_each_function_at_its_own_precision(coded):
+    """The range file's principal functions are stored at per-function scales (the
+    strongest finest; measured here: the first spans 263-270, the last 13-20)."""
+    b, out = coded
+    f = open_pwt(out["range"][0])
+    k = f.kind
+    spans = []
+    for i in range(f.n_views):
+        blob = k.payload(i)
+        n3 = 3 * 4 ** k.depth
+        (K,) = struct.unpack_from("<B", blob, 2 * n3)
+        v = np.frombuffer(blob, dtype="<i2", count=K * k.n_lights, offset=2 * n3 + 1)
+        spans.append(np.abs(v.reshape(K, k.n_lights)).max(axis=1))
+    assert all(s[0] > 2 * s[-1] for s in spans if len(s) > 1), spans
+    assert all(s[0] == s.max() for s in spans if len(s)), spans

@@ -84,10 +84,20 @@ def pwt_header(*, name, width, height, view_dirs, light_dirs, wavelet, depth, ma
     return h
 
 
-def quantise_functions(functions, scale: float = PCA_SCALE) -> list:
+def quantise_functions(functions, scale=PCA_SCALE) -> list:
     """Tabulated light functions as stored: int16 values ``round(value * scale)`` (lists
-    of ints)."""
-    return [[max(-32767, min(32767, int(round(x * scale)))) for x in f] for f in functions]
+    of ints); ``scale`` one number, or one per function.
+
+    The decoder normalises every function (:func:`tabulated_basis`), so a function's
+    stored scale sets only its precision: the encoder may give each its own.
+
+    >>> quantise_functions([[0.5, -0.25], [0.5, -0.25]], [4.0, 100.0])
+    [[2, -1], [50, -25]]
+    """
+    scales = ([float(scale)] * len(functions) if isinstance(scale, (int, float))
+              else [float(x) for x in scale])
+    return [[max(-32767, min(32767, int(round(x * sc)))) for x in f]
+            for f, sc in zip(functions, scales)]
 
 
 def tabulated_basis(stored, scale: float = PCA_SCALE) -> list:

@@ -20,6 +20,8 @@ per-view PCA *baseline* is :mod:`encoder.pca`.
 
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 
 from pwt_mitsuba import compute as C
@@ -46,6 +48,54 @@ BASIS_VALUE_BYTES = 1.6
 #: calibrates it with the rest)
 RANGE_FUNCTION_SCALE = 2047.0
 RANGE_VALUE_BYTES = 1.2
+#: the coarsest stored scale of a principal function (:func:`function_scales`)
+MIN_FUNCTION_SCALE = 31.0
+#: ``--coder range``: the share of a view's truncation energy its functions' rounding
+#: may add (:func:`function_scales`)
+RANGE_FUNCTION_SHARE = 0.01
+
+
+def function_scales(G, vecs, share: float) -> list:
+    """Per view, the stored scale of each principal function, chosen by rate-distortion.
+
+    Rounding function ``k`` (unit norm over ``L`` lights) with step ``s`` moves the
+    view's reconstruction by about ``lambda_k L s^2 / 12`` of squared error, where
+    ``lambda_k = v_k^T G v_k`` is the energy of its coefficients; its ``L`` values cost
+    ``L log2(1 / s)`` bits.  The split of a distortion over the functions that costs the
+    fewest bits gives each the same share, so with the view's truncation energy ``R``
+    (what the ``K`` functions leave, ``trace G - sum lambda``: the floor no coefficient
+    budget removes) each function gets ``share R / K``:
+    ``scale = 1 / s = sqrt(K L lambda_k / (12 share R))``, clamped to
+    [:data:`MIN_FUNCTION_SCALE`, 32767].  Strong functions get finer steps than the
+    fixed 12 bits, weak ones coarser: the decoder normalises each function, so the
+    scales need not be stored.
+
+    ``G``: the views' Gram matrices ``[c, L, L]``; ``vecs``: per view ``L`` rows of ``K``
+    entries (:func:`pwt_mitsuba.subspace.batch_top_eigvecs`).  Returns ``c`` lists of
+    ``K`` floats.
+    """
+    c, L, _ = G.shape
+    K = len(vecs[0][0]) if c and L else 0
+    if not K:
+        return [[] for _ in range(c)]
+    F64, T64 = C._mod.Float64, C._mod.TensorXf64
+    V = T64(F64([x for v in vecs for row in v for x in row]), shape=(c, L, K))
+    G64 = T64(F64(G.array), shape=(c, L, L))
+    prod = (V * dr.matmul(G64, V)).array                  # [c, L, K]
+    j = dr.arange(C.UInt32, c * K * L)                       # (b, k, l) order
+    b, r = j // (K * L), j % (K * L)
+    lam = C.block_sum(dr.gather(F64, prod, (b * L + r % L) * K + r // L), L)
+    i = dr.arange(C.UInt32, c * L)
+    tr = C.block_sum(dr.gather(F64, G64.array, i * L + i % L), L)
+    lam, tr = C.to_numpy(lam, "float64").tolist(), C.to_numpy(tr, "float64").tolist()
+    out = []
+    for v in range(c):
+        lv = [max(x, 0.0) for x in lam[v * K:(v + 1) * K]]
+        rest = max(tr[v] - sum(lv), 1e-12 * max(tr[v], 1e-30))
+        out.append([min(32767.0, max(MIN_FUNCTION_SCALE,
+                                     math.sqrt(K * L * x / (12.0 * share * rest))))
+                    for x in lv])
+    return out
 
 
 def default_pca_components(btf: BTF, target) -> int:
@@ -100,6 +150,7 @@ class PrincipalFunctions(LightBasis):
     tabulated = True
     value_bytes = BASIS_VALUE_BYTES
     function_scale = PCA_SCALE
+    precision = 0.0            # > 0: each function's scale by function_scales(share)
 
     @classmethod
     def plan(cls, btf, value, target, selected: bool) -> tuple:
@@ -149,9 +200,11 @@ class PrincipalFunctions(LightBasis):
         c = len(ys)
         G = C.TensorXf(grams[0] if c == 1 else dr.concat(grams), shape=(c, L, L))
         stored_all, flat = [], []
-        for vecs in batch_top_eigvecs(G, K):
-            stored = quantise_functions([[r[j] for r in vecs] for j in range(K)],
-                                        self.function_scale)
+        vecs_all = batch_top_eigvecs(G, K)
+        scales = (function_scales(G, vecs_all, self.precision) if self.precision
+                  else [[self.function_scale] * K] * c)
+        for vecs, sc in zip(vecs_all, scales):
+            stored = quantise_functions([[r[j] for r in vecs] for j in range(K)], sc)
             funcs = tabulated_basis(stored, self.function_scale)        # orthonormal, K x L
             stored_all.append(stored)
             flat += [funcs[j][l] for l in range(L) for j in range(K)]
@@ -172,6 +225,7 @@ class PrincipalFunctions(LightBasis):
         """The stored functions' scale and their estimated bytes for ``coder``."""
         if coder == "range":
             self.function_scale, self.value_bytes = RANGE_FUNCTION_SCALE, RANGE_VALUE_BYTES
+            self.precision = RANGE_FUNCTION_SHARE
 
     def payload_fields(self, choices: list, tables: list) -> dict:
         return {"pca": choices, "functions": tables}
