@@ -85,6 +85,7 @@ def measure(path, ratios, dfmf, keep):
     btf = open_btf(path)
     name = os.path.basename(path).split(".")[0]
     work = os.path.join(keep, name) if keep else tempfile.mkdtemp(prefix="pwt-coders-")
+    os.makedirs(work, exist_ok=True)
     log(f"{name}: curves of both coders ...")
     rd = rate_distortion(btf, ratios=ratios, wavelets=("cdf97",), bases=("auto",),
                          components=(), coders=("lzma", "range"), dfmf=dfmf, workdir=work,

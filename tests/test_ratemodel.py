@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from pwt_mitsuba import compute as C
 from conftest import analysed
@@ -34,3 +35,35 @@ def test_rate_model_is_measured_at_grid_steps_and_interpolated_between():
     # (rounding to nearest never leaves more error than the coefficient itself)
     assert (qz >= q0 * (1 - 1e-5)).all() and qz.sum() > q0.sum()
     enc.close()
+
+
+def test_the_range_coders_dead_zone_is_the_rate_models_and_the_bitstreams():
+    """``--coder range`` quantises with a dead zone (RANGE_DEAD_ZONE): the rate model
+    measures exactly the error of the integers the bitstream writes, more error and fewer
+    non-zero integers than rounding to nearest at the same step."""
+    from encoder.pwt.bitstream import quantise
+    from encoder.pwt.ratemodel import RANGE_DEAD_ZONE
+    import drjit as dr
+    out = {}
+    for coder in ("lzma", "range"):
+        enc = analysed(coder=coder)
+        assert enc.dead_zone == (RANGE_DEAD_ZONE if coder == "range" else 0.0)
+        g = math.floor(math.log(enc.analysis.max_scaled_coefficient / 40.0) / STEP_GRID)
+        delta = math.exp(g * STEP_GRID)
+        model_err = float(C.to_numpy(enc.rate_model.stats(delta).quantisation_error).sum())
+        cw = enc.store.get(0)
+        q, step, _ = quantise(enc, cw, delta)
+        # the stored candidates only (the rate model leaves the completion bands out)
+        lay = enc.layout
+        texels = lay.subband_texels
+        per_band = lay.n_subbands * texels * 3
+        lo, hi = lay.n_base * per_band, lay.n_span * per_band
+        e = C.to_numpy(dr.square(cw - q * step))
+        nz = C.to_numpy(dr.select(q != 0, 1.0, 0.0))
+        v = np.arange(len(e)) % lay.view_elements
+        keep = (v < lo) | (v >= hi)
+        out[coder] = (e[keep].sum(), nz[keep].sum())
+        assert len(enc.chunks) == 1
+        assert model_err == pytest.approx(e[keep].sum(), rel=1e-3)
+        enc.close()
+    assert out["range"][0] > out["lzma"][0] and out["range"][1] < out["lzma"][1]

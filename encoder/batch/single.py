@@ -136,7 +136,7 @@ class _DaskRateModel(RateModel):
     def __init__(self, enc):
         a = enc.analysis
         super().__init__(enc.layout, None, enc.chunks, enc.step_multipliers_array,
-                         a.band_energy, a.max_scaled_coefficient)
+                         a.band_energy, a.max_scaled_coefficient, enc.dead_zone)
         self.enc = enc
 
     def measure(self, delta) -> BandStats:

@@ -114,7 +114,8 @@ class ViewGroup:
             max_scaled_coefficient=max(v.max_scaled_coefficient for v in views),
             importance={}, n_values=(end - first) * btf.n_lights * btf.width * btf.height * 3)
         enc.rate_model = RateModel(enc.layout, store, enc.chunks, enc.step_multipliers_array,
-                                   parts.band_energy, enc.analysis.max_scaled_coefficient)
+                                   parts.band_energy, enc.analysis.max_scaled_coefficient,
+                                   enc.dead_zone)
         self.enc = enc
         self.nbytes = (end - first) * enc.layout.view_elements * 4
         f32 = lambda a: C.to_numpy(a, "float32")          # noqa: E731 -- the wire format

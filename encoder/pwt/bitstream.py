@@ -24,6 +24,7 @@ from pwt_mitsuba.principal import render_field
 from pwt_mitsuba.pwtfile import header_bytes
 
 from .allocation import choose
+from .ratemodel import round_to_steps
 from .store import host
 
 __all__ = ["ENCODE_FILTERS", "ViewChoice", "Encoded", "encode_all", "encode_chunk", "Coder",
@@ -115,7 +116,7 @@ def quantise(enc, cw, delta):
     band = dr.arange(C.UInt32, dr.width(cw)) // lay.subband_texels
     step = (dr.gather(C.Float, enc.step_multipliers_array, band % lay.n_subbands)
             * dr.opaque(C.Float, delta))
-    q = dr.round(cw / step)
+    q = round_to_steps(cw, step, enc.dead_zone)
     return q, step, band
 
 

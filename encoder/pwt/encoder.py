@@ -32,7 +32,7 @@ from .bases import BASES, selected
 from .bitstream import Encoded, encode_all, header, header_size
 from .layout import CHUNK_ELEMENTS, BandLayout, chunk_ranges
 from .options import DEFAULT_CODER, resolve_options
-from .ratemodel import RateModel
+from .ratemodel import RANGE_DEAD_ZONE, RateModel
 from .store import CoefficientStore, take_blocks
 
 __all__ = ["PWTEncoder", "Estimate", "MEASURE"]
@@ -72,6 +72,9 @@ class PWTEncoder:
         self.depth = options.depth
         self.bits = options.bits
         self.coder = options.coder
+        #: the quantiser's dead zone (:func:`encoder.pwt.ratemodel.round_to_steps`): the
+        #: range coder's models pay for it, LZMA's byte planes hardly
+        self.dead_zone = RANGE_DEAD_ZONE if self.coder == "range" else 0.0
         self.basis_mode = options.basis_mode
         self.progress = options.progress
         self.spill_bytes = options.spill_bytes
@@ -124,7 +127,8 @@ class PWTEncoder:
 
     def _rate_model(self):
         return RateModel(self.layout, self.store, self.chunks, self.step_multipliers_array,
-                         self.analysis.band_energy, self.analysis.max_scaled_coefficient)
+                         self.analysis.band_energy, self.analysis.max_scaled_coefficient,
+                         self.dead_zone)
 
     @property
     def n_stat_passes(self) -> int:

@@ -20,13 +20,32 @@ import drjit as dr
 
 from pwt_mitsuba import compute as C
 
-__all__ = ["STEP_GRID", "MAGNITUDE_BINS", "BandStats", "RateModel"]
+__all__ = ["STEP_GRID", "MAGNITUDE_BINS", "BandStats", "RateModel", "round_to_steps"]
 
 #: rate control measures the per-band statistics at steps exp(g * STEP_GRID), g integer
 STEP_GRID = math.log(2.0) / 2.0
 #: magnitudes 1..63 binned, larger escaped
 MAGNITUDE_BINS = 64
 _MEMO_SIZE = 24
+#: ``--coder range``'s dead zone (:func:`round_to_steps`): measured on the built-in
+#: materials at 32^2 with the range coder, 0.05 / 0.1 / 0.15 / 0.2 gave -2.5 / -3.3 /
+#: -3.3 / -1.8 % bytes at equal RMSE (LZMA's byte planes gain 0.3-1.5 % from 0.1)
+RANGE_DEAD_ZONE = 0.1
+
+
+def round_to_steps(x, step, dead_zone: float = 0.0):
+    """The integers ``x / step`` quantises to: nearest (``dead_zone`` 0), or with a dead
+    zone, ``sign(x) floor(|x / step| + 1/2 - dead_zone)``: each interval's edge moves
+    ``dead_zone`` steps away from zero, so more values become 0 and each magnitude a
+    little rarer (fewer bits), for a little more error; the decoder still reconstructs
+    ``q step``.
+
+    >>> [int(v) for v in round_to_steps(C.Float([0.55, -0.55, 1.5, 1.65, -1.65]), 1.0, 0.1)]
+    [0, 0, 1, 2, -2]
+    """
+    if not dead_zone:
+        return dr.round(x / step)
+    return dr.sign(x) * dr.floor(dr.abs(x / step) + (0.5 - dead_zone))
 
 
 @dataclass(frozen=True)
@@ -41,8 +60,9 @@ class RateModel:
     """Band statistics of a coefficient store at any step (see the module docstring)."""
 
     def __init__(self, layout, store, chunks, step_multipliers, band_energy,
-                 max_scaled_coefficient):
+                 max_scaled_coefficient, dead_zone: float = 0.0):
         self.layout = layout
+        self.dead_zone = float(dead_zone)     # round_to_steps's (the coder's)
         self.store = store
         self.chunks = chunks
         self.step_multipliers = step_multipliers    # C.Float per subband
@@ -76,7 +96,7 @@ class RateModel:
         sel = e // texels                              # candidate band, compact numbering
         step = dr.gather(C.Float, self.step_multipliers,
                          (src // texels) % lay.n_subbands) * dr.opaque(C.Float, delta)
-        q = dr.round(x / step)
+        q = round_to_steps(x, step, self.dead_zone)
         err = x - q * step
         a = dr.abs(q)
         nz = a > 0.0
