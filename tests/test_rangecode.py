@@ -125,22 +125,30 @@ def _blocks(path):
 
 
 def _tables(header, block):
+    """``(tables, functions part, band words)`` of a ``range-laplace-v2`` block."""
     (t,) = struct.unpack_from("<I", block)
-    return lzma.decompress(block[4:4 + t], format=lzma.FORMAT_RAW, filters=LZMA_FILTERS), \
-        block[4 + t:]
+    rest = block[4 + t:]
+    (f,) = struct.unpack_from("<I", rest)
+    return (lzma.decompress(block[4:4 + t], format=lzma.FORMAT_RAW, filters=LZMA_FILTERS),
+            rest[:4 + f], rest[4 + f:])
 
 
-def _pack(tables, words):
+def _pack(tables, *parts):
     t = lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
-    return struct.pack("<I", len(t)) + t + words
+    return struct.pack("<I", len(t)) + t + b"".join(parts)
 
 
 def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
     _, out = coded
     header, blocks = _blocks(out["range"][0])
+    assert header["codec"] == "range-laplace-v2"
     f = open_pwt(out["range"][0])
     n_bands = len(f.kind.stored_bands(0))
-    tables, words = _tables(header, blocks[0])
+    tables, fpart, words = _tables(header, blocks[0])
+    n3 = 3 * 4 ** f.kind.depth
+    k = tables[2 * n3]
+    assert k > 0                                   # the view stores functions
+    fz_at = 2 * n3 + 1 + k                         # the functions' first scale index
     side0 = len(tables) - rangecode.SIDE_BYTES_PER_BAND * n_bands   # where z starts
     mode_at, z_at, zm_at = side0, side0 + n_bands, side0 + 3 * n_bands
     big = bytearray(tables)
@@ -149,16 +157,28 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
     bad_z[z_at] = 200
     bad_mode = bytearray(tables)
     bad_mode[mode_at] = 16                                        # period 16: the whole band
+    bad_fz = bytearray(tables)
+    bad_fz[fz_at] = 200
+    bad_k = bytearray(tables)
+    bad_k[2 * n3] = 255
     bomb = lzma.compress(bytes(64 << 20), format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
     cases = {
         "overrun": (struct.pack("<I", 1 << 30) + blocks[0][4:], "overrun the block"),
         "short": (b"\x01", "too short for its table length"),
-        "bomb": (struct.pack("<I", len(bomb)) + bomb + words, "expands to more than"),
-        "scale": (_pack(bytes(bad_z), words), "scale index 200"),
-        "mode": (_pack(bytes(bad_mode), words), "predictor mode 16"),
-        "median": (_pack(bytes(big), words), "magnitude"),
-        "words": (_pack(tables, words[:-1]), "not whole words"),
-        "side": (_pack(tables[:side0 + 3], b""), "too short for the tables"),
+        "bomb": (struct.pack("<I", len(bomb)) + bomb + fpart + words, "expands to more than"),
+        "scale": (_pack(bytes(bad_z), fpart, words), "scale index 200"),
+        "mode": (_pack(bytes(bad_mode), fpart, words), "predictor mode 16"),
+        "median": (_pack(bytes(big), fpart, words), "magnitude"),
+        "words": (_pack(tables, fpart, words[:-1]), "not whole words"),
+        "side": (_pack(tables[:side0 + 3], fpart), "too short for the tables"),
+        "fn-length": (_pack(tables, b"\x01"), "too short for its functions' length"),
+        "fn-overrun": (_pack(tables, struct.pack("<I", 1 << 30), fpart[4:], words),
+                       "functions .* overrun"),
+        "fn-words": (_pack(tables, struct.pack("<I", len(fpart) - 5), fpart[4:-1], words),
+                     "functions: .*not whole words"),
+        "fn-scale": (_pack(bytes(bad_fz), fpart, words), "functions: scale index 200"),
+        "fn-count": (_pack(bytes(bad_k), fpart, words), "header allows"),
+        "fn-tables": (_pack(tables[:2 * n3 + 2], fpart), "tables of its"),
     }
     for name, (blk, match) in cases.items():
         p = tmp_path / f"{name}.pwt"
@@ -172,12 +192,47 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
     for k in range(4):
         junk = rng.integers(0, 1 << 32, len(words) // 4, dtype=np.uint64).astype("<u4")
         p = tmp_path / f"junk{k}.pwt"
-        write_pwt(p, header, [_pack(tables, junk.tobytes())] + blocks[1:])
+        write_pwt(p, header, [_pack(tables, fpart, junk.tobytes())] + blocks[1:])
         try:
             v = open_pwt(p).view(0)
             assert v.shape[0] == f.n_lights
         except BTFError as e:
             assert str(p) in str(e)
+    # the same for junk in the functions' words
+    for k in range(4):
+        junk = rng.integers(0, 1 << 32, len(fpart) // 4 - 1, dtype=np.uint64).astype("<u4")
+        p = tmp_path / f"fjunk{k}.pwt"
+        write_pwt(p, header, [_pack(tables, fpart[:4], junk.tobytes(), words)] + blocks[1:])
+        try:
+            v = open_pwt(p).view(0)
+            assert v.shape[0] == f.n_lights
+        except BTFError as e:
+            assert str(p) in str(e)
+
+
+def test_range_v1_files_still_load(tmp_path, coded):
+    """A ``range-laplace-v1`` file (functions as ``int16`` in the LZMA2 tables) decodes to
+    the same values as the v2 file it is rebuilt from."""
+    _, out = coded
+    header, blocks = _blocks(out["range"][0])
+    f = open_pwt(out["range"][0])
+    k = f.kind
+    v1 = []
+    for i, blk in enumerate(blocks):
+        payload = k.check_block(i, blk)
+        n_bands = len(k.stored_bands(i))
+        n3 = 3 * 4 ** k.depth
+        cut = 2 * n3 + 1 + 2 * payload[2 * n3] * k.n_lights + \
+            rangecode.SIDE_BYTES_PER_BAND * n_bands
+        v1.append(_pack(payload[:cut], payload[cut:]))
+    p = tmp_path / "v1.pwt"
+    write_pwt(p, dict(header, codec="range-laplace-v1"), v1)
+    g = open_pwt(p)
+    assert g.header["codec"] == "range-laplace-v1"
+    for i in range(f.n_views):
+        a, b = C.to_numpy(f.view(i).array), C.to_numpy(g.view(i).array)
+        assert (a == b).all()
+    assert sum(map(len, v1)) > sum(map(len, blocks))     # v2 codes the functions smaller
 
 
 def test_size_targets_hit_with_the_range_coder(tmp_path):

@@ -56,7 +56,7 @@ class Target:
 #: the stopping criterion when none is given: a quarter of the PTM-RGB size
 DEFAULT_TARGET = Target("ratio", 0.25)
 #: ``--coder``: ``lzma`` (LZMA2 on zig-zag byte planes, codec ``lzma2-raw``) or ``range``
-#: (per-band discretised Laplace models, range coded, codec ``range-laplace-v1``;
+#: (per-band discretised Laplace models, range coded, codec ``range-laplace-v2``;
 #: :mod:`pwt_mitsuba.kinds.rangecode`)
 CODERS = ("lzma", "range")
 DEFAULT_CODER = "lzma"

@@ -34,7 +34,7 @@ LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0
 #: :data:`RANGE_CODEC` (tables LZMA2-coded, coefficients range coded)
 LZMA_CODEC = "lzma2-raw"
 RANGE_CODEC = rangecode.CODEC
-CODECS = (LZMA_CODEC, RANGE_CODEC)
+CODECS = (LZMA_CODEC,) + rangecode.CODECS
 
 
 # -- writing ------------------------------------------------------------------------
@@ -146,16 +146,30 @@ def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
 
 
 def range_block(degrees, q, shape, pca=None, functions=(), compress=None) -> bytes:
-    """One range-coded PWT view block (codec :data:`RANGE_CODEC`): ``q`` the stored
-    bands' integers (``[bands, h * w]``, :func:`band_order`; ``shape`` = ``(h, w)``, a
-    subband's rows and columns), the tables as
-    :func:`pwt_payload`'s; ``compress`` the LZMA2 raw compressor of the tables (default:
-    :data:`LZMA_FILTERS`; any settings :data:`LZMA_FILTERS` decodes)."""
+    """One range-coded PWT view block (codec :data:`RANGE_CODEC`, ``range-laplace-v2``):
+    ``q`` the stored bands' integers (``[bands, h * w]``, :func:`band_order`; ``shape`` =
+    ``(h, w)``, a subband's rows and columns), the tables as :func:`pwt_payload`'s;
+    ``compress`` the LZMA2 raw compressor of the tables (default: :data:`LZMA_FILTERS`;
+    any settings :data:`LZMA_FILTERS` decodes).
+
+    The block is ``u32 T``, ``T`` bytes of LZMA2 tables (the degree and count tables,
+    ``u8 K``, the functions' and then the bands' side tables of
+    :func:`~pwt_mitsuba.kinds.rangecode.encode_bands`), ``u32 F``, ``F`` bytes of the
+    functions' range-coded words (``K`` rows of ``n_lights``), then the bands' words.
+    """
+    import numpy as np
     side, words = rangecode.encode_bands(q, *shape)
-    tables = pwt_payload(degrees, side, pca, functions)
+    funcs = np.asarray([list(f) for f in functions], dtype=np.int64)
+    k = len(funcs)
+    if k > 255:
+        raise BTFError(None, f"{k} tabulated light functions (at most 255)")
+    nl = funcs.shape[1] if k else 0
+    fside, fwords = (rangecode.encode_bands(funcs, 1, nl) if k else (b"", b""))
+    head = pwt_payload(degrees, b"", pca, ())[:-1] + struct.pack("<B", k)
+    tables = head + fside + side
     t = (compress(tables) if compress is not None else
          lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS))
-    return struct.pack("<I", len(t)) + t + words
+    return struct.pack("<I", len(t)) + t + struct.pack("<I", len(fwords)) + fwords + words
 
 
 def band_order(n_subbands: int, cum, first_tabulated: int, degrees, counts) -> list:
@@ -273,7 +287,7 @@ class PWTKind(Kind):
             self.cum.append(self.cum[-1] + s)
         # the largest payload a view block may decompress to (every band stored); range
         # coded: the largest tables part (its coefficients are decoded in quantised())
-        per_band = (rangecode.SIDE_BYTES_PER_BAND if self.codec == RANGE_CODEC else
+        per_band = (rangecode.SIDE_BYTES_PER_BAND if self.codec in rangecode.CODECS else
                     (self.bits + 7) // 8 * (hw // ns))
         self.max_payload = (2 * 3 * ns + 1 + 2 * self.pca_max * self.n_lights
                             + per_band * self.n_funcs * 3 * ns)
@@ -337,7 +351,39 @@ class PWTKind(Kind):
                                       f"({len(blob)} bytes)")
         tables = L.lzma_bounded(self.path, f"view {i} block's tables", blob[4:4 + t],
                                 self.max_payload, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS)
-        return tables + blob[4 + t:]
+        if self.codec == rangecode.CODEC_V1:
+            return tables + blob[4 + t:]
+        return self._range_functions(i, tables, blob[4 + t:])
+
+    def _range_functions(self, i, tables, rest):
+        """A ``range-laplace-v2`` block's payload as v1's (:meth:`check_block`): its range-
+        coded functions decoded to the ``int16`` values v1 stores in the tables."""
+        import numpy as np
+        n3 = 3 * 4 ** self.depth
+        if len(tables) < 2 * n3 + 1:
+            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
+        k, nl = tables[2 * n3], self.n_lights
+        if k > self.pca_max:
+            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
+                                      f"header allows {self.pca_max}")
+        fs = 2 * n3 + 1 + rangecode.SIDE_BYTES_PER_BAND * k
+        if len(tables) < fs:
+            raise BTFError(self.path, f"view {i} block is too short for the tables of its "
+                                      f"{k} tabulated light functions")
+        if len(rest) < 4:
+            raise BTFError(self.path, f"view {i} block is too short for its functions' "
+                                      f"length")
+        (f,) = struct.unpack_from("<I", rest)
+        if f > len(rest) - 4:
+            raise BTFError(self.path, f"view {i} block's functions ({f} bytes) overrun the "
+                                      f"block ({len(rest) + 4} bytes after the tables)")
+        try:
+            vals = rangecode.decode_bands(tables[2 * n3 + 1:fs], rest[4:4 + f], k, 1, nl,
+                                          32767) if k else np.zeros(0, np.int32)
+        except rangecode.StreamError as e:
+            raise BTFError(self.path, f"view {i} functions: {e}") from None
+        return (tables[:2 * n3 + 1] + vals.astype("<i2").tobytes() + tables[fs:]
+                + rest[4 + f:])
 
     # -- the light basis ---------------------------------------------------------
     def poly_rows(self, dirs):
@@ -450,7 +496,7 @@ class PWTKind(Kind):
         degs, pca, _, _, body = self.tables(i, blob)
         band_ids = self._band_ids(i, degs, pca)
         n = len(band_ids) * hw
-        if self.codec == RANGE_CODEC:
+        if self.codec in rangecode.CODECS:
             return band_ids, self._range_decode(i, body, len(band_ids))
         nb = (self.bits + 7) // 8
         if len(body) != n * nb:

@@ -1,4 +1,4 @@
-"""The range-coded coefficient stream of ``pwt`` view blocks (codec ``range-laplace-v1``).
+"""The range-coded coefficient stream of ``pwt`` view blocks (codecs ``range-laplace-v2`` and ``-v1``).
 
 Each stored band (``hw`` quantised integers) is coded as ``q = mean + y``: ``mean``
 is the band's integer median, ``y`` is range coded (``constriction``'s
@@ -24,11 +24,15 @@ import math
 
 import numpy as np
 
-__all__ = ["CODEC", "N_SCALES", "SIDE_BYTES_PER_BAND", "PERIODS", "StreamError",
+__all__ = ["CODEC", "CODEC_V1", "CODECS", "N_SCALES", "SIDE_BYTES_PER_BAND", "PERIODS", "StreamError",
            "encode_bands", "decode_bands", "scale_indices", "predictor", "alphabet"]
 
-#: the header's ``codec`` of range-coded blocks
-CODEC = "range-laplace-v1"
+#: the header's ``codec`` of range-coded blocks: v2 (written) range codes the tabulated
+#: light functions too (:func:`encode_bands` of ``K`` rows of ``1 x n_lights``); v1
+#: (read) keeps them as ``int16`` in the LZMA2 tables
+CODEC = "range-laplace-v2"
+CODEC_V1 = "range-laplace-v1"
+CODECS = (CODEC_V1, CODEC)
 #: scale indices 0 (zero band) .. N_SCALES - 1
 N_SCALES = 64
 #: per band: u8 predictor mode, u8 scale indices of its two parts, u32 zig-zag median

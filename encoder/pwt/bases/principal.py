@@ -41,13 +41,13 @@ __all__ = ["PrincipalFunctions", "DEFAULT_PCA_COMPONENTS", "BASIS_VALUE_BYTES",
 DEFAULT_PCA_COMPONENTS = 8
 #: estimated LZMA bytes per stored int16 principal function value
 BASIS_VALUE_BYTES = 1.6
-#: ``--coder range`` stores the functions at this scale (``pca_scale``; 12 bits): a
-#: function moves by ~1e-3 of its norm, which loses ~1e-6 of its energy; LZMA then takes
-#: 1.52 bytes a value instead of 1.88 (corduroy 32^2, each view's functions alone).
-#: :data:`RANGE_VALUE_BYTES` is the allocation's estimate (the size search's kappa
-#: calibrates it with the rest)
+#: ``--coder range``: the header's ``pca_scale`` (the encoder then stores each function at
+#: its own scale, :func:`function_scales`)
 RANGE_FUNCTION_SCALE = 2047.0
-RANGE_VALUE_BYTES = 1.2
+#: ``--coder range``: the allocation's estimate of the bytes of a stored function value
+#: (range coded, ``range-laplace-v2``: measured 0.54-0.59 on corduroy and leather at 32^2
+#: with :func:`function_scales`; the size search's kappa calibrates it with the rest)
+RANGE_VALUE_BYTES = 0.6
 #: the coarsest stored scale of a principal function (:func:`function_scales`)
 MIN_FUNCTION_SCALE = 31.0
 #: ``--coder range``: the share of a view's truncation energy its functions' rounding
