@@ -191,21 +191,28 @@ def _first_sizes(h, w):
     return m
 
 
-def _stream_order(z1, z2, n1, hw):
-    """``(index, z, sizes)``: the flat ``(band, part)`` positions of the coded symbols in
-    stream order (by scale index, then band, then part), and the coded parts' scale
-    indices and sizes in that order."""
+def _coded_parts(z1, z2, n1, hw):
+    """``(z, start, size)``: the coded ``(band, part)`` runs in stream order (by scale
+    index, then band, then part): each run's scale index, its first position in the flat
+    ``[bands * hw]`` array and its length (``int64`` arrays, one entry per coded part)."""
     nb = len(z1)
-    n2 = hw - n1
+    n1 = np.asarray(n1, dtype=np.int64)
     band = np.concatenate([np.arange(nb), np.arange(nb)])
     part = np.concatenate([np.zeros(nb, np.int64), np.ones(nb, np.int64)])
     z = np.concatenate([z1, z2]).astype(np.int64)
-    size = np.concatenate([n1, n2]).astype(np.int64)
+    size = np.concatenate([n1, hw - n1])
     start = band * hw + np.where(part == 1, np.concatenate([n1, n1]), 0)
     keep = (z > 0) & (size > 0)
     band, part, z, size, start = band[keep], part[keep], z[keep], size[keep], start[keep]
     order = np.lexsort((part, band, z))
-    z, size, start = z[order], size[order], start[order]
+    return z[order], start[order], size[order]
+
+
+def _stream_order(z1, z2, n1, hw):
+    """``(index, z, sizes)``: the flat ``(band, part)`` positions of the coded symbols in
+    stream order (:func:`_coded_parts`), and the coded parts' scale indices and sizes in
+    that order."""
+    z, start, size = _coded_parts(z1, z2, n1, hw)
     ends = np.cumsum(size)
     idx = np.repeat(start - (ends - size), size) + np.arange(int(ends[-1]) if len(ends) else 0)
     return idx, z, size
@@ -305,34 +312,39 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int)
         m = int(modes[np.flatnonzero(n1 == 0)[0]])
         raise StreamError(f"predictor mode {m} (period {predictor(m)[1]}) for bands of "
                           f"{h} x {w}")
-    idx, zk, sk = _stream_order(z1, z2, n1, hw)
-    total = len(idx)
-    vals = np.empty(total, dtype=np.int64)
+    zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
+    flat = np.zeros(nb * hw, dtype=np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
-    # zk is sorted: one decode call per scale index
-    heads = np.flatnonzero(np.diff(zk, prepend=-1)) if len(zk) else np.zeros(0, np.int64)
-    counts = np.add.reduceat(sk, heads) if len(zk) else np.zeros(0, np.int64)
+    # zk is sorted: one decode call per scale index, then each part's run copied to its
+    # place (a run is contiguous in the flat array)
+    heads = np.flatnonzero(np.diff(zk, prepend=-1)).tolist() + [len(zk)]
+    starts, sizes, zl = starts.tolist(), sizes.tolist(), zk.tolist()
     try:
         dec = constriction.stream.queue.RangeDecoder(w32)
-        at = 0
         escs = []
-        for z, n in zip(zk[heads].tolist(), counts.tolist()):
-            a, cat, _ = _model(z)
+        for h0, h1 in zip(heads[:-1], heads[1:]):
+            a, cat, _ = _model(zl[h0])
+            n = sum(sizes[h0:h1])
             sym = dec.decode(cat, n)
-            np.subtract(sym, a, out=vals[at:at + n], casting="unsafe")
-            if sym.max() == 2 * a + 1:
-                escs.append(np.flatnonzero(sym == 2 * a + 1) + at)
-            at += n
+            has_esc = n and int(sym.max()) == 2 * a + 1
+            at = 0
+            for j in range(h0, h1):
+                run = sym[at:at + sizes[j]]
+                np.subtract(run, a, out=flat[starts[j]:starts[j] + sizes[j]],
+                            casting="unsafe")
+                if has_esc:
+                    e = np.flatnonzero(run == 2 * a + 1)
+                    if len(e):
+                        escs.append(e + starts[j])
+                at += sizes[j]
         if escs:
             esc = np.concatenate(escs)
             n_esc = len(esc)
             u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
             u = u[:n_esc] | (u[n_esc:] << 16)
-            vals[esc] = (u >> 1) ^ -(u & 1)
+            flat[esc] = (u >> 1) ^ -(u & 1)
     except (ValueError, RuntimeError, OverflowError, AssertionError) as e:
         raise StreamError(f"range-coded stream does not decode ({e})") from None
-    flat = np.zeros(nb * hw, dtype=np.int64)
-    flat[idx] = vals
     flat = flat.reshape(nb, hw)
     if not modes.any():
         out = flat
