@@ -40,7 +40,7 @@ def test_bands_round_trip_exactly_near_their_entropy():
     assert len(side) == rangecode.SIDE_BYTES_PER_BAND * 60 and len(words) % 4 == 0
     out = rangecode.decode_bands(side, words, 60, 16, 16, 1 << 20)
     assert out.dtype == np.int32 and (out.reshape(60, hw) == q).all()
-    zs = np.frombuffer(side[60:120], np.uint8)
+    zs = np.frombuffer(side[120:180], np.uint8)            # z1, after the modes and q2
     assert zs[3] == 0 and zs[4] == 0 and zs[5] > 0
     # Laplace bands: within 6 % of the bands' empirical entropy (which no model without
     # side information reaches on 256 samples; LZMA on byte planes is ~25 % above it)
@@ -148,15 +148,17 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
     n3 = 3 * 4 ** f.kind.depth
     k = tables[2 * n3]
     assert k > 0                                   # the view stores functions
-    fz_at = 2 * n3 + 1 + k                         # the functions' first scale index
+    fz_at = 2 * n3 + 1 + 2 * k                     # the functions' first scale index
     side0 = len(tables) - rangecode.SIDE_BYTES_PER_BAND * n_bands   # where z starts
-    mode_at, z_at, zm_at = side0, side0 + n_bands, side0 + 3 * n_bands
+    mode_at, q2_at, z_at, zm_at = side0, side0 + n_bands, side0 + 2 * n_bands, side0 + 4 * n_bands
     big = bytearray(tables)
     big[zm_at:zm_at + 4] = struct.pack("<I", 0xFFFFFFFE)             # median 2^31 - 1
     bad_z = bytearray(tables)
     bad_z[z_at] = 200
     bad_mode = bytearray(tables)
     bad_mode[mode_at] = 16                                        # period 16: the whole band
+    bad_q2 = bytearray(tables)
+    bad_q2[q2_at] = 250                                           # not below the band's size
     bad_fz = bytearray(tables)
     bad_fz[fz_at] = 200
     bad_k = bytearray(tables)
@@ -168,6 +170,7 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
         "bomb": (struct.pack("<I", len(bomb)) + bomb + fpart + words, "expands to more than"),
         "scale": (_pack(bytes(bad_z), fpart, words), "scale index 200"),
         "mode": (_pack(bytes(bad_mode), fpart, words), "predictor mode 16"),
+        "second": (_pack(bytes(bad_q2), fpart, words), "second period 250"),
         "median": (_pack(bytes(big), fpart, words), "magnitude"),
         "words": (_pack(tables, fpart, words[:-1]), "not whole words"),
         "side": (_pack(tables[:side0 + 3], fpart), "too short for the tables"),
@@ -211,20 +214,26 @@ def test_crafted_range_blocks_are_one_clear_error(tmp_path, coded):
 
 
 def test_range_v1_files_still_load(tmp_path, coded):
-    """A ``range-laplace-v1`` file (functions as ``int16`` in the LZMA2 tables) decodes to
-    the same values as the v2 file it is rebuilt from."""
+    """A ``range-laplace-v1`` file (functions as ``int16`` in the LZMA2 tables, 7-byte band
+    tables, no second periods) decodes to the same values as the v2 file whose integers
+    it codes."""
     _, out = coded
     header, blocks = _blocks(out["range"][0])
     f = open_pwt(out["range"][0])
     k = f.kind
+    h, w = k.height >> k.depth, k.width >> k.depth
+    n3 = 3 * 4 ** k.depth
     v1 = []
-    for i, blk in enumerate(blocks):
-        payload = k.check_block(i, blk)
-        n_bands = len(k.stored_bands(i))
-        n3 = 3 * 4 ** k.depth
-        cut = 2 * n3 + 1 + 2 * payload[2 * n3] * k.n_lights + \
-            rangecode.SIDE_BYTES_PER_BAND * n_bands
-        v1.append(_pack(payload[:cut], payload[cut:]))
+    for i in range(f.n_views):
+        payload = k.payload(i)
+        nf = payload[2 * n3]
+        head = payload[:2 * n3 + 1 + 2 * nf * k.n_lights]
+        ids, q = k.quantised(i, payload)
+        side, words = rangecode.encode_bands(
+            np.asarray(C.to_numpy(q, "int32"), np.int64).reshape(len(ids), h * w), h, w,
+            version=1)
+        assert len(side) == 7 * len(ids)
+        v1.append(_pack(head + side, words))
     p = tmp_path / "v1.pwt"
     write_pwt(p, dict(header, codec="range-laplace-v1"), v1)
     g = open_pwt(p)
@@ -233,6 +242,29 @@ def test_range_v1_files_still_load(tmp_path, coded):
         a, b = C.to_numpy(f.view(i).array), C.to_numpy(g.view(i).array)
         assert (a == b).all()
     assert sum(map(len, v1)) > sum(map(len, blocks))     # v2 codes the functions smaller
+
+
+def test_tiled_bands_are_predicted_in_both_axes():
+    """Version 2's second period: a band that repeats a P x Q tile in both directions
+    codes about one tile (rows with period P, then the first P rows' columns with period
+    Q), far below version 1's P full rows; the round trip is exact in both versions, and
+    a version-1 side table still decodes as one."""
+    rng = np.random.default_rng(3)
+    h, w = 48, 40
+    tile = np.round(rng.laplace(0, 30.0, (6, 5)))
+    tiled = np.tile(tile, (h // 6, w // 5)) + np.round(rng.laplace(0, 0.2, (h, w)))
+    noise = np.round(rng.laplace(0, 30.0, (h, w)))
+    q = np.stack([tiled, noise]).reshape(2, h * w).astype(np.int64)
+    got = {}
+    for version in (1, 2):
+        side, words = rangecode.encode_bands(q, h, w, version=version)
+        out = rangecode.decode_bands(side, words, 2, h, w, 1 << 20, version).reshape(2, -1)
+        assert (out == q).all()
+        got[version] = (side, len(rangecode.encode_bands(q[:1], h, w, version=version)[1]))
+    side2 = got[2][0]
+    assert rangecode.predictor(side2[0])[1] in (6, 5) and side2[2] in (6, 5)   # both periods
+    assert side2[1] == 0 and side2[3] == 0                # the noise band: no predictor
+    assert got[2][1] < 0.65 * got[1][1], (got[1][1], got[2][1])   # measured 216 vs 388 B
 
 
 def test_size_targets_hit_with_the_range_coder(tmp_path):

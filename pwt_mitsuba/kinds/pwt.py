@@ -513,14 +513,15 @@ class PWTKind(Kind):
 
     def _range_decode(self, i, body, n_bands):
         """The ``Int32`` integers of a range-coded body (``None``: no band stored)."""
-        side = rangecode.SIDE_BYTES_PER_BAND * n_bands
+        version = 1 if self.codec == rangecode.CODEC_V1 else 2
+        side = rangecode.side_bytes(version) * n_bands
         if len(body) < side:
             raise BTFError(self.path, f"view {i} block is too short for the tables of its "
                                       f"{n_bands} stored bands")
         try:
             q = rangecode.decode_bands(body[:side], body[side:], n_bands,
                                        self.height >> self.depth, self.width >> self.depth,
-                                       (1 << (self.bits + 1)) - 1)
+                                       (1 << (self.bits + 1)) - 1, version)
         except rangecode.StreamError as e:
             raise BTFError(self.path, f"view {i}: {e}") from None
         return C.Int32(q) if n_bands else None

@@ -24,7 +24,8 @@ import math
 
 import numpy as np
 
-__all__ = ["CODEC", "CODEC_V1", "CODECS", "N_SCALES", "SIDE_BYTES_PER_BAND", "PERIODS", "StreamError",
+__all__ = ["CODEC", "CODEC_V1", "CODECS", "N_SCALES", "SIDE_BYTES_PER_BAND", "side_bytes",
+           "PERIODS", "StreamError",
            "encode_bands", "decode_bands", "scale_indices", "predictor", "alphabet"]
 
 #: the header's ``codec`` of range-coded blocks: v2 (written) range codes the tabulated
@@ -35,8 +36,14 @@ CODEC_V1 = "range-laplace-v1"
 CODECS = (CODEC_V1, CODEC)
 #: scale indices 0 (zero band) .. N_SCALES - 1
 N_SCALES = 64
-#: per band: u8 predictor mode, u8 scale indices of its two parts, u32 zig-zag median
-SIDE_BYTES_PER_BAND = 7
+#: per band (v2): u8 predictor mode, u8 second period, u8 scale indices of its two parts,
+#: u32 zig-zag median (v1: no second period, 7 bytes)
+SIDE_BYTES_PER_BAND = 8
+
+
+def side_bytes(version: int = 2) -> int:
+    """Side-table bytes per band of a ``range-laplace-v<version>`` stream."""
+    return SIDE_BYTES_PER_BAND if version >= 2 else SIDE_BYTES_PER_BAND - 1
 _MU0 = 1.0 / 32.0                 # E|y| of scale index 1
 _RATIO = 1.189207115002721        # 2 ** 0.25, as a literal (no pow)
 _TAIL = 2.0 ** -18                # the alphabet ends where the Laplace tail is below this
@@ -142,35 +149,52 @@ def predictor(mode: int) -> tuple:
 PERIODS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 16)
 
 
-def _split(x, mode):
-    """``(first, residual)`` of bands ``x`` (``[n, h, w]``) under predictor ``mode``:
-    ``[n, P * w]`` (or ``h * P``) and the differences ``[n, rest]``."""
+def _split(x, mode, q2=0):
+    """``(first, residual)`` of bands ``x`` (``[n, h, w]``) under predictor ``mode`` and
+    second period ``q2`` (0: none): ``[n, P * w]`` (or ``h * P``) and the differences
+    ``[n, rest]``; with ``q2``, the first part's ``P`` rows (columns) are split again along
+    the other axis: its first ``q2`` columns (rows) stay, the rest are differences with the
+    column (row) ``q2`` before, and go first in the residual."""
     axis, p = predictor(mode)
+    n = len(x)
     if axis is None:
-        return x.reshape(len(x), -1), x[:, :0, 0]
+        return x.reshape(n, -1), x[:, :0, 0]
     if axis == 1:
         x = x.transpose(0, 2, 1)
     first = x[:, :p]
-    res = x[:, p:] - x[:, :-p]
-    return first.reshape(len(x), -1), res.reshape(len(x), -1)
+    res = (x[:, p:] - x[:, :-p]).reshape(n, -1)
+    if not q2:
+        return first.reshape(n, -1), res
+    r2 = (first[:, :, q2:] - first[:, :, :-q2]).reshape(n, -1)
+    return first[:, :, :q2].reshape(n, -1), np.concatenate([r2, res], axis=1)
 
 
-def _join(first, res, mode, h, w):
+def _periodic_join(first, res, p, rows):
+    """``[n, rows, cols]`` from its first ``p`` rows ``[n, p, cols]`` and the differences
+    ``[n, rows - p, cols]`` of every later row with the row ``p`` before it."""
+    n, _, cols = first.shape
+    if p == 1:                                 # each row from the one before
+        return np.cumsum(np.concatenate([first, res], 1), axis=1)
+    c = -(-rows // p)
+    full = np.zeros((n, c * p, cols), dtype=np.int64)
+    full[:, :p] = first
+    full[:, p:rows] = res
+    return np.cumsum(full.reshape(n, c, p, cols), axis=1).reshape(n, c * p, cols)[:, :rows]
+
+
+def _join(first, res, mode, h, w, q2=0):
     """Bands ``[n, h, w]`` from :func:`_split`'s parts (cumulative sums per period)."""
     axis, p = predictor(mode)
     n = len(first)
     if axis is None:
         return first.reshape(n, h, w)
     rows, cols = (h, w) if axis == 0 else (w, h)
-    if p == 1:                                 # each row (column) from the one before
-        x = np.concatenate([first.reshape(n, 1, cols), res.reshape(n, rows - 1, cols)], 1)
-        x = np.cumsum(x, axis=1)
-        return x if axis == 0 else x.transpose(0, 2, 1)
-    c = -(-rows // p)
-    full = np.zeros((n, c * p, cols), dtype=np.int64)
-    full[:, :p] = first.reshape(n, p, cols)
-    full[:, p:rows] = res.reshape(n, rows - p, cols)
-    x = np.cumsum(full.reshape(n, c, p, cols), axis=1).reshape(n, c * p, cols)[:, :rows]
+    if q2:
+        k = p * (cols - q2)
+        blk = _periodic_join(first.reshape(n, p, q2).transpose(0, 2, 1),
+                             res[:, :k].reshape(n, p, cols - q2).transpose(0, 2, 1), q2, cols)
+        first, res = blk.transpose(0, 2, 1), res[:, k:]
+    x = _periodic_join(first.reshape(n, p, cols), res.reshape(n, rows - p, cols), p, rows)
     return x if axis == 0 else x.transpose(0, 2, 1)
 
 
@@ -189,6 +213,17 @@ def _first_sizes(h, w):
             [_part_sizes(k, h, w)[0] if predictor(k)[1] < (h, w)[predictor(k)[0] or 0]
              or k == 0 else 0 for k in range(256)], dtype=np.int64)
     return m
+
+
+def _second_sizes(modes, q2, h, w):
+    """The first part's size of bands with predictor ``modes`` and second periods ``q2``
+    (0 where a second period is not allowed: mode 0, or ``q2`` not below the other axis's
+    size)."""
+    m = modes.astype(np.int64)
+    p = np.where(m < 128, m, m - 128)
+    other = np.where(m < 128, w, h)
+    q = q2.astype(np.int64)
+    return np.where((m > 0) & (q < other), p * q, 0)
 
 
 def _coded_parts(z1, z2, n1, hw):
@@ -222,13 +257,15 @@ def _modes(h, w):
     return ([0] + [p for p in PERIODS if p < h] + [128 + p for p in PERIODS if p < w])
 
 
-def encode_bands(q, h, w) -> tuple:
+def encode_bands(q, h, w, version: int = 2) -> tuple:
     """``(side, words)`` of a view's bands ``q`` (int array ``[bands, h * w]``): ``side``
-    per band the ``u8`` predictor modes, then the ``u8`` scale indices of their first
-    parts, then of their residuals, then the ``u32`` zig-zag medians (bytes); ``words`` the
-    range coder's output (bytes, little-endian ``u32``).
+    per band the ``u8`` predictor modes, then (``version`` 2) the ``u8`` second periods,
+    then the ``u8`` scale indices of their first parts, then of their residuals, then the
+    ``u32`` zig-zag medians (bytes); ``words`` the range coder's output (bytes,
+    little-endian ``u32``).
 
-    Each band's predictor (:func:`predictor`) is the mode of the fewest estimated bits.
+    Each band's predictor (:func:`predictor`) is the mode of the fewest estimated bits,
+    then (version 2) the second period (:func:`_split`; 0: none) of the fewest with it.
     The stream holds, for each scale index in increasing order, the symbols of the parts
     with that index (band order, first part before residual, then texel order), then
     every escaped value (the same order) as its zig-zag value's low 16 bits, then their
@@ -241,21 +278,35 @@ def encode_bands(q, h, w) -> tuple:
              else np.zeros(nb, dtype=np.int64))
     x = (q - means[:, None]).reshape(nb, h, w)
     modes = np.zeros(nb, dtype=np.uint8)
+    q2 = np.zeros(nb, dtype=np.uint8)
     best = np.full(nb, np.inf)
     for m in _modes(h, w) if nb else ():
         f, r = _split(x, m)
         c = _cost(f) + (_cost(r) if r.shape[1] else 0.0) + (0.0 if m == 0 else 2.0)
         better = c < best
         modes[better], best[better] = m, c[better]
+    if version >= 2:
+        for m in np.unique(modes).tolist():
+            if m == 0:
+                continue
+            rows = np.flatnonzero(modes == m)
+            for p2 in PERIODS:
+                if p2 >= (w if m < 128 else h):
+                    break
+                f, r = _split(x[rows], m, p2)
+                c = _cost(f) + _cost(r) + 4.0
+                better = c < best[rows]
+                q2[rows[better]], best[rows[better]] = p2, c[better]
     # every band's parts, flat in (band, part) order, and their scale indices
-    n1 = _first_sizes(h, w)[modes]
-    off = np.concatenate([[0], np.cumsum(np.full(nb, hw))[:-1]]).astype(np.int64)
+    n1 = np.where(q2 > 0, _second_sizes(modes, q2, h, w), _first_sizes(h, w)[modes])
+    off = np.arange(nb, dtype=np.int64) * hw
     flat = np.empty(nb * hw, dtype=np.int64)
     z1 = np.zeros(nb, dtype=np.uint8)
     z2 = np.zeros(nb, dtype=np.uint8)
-    for m in np.unique(modes).tolist():
-        rows = np.flatnonzero(modes == m)
-        f, r = _split(x[rows], m)
+    key = modes.astype(np.int64) * 256 + q2
+    for k in np.unique(key).tolist():
+        rows = np.flatnonzero(key == k)
+        f, r = _split(x[rows], k // 256, k % 256)
         z1[rows] = scale_indices(f)
         flat[off[rows][:, None] + np.arange(f.shape[1])] = f
         if r.shape[1]:
@@ -281,28 +332,31 @@ def encode_bands(q, h, w) -> tuple:
         enc.encode(np.concatenate([u & 0xFFFF, u >> 16]).astype(np.int32), _uniform())
     zm = ((means << 1) ^ (means >> 63)).astype(np.uint32)
     words = enc.get_compressed().astype("<u4").tobytes()
-    return (modes.tobytes() + z1.tobytes() + z2.tobytes() + zm.astype("<u4").tobytes(),
-            words)
+    return (modes.tobytes() + (q2.tobytes() if version >= 2 else b"") + z1.tobytes()
+            + z2.tobytes() + zm.astype("<u4").tobytes(), words)
 
 
 class StreamError(ValueError):
     """A range-coded stream that does not decode (the reader names the file)."""
 
 
-def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int):
-    """The ``[nb * h * w]`` ``int32`` integers :func:`encode_bands` coded; ``limit``: the
-    largest magnitude a value may have (the file's ``bits``).  Raises
-    :class:`StreamError` on a stream that does not decode."""
+def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
+                 version: int = 2):
+    """The ``[nb * h * w]`` ``int32`` integers :func:`encode_bands` coded (its
+    ``version``); ``limit``: the largest magnitude a value may have (the file's
+    ``bits``).  Raises :class:`StreamError` on a stream that does not decode."""
     import constriction
     hw = h * w
-    if len(side) != SIDE_BYTES_PER_BAND * nb:
-        raise StreamError(f"{len(side)} bytes of band tables, expected "
-                          f"{SIDE_BYTES_PER_BAND * nb}")
+    sb = side_bytes(version)
+    if len(side) != sb * nb:
+        raise StreamError(f"{len(side)} bytes of band tables, expected {sb * nb}")
     if len(words) % 4:
         raise StreamError(f"a range-coded stream of {len(words)} bytes (not whole words)")
-    modes, z1, z2 = (np.frombuffer(side, dtype=np.uint8, count=nb, offset=k * nb)
-                     for k in range(3))
-    zm = np.frombuffer(side, dtype="<u4", count=nb, offset=3 * nb).astype(np.int64)
+    k2 = sb - 4                                 # u8 tables before the u32 medians
+    tabs = [np.frombuffer(side, dtype=np.uint8, count=nb, offset=k * nb) for k in range(k2)]
+    modes, z1, z2 = tabs[0], tabs[-2], tabs[-1]
+    q2 = tabs[1] if version >= 2 else np.zeros(nb, dtype=np.uint8)
+    zm = np.frombuffer(side, dtype="<u4", count=nb, offset=k2 * nb).astype(np.int64)
     means = (zm >> 1) ^ -(zm & 1)
     if nb and max(int(z1.max()), int(z2.max())) >= N_SCALES:
         raise StreamError(f"scale index {max(int(z1.max()), int(z2.max()))} (at most "
@@ -312,6 +366,14 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int)
         m = int(modes[np.flatnonzero(n1 == 0)[0]])
         raise StreamError(f"predictor mode {m} (period {predictor(m)[1]}) for bands of "
                           f"{h} x {w}")
+    if q2.any():
+        n2 = _second_sizes(modes, q2, h, w)
+        bad = (q2 > 0) & (n2 == 0)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise StreamError(f"second period {int(q2[j])} with predictor mode "
+                              f"{int(modes[j])} for bands of {h} x {w}")
+        n1 = np.where(q2 > 0, n2, n1)
     zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
     flat = np.zeros(nb * hw, dtype=np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
@@ -350,13 +412,14 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int)
         out = flat
     else:
         out = np.empty((nb, h, w), dtype=np.int64)
-        by_mode = np.argsort(modes, kind="stable")
-        sm = modes[by_mode]
-        cuts = np.flatnonzero(np.diff(sm, prepend=-1)).tolist() + [nb]
+        key = modes.astype(np.int64) * 256 + q2
+        by_key = np.argsort(key, kind="stable")
+        sk = key[by_key]
+        cuts = np.flatnonzero(np.diff(sk, prepend=-1)).tolist() + [nb]
         for c0, c1 in zip(cuts[:-1], cuts[1:]):
-            m, rows = int(sm[c0]), by_mode[c0:c1]
+            k, rows = int(sk[c0]), by_key[c0:c1]
             k1 = int(n1[rows[0]])
-            out[rows] = _join(flat[rows, :k1], flat[rows, k1:], m, h, w)
+            out[rows] = _join(flat[rows, :k1], flat[rows, k1:], k // 256, h, w, k % 256)
     out = out.reshape(nb, hw) + means[:, None]
     if out.size and int(np.abs(out).max()) > limit:
         raise StreamError(f"a coefficient of magnitude {int(np.abs(out).max())} (the header's "
