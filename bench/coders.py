@@ -18,6 +18,12 @@ the DFMF curve (float16 YUV, the largest K that fits each budget).  From the cur
 
 ``PYTHONPATH=. python bench/coders.py BTF... [--ratios ...] [--out bench/results/coders]``
 writes ``<out>.json`` (every point) and ``<out>.md`` (the tables).
+
+``PYTHONPATH=. python bench/coders.py --load LZMA.pwt RANGE.pwt [LZMA.pwt RANGE.pwt ...]
+[--out ...]`` only times the loads of each pair (what the curves' files give; run it on a
+quiet machine), into ``<out>-load.json`` / ``.md``; ``--encode BTF...`` only times both
+coders' default encodes (``--ratio 0.25``) of each input, alternated, into
+``<out>-encode.json`` / ``.md``.
 """
 
 from __future__ import annotations
@@ -71,11 +77,14 @@ def at_bytes(curve, nbytes):
 
 
 def load_s(path) -> float:
+    """Seconds to open ``path`` and decode every view's packets (each evaluated: an
+    unevaluated scatter would wait in Dr.Jit's queue, holding its inputs)."""
+    import drjit as dr
     t = time.perf_counter()
     f = open_btf(path)
     try:
         for i in range(f.n_views):
-            f.kind.packets(i)
+            dr.eval(f.kind.packets(i))
     finally:
         f.close()
     return time.perf_counter() - t
@@ -134,6 +143,46 @@ def measure(path, ratios, dfmf, keep):
     return out
 
 
+def load_pairs(paths, rounds=3):
+    """Per pair ``(lzma file, range file)``: the minimum over ``rounds`` alternated loads
+    of each (after one untimed load of each), and their ratio."""
+    out = []
+    for a, b in zip(paths[::2], paths[1::2]):
+        for f in (a, b):
+            load_s(f)
+        t = {a: [], b: []}
+        for _ in range(rounds):
+            for f in (a, b):
+                t[f].append(load_s(f))
+        out.append({"lzma": a, "range": b, "lzma_s": min(t[a]), "range_s": min(t[b]),
+                    "ratio": min(t[b]) / min(t[a]), "lzma_all": t[a], "range_all": t[b],
+                    "lzma_bytes": os.path.getsize(a), "range_bytes": os.path.getsize(b)})
+        log(f"{os.path.basename(b)}: {out[-1]['ratio']:.2f} x")
+    return out
+
+
+def encode_times(paths, rounds=2):
+    """Per input: the minimum over ``rounds`` alternated default encodes with each coder."""
+    from encoder.pwt import Target, encode_pwt
+    out = []
+    with tempfile.TemporaryDirectory(prefix="pwt-coders-") as d:
+        for path in paths:
+            t = {"lzma": [], "range": []}
+            btf = open_btf(path)
+            for _ in range(rounds):
+                for coder in t:
+                    t0 = time.perf_counter()
+                    encode_pwt(btf, os.path.join(d, f"{coder}.pwt"), target=Target("ratio", 0.25),
+                               coder=coder, progress=False)
+                    t[coder].append(time.perf_counter() - t0)
+            btf.close()
+            out.append({"input": os.path.basename(path).split(".")[0],
+                        "lzma_s": min(t["lzma"]), "range_s": min(t["range"]),
+                        "ratio": min(t["range"]) / min(t["lzma"]), "all": t})
+            log(f"{out[-1]['input']}: encode range / LZMA {out[-1]['ratio']:.2f}")
+    return out
+
+
 def pc(x):
     return "-" if x is None else f"{100 * x:+.1f} %"
 
@@ -174,13 +223,49 @@ def markdown(res) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("inputs", nargs="+")
+    p.add_argument("inputs", nargs="*")
     p.add_argument("--ratios", type=float, nargs="+", default=list(RATIOS))
     p.add_argument("--no-dfmf", action="store_true", help="no DFMF curve (goal 3)")
     p.add_argument("--keep", help="keep the encoded files in this folder")
     p.add_argument("--out", default=os.path.join(HERE, "results", "coders"),
                    help="write OUT.json and OUT.md (default: bench/results/coders)")
+    p.add_argument("--load", nargs="+", metavar="PWT",
+                   help="only time the loads of pairs LZMA.pwt RANGE.pwt")
+    p.add_argument("--rounds", type=int, default=3, help="--load: alternated rounds (3)")
+    p.add_argument("--encode", nargs="+", metavar="BTF",
+                   help="only time both coders' default encodes of these inputs")
     a = p.parse_args(argv)
+    if a.encode:
+        rows = encode_times(a.encode, max(a.rounds - 1, 1))
+        res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
+               "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0], "inputs": rows}
+        md = ("| input | encode LZMA | encode range | range / LZMA |\n|---|---|---|---|\n"
+              + "".join(f"| {r['input']} | {r['lzma_s']:.1f} s | {r['range_s']:.1f} s | "
+                        f"**{r['ratio']:.2f}** |\n" for r in rows))
+        for ext, text in ((".json", json.dumps(res, indent=1)), (".md", md)):
+            with atomic_output(a.out + "-encode" + ext) as tmp:
+                with open(tmp, "w") as f:
+                    f.write(text)
+        print(md)
+        return
+    if a.load:
+        if len(a.load) % 2:
+            p.error("--load takes pairs of files: LZMA.pwt RANGE.pwt ...")
+        rows = load_pairs(a.load, a.rounds)
+        res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
+               "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0], "pairs": rows}
+        md = ("| range file | bytes LZMA / range | load LZMA | load range | range / LZMA |\n"
+              "|---|---|---|---|---|\n" + "".join(
+                  f"| {os.path.basename(os.path.dirname(r['range']))}/"
+                  f"{os.path.basename(r['range'])} | {r['lzma_bytes']} / {r['range_bytes']} | "
+                  f"{r['lzma_s']:.2f} s | {r['range_s']:.2f} s | **{r['ratio']:.2f}** |\n"
+                  for r in rows))
+        for ext, text in ((".json", json.dumps(res, indent=1)), (".md", md)):
+            with atomic_output(a.out + "-load" + ext) as tmp:
+                with open(tmp, "w") as f:
+                    f.write(text)
+        print(md)
+        return
     ratios = sorted(set(a.ratios) | {0.05, 0.25})
     res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
            "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0],

@@ -173,13 +173,17 @@ def _periodic_join(first, res, p, rows):
     """``[n, rows, cols]`` from its first ``p`` rows ``[n, p, cols]`` and the differences
     ``[n, rows - p, cols]`` of every later row with the row ``p`` before it."""
     n, _, cols = first.shape
-    if p == 1:                                 # each row from the one before
-        return np.cumsum(np.concatenate([first, res], 1), axis=1)
     c = -(-rows // p)
-    full = np.zeros((n, c * p, cols), dtype=np.int64)
+    full = np.empty((n, c * p, cols), dtype=np.int64)
     full[:, :p] = first
     full[:, p:rows] = res
-    return np.cumsum(full.reshape(n, c, p, cols), axis=1).reshape(n, c * p, cols)[:, :rows]
+    full[:, rows:] = 0
+    v = full.reshape(n, c, p, cols)
+    if n * p * cols < 256:             # small slabs: one cumulative sum (fewer calls)
+        return np.cumsum(v, axis=1).reshape(n, c * p, cols)[:, :rows]
+    for k in range(1, c):              # large slabs: one add per period (numpy's strided
+        v[:, k] += v[:, k - 1]         # cumsum over axis 1 is 3-9 x slower here)
+    return full[:, :rows]
 
 
 def _join(first, res, mode, h, w, q2=0):
@@ -378,8 +382,10 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     flat = np.zeros(nb * hw, dtype=np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
     # zk is sorted: one decode call per scale index, then each part's run copied to its
-    # place (a run is contiguous in the flat array)
+    # place (a run is contiguous in the flat array): slice by slice for a few long runs,
+    # by one index array for many short ones
     heads = np.flatnonzero(np.diff(zk, prepend=-1)).tolist() + [len(zk)]
+    st_a, sz_a = starts, sizes
     starts, sizes, zl = starts.tolist(), sizes.tolist(), zk.tolist()
     try:
         dec = constriction.stream.queue.RangeDecoder(w32)
@@ -389,6 +395,13 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
             n = sum(sizes[h0:h1])
             sym = dec.decode(cat, n)
             has_esc = n and int(sym.max()) == 2 * a + 1
+            if h1 - h0 > 16 and n < 64 * (h1 - h0):      # many runs, short on average
+                sz = sz_a[h0:h1]
+                idx = np.repeat(st_a[h0:h1] - (np.cumsum(sz) - sz), sz) + np.arange(n)
+                flat[idx] = sym.astype(np.int64) - a
+                if has_esc:
+                    escs.append(idx[sym == 2 * a + 1])
+                continue
             at = 0
             for j in range(h0, h1):
                 run = sym[at:at + sizes[j]]
