@@ -1,7 +1,7 @@
 """Both entropy coders side by side (issue 29), as rate-distortion curves in one run.
 
-Per input, :func:`encoder.rd.rate_distortion` encodes PWT with the encoder's defaults
-(CDF 9/7, ``--basis auto``) at every ``--ratios`` budget with ``--coder lzma`` and with
+Per input, :func:`encoder.rd.rate_distortion` encodes PWT with ``encode_pwt``'s defaults
+(CDF 9/7, degree <= 6, ``--basis auto``) at every ``--ratios`` budget with ``--coder lzma`` and with
 ``--coder range``, and scores every file with ``pwt-eval``'s function; it adds PTM-RGB and
 the DFMF curve (float16 YUV, the largest K that fits each budget).  From the curves:
 
@@ -191,8 +191,8 @@ def markdown(res) -> str:
     m = res["machine"]
     lines = [
         f"Both coders (`bench/coders.py`, {m}, {res['date']}, load average "
-        f"{res['load_avg']:.1f} at the start): PWT with the encoder's defaults (CDF 9/7, "
-        "`--basis auto`) at each budget with `--coder lzma` (today's default) and "
+        f"{res['load_avg']:.1f} at the start): PWT with `encode_pwt`'s defaults (CDF 9/7, "
+        "degree <= 6, `--basis auto`) at each budget with `--coder lzma` (today's default) and "
         "`--coder range`; RMSE over every value (`pwt-eval`).  *Saved at equal RMSE*: the "
         "range curve's bytes at the LZMA file's RMSE (log-log interpolation between the two "
         "range points around it), against the LZMA file's bytes.", "",
