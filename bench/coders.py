@@ -183,6 +183,22 @@ def encode_times(paths, rounds=2):
     return out
 
 
+def run_info() -> dict:
+    """The machine, date and load average a result was measured with."""
+    return {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
+            "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0]}
+
+
+def write_results(stem, res, md) -> None:
+    """``stem.json`` (``res``) and ``stem.md`` (``md``), each written atomically; prints
+    ``md``."""
+    for ext, text in ((".json", json.dumps(res, indent=1)), (".md", md)):
+        with atomic_output(stem + ext) as tmp:
+            with open(tmp, "w") as f:
+                f.write(text)
+    print(md)
+
+
 def pc(x):
     return "-" if x is None else f"{100 * x:+.1f} %"
 
@@ -237,48 +253,28 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.encode:
         rows = encode_times(a.encode, max(a.rounds - 1, 1))
-        res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
-               "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0], "inputs": rows}
-        md = ("| input | encode LZMA | encode range | range / LZMA |\n|---|---|---|---|\n"
-              + "".join(f"| {r['input']} | {r['lzma_s']:.1f} s | {r['range_s']:.1f} s | "
-                        f"**{r['ratio']:.2f}** |\n" for r in rows))
-        for ext, text in ((".json", json.dumps(res, indent=1)), (".md", md)):
-            with atomic_output(a.out + "-encode" + ext) as tmp:
-                with open(tmp, "w") as f:
-                    f.write(text)
-        print(md)
+        write_results(a.out + "-encode", dict(run_info(), inputs=rows), (
+            "| input | encode LZMA | encode range | range / LZMA |\n|---|---|---|---|\n"
+            + "".join(f"| {r['input']} | {r['lzma_s']:.1f} s | {r['range_s']:.1f} s | "
+                      f"**{r['ratio']:.2f}** |\n" for r in rows)))
         return
     if a.load:
         if len(a.load) % 2:
             p.error("--load takes pairs of files: LZMA.pwt RANGE.pwt ...")
         rows = load_pairs(a.load, a.rounds)
-        res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
-               "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0], "pairs": rows}
-        md = ("| range file | bytes LZMA / range | load LZMA | load range | range / LZMA |\n"
-              "|---|---|---|---|---|\n" + "".join(
-                  f"| {os.path.basename(os.path.dirname(r['range']))}/"
-                  f"{os.path.basename(r['range'])} | {r['lzma_bytes']} / {r['range_bytes']} | "
-                  f"{r['lzma_s']:.2f} s | {r['range_s']:.2f} s | **{r['ratio']:.2f}** |\n"
-                  for r in rows))
-        for ext, text in ((".json", json.dumps(res, indent=1)), (".md", md)):
-            with atomic_output(a.out + "-load" + ext) as tmp:
-                with open(tmp, "w") as f:
-                    f.write(text)
-        print(md)
+        write_results(a.out + "-load", dict(run_info(), pairs=rows), (
+            "| range file | bytes LZMA / range | load LZMA | load range | range / LZMA |\n"
+            "|---|---|---|---|---|\n" + "".join(
+                f"| {os.path.basename(os.path.dirname(r['range']))}/"
+                f"{os.path.basename(r['range'])} | {r['lzma_bytes']} / {r['range_bytes']} | "
+                f"{r['lzma_s']:.2f} s | {r['range_s']:.2f} s | **{r['ratio']:.2f}** |\n"
+                for r in rows)))
         return
     ratios = sorted(set(a.ratios) | {0.05, 0.25})
-    res = {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
-           "date": time.strftime("%Y-%m-%d"), "load_avg": os.getloadavg()[0],
-           "ratios": ratios, "inputs": []}
-    for path in a.inputs:
+    res = dict(run_info(), ratios=ratios, inputs=[])
+    for path in a.inputs:                  # the results so far after each input
         res["inputs"].append(measure(path, ratios, not a.no_dfmf, a.keep))
-        with atomic_output(a.out + ".json") as tmp:
-            with open(tmp, "w") as f:
-                json.dump(res, f, indent=1)
-    with atomic_output(a.out + ".md") as tmp:
-        with open(tmp, "w") as f:
-            f.write(markdown(res))
-    print(markdown(res))
+        write_results(a.out, res, markdown(res))
 
 
 if __name__ == "__main__":
