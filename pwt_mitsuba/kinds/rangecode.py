@@ -378,8 +378,14 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
             raise StreamError(f"second period {int(q2[j])} with predictor mode "
                               f"{int(modes[j])} for bands of {h} x {w}")
         n1 = np.where(q2 > 0, n2, n1)
+    if nb and int(np.abs(means).max()) > limit:       # a median is one of its band's values
+        raise StreamError(f"a coefficient of magnitude {int(np.abs(means).max())} (the "
+                          f"header's bits allow {limit})")
     zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
-    flat = np.zeros(nb * hw, dtype=np.int64)
+    # int32 while every sum below stays in range (|value - median| <= 2 limit is checked
+    # before a median is added)
+    small = limit < (1 << 29)
+    flat = np.zeros(nb * hw, dtype=np.int32 if small else np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
     # zk is sorted: one decode call per scale index, then each part's run copied to its
     # place (a run is contiguous in the flat array): slice by slice for a few long runs,
@@ -398,7 +404,7 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
             if h1 - h0 > 16 and n < 64 * (h1 - h0):      # many runs, short on average
                 sz = sz_a[h0:h1]
                 idx = np.repeat(st_a[h0:h1] - (np.cumsum(sz) - sz), sz) + np.arange(n)
-                flat[idx] = sym.astype(np.int64) - a
+                flat[idx] = sym - a
                 if has_esc:
                     escs.append(idx[sym == 2 * a + 1])
                 continue
@@ -421,20 +427,37 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     except (ValueError, RuntimeError, OverflowError, AssertionError) as e:
         raise StreamError(f"range-coded stream does not decode ({e})") from None
     flat = flat.reshape(nb, hw)
-    if not modes.any():
-        out = flat
-    else:
-        out = np.empty((nb, h, w), dtype=np.int64)
+
+    def too_big(x, bound):
+        if x.size and max(-int(x.min()), int(x.max())) > bound:
+            raise StreamError(f"a coefficient of magnitude {max(-int(x.min()), int(x.max()))} "
+                              f"(the header's bits allow {limit})")
+
+    plain = modes == 0
+    if not plain.all():                 # predicted bands: cumulative sums in int64
         key = modes.astype(np.int64) * 256 + q2
         by_key = np.argsort(key, kind="stable")
         sk = key[by_key]
         cuts = np.flatnonzero(np.diff(sk, prepend=-1)).tolist() + [nb]
         for c0, c1 in zip(cuts[:-1], cuts[1:]):
             k, rows = int(sk[c0]), by_key[c0:c1]
+            if k == 0:
+                continue
             k1 = int(n1[rows[0]])
-            out[rows] = _join(flat[rows, :k1], flat[rows, k1:], k // 256, h, w, k % 256)
-    out = out.reshape(nb, hw) + means[:, None]
-    if out.size and int(np.abs(out).max()) > limit:
-        raise StreamError(f"a coefficient of magnitude {int(np.abs(out).max())} (the header's "
-                          f"bits allow {limit})")
-    return out.reshape(-1).astype(np.int32)
+            x = _join(flat[rows, :k1], flat[rows, k1:], k // 256, h, w, k % 256)
+            x = x.reshape(len(rows), hw) + means[rows, None]
+            too_big(x, limit)
+            flat[rows] = x
+    if plain.all():
+        too_big(flat, 2 * limit)
+        flat += means[:, None].astype(flat.dtype)
+        too_big(flat, limit)
+    elif plain.any():
+        x = flat[plain]
+        too_big(x, 2 * limit)
+        x += means[plain, None].astype(flat.dtype)
+        too_big(x, limit)
+        flat[plain] = x
+    # a fresh array, never a view of ``flat``: handed to ``C.Int32`` a view crashed later
+    # in the process at 400^2 (memory freed under Dr.Jit), an owned copy does not
+    return flat.reshape(-1).astype(np.int32)
