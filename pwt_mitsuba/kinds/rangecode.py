@@ -1,7 +1,8 @@
-"""The range-coded coefficient stream of ``pwt`` view blocks (codecs ``range-laplace-v2`` and ``-v1``).
+"""The range-coded stream of ``pwt`` view blocks (codecs ``range-laplace-v2``, ``-v1``).
 
 Each stored band (``hw`` quantised integers) is coded as ``q = mean + y``: ``mean``
-is the band's integer median, ``y`` is range coded (``constriction``'s
+is the band's integer median; ``y``, after the band's predictor (:func:`predictor`,
+and in v2 a second period along the other axis, :func:`_split`), is range coded (``constriction``'s
 ``RangeEncoder``, a queue: decoded in coding order) with a discretised Laplace
 model chosen per band from a fixed family of :data:`N_SCALES` - 1 scales
 (``scale`` index ``z``, 1/4 octave apart; ``z = 0``: every ``y`` is 0, nothing
@@ -15,7 +16,8 @@ The block stores, besides the words, ``z`` (``u8``) and ``mean`` (zig-zag ``u32`
 per band; :mod:`pwt_mitsuba.kinds.pwt` keeps them with the block's other tables.
 Measured on the built-in materials, a per-band Laplace model with its median costs
 about 4 % above the bands' empirical entropies, against 25 % for LZMA2 on
-zig-zag byte planes (``docs/format.md``).
+zig-zag byte planes (``docs/format.md``); on three views of a non-periodic 400^2
+capture, 1.6 % against LZMA2's 11.2 % on the same integers.
 """
 
 from __future__ import annotations
