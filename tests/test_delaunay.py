@@ -56,14 +56,18 @@ def test_empty_circumcircles():
 
 def test_large_sets_are_fast():
     """4000 directions cost far less than 16 x 1000 (the quadratic version's growth; it
-    took 11 s): a ratio measured in one run, so a loaded machine does not fail it."""
+    took 11 s): a ratio measured in one run, each size's minimum of 3 interleaved runs, so
+    a loaded machine (the other test worker) does not fail it (one run each measured 12 x
+    once, while the other worker was busy)."""
     small, pts = random_disk(1000, 2), random_disk(4000, 1)
-    t = time.perf_counter()
-    delaunay(small)
-    t_small = time.perf_counter() - t
-    t = time.perf_counter()
-    tris = delaunay(pts)
-    t_large = time.perf_counter() - t
+    t_small = t_large = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        delaunay(small)
+        t_small = min(t_small, time.perf_counter() - t)
+        t = time.perf_counter()
+        tris = delaunay(pts)
+        t_large = min(t_large, time.perf_counter() - t)
     assert t_large < 9.0 * t_small + 0.05, (t_large, t_small)
     assert len(tris) > 7800
 
