@@ -127,16 +127,21 @@ def pwt_payload(degrees, planes: bytes, pca=None, functions=()) -> bytes:
     they decode through :func:`tabulated_basis`), ``planes`` the byte planes of
     the bands of :func:`band_order`.
     """
+    vals = [int(x) for f in functions for x in f]
+    return (_tables_head(degrees, pca, len(functions)) + struct.pack(f"<{len(vals)}h", *vals)
+            + bytes(planes))
+
+
+def _tables_head(degrees, pca, k: int) -> bytes:
+    """Items 1-2 of a view's tables (the degree and count tables) and ``u8 K``."""
     if isinstance(degrees, (bytes, bytearray)):          # raw int8 table
         degrees = struct.unpack(f"<{len(degrees)}b", bytes(degrees))
     degrees = list(degrees)
     pca = [0] * len(degrees) if pca is None else list(pca)
-    k = len(functions)
     if k > 255:
         raise BTFError(None, f"{k} tabulated light functions (at most 255)")
-    vals = [int(x) for f in functions for x in f]
     return (struct.pack(f"<{len(degrees)}b", *degrees) + struct.pack(f"<{len(pca)}B", *pca)
-            + struct.pack("<B", k) + struct.pack(f"<{len(vals)}h", *vals) + bytes(planes))
+            + struct.pack("<B", k))
 
 
 def pwt_block(degrees, planes: bytes, pca=None, functions=()) -> bytes:
@@ -161,11 +166,8 @@ def range_block(degrees, q, shape, pca=None, functions=(), compress=None) -> byt
     side, words = rangecode.encode_bands(q, *shape)
     funcs = np.asarray([list(f) for f in functions], dtype=np.int64)
     k = len(funcs)
-    if k > 255:
-        raise BTFError(None, f"{k} tabulated light functions (at most 255)")
-    nl = funcs.shape[1] if k else 0
-    fside, fwords = (rangecode.encode_bands(funcs, 1, nl) if k else (b"", b""))
-    head = pwt_payload(degrees, b"", pca, ())[:-1] + struct.pack("<B", k)
+    head = _tables_head(degrees, pca, k)
+    fside, fwords = rangecode.encode_bands(funcs, 1, funcs.shape[1]) if k else (b"", b"")
     tables = head + fside + side
     t = (compress(tables) if compress is not None else
          lzma.compress(tables, format=lzma.FORMAT_RAW, filters=LZMA_FILTERS))
@@ -360,12 +362,7 @@ class PWTKind(Kind):
         coded functions decoded to the ``int16`` values v1 stores in the tables."""
         import numpy as np
         n3 = 3 * 4 ** self.depth
-        if len(tables) < 2 * n3 + 1:
-            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
-        k, nl = tables[2 * n3], self.n_lights
-        if k > self.pca_max:
-            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
-                                      f"header allows {self.pca_max}")
+        k, nl = self._function_count(i, tables, n3), self.n_lights
         fs = 2 * n3 + 1 + rangecode.SIDE_BYTES_PER_BAND * k
         if len(tables) < fs:
             raise BTFError(self.path, f"view {i} block is too short for the tables of its "
@@ -384,6 +381,17 @@ class PWTKind(Kind):
             raise BTFError(self.path, f"view {i} functions: {e}") from None
         return (tables[:2 * n3 + 1] + vals.astype("<i2").tobytes() + tables[fs:]
                 + rest[4 + f:])
+
+    def _function_count(self, i, blob, n3) -> int:
+        """The ``u8 K`` after a version-2 payload's degree and count tables (``n3``
+        entries each), checked against the header's ``pca_max``."""
+        if len(blob) < 2 * n3 + 1:
+            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
+        k = blob[2 * n3]
+        if k > self.pca_max:
+            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
+                                      f"header allows {self.pca_max}")
+        return k
 
     # -- the light basis ---------------------------------------------------------
     def poly_rows(self, dirs):
@@ -413,15 +421,10 @@ class PWTKind(Kind):
         degs = struct.unpack(f"<{n3}b", blob[:n3])
         if self.version < 2:
             return degs, (0,) * n3, 0, (), blob[n3:]
-        if len(blob) < 2 * n3 + 1:
-            raise BTFError(self.path, f"view {i} block is too short for its basis tables")
+        k = self._function_count(i, blob, n3)
         pca = struct.unpack(f"<{n3}B", blob[n3:2 * n3])
-        (k,) = struct.unpack_from("<B", blob, 2 * n3)
         off = 2 * n3 + 1
         nl = self.n_lights
-        if k > self.pca_max:
-            raise BTFError(self.path, f"view {i} stores {k} tabulated light functions, the "
-                                      f"header allows {self.pca_max}")
         if len(blob) < off + 2 * k * nl:
             raise BTFError(self.path, f"view {i} block is too short for its {k} tabulated "
                                       f"light functions")

@@ -41,17 +41,17 @@ N_SCALES = 64
 #: per band (v2): u8 predictor mode, u8 second period, u8 scale indices of its two parts,
 #: u32 zig-zag median (v1: no second period, 7 bytes)
 SIDE_BYTES_PER_BAND = 8
-
-
-def side_bytes(version: int = 2) -> int:
-    """Side-table bytes per band of a ``range-laplace-v<version>`` stream."""
-    return SIDE_BYTES_PER_BAND if version >= 2 else SIDE_BYTES_PER_BAND - 1
 _MU0 = 1.0 / 32.0                 # E|y| of scale index 1
 _RATIO = 1.189207115002721        # 2 ** 0.25, as a literal (no pow)
 _TAIL = 2.0 ** -18                # the alphabet ends where the Laplace tail is below this
 _MAX_A = 16384                    # the largest alphabet half-width
 _ESC_MIN = 2.0 ** -20             # the escape symbol's least probability
 _MODELS: dict = {}
+
+
+def side_bytes(version: int = 2) -> int:
+    """Side-table bytes per band of a ``range-laplace-v<version>`` stream."""
+    return SIDE_BYTES_PER_BAND if version >= 2 else SIDE_BYTES_PER_BAND - 1
 
 
 def _pmf(z: int):
@@ -296,10 +296,11 @@ def encode_bands(q, h, w, version: int = 2) -> tuple:
             if m == 0:
                 continue
             rows = np.flatnonzero(modes == m)
+            xr = x[rows]
             for p2 in PERIODS:
                 if p2 >= (w if m < 128 else h):
                     break
-                f, r = _split(x[rows], m, p2)
+                f, r = _split(xr, m, p2)
                 c = _cost(f) + _cost(r) + 4.0
                 better = c < best[rows]
                 q2[rows[better]], best[rows[better]] = p2, c[better]
