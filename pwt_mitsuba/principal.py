@@ -75,6 +75,8 @@ __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "solve", "solve_gram", "centre", "plane_means", "packet_means", "Principal",
            "offset", "rotation", "planes", "packet_planes", "quantise", "quantise_views",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
+           "rotation_columns", "solve_rotation", "encode_rotation", "decode_rotation",
+           "rotation_bytes", "float16_rounded",
            "chunks_of"]
 
 #: the ranks a file may ask for (multiples of 4: 4 bytes of 8-bit planes per 32-bit word)
@@ -87,8 +89,10 @@ BLOCK = 20
 ITERATIONS = 24
 #: levels of an 8-bit plane (UNORM)
 UNORM = 255
-#: the header's ``render`` field version this module writes and reads
-RENDER_VERSION = 1
+#: the newest header ``render`` field version this module reads (2: with a rotation)
+RENDER_VERSION = 2
+#: how a ``render`` field's ``rotation`` stores its values (:func:`encode_rotation`)
+ROTATION_FORMAT = "float16-le-base64"
 #: band values one matmul of :func:`packet_gram` reads
 GRAM_LANES = 1 << 22
 #: the counts a (view, subband)'s held planes are padded to (:func:`packet_gram`)
@@ -356,11 +360,18 @@ class Chunk:
         Gram, means over the texels and texel count; from the packets where the chunk
         has packets (:func:`packet_gram`, :func:`packet_means`), else from its planes."""
         if self.wavelet is None:
-            return gram(self.X), plane_means(self.X), self.X.shape[2]
+            return (gram(self.X),) + self.means()
+        return (self.gram(),) + self.means()
+
+    def means(self) -> tuple:
+        """``(means, texels)``: the planes' means over their texels ``[V * p]`` (float64)
+        and the texel count, from the packets' low-pass bands where the chunk has
+        packets (:func:`packet_means`), else from its planes."""
+        if self.wavelet is None:
+            return plane_means(self.X), self.X.shape[2]
         S, h, w = self.bands
         V, p, _ = self.shape
-        return self.gram(), _low_means(*self._source(), V, p, self.wavelet, self.bands), \
-            S * h * w
+        return _low_means(*self._source(), V, p, self.wavelet, self.bands), S * h * w
 
     def solve(self, G_eval=None) -> Principal:
         """The centred solve of the chunk: from the packets' Gram and means where it has
@@ -417,6 +428,9 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
     wavelet = bands = None
     where = {k: j for j, k in enumerate(plane_ids)}
     by_bands = packets and hasattr(kind, "view_bands")
+    # a kind whose band values are finite by construction needs no per-view check (a
+    # read back that would wait for the previous chunk's kernels)
+    check_bands = check and not kind.finite_bands
     for n_, i in enumerate(views):
         if system_too:
             factors.append(kind.light_factors(i))
@@ -425,7 +439,7 @@ def read_chunk(kind, views, plane_ids, path=None, packets: bool = True,
             S = bands[0]
             if val is not None:
                 val, ids = _stored_runs(val, i, ids, S, bands[1] * bands[2], where, path,
-                                        check)
+                                        check_bands)
                 held.extend((n_ * p + where[b // S]) * S + b % S for b in ids)
                 if val is not None:
                     arrs.append(val)
@@ -661,7 +675,15 @@ def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None,
         B = dr.matmul(A, U, At=True)                               # A^T U   [V, p, m]
         U = cholqr(dr.matmul(A, dr.matmul(G, B)), V, rows, m)
         dr.eval(U)
-    G = G if G_eval is None else G_eval
+    cap, tot = _energies(U, A, G if G_eval is None else G_eval)
+    return Principal(U, A, cap, tot, ybar)
+
+
+def _energies(U, A, G) -> tuple:
+    """``(captured, total)`` host lists: ``u_j^T A G A^T u_j`` per view and column of
+    ``U`` ``[V, 3L, m]``, and ``trace(A G A^T)`` per view (``G`` centred by the caller)."""
+    V, _, m = U.shape
+    p = A.shape[2]
     B = dr.matmul(A, U, At=True)
     GB = dr.matmul(G, B)
     # sums whose bits do not follow the thread count (the encoder's rank choice uses them)
@@ -671,7 +693,56 @@ def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None,
     dr.eval(cap, tot)
     cap_h = C.to_numpy(cap, "float64").reshape(V, m).tolist()
     tot_h = [max(0.0, x) for x in C.to_numpy(tot, "float64").tolist()]
-    return Principal(U, A, [[max(0.0, x) for x in r] for r in cap_h], tot_h, ybar)
+    return [[max(0.0, x) for x in r] for r in cap_h], tot_h
+
+
+def rotation_columns(pr: Principal, G, means, texels: int, k: int):
+    """The columns a file stores for the solve ``pr`` at rank ``k`` (the ``render``
+    field's ``rotation``): ``W = G_c A^T U_k`` ``[V, p, k]`` (float64, flat; ``G_c`` the
+    planes' Gram ``G`` centred by their ``means`` over ``texels``), each column scaled
+    to a largest magnitude of 1.  ``A W = H U_k`` is one more step of the orthogonal
+    iteration, so ``U = cholqr(A W)`` (:func:`solve_rotation`) spans the top-``k``
+    subspace with the view's ``A`` alone: no Gram, no solve, one read of the view.  The
+    columns are nested (column ``j`` depends on ``u_j`` alone, and Cholesky QR's column
+    ``j`` on columns ``<= j``), so the first ``k'`` serve rank ``k'``."""
+    V, rows, m = pr.U.shape
+    p = pr.A.shape[2]
+    if k > m:
+        raise ValueError(f"principal planes: rotation of rank {k} from a solve of {m} columns")
+    Gc = centre(G, means, texels) if means is not None else G
+    W = dr.matmul(Gc, dr.matmul(pr.A, _first_columns(pr.U, k), At=True))    # [V, p, k]
+    a = dr.abs(W.array)
+    # each column's largest magnitude: [V, p, k] -> [V, k, p], a block max over p
+    big = dr.block_reduce(dr.ReduceOp.Max, _columns_major(a, V, p, k), p)    # [V * k]
+    idx = dr.arange(C.UInt32, V * p * k)
+    col = (idx // (p * k)) * k + idx % k
+    s = dr.gather(C.Float64, big, col)
+    out = dr.select(s > 0, W.array / dr.select(s > 0, s, 1.0), 0.0)
+    dr.eval(out)
+    return out
+
+
+def solve_rotation(A, W, means=None, texels: int = 0, G=None) -> Principal:
+    """The solve a file's stored columns ``W`` ``[V, p, k]`` (:func:`rotation_columns`,
+    as decoded from the file: :func:`decode_rotation`) give with the views' system ``A``
+    ``[V, 3L, p]``: ``U = cholqr(A W)`` ``[V, 3L, k]``, and ``ybar`` from the planes'
+    ``means``.  ``captured`` / ``total`` are measured with the planes' Gram ``G`` when
+    given (the encoder's rank choice), else ``None``."""
+    V, rows, p = A.shape
+    k = W.shape[2]
+    if W.shape[0] != V or W.shape[1] != p:
+        raise ValueError(f"principal planes: rotation {tuple(W.shape)} does not match the "
+                         f"system {tuple(A.shape)}")
+    U = cholqr(dr.matmul(A, W), V, rows, k)
+    dr.eval(U)
+    ybar = None
+    if means is not None:
+        ybar = dr.matmul(A, C.TensorXf64(means, shape=(V, p, 1))).array
+        dr.eval(ybar)
+    cap = tot = None
+    if G is not None:
+        cap, tot = _energies(U, A, centre(G, means, texels) if means is not None else G)
+    return Principal(U, A, cap, tot, ybar)
 
 
 def _columns_major(vals, V, p, m):
@@ -848,19 +919,84 @@ def packet_words(words: int) -> int:
     return full + (1 << (rest - 1).bit_length() if rest else 0)
 
 
-def render_field(rank: int, **extra) -> dict:
-    """The header's ``render`` field: the store the encoder chose."""
+def render_field(rank: int, rotation: str | None = None, **extra) -> dict:
+    """The header's ``render`` field: the store the encoder chose, and with ``rotation``
+    (:func:`encode_rotation`, ``rank`` columns over every plane) its principal subspace
+    (version 2; without, version 1, as files before it)."""
     if rank not in RANKS:
         raise ValueError(f"render rank {rank} is not one of {RANKS}")
-    return {"store": "principal", "rank": int(rank), "version": RENDER_VERSION, **extra}
+    out = {"store": "principal", "rank": int(rank), "version": 1, **extra}
+    if rotation is not None:
+        out["version"] = 2
+        out["rotation"] = {"format": ROTATION_FORMAT, "columns": int(rank), "data": rotation}
+    return out
 
 
-def read_render_field(path, header: dict):
-    """``(rank, field)`` from a header (``DEFAULT_RANK``, ``None`` without one); an
-    inconsistent field is refused in one line naming the file."""
+def encode_rotation(W, V: int, p: int, k: int) -> str:
+    """The ``render`` field's ``rotation`` data of columns ``W`` ``[V, p, k]``
+    (:func:`rotation_columns`): float16, little-endian, view-major then plane then
+    column, base64 (the header is JSON)."""
+    import base64
+    a = C.to_numpy(W, "float64").reshape(V, p, k).astype("<f2")
+    return base64.b64encode(a.tobytes()).decode("ascii")
+
+
+def float16_rounded(W, shape):
+    """Columns ``W`` (flat, ``shape`` ``[V, p, k]``) rounded to float16 as the file stores
+    them (:func:`encode_rotation`): ``C.TensorXf64``, what :func:`decode_rotation` gives."""
+    a = C.to_numpy(W, "float64").astype("<f2").astype("float64")
+    return C.TensorXf64(C.Float64(a), shape=tuple(shape))
+
+
+def rotation_bytes(V: int, p: int, k: int) -> int:
+    """Bytes of a rotation's float16 values before the header's encoding (the most its
+    share of a zlib-compressed header grows by, up to a few bytes: zero rows compress)."""
+    return 2 * V * p * k
+
+
+def decode_rotation(path, field, V: int, p: int, k: int):
+    """The columns ``[V, p, k]`` (``C.TensorXf64``) of a ``render`` field's ``rotation``
+    (:func:`encode_rotation`); a malformed one is refused in one line naming the file."""
+    import base64
+    import binascii
+
+    import numpy as np
+    where = "header field 'render': rotation"
+    if not isinstance(field, dict):
+        raise BTFError(path, f"{where} must be an object, not {type(field).__name__}")
+    if field.get("format") != ROTATION_FORMAT:
+        raise BTFError(path, f"{where}: unknown format {field.get('format')!r} (this reader "
+                             f"knows {ROTATION_FORMAT!r})")
+    cols = field.get("columns")
+    if cols != k or isinstance(cols, bool):
+        raise BTFError(path, f"{where} has {cols!r} columns; the render rank is {k}")
+    data = field.get("data")
+    if not isinstance(data, str):
+        raise BTFError(path, f"{where}: data must be a base64 string")
+    want = rotation_bytes(V, p, k)
+    if len(data) != 4 * ((want + 2) // 3):          # sized before decoding
+        raise BTFError(path, f"{where}: {len(data)} base64 characters, {4 * ((want + 2) // 3)} "
+                             f"expected for {V} views x {p} planes x {k} columns (float16)")
+    try:
+        raw = base64.b64decode(data, validate=True)
+    except (binascii.Error, ValueError):
+        raise BTFError(path, f"{where}: data is not valid base64") from None
+    if len(raw) != want:
+        raise BTFError(path, f"{where}: {len(raw)} bytes, {want} expected")
+    a = np.frombuffer(raw, dtype="<f2").astype(np.float64)
+    if not np.all(np.isfinite(a)):
+        raise BTFError(path, f"{where} has non-finite (NaN/Inf) values")
+    return C.TensorXf64(C.Float64(a), shape=(V, p, k))
+
+
+def read_render_field(path, header: dict, n_views: int = 0, n_planes: int = 0):
+    """``(rank, field, rotation)`` from a header (``DEFAULT_RANK``, ``None``, ``None``
+    without one); ``rotation`` the field's columns ``[n_views, n_planes, rank]``
+    (:func:`decode_rotation`) or ``None``.  An inconsistent field is refused in one line
+    naming the file."""
     f = header.get("render")
     if f is None:
-        return DEFAULT_RANK, None
+        return DEFAULT_RANK, None, None
     if not isinstance(f, dict):
         raise BTFError(path, f"header field 'render' must be an object, not {type(f).__name__}")
     if f.get("store") != "principal":
@@ -874,7 +1010,11 @@ def read_render_field(path, header: dict):
     if not isinstance(rank, int) or isinstance(rank, bool) or rank not in RANKS:
         raise BTFError(path, f"header field 'render': rank {rank!r} is not one of "
                              f"{', '.join(map(str, RANKS))}")
-    return rank, f
+    if "rotation" not in f:
+        return rank, f, None
+    if ver < 2:
+        raise BTFError(path, f"header field 'render': a rotation needs version 2, not {ver}")
+    return rank, f, decode_rotation(path, f["rotation"], n_views, n_planes, rank)
 
 
 def choose_rank(file_sse: float, residual, quant, budget_bytes: float, bytes_of,

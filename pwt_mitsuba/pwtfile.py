@@ -150,8 +150,11 @@ class PWTBTF(BTF):
         except (ValueError, KeyError, TypeError, IndexError, OverflowError) as e:
             raise BTFError(path, f"{kind} header is malformed ({e!r})") from None
         #: the render store the encoder chose (:mod:`pwt_mitsuba.principal`): the rank of
-        #: the principal planes, and the header's ``render`` field (None in older files)
-        self.render_rank, self.render = read_render_field(path, h)
+        #: the principal planes, the header's ``render`` field (None in older files) and
+        #: its principal subspace, the columns ``[n_views, n_planes, rank]`` (None: the
+        #: plugin solves at load)
+        self.render_rank, self.render, self.render_rotation = read_render_field(
+            path, h, self.n_views, self.kind.plane_layout()["n_planes"])
         self._c.read_table(self.n_views)
 
     def sampling_table(self):

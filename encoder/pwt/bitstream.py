@@ -318,7 +318,8 @@ def header(enc, delta) -> dict:
                       subband_scale=enc.step_multipliers, bits=enc.bits,
                       basis_mode=enc.basis_mode, cosine_included=btf.cosine_included,
                       meta=dict(btf.meta, encoder="pwt-encode"), sampling=enc.sampling,
-                      render=render_field(enc.render_rank), codec=CODECS[enc.coder], **fields)
+                      render=render_field(enc.render_rank, enc.render_rotation),
+                      codec=CODECS[enc.coder], **fields)
 
 
 def header_size(enc) -> int:

@@ -109,10 +109,20 @@ class PWTEncoder:
         #: the header's render rank (the default until :func:`encoder.render_plan.plan_render`
         #: chooses it for the written file; the header's size does not depend on it)
         self.render_rank = DEFAULT_RANK
+        #: the header's principal subspace (:func:`pwt_mitsuba.principal.encode_rotation`),
+        #: when the render plan stores it; the rate control's reserve is its room
+        self.render_rotation = None
         self.header_bytes = header_size(self)
         self.store = None
         self.analysis = None
         self.rate_model = None
+
+    @property
+    def n_planes(self) -> int:
+        """Coefficient planes of the file's plane layout (light functions of every basis
+        x colour channels): the rows of the header's principal subspace."""
+        lay = self.layout
+        return 3 * (lay.n_base + sum(lay.n_tabulated))
 
     def drop_sampling_table(self):
         """Leave the sampling table out of the header (a budget too small for it)."""

@@ -8,7 +8,7 @@ import time
 from pwt_mitsuba.btf import BTF
 from pwt_mitsuba.pwtfile import table_bytes, write_pwt
 
-from ..render_plan import plan_render
+from ..render_plan import plan_render, rotation_reserve
 from .allocation import channel_maxima
 from .bases import BASES, selected, size_options
 from .encoder import PWTEncoder
@@ -76,15 +76,20 @@ def encode_pwt(btf: BTF, path, *, target: Target | None = None, wavelet="cdf97",
     try:
         enc.analyse()
         table_note = _sampling_table_choice(enc, budget)
+        # the principal subspace's room in the header (plan_render stores it when it fits)
+        reserve = rotation_reserve(btf.n_views, enc.n_planes, budget)
+        enc.header_bytes += reserve
         result, report = rate_control(enc, target, budget, max_planes, path)
         report["sampling_table"] = table_note
         t0 = time.perf_counter()
         hdr = enc.header(result.delta)
         render = plan_render(hdr, result.blocks, result.distortion, budget=render_budget,
-                             path=path, progress=progress)
+                             path=path, progress=progress, size_budget=budget)
         if render.get("store") == "principal":
             enc.render_rank = render["rank"]
+            enc.render_rotation = render.pop("rotation")
             hdr = enc.header(result.delta)
+        render["rotation_reserve"] = reserve
         enc.timings["render_plan_s"] = time.perf_counter() - t0
         report["render"] = render
         size = write_pwt(path, hdr, result.blocks, inputs=[btf.path, *inputs])

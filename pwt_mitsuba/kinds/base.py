@@ -81,6 +81,9 @@ class Kind:
     #: then reads its own randomly chosen texel, so the expectation of the product
     #: is the product of the bilinear values
     stochastic_groups = None
+    #: the values :meth:`view_bands` gives are finite by construction (the header's
+    #: checks bound them), so a reader need not check each view's
+    finite_bands = False
 
     def __init__(self, path=None, version: int = 2, light_dirs=None, width: int = 1,
                  height: int = 1, blocks=None):

@@ -33,6 +33,9 @@ LZMA_FILTERS = [{"id": lzma.FILTER_LZMA2, "preset": 6, "lc": 0, "lp": 0, "pb": 0
 #: the header's ``codec``: the whole payload LZMA2-coded (byte planes), or
 #: :data:`RANGE_CODEC` (tables LZMA2-coded, coefficients range coded)
 LZMA_CODEC = "lzma2-raw"
+#: the largest coefficient magnitude a header may imply (float32's largest, with a margin
+#: for the rounding of ``step * subband_scale`` to float32)
+FLOAT32_BOUND = 3.0e38
 RANGE_CODEC = rangecode.CODEC
 CODECS = (LZMA_CODEC,) + rangecode.CODECS
 
@@ -220,6 +223,9 @@ class PWTKind(Kind):
     view's tabulated principal light functions."""
 
     name = "pwt"
+    #: a band's values are its integers (``|q| <= 2**bits``) times the header's finite
+    #: ``step * subband_scale``, bounded below float32's largest at parse
+    finite_bands = True
 
     def parse(self, h):
         self._tab_cache = {}
@@ -266,6 +272,10 @@ class PWTKind(Kind):
             raise ValueError(f"pca_scale {self.pca_scale} is not positive")
         if not math.isfinite(self.step):
             raise ValueError(f"step {self.step} is not finite")
+        big = max((abs(self.step * x) for x in self.subband_scale), default=0.0)
+        if not big * 2.0 ** self.bits < FLOAT32_BOUND:
+            raise ValueError(f"step x subband_scale (up to {big:g}) x 2^{self.bits} exceeds "
+                             f"float32: the coefficients would not be finite")
 
     def _parse_sizes(self):
         """The sizes the fields imply, checked against each other and the limits."""

@@ -1,13 +1,16 @@
 """The ``pwt`` BSDF's principal-plane store: ``k`` 8-bit planes per view and a table per light.
 
 Built from a ``.pwt`` file at load (:func:`build`, the maths in
-:mod:`pwt_mitsuba.principal`) in two passes over chunks of views: the first reads
-each view's system and the Gram of its stored bands, then every view is solved at
-once; the second decodes the bands again and, per chunk, forms the views' rank-``k``
-principal planes and mip pyramids, quantises them to 8 bits into a
-:class:`~pwt_mitsuba.plugins.bytestore.ByteStore` and writes the per-light table
+:mod:`pwt_mitsuba.principal`).  A file whose header stores its principal subspace (the
+``render`` field's ``rotation``, version 2) is read once: per chunk of views, the
+subspace ``cholqr(A W)`` from its stored columns, then the views' rank-``k`` principal
+planes and mip pyramids.  Other files (older ones, a ``rank`` other than the file's)
+are read in two passes: the first reads each view's system and the Gram of its stored
+bands, then every view is solved at once; the second decodes the bands again.  Either
+way, per chunk, the planes are quantised to 8 bits into a
+:class:`~pwt_mitsuba.plugins.bytestore.ByteStore` and the per-light table
 ``[view * n_lights + light][3 (k + 1)]`` (each plane's weight at full level, then the
-bias, per RGB channel) kept as 16-bit integers with a power-of-two scale per row
+bias, per RGB channel) is kept as 16-bit integers with a power-of-two scale per row
 (:class:`~pwt_mitsuba.plugins.fixedrows.FixedRows`: one 64-byte line a row at rank 8).
 
 :meth:`PrincipalStore.value` is a lookup: per view corner, the texel footprint's
@@ -27,7 +30,12 @@ from .bytestore import ByteStore
 from .mipmaps import mip_chain
 from .fixedrows import FixedRows
 
-__all__ = ["PrincipalStore", "build", "working_bytes"]
+__all__ = ["PrincipalStore", "build", "passes", "working_bytes"]
+
+
+#: a one-pass build's bytes per view in a chunk, in float32 planes per principal plane
+#: (its stored bands, the rotated packets, the synthesis' levels and the 8-bit planes)
+STORED_PLANE_COPIES = 6
 
 
 def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
@@ -51,7 +59,7 @@ class PrincipalStore:
                  residual: float, total: float):
         self.store, self.table, self.rank, self.n_lights = store, table, rank, n_lights
         #: the rank-k truncation energy of the file's values at the measured lights, and
-        #: their energy (sum over views)
+        #: their energy (sum over views); ``None`` when built from the file's rotation
         self.residual, self.total = residual, total
 
     def nbytes(self) -> int:
@@ -82,32 +90,117 @@ class PrincipalStore:
 
 
 def build(f, plane_ids, rank: int, levels: int, wavelet: str, progress=None,
-          path=None) -> PrincipalStore:
+          path=None, rotation=None) -> PrincipalStore:
     """The store of file ``f`` (a :class:`~pwt_mitsuba.pwtfile.PWTBTF` of a linear kind):
     the planes ``plane_ids``, ``rank`` principal planes, ``levels`` mip levels of the
     ``wavelet``'s low-pass (the coefficient store's pyramid); ``progress()`` per view
-    and pass (``2 n_views`` calls).
+    and pass (:func:`passes` x ``n_views`` calls).
 
-    Two passes over chunks of views: the first reads each view's system, Gram and means
-    (views checked), then every view is solved at once (the solve's kernels are as many
-    for 151 views as for 3); the second decodes the planes again (one chunk's planes are
-    kept when there is only one) and writes each chunk's 8-bit planes and tables with a
-    kernel per mip level, whatever the chunk's size."""
+    With the file's ``rotation`` (its ``render`` field's columns ``[V, p, >= rank]``
+    over the planes ``plane_ids``, :func:`~pwt_mitsuba.principal.decode_rotation`), one
+    pass: each chunk of views is read once, its subspace is ``cholqr(A W)``
+    (:func:`~pwt_mitsuba.principal.solve_rotation`), and its planes and tables are
+    written.  Without, two passes over chunks of views: the first reads each view's
+    system, Gram and means (views checked), then every view is solved at once (the
+    solve's kernels are as many for 151 views as for 3); the second decodes the planes
+    again (one chunk's planes are kept when there is only one) and writes each chunk's
+    8-bit planes and tables with a kernel per mip level, whatever the chunk's size."""
     kind = f.kind
     V, h, w = f.n_views, f.height, f.width
-    chunks = PR.chunks_of(V, len(plane_ids) * h * w * 4)
+    # a chunk of a two-pass build holds its views' p planes (the Gram's); of a one-pass
+    # build, their stored bands and k principal planes with the synthesis' copies
+    chunks = PR.chunks_of(V, (len(plane_ids) if rotation is None else
+                              STORED_PLANE_COPIES * rank) * h * w * 4)
     ahead = getattr(kind, "read_ahead", None)
-    if ahead is not None:                # the views' payloads, both passes
-        ahead(list(range(V)) * (2 if len(chunks) > 1 else 1))
+    if ahead is not None:                # the views' payloads, every pass
+        ahead(list(range(V)) * (2 if rotation is None and len(chunks) > 1 else 1))
     try:
+        if rotation is not None:
+            return _build_stored(f, kind, plane_ids, rank, levels, wavelet, progress, path,
+                                 chunks, rotation)
         return _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks)
     finally:
         if ahead is not None:
             ahead(None)
 
 
+def passes(rotation) -> int:
+    """Passes of :func:`build` over the views: 1 with the file's rotation, else 2."""
+    return 1 if rotation is not None else 2
+
+
+def _build_stored(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks,
+                  rotation):
+    """:func:`build` from the file's rotation: one read of each view."""
+    V, L, h, w = f.n_views, f.n_lights, f.height, f.width
+    p = len(plane_ids)
+    if rotation.shape[0] != V or rotation.shape[1] != p or rotation.shape[2] < rank:
+        raise ValueError(f"the rotation {tuple(rotation.shape)} does not serve {V} views of "
+                         f"{p} planes at rank {rank}")
+    store = ByteStore(V, rank, h, w, levels)
+    used = set(kind.always_stored)
+    rows = []
+    for v0, v1 in chunks:
+        chunk = PR.read_chunk(kind, list(range(v0, v1)), plane_ids, path)
+        used.update(plane_ids[k] for k in chunk.nonzero_planes())
+        means, texels = chunk.means()
+        pr = PR.solve_rotation(chunk.A, _columns_of(rotation, v0, v1, rank), means, texels)
+        rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
+        del chunk, pr
+        if progress is not None:
+            for _ in range(v1 - v0):
+                progress()
+        # no flush of the malloc cache here: chunks of one size reuse its blocks, and a
+        # flush waits for the kernels that the next chunk's decode would overlap
+    return _finish(store, rows, rank, V, L, used, plane_ids, None, None)
+
+
+def _columns_of(rotation, v0: int, v1: int, k: int):
+    """The first ``k`` columns of views ``v0 .. v1 - 1`` of ``rotation`` ``[V, p, m]``."""
+    _, p, m = rotation.shape
+    n = v1 - v0
+    idx = dr.arange(C.UInt32, n * p * k)
+    r = idx // k
+    W = dr.gather(C.Float64, rotation.array, (v0 * p + r) * m + (idx - r * k))
+    return C.TensorXf64(W, shape=(n, p, k))
+
+
+def _write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w):
+    """Views ``v0 .. v1 - 1`` of ``chunk`` solved by ``pr``: their 8-bit planes and mip
+    levels written to ``store``; returns their table rows (evaluated)."""
+    # packets: k planes synthesised instead of p, their mip levels on the way when
+    # the pyramid is the file's wavelet's (principal.packet_planes)
+    pyr = chunk.principal_planes(pr, rank, levels if chunk.wavelet == wavelet else 1)
+    n = v1 - v0
+    if len(pyr) < levels:
+        last = pyr[-1]
+        lev = len(pyr) - 1
+        hl, wl = max(h >> lev, 1), max(w >> lev, 1)
+        more = mip_chain(C.TensorXf(last.array, shape=(n * rank, hl, wl)),
+                         levels - len(pyr) + 1, wavelet)[1:]
+        pyr += [C.TensorXf(t.array, shape=(n, rank, t.shape[1] * t.shape[2])) for t in more]
+    q, lo, s = PR.quantise_views(pyr)
+    del pyr
+    store.write_tiles(v0, q)
+    del q
+    # each plane's weight at full level: a row's entries share the fixed-point
+    # scale with the bias (FixedRows' one exponent per row)
+    t = PR.table_rows(pr, rank, lo, s)
+    dr.eval(t)
+    return t
+
+
+def _finish(store, rows, rank, V, L, used, plane_ids, residual, total) -> PrincipalStore:
+    """The store from its written planes and the chunks' table ``rows``."""
+    table = FixedRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
+    out = PrincipalStore(store, table, rank, L, residual, total)
+    #: the planes non-zero in some view (what the solve used; the others add zero rows)
+    out.planes_used = sorted(used) or [plane_ids[0]]
+    return out
+
+
 def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
-    """:func:`build` over the chunks of views ``chunks``."""
+    """:func:`build` over the chunks of views ``chunks``, solved at load."""
     V, L, h, w = f.n_views, f.n_lights, f.height, f.width
     p = len(plane_ids)
     store = ByteStore(V, rank, h, w, levels)
@@ -140,39 +233,15 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
             kind, list(range(v0, v1)), plane_ids, path, system_too=False, check=False)
         kept = None
         pr = pr_all.views(v0, v1) if len(chunks) > 1 else pr_all
-        # packets: k planes synthesised instead of p, their mip levels on the way when
-        # the pyramid is the file's wavelet's (principal.packet_planes)
-        pyr = chunk.principal_planes(pr, rank, levels if chunk.wavelet == wavelet else 1)
-        del chunk
         residual += pr.residual(rank)
         total += sum(pr.total)
-        n = v1 - v0
-        if len(pyr) < levels:
-            last = pyr[-1]
-            lev = len(pyr) - 1
-            hl, wl = max(h >> lev, 1), max(w >> lev, 1)
-            more = mip_chain(C.TensorXf(last.array, shape=(n * rank, hl, wl)),
-                             levels - len(pyr) + 1, wavelet)[1:]
-            pyr += [C.TensorXf(t.array, shape=(n, rank, t.shape[1] * t.shape[2])) for t in more]
-        q, lo, s = PR.quantise_views(pyr)
-        del pyr
-        store.write_tiles(v0, q)
-        del q
-        # each plane's weight at full level: a row's entries share the fixed-point
-        # scale with the bias (FixedRows' one exponent per row)
-        t = PR.table_rows(pr, rank, lo, s)
-        dr.eval(t)
-        rows.append(t)
+        rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
+        del chunk, pr
         if progress is not None:
-            for _ in range(n):
+            for _ in range(v1 - v0):
                 progress()
-        del pr
         dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
-    table = FixedRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
-    out = PrincipalStore(store, table, rank, L, residual, total)
-    #: the planes non-zero in some view (what the solve used; the others add zero rows)
-    out.planes_used = sorted(used) or [plane_ids[0]]
-    return out
+    return _finish(store, rows, rank, V, L, used, plane_ids, residual, total)
 
 
 def _joined(arrays, shape):

@@ -179,6 +179,7 @@ from .frames import local_directions
 from .mipmaps import max_levels, mip_chain
 from .packets import WordParts
 from .principalstore import build as build_principal
+from .principalstore import passes
 from .principalstore import working_bytes
 from .texelstore import HalfRows, TexelStore
 
@@ -348,13 +349,26 @@ def make_class():
                              f"texels, {self.rank} principal planes of {p}, "
                              f"{self.levels} mip levels)")
             dr.flush_malloc_cache()
-            # both passes of the build (principalstore.build: the solve's, then the planes')
-            bar = Progress(2 * self.n_views, f"pwt: {self.name}: views x 2 passes",
+            rotation = self._rotation(f, p)
+            # every pass of the build (principalstore.build: the solve's, then the
+            # planes'; one with the file's rotation)
+            n = passes(rotation)
+            bar = Progress(n * self.n_views,
+                           f"pwt: {self.name}: views" + (f" x {n} passes" if n > 1 else ""),
                            enabled=self.n_views * hw * p > PROGRESS_HALVES)
             self.principal = build_principal(f, self.plane_ids, self.rank, self.levels,
-                                             self.wavelet, progress=bar, path=self.filename)
+                                             self.wavelet, progress=bar, path=self.filename,
+                                             rotation=rotation)
             self.plane_ids = self.principal.planes_used
             self.channels = self.rank
+
+        def _rotation(self, f, p: int):
+            """The file's principal subspace (its ``render`` field's rotation over every
+            plane), when it serves the store's rank; else ``None`` (solved at load)."""
+            if f.render_rotation is None or self.rank > f.render_rank or \
+                    p != plane_layout(f)["n_planes"]:
+                return None
+            return f.render_rotation
 
         def _principal_bytes(self, levels: int) -> int:
             return PR.store_bytes(self.rank, self.n_views, self.n_lights, self.h, self.w,
