@@ -109,7 +109,10 @@ def render_store(btf) -> dict:
     return {"store": "principal", "rank": btf.render_rank,
             "rank_source": "file" if btf.render is not None else "default", "bytes": n,
             "bytes_per_texel_view": n / (btf.n_views * btf.width * btf.height),
-            "mip_levels": levels, "over_file": n / max(1, btf.bytes_on_disk)}
+            "mip_levels": levels, "over_file": n / max(1, btf.bytes_on_disk),
+            # the principal subspace in the header: the store is built in one read of
+            # each view; without, the plugin solves it at load (two reads)
+            "subspace": "stored" if btf.render_rotation is not None else "solved at load"}
 
 
 def describe(path, *, with_range: bool = True, progress: bool = False,

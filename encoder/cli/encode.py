@@ -175,7 +175,8 @@ def _summary(a, rep) -> str:
         line += (f"; render store {r['bytes']} bytes ({r['bytes_per_texel_view']:.2f} B per "
                  f"texel and view, rank {r['rank']}, RMSE ~{r['estimated_rmse_ratio']:.3f} x "
                  f"the file's{'' if r['within_tolerance'] else ', the most the render budget allows'}"
-                 f"{'; over the default budget: the smallest store' if r.get('over_default_budget') else ''})")
+                 f"{'; over the default budget: the smallest store' if r.get('over_default_budget') else ''}"
+                 f"; subspace {r.get('rotation_note', 'not stored')})")
     if str(rep.get("sampling_table", "")).startswith("omitted"):
         line += f"; sampling table {rep['sampling_table']}"
     return line

@@ -54,7 +54,8 @@ def _main(argv):
         src = "the file's" if rs["rank_source"] == "file" else "the default; the file names none"
         print(f"render      principal planes, rank {rs['rank']} ({src}): "
               f"{rs['bytes']} bytes, {rs['bytes_per_texel_view']:.2f} B per texel and view "
-              f"({rs['mip_levels']} mip levels), {rs['over_file']:.2f} x the file")
+              f"({rs['mip_levels']} mip levels), {rs['over_file']:.2f} x the file; "
+              f"subspace {rs['subspace']}")
     elif rs is not None:
         print("render      coefficient planes (half floats; this kind is not linear in them)")
     if s.get("subband_bases"):
