@@ -240,7 +240,7 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
         if progress is not None:
             for _ in range(v1 - v0):
                 progress()
-        dr.flush_malloc_cache()        # the chunk's buffers, before the next one's
+        # as in _build_stored, no flush here (a 400^2 load: 17-18 s instead of 21-22 s)
     return _finish(store, rows, rank, V, L, used, plane_ids, residual, total)
 
 
