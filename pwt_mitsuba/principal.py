@@ -359,9 +359,7 @@ class Chunk:
         """``(G, means, texels)``: what the centred solve needs of the planes -- their
         Gram, means over the texels and texel count; from the packets where the chunk
         has packets (:func:`packet_gram`, :func:`packet_means`), else from its planes."""
-        if self.wavelet is None:
-            return (gram(self.X),) + self.means()
-        return (self.gram(),) + self.means()
+        return (gram(self.X) if self.wavelet is None else self.gram(),) + self.means()
 
     def means(self) -> tuple:
         """``(means, texels)``: the planes' means over their texels ``[V * p]`` (float64)

@@ -147,12 +147,17 @@ def _build_stored(f, kind, plane_ids, rank, levels, wavelet, progress, path, chu
         pr = PR.solve_rotation(chunk.A, _columns_of(rotation, v0, v1, rank), means, texels)
         rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
         del chunk, pr
-        if progress is not None:
-            for _ in range(v1 - v0):
-                progress()
+        _tick(progress, v1 - v0)
         # no flush of the malloc cache here: chunks of one size reuse its blocks, and a
         # flush waits for the kernels that the next chunk's decode would overlap
     return _finish(store, rows, rank, V, L, used, plane_ids, None, None)
+
+
+def _tick(progress, n: int):
+    """``n`` views done (``progress`` ``None``: nothing to tell)."""
+    if progress is not None:
+        for _ in range(n):
+            progress()
 
 
 def _columns_of(rotation, v0: int, v1: int, k: int):
@@ -219,9 +224,7 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
             kept = chunk
         del chunk
         dr.flush_malloc_cache()        # the chunk's planes, before the next one's
-        if progress is not None:       # the first pass's views (a 400^2 file: ~30 s)
-            for _ in range(v1 - v0):
-                progress()
+        _tick(progress, v1 - v0)       # the first pass's views
     pr_all = PR.solve_gram(_joined(grams, (V, p, p)), _joined(systems, (V, 3 * L, p)),
                            means=dr.concat(means) if len(means) > 1 else means[0],
                            texels=texels)
@@ -237,9 +240,7 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
         total += sum(pr.total)
         rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
         del chunk, pr
-        if progress is not None:
-            for _ in range(v1 - v0):
-                progress()
+        _tick(progress, v1 - v0)
         # as in _build_stored, no flush here (a 400^2 load: 17-18 s instead of 21-22 s)
     return _finish(store, rows, rank, V, L, used, plane_ids, residual, total)
 
