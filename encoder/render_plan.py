@@ -17,7 +17,11 @@ for the file it wrote, by the same solve the plugin runs at load:
 
 A file at a low budget has a large error of its own, so a small rank suffices: the
 render store shrinks with the file.  The choice is written in the header's
-``render`` field (``{"store": "principal", "rank": k, "version": 1}``).
+``render`` field (``{"store": "principal", "rank": k, "version": 1}``); where the file has
+room for it (:func:`rotation_reserve`, :data:`ROTATION_SHARE`), with the chosen subspace
+(version 2, ``rotation``: :func:`pwt_mitsuba.principal.rotation_columns`), which lets
+the plugin build the store in one read of each view.  The rank is then chosen from that
+subspace's energies, measured with its columns as the file rounds them.
 
 Example
 -------
@@ -51,7 +55,7 @@ RENDER_BUDGET = 16.0
 RENDER_TOLERANCE = 1.05
 #: a file without a size target stores its principal subspace (the plugin then reads each
 #: view once) while it takes at most this share of the file; a size target reserves
-#: the smallest rank's bound when that is within this share of the budget
+#: the default rank's bound when that is within this share of the budget
 #: (:func:`rotation_reserve`)
 ROTATION_SHARE = 0.01
 

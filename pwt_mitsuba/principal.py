@@ -37,8 +37,13 @@ the exact one's truncation energy for CDF 9/7), and since the synthesis is linea
 exact Gram (``solve_gram(..., G_eval=)``).
 
 The encoder chooses ``k`` (:func:`choose_rank`, stored in the header's ``render`` field,
-:func:`render_field`), from the same solve run over the written file; the plugin solves
-again at load (deterministic: the same code and sizes give the same ``U``).
+:func:`render_field`), from the same solve run over the written file.  Where the file
+has room, the header also stores the subspace (version 2): per view the columns
+``W = G_c A^T U_k`` (:func:`rotation_columns`, float16, :func:`encode_rotation`), from
+which the plugin takes ``U = cholqr(A W)`` (:func:`solve_rotation`) in one read of each
+view, no Gram and no solve; the encoder measures its choice with exactly those rounded
+columns.  Without them the plugin solves again at load (deterministic: the same code and
+sizes give the same ``U``).
 
 Example
 -------
