@@ -159,7 +159,17 @@ def build_seeds(folder) -> dict:
     b = _seed_btf()
     seeds = {}
     p = os.path.join(folder, "seed-pwt.pwt")
-    encode_pwt(b, p, target=Target("ratio", 0.5), depth=1, max_degree=2, progress=False)
+    # with its principal subspace in the header (the render field's rotation, version 2),
+    # which a file this small keeps only when the share is raised
+    from encoder import render_plan
+    share = render_plan.ROTATION_SHARE
+    render_plan.ROTATION_SHARE = 100.0
+    try:
+        encode_pwt(b, p, target=Target("psnr", 30.0), depth=1, max_degree=2, progress=False)
+    finally:
+        render_plan.ROTATION_SHARE = share
+    if pwtfile.open_pwt(p).render_rotation is None:
+        raise AssertionError("the pwt fuzz seed has no rotation field")
     seeds["pwt"] = _crc_seed("pwt", p, pwtfile.MAGIC, True)
     for kind in ("ptm-rgb", "ptm-lrgb"):
         p = os.path.join(folder, f"seed-{kind}.pwt")
