@@ -189,7 +189,8 @@ class Principal:
     ``U`` ``[V, 3L, BLOCK]`` (float64, orthonormal columns, zero columns where a view's
     values have lower rank), ``A`` the system, ``ybar`` ``[V, 3L]`` the views' mean
     values over their texels (``None``: not centred), ``captured[v][j] = u_j^T H u_j``
-    and ``total[v] = trace(H)`` (host floats), ``H`` the centred ``Y Y^T``.  The model
+    and ``total[v] = trace(H)`` (host floats; ``None`` when not measured: the plugin's
+    load, :func:`solve_rotation` without a Gram), ``H`` the centred ``Y Y^T``.  The model
     of a view is affine: ``Y ~ ybar 1^T + U_k (P - U_k^T ybar 1^T)`` with ``P = U_k^T Y``
     (:func:`planes`), i.e. ``U_k P`` plus the :func:`offset` ``(I - U_k U_k^T) ybar``.
     """
@@ -220,7 +221,8 @@ class Principal:
         A = C.TensorXf64(rows_of(self.A.array, rows * p), shape=(v1 - v0, rows, p))
         ybar = None if self.ybar is None else rows_of(self.ybar, rows)
         dr.eval(U, A, ybar)
-        return Principal(U, A, self.captured[v0:v1], self.total[v0:v1], ybar)
+        return Principal(U, A, None if self.captured is None else self.captured[v0:v1],
+                         None if self.total is None else self.total[v0:v1], ybar)
 
     def rank(self, tol: float = 1e-9) -> int:
         """The largest number of columns any view fills (energy above ``tol`` x its total)."""
@@ -651,11 +653,12 @@ def centre(G, means, texels: int):
 
 
 def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None,
-               means=None, texels: int = 0) -> Principal:
+               means=None, texels: int = 0, energies: bool = True) -> Principal:
     """:func:`solve` from the planes' Gram ``G`` ``[V, p, p]`` (float64; :func:`gram`,
     :func:`packet_gram`).  ``captured`` and ``total`` are measured with ``G_eval``
     (default ``G``): the exact Gram gives the exact energies of a subspace found from an
-    approximate one.  With the planes' ``means`` (:func:`plane_means`,
+    approximate one; ``energies`` false leaves them ``None`` (the plugin's load, which
+    needs only ``U``: no read back).  With the planes' ``means`` (:func:`plane_means`,
     :func:`packet_means`) over ``texels`` texels both Grams are centred first and the
     model is affine (:class:`Principal`): the mean costs nothing (the table's bias
     holds it) and frees a column."""
@@ -678,7 +681,9 @@ def solve_gram(G, A, iters: int = ITERATIONS, block: int = BLOCK, G_eval=None,
         B = dr.matmul(A, U, At=True)                               # A^T U   [V, p, m]
         U = cholqr(dr.matmul(A, dr.matmul(G, B)), V, rows, m)
         dr.eval(U)
-    cap, tot = _energies(U, A, G if G_eval is None else G_eval)
+    cap = tot = None
+    if energies:
+        cap, tot = _energies(U, A, G if G_eval is None else G_eval)
     return Principal(U, A, cap, tot, ybar)
 
 

@@ -133,7 +133,7 @@ def test_the_plugin_builds_the_store_in_one_pass(variant, rotated, tmp_path, mon
                             "rank": 4})
         with pytest.raises(Exception, match="two-pass build ran"):
             mi.load_dict({"type": "pwt", "filename": path, "rank": 16})
-    assert stored.rank == solved.rank == k and stored.principal.residual is None
+    assert stored.rank == solved.rank == k
     e_stored, e_solved = _rms(eval_points(stored, pts), ref), _rms(eval_points(solved, pts), ref)
     assert e_stored <= e_solved * 1.05 + 1e-4, (e_stored, e_solved)
     assert e_stored < 0.05, (e_stored, e_solved)

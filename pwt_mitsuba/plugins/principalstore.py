@@ -55,12 +55,8 @@ def working_bytes(n_planes: int, height: int, width: int, n_lights: int,
 class PrincipalStore:
     """Planes and table of every view (see the module doc)."""
 
-    def __init__(self, store: ByteStore, table: FixedRows, rank: int, n_lights: int,
-                 residual: float, total: float):
+    def __init__(self, store: ByteStore, table: FixedRows, rank: int, n_lights: int):
         self.store, self.table, self.rank, self.n_lights = store, table, rank, n_lights
-        #: the rank-k truncation energy of the file's values at the measured lights, and
-        #: their energy (sum over views); ``None`` when built from the file's rotation
-        self.residual, self.total = residual, total
 
     def nbytes(self) -> int:
         return self.store.nbytes() + self.table.nbytes()
@@ -150,7 +146,7 @@ def _build_stored(f, kind, plane_ids, rank, levels, wavelet, progress, path, chu
         _tick(progress, v1 - v0)
         # no flush of the malloc cache here: chunks of one size reuse its blocks, and a
         # flush waits for the kernels that the next chunk's decode would overlap
-    return _finish(store, rows, rank, V, L, used, plane_ids, None, None)
+    return _finish(store, rows, rank, V, L, used, plane_ids)
 
 
 def _tick(progress, n: int):
@@ -195,10 +191,10 @@ def _write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w):
     return t
 
 
-def _finish(store, rows, rank, V, L, used, plane_ids, residual, total) -> PrincipalStore:
+def _finish(store, rows, rank, V, L, used, plane_ids) -> PrincipalStore:
     """The store from its written planes and the chunks' table ``rows``."""
     table = FixedRows(dr.concat(rows) if len(rows) > 1 else rows[0], V * L, 3 * (rank + 1))
-    out = PrincipalStore(store, table, rank, L, residual, total)
+    out = PrincipalStore(store, table, rank, L)
     #: the planes non-zero in some view (what the solve used; the others add zero rows)
     out.planes_used = sorted(used) or [plane_ids[0]]
     return out
@@ -227,22 +223,19 @@ def _build(f, kind, plane_ids, rank, levels, wavelet, progress, path, chunks):
         _tick(progress, v1 - v0)       # the first pass's views
     pr_all = PR.solve_gram(_joined(grams, (V, p, p)), _joined(systems, (V, 3 * L, p)),
                            means=dr.concat(means) if len(means) > 1 else means[0],
-                           texels=texels)
+                           texels=texels, energies=False)
     del systems, grams, means
     rows = []
-    residual = total = 0.0
     for v0, v1 in chunks:
         chunk = kept if kept is not None else PR.read_chunk(
             kind, list(range(v0, v1)), plane_ids, path, system_too=False, check=False)
         kept = None
         pr = pr_all.views(v0, v1) if len(chunks) > 1 else pr_all
-        residual += pr.residual(rank)
-        total += sum(pr.total)
         rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
         del chunk, pr
         _tick(progress, v1 - v0)
         # as in _build_stored, no flush here (a 400^2 load: 17-18 s instead of 21-22 s)
-    return _finish(store, rows, rank, V, L, used, plane_ids, residual, total)
+    return _finish(store, rows, rank, V, L, used, plane_ids)
 
 
 def _joined(arrays, shape):
