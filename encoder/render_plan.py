@@ -141,7 +141,7 @@ def _measure(f, progress, rotation: bool) -> dict:
 
 def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
                 tolerance=RENDER_TOLERANCE, path=None, progress=False,
-                size_budget=None, rotation=True) -> dict:
+                size_budget=None) -> dict:
     """Choose the render rank of the file ``header`` + ``blocks`` (written to a temporary
     file and read back, as the plugin will), whose squared error against its source is
     ``file_sse``.  Returns the report: ``rank``, ``estimated_rmse_ratio``,
@@ -155,8 +155,8 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
     passes it (its per-light table weighs on few texels) gets the smallest rank, and
     the report says so (``over_default_budget``).
 
-    ``rotation``: store the chosen subspace in the header (the plugin then reads each
-    view once, :func:`pwt_mitsuba.principal.solve_rotation`) when it fits -- within
+    The chosen subspace goes in the header (the report's ``rotation``; the plugin then
+    reads each view once, :func:`pwt_mitsuba.principal.solve_rotation`) when it fits: within
     ``size_budget`` (the file's size target, bytes) or, without one, within
     :data:`ROTATION_SHARE` of the file; the rank is then chosen from that subspace's
     energies (the exact Gram's: a little less truncation than the load-time solve's),
@@ -194,7 +194,7 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
             room = (size_budget - size if size_budget is not None
                     else ROTATION_SHARE * size)
             # worth measuring when the smallest rank's columns may fit
-            want = rotation and PR.rotation_bytes(n_views, n_planes, smallest) <= max(room, 0)
+            want = PR.rotation_bytes(n_views, n_planes, smallest) <= max(room, 0)
             m = _measure(f, progress, want)
     finally:
         os.unlink(tmp)
@@ -203,7 +203,8 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
     if want:
         stored = _choose(m["stored"], file_sse, budget, bpt, tolerance)
         k = stored[0]
-        data = PR.encode_rotation(_first_columns(m["columns"], k), n_views, n_planes, k)
+        data = PR.encode_rotation(PR.first_columns(m["columns"], k).array, n_views,
+                                   n_planes, k)
         grow = (len(header_bytes({**header, "render": PR.render_field(k, data)}))
                 - len(header_bytes({**header, "render": PR.render_field(k)})))
         if grow <= room:
@@ -235,11 +236,3 @@ def _choose(energies, file_sse, budget, bpt, tolerance):
     ``rounding`` per rank)."""
     return PR.choose_rank(file_sse, energies["residual"].__getitem__,
                           energies["rounding"].__getitem__, budget, bpt, tolerance)
-
-
-def _first_columns(W, k: int):
-    """``W[:, :, :k]`` of a ``[V, p, m]`` tensor (flat ``C.Float64``)."""
-    V, p, m = W.shape
-    idx = dr.arange(C.UInt32, V * p * k)
-    r = idx // k
-    return dr.gather(C.Float64, W.array, r * m + (idx - r * k))

@@ -81,7 +81,7 @@ __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "offset", "rotation", "planes", "packet_planes", "quantise", "quantise_views",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "rotation_columns", "solve_rotation", "encode_rotation", "decode_rotation",
-           "rotation_bytes", "float16_rounded",
+           "rotation_bytes", "float16_rounded", "first_columns",
            "chunks_of"]
 
 #: the ranks a file may ask for (multiples of 4: 4 bytes of 8-bit planes per 32-bit word)
@@ -245,7 +245,7 @@ def offset(pr: Principal, k: int):
         return dr.zeros(C.Float64, V * rows)
     if k in pr._offsets:
         return pr._offsets[k]
-    Uk = _first_columns(pr.U, k)
+    Uk = first_columns(pr.U, k)
     yb = C.TensorXf64(pr.ybar, shape=(V, rows, 1))
     proj = dr.matmul(Uk, dr.matmul(Uk, yb, At=True))               # [V, 3L, 1]
     out = pr.ybar - proj.array
@@ -718,7 +718,7 @@ def rotation_columns(pr: Principal, G, means, texels: int, k: int):
     if k > m:
         raise ValueError(f"principal planes: rotation of rank {k} from a solve of {m} columns")
     Gc = centre(G, means, texels) if means is not None else G
-    W = dr.matmul(Gc, dr.matmul(pr.A, _first_columns(pr.U, k), At=True))    # [V, p, k]
+    W = dr.matmul(Gc, dr.matmul(pr.A, first_columns(pr.U, k), At=True))    # [V, p, k]
     a = dr.abs(W.array)
     # each column's largest magnitude: [V, p, k] -> [V, k, p], a block max over p
     big = dr.block_reduce(dr.ReduceOp.Max, _columns_major(a, V, p, k), p)    # [V * k]
@@ -763,17 +763,19 @@ def _columns_major(vals, V, p, m):
     return dr.gather(C.Float64, vals, (v * p + i) * m + j)
 
 
-def _first_columns(U, k: int):
-    """``U[:, :, :k]`` of a ``[V, rows, m]`` tensor."""
+def first_columns(U, k: int, v0: int = 0, v1: int | None = None):
+    """``U[v0:v1, :, :k]`` of a ``[V, rows, m]`` float64 tensor (default: every view)."""
     V, rows, m = U.shape
-    idx = dr.arange(C.UInt32, V * rows * k)
+    n = (V if v1 is None else v1) - v0
+    idx = dr.arange(C.UInt32, n * rows * k)
     r = idx // k
-    return C.TensorXf64(dr.gather(C.Float64, U.array, r * m + (idx - r * k)), shape=(V, rows, k))
+    return C.TensorXf64(dr.gather(C.Float64, U.array, (v0 * rows + r) * m + (idx - r * k)),
+                        shape=(n, rows, k))
 
 
 def rotation(pr: Principal, k: int):
     """``R = U_k^T A`` ``[V, k, p]`` (float32): the planes' map to the principal planes."""
-    Uk = _first_columns(pr.U, k)
+    Uk = first_columns(pr.U, k)
     R = dr.matmul(Uk, pr.A, At=True)                               # [V, k, p]
     return C.TensorXf(C.Float(R.array), shape=R.shape)
 

@@ -108,7 +108,7 @@ def test_residual_is_the_explicit_truncation_error(files):
         assert all(a >= b - 1e-9 for a, b in zip(res, res[1:]))
         for k in (4, 8):
             P = PR.planes(pr, X, k)
-            Uk = PR._first_columns(pr.U, k)
+            Uk = PR.first_columns(pr.U, k)
             V, rows, _ = Uk.shape
             hw = X.shape[2]
             off = PR.offset(pr, k)                               # [V * rows]

@@ -140,7 +140,8 @@ def _build_stored(f, kind, plane_ids, rank, levels, wavelet, progress, path, chu
         chunk = PR.read_chunk(kind, list(range(v0, v1)), plane_ids, path)
         used.update(plane_ids[k] for k in chunk.nonzero_planes())
         means, texels = chunk.means()
-        pr = PR.solve_rotation(chunk.A, _columns_of(rotation, v0, v1, rank), means, texels)
+        pr = PR.solve_rotation(chunk.A, PR.first_columns(rotation, rank, v0, v1), means,
+                                texels)
         rows.append(_write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w))
         del chunk, pr
         _tick(progress, v1 - v0)
@@ -154,16 +155,6 @@ def _tick(progress, n: int):
     if progress is not None:
         for _ in range(n):
             progress()
-
-
-def _columns_of(rotation, v0: int, v1: int, k: int):
-    """The first ``k`` columns of views ``v0 .. v1 - 1`` of ``rotation`` ``[V, p, m]``."""
-    _, p, m = rotation.shape
-    n = v1 - v0
-    idx = dr.arange(C.UInt32, n * p * k)
-    r = idx // k
-    W = dr.gather(C.Float64, rotation.array, (v0 * p + r) * m + (idx - r * k))
-    return C.TensorXf64(W, shape=(n, p, k))
 
 
 def _write_chunk(store, chunk, pr, rank, levels, wavelet, v0, v1, h, w):

@@ -349,7 +349,7 @@ def make_class():
                              f"texels, {self.rank} principal planes of {p}, "
                              f"{self.levels} mip levels)")
             dr.flush_malloc_cache()
-            rotation = self._rotation(f, p)
+            rotation = self._rotation(f, p, n_planes)
             # every pass of the build (principalstore.build: the solve's, then the
             # planes'; one with the file's rotation)
             n = passes(rotation)
@@ -362,11 +362,11 @@ def make_class():
             self.plane_ids = self.principal.planes_used
             self.channels = self.rank
 
-        def _rotation(self, f, p: int):
+        def _rotation(self, f, p: int, n_planes: int):
             """The file's principal subspace (its ``render`` field's rotation over every
-            plane), when it serves the store's rank; else ``None`` (solved at load)."""
-            if f.render_rotation is None or self.rank > f.render_rank or \
-                    p != plane_layout(f)["n_planes"]:
+            plane), when it serves the store's rank and its ``p`` planes are all
+            ``n_planes``; else ``None`` (solved at load)."""
+            if f.render_rotation is None or self.rank > f.render_rank or p != n_planes:
                 return None
             return f.render_rotation
 
