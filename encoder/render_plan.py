@@ -96,6 +96,7 @@ def _measure(f, progress, rotation: bool) -> dict:
     the file would store (``stored``: the exact Gram's, its columns rounded as the file
     keeps them; ``columns`` ``[V, p, max rank]``)."""
     kind = f.kind
+    fmt = PR.rotation_format(kind.codec)         # how the file would keep the columns
     n_planes = kind.plane_layout()["n_planes"]
     plane_ids = list(range(n_planes))          # as the plugin solves (pwt_bsdf._load)
     kmax = max(PR.RANKS)
@@ -126,8 +127,8 @@ def _measure(f, progress, rotation: bool) -> dict:
             # the exact Gram's subspace, as the file's columns give it to the plugin
             means, texels = chunk.means()
             exact = PR.solve_gram(G, chunk.A, means=means, texels=texels)
-            W = PR.float16_rounded(PR.rotation_columns(exact, G, means, texels, kmax),
-                                   (v1 - v0, len(plane_ids), kmax))
+            W = PR.rotation_rounded(PR.rotation_columns(exact, G, means, texels, kmax),
+                                    (v1 - v0, len(plane_ids), kmax), fmt)
             cols.append(W.array)
             add("stored", PR.solve_rotation(chunk.A, W, means, texels, G=G), X)
         del chunk, X, G
@@ -191,6 +192,7 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
             if not PR.is_linear(f.kind):
                 return {"store": "coefficients"}
             n_planes = f.kind.plane_layout()["n_planes"]
+            fmt = PR.rotation_format(f.kind.codec)
             room = (size_budget - size if size_budget is not None
                     else ROTATION_SHARE * size)
             # worth measuring when the smallest rank's columns may fit
@@ -204,7 +206,7 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
         stored = _choose(m["stored"], file_sse, budget, bpt, tolerance)
         k = stored[0]
         data = PR.encode_rotation(PR.first_columns(m["columns"], k).array, n_views,
-                                   n_planes, k)
+                                   n_planes, k, fmt)
         grow = (len(header_bytes({**header, "render": PR.render_field(k, data)}))
                 - len(header_bytes({**header, "render": PR.render_field(k)})))
         if grow <= room:

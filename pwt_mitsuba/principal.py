@@ -39,7 +39,8 @@ exact Gram (``solve_gram(..., G_eval=)``).
 The encoder chooses ``k`` (:func:`choose_rank`, stored in the header's ``render`` field,
 :func:`render_field`), from the same solve run over the written file.  Where the file
 has room, the header also stores the subspace (version 2): per view the columns
-``W = G_c A^T U_k`` (:func:`rotation_columns`, float16, :func:`encode_rotation`), from
+``W = G_c A^T U_k`` (:func:`rotation_columns`; float16, or range coded like the
+bands of a range-coded file: :func:`encode_rotation`), from
 which the plugin takes ``U = cholqr(A W)`` (:func:`solve_rotation`) in one read of each
 view, no Gram and no solve; the encoder measures its choice with exactly those rounded
 columns.  Without them the plugin solves again at load (deterministic: the same code and
@@ -81,7 +82,7 @@ __all__ = ["RANKS", "DEFAULT_RANK", "BLOCK", "ITERATIONS", "UNORM", "is_linear",
            "offset", "rotation", "planes", "packet_planes", "quantise", "quantise_views",
            "table_rows", "store_bytes", "packet_words", "render_field", "read_render_field", "choose_rank",
            "rotation_columns", "solve_rotation", "encode_rotation", "decode_rotation",
-           "rotation_bytes", "float16_rounded", "first_columns",
+           "rotation_bytes", "rotation_rounded", "rotation_format", "first_columns",
            "chunks_of"]
 
 #: the ranks a file may ask for (multiples of 4: 4 bytes of 8-bit planes per 32-bit word)
@@ -96,8 +97,17 @@ ITERATIONS = 24
 UNORM = 255
 #: the newest header ``render`` field version this module reads (2: with a rotation)
 RENDER_VERSION = 2
-#: how a ``render`` field's ``rotation`` stores its values (:func:`encode_rotation`)
+#: how a ``render`` field's ``rotation`` stores its values (:func:`encode_rotation`):
+#: float16 (files whose bands are LZMA2-coded) or, where the bands are range coded, the
+#: same range coder (:mod:`pwt_mitsuba.kinds.rangecode`) on the columns as integers of
+#: :data:`ROTATION_SCALE` (:func:`rotation_format` picks by the file's codec)
 ROTATION_FORMAT = "float16-le-base64"
+ROTATION_RANGE_FORMAT = "range-laplace-v2-base64"
+ROTATION_FORMATS = (ROTATION_FORMAT, ROTATION_RANGE_FORMAT)
+#: a range-coded rotation's value ``w`` (a column scaled to a largest magnitude of 1) is
+#: the integer ``round(w * ROTATION_SCALE)``: steps of 2^-12, as fine as float16's
+#: between 1/4 and 1/2 (finer above, coarser below)
+ROTATION_SCALE = 4095
 #: band values one matmul of :func:`packet_gram` reads
 GRAM_LANES = 1 << 22
 #: the counts a (view, subband)'s held planes are padded to (:func:`packet_gram`)
@@ -929,39 +939,91 @@ def packet_words(words: int) -> int:
     return full + (1 << (rest - 1).bit_length() if rest else 0)
 
 
-def render_field(rank: int, rotation: str | None = None, **extra) -> dict:
+def render_field(rank: int, rotation: dict | None = None, **extra) -> dict:
     """The header's ``render`` field: the store the encoder chose, and with ``rotation``
-    (:func:`encode_rotation`, ``rank`` columns over every plane) its principal subspace
-    (version 2; without, version 1, as files before it)."""
+    (:func:`encode_rotation`'s object, ``rank`` columns over every plane) its principal
+    subspace (version 2; without, version 1, as files before it)."""
     if rank not in RANKS:
         raise ValueError(f"render rank {rank} is not one of {RANKS}")
     out = {"store": "principal", "rank": int(rank), "version": 1, **extra}
     if rotation is not None:
+        if rotation.get("columns") != rank:
+            raise ValueError(f"a rotation of {rotation.get('columns')} columns for rank {rank}")
         out["version"] = 2
-        out["rotation"] = {"format": ROTATION_FORMAT, "columns": int(rank), "data": rotation}
+        out["rotation"] = dict(rotation)
     return out
 
 
-def encode_rotation(W, V: int, p: int, k: int) -> str:
-    """The ``render`` field's ``rotation`` data of columns ``W`` ``[V, p, k]``
-    (:func:`rotation_columns`): float16, little-endian, view-major then plane then
-    column, base64 (the header is JSON)."""
+def rotation_format(codec) -> str:
+    """The ``rotation`` format of a file whose bands use ``codec`` (the header's): the
+    bands' range coder where they are range coded, float16 otherwise."""
+    from .kinds import rangecode
+    return ROTATION_RANGE_FORMAT if codec in rangecode.CODECS else ROTATION_FORMAT
+
+
+def _rotation_integers(a, fmt):
+    """Columns ``a`` (numpy ``[V, p, k]``, each scaled to a largest magnitude of 1) as
+    the values format ``fmt`` stores: float16, or integers of :data:`ROTATION_SCALE`."""
+    import numpy as np
+    if fmt == ROTATION_FORMAT:
+        return a.astype("<f2")
+    return np.rint(a * ROTATION_SCALE).astype(np.int64)
+
+
+def encode_rotation(W, V: int, p: int, k: int, fmt: str = ROTATION_FORMAT) -> dict:
+    """The ``render`` field's ``rotation`` object of columns ``W`` ``[V, p, k]``
+    (:func:`rotation_columns`), base64 data (the header is JSON):
+
+    * ``float16-le-base64``: float16, little-endian, view-major then plane then column;
+    * ``range-laplace-v2-base64``: the integers ``round(w * ROTATION_SCALE)``; first a
+      bit per view and plane, packed most significant bit first (``numpy.packbits``),
+      over the ``V x p`` (view, plane) pairs in order, set where the plane's row holds a
+      non-zero integer (a plane a view does not store has a zero row); then the ``R``
+      set rows coded by :func:`pwt_mitsuba.kinds.rangecode.encode_bands` as ``k``
+      bands of ``1 x R`` (band ``j``: column ``j`` of every set row, in order): the
+      ``8 k`` bytes of band tables, then the range coder's words (none when ``R`` is 0)."""
     import base64
-    a = C.to_numpy(W, "float64").reshape(V, p, k).astype("<f2")
-    return base64.b64encode(a.tobytes()).decode("ascii")
+
+    import numpy as np
+    a = C.to_numpy(W, "float64").reshape(V, p, k)
+    if fmt == ROTATION_FORMAT:
+        raw = _rotation_integers(a, fmt).tobytes()
+    elif fmt == ROTATION_RANGE_FORMAT:
+        from .kinds import rangecode
+        q = _rotation_integers(a, fmt)
+        rows = (q != 0).any(axis=2)
+        raw = np.packbits(rows.reshape(-1)).tobytes()
+        if rows.any():
+            side, words = rangecode.encode_bands(np.ascontiguousarray(q[rows].T), 1,
+                                                 int(rows.sum()))
+            raw += side + words
+    else:
+        raise ValueError(f"unknown rotation format {fmt!r}")
+    return {"format": fmt, "columns": int(k), "data": base64.b64encode(raw).decode("ascii")}
 
 
-def float16_rounded(W, shape):
-    """Columns ``W`` (flat, ``shape`` ``[V, p, k]``) rounded to float16 as the file stores
+def rotation_rounded(W, shape, fmt: str = ROTATION_FORMAT):
+    """Columns ``W`` (flat, ``shape`` ``[V, p, k]``) rounded as format ``fmt`` stores
     them (:func:`encode_rotation`): ``C.TensorXf64``, what :func:`decode_rotation` gives."""
-    a = C.to_numpy(W, "float64").astype("<f2").astype("float64")
-    return C.TensorXf64(C.Float64(a), shape=tuple(shape))
+    import numpy as np
+    a = _rotation_integers(C.to_numpy(W, "float64").reshape(shape), fmt)
+    a = a.astype(np.float64) / (1.0 if fmt == ROTATION_FORMAT else ROTATION_SCALE)
+    return C.TensorXf64(C.Float64(a.reshape(-1)), shape=tuple(shape))
 
 
 def rotation_bytes(V: int, p: int, k: int) -> int:
     """Bytes of a rotation's float16 values before the header's encoding (the most its
-    share of a zlib-compressed header grows by, up to a few bytes: zero rows compress)."""
+    share of a zlib-compressed header grows by, up to a few bytes: zero rows compress;
+    the range-coded format takes less)."""
     return 2 * V * p * k
+
+
+def _range_rotation_cap(V: int, p: int, k: int) -> int:
+    """The most bytes a range-coded rotation may hold (refused before decoding above):
+    its row bits, its band tables and 8 bytes a value (an escaped value, the worst,
+    takes 6)."""
+    from .kinds import rangecode
+    return -(-V * p // 8) + rangecode.SIDE_BYTES_PER_BAND * k + 8 * V * p * k + 16
 
 
 def decode_rotation(path, field, V: int, p: int, k: int):
@@ -974,29 +1036,63 @@ def decode_rotation(path, field, V: int, p: int, k: int):
     where = "header field 'render': rotation"
     if not isinstance(field, dict):
         raise BTFError(path, f"{where} must be an object, not {type(field).__name__}")
-    if field.get("format") != ROTATION_FORMAT:
-        raise BTFError(path, f"{where}: unknown format {field.get('format')!r} (this reader "
-                             f"knows {ROTATION_FORMAT!r})")
+    fmt = field.get("format")
+    if fmt not in ROTATION_FORMATS:
+        raise BTFError(path, f"{where}: unknown format {fmt!r} (this reader knows "
+                             f"{', '.join(map(repr, ROTATION_FORMATS))})")
     cols = field.get("columns")
     if cols != k or isinstance(cols, bool):
         raise BTFError(path, f"{where} has {cols!r} columns; the render rank is {k}")
     data = field.get("data")
     if not isinstance(data, str):
         raise BTFError(path, f"{where}: data must be a base64 string")
-    want = rotation_bytes(V, p, k)
-    if len(data) != 4 * ((want + 2) // 3):          # sized before decoding
-        raise BTFError(path, f"{where}: {len(data)} base64 characters, {4 * ((want + 2) // 3)} "
-                             f"expected for {V} views x {p} planes x {k} columns (float16)")
+    if fmt == ROTATION_FORMAT:
+        want = rotation_bytes(V, p, k)
+        if len(data) != 4 * ((want + 2) // 3):          # sized before decoding
+            raise BTFError(path, f"{where}: {len(data)} base64 characters, "
+                                 f"{4 * ((want + 2) // 3)} expected for {V} views x {p} "
+                                 f"planes x {k} columns (float16)")
+    else:
+        cap = _range_rotation_cap(V, p, k)
+        if len(data) > 4 * ((cap + 2) // 3):            # sized before decoding
+            raise BTFError(path, f"{where}: {len(data)} base64 characters, more than the "
+                                 f"{4 * ((cap + 2) // 3)} a range-coded rotation of {V} "
+                                 f"views x {p} planes x {k} columns can take")
     try:
         raw = base64.b64decode(data, validate=True)
     except (binascii.Error, ValueError):
         raise BTFError(path, f"{where}: data is not valid base64") from None
-    if len(raw) != want:
-        raise BTFError(path, f"{where}: {len(raw)} bytes, {want} expected")
-    a = np.frombuffer(raw, dtype="<f2").astype(np.float64)
-    if not np.all(np.isfinite(a)):
-        raise BTFError(path, f"{where} has non-finite (NaN/Inf) values")
-    return C.TensorXf64(C.Float64(a), shape=(V, p, k))
+    if fmt == ROTATION_FORMAT:
+        if len(raw) != want:
+            raise BTFError(path, f"{where}: {len(raw)} bytes, {want} expected")
+        a = np.frombuffer(raw, dtype="<f2").astype(np.float64)
+        if not np.all(np.isfinite(a)):
+            raise BTFError(path, f"{where} has non-finite (NaN/Inf) values")
+        return C.TensorXf64(C.Float64(a), shape=(V, p, k))
+    from .kinds import rangecode
+    n_mask = -(-V * p // 8)
+    if len(raw) < n_mask:
+        raise BTFError(path, f"{where}: {len(raw)} bytes, less than its {n_mask} bytes of "
+                             f"row bits")
+    rows = np.unpackbits(np.frombuffer(raw, dtype=np.uint8, count=n_mask),
+                         count=V * p).astype(bool).reshape(V, p)
+    n = int(rows.sum())
+    side = rangecode.SIDE_BYTES_PER_BAND * k if n else 0
+    if len(raw) < n_mask + side or (not n and len(raw) != n_mask):
+        raise BTFError(path, f"{where}: {len(raw)} bytes for {n} rows of {k} columns "
+                             f"({n_mask} bytes of row bits, then {side} of band tables)")
+    a = np.zeros((V, p, k))
+    if n:
+        try:
+            q = rangecode.decode_bands(raw[n_mask:n_mask + side], raw[n_mask + side:], k, 1,
+                                       n, ROTATION_SCALE)
+        except rangecode.StreamError as e:
+            raise BTFError(path, f"{where}: {e}") from None
+        q = q.reshape(k, n)
+        if not q.any(axis=0).all():
+            raise BTFError(path, f"{where}: a row marked non-zero holds only zeros")
+        a[rows] = q.T.astype(np.float64) / ROTATION_SCALE
+    return C.TensorXf64(C.Float64(a.reshape(-1)), shape=(V, p, k))
 
 
 def read_render_field(path, header: dict, n_views: int = 0, n_planes: int = 0):

@@ -47,6 +47,23 @@ def rotated(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def rotated_range(tmp_path_factory):
+    """The same glossy BTF encoded by the range coder with its subspace stored (the
+    share raised as in :func:`rotated`)."""
+    from pwt_mitsuba.plugins.mipmaps import max_levels
+    d = tmp_path_factory.mktemp("rotation-range")
+    g = _glossy()
+    budget = RP.render_bytes_per_texel_view(8, g.n_lights, g.height, g.width,
+                                            max_levels(g.height, g.width)) + 0.01
+    out = {"btf": g, "path": str(d / "range.pwt")}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(RP, "ROTATION_SHARE", 4.0)
+        out["report"] = encode_pwt(g, out["path"], target=Target("ratio", 0.5), depth=2,
+                                   render_budget=budget, coder="range", progress=False)
+    return out
+
+
 def _without_rotation(path, out):
     """``path`` with its ``render`` field at version 1 (the same rank, no subspace)."""
     data = open(path, "rb").read()
@@ -216,3 +233,86 @@ def test_the_tools_say_where_the_subspace_is(rotated, capsys):
     with pytest.raises(SystemExit) as e:
         info.main([rotated["ratio"], "--no-range"])
     assert e.value.code == 0 and "subspace stored" in capsys.readouterr().out
+
+
+def test_a_range_coded_file_range_codes_its_subspace(rotated_range, rotated):
+    """Issue 29, goal 4: where the bands are range coded, so is the stored subspace
+    (``range-laplace-v2-base64``: integers of ``ROTATION_SCALE``, zero rows left out);
+    the columns decode to what the encoder measured its rank choice with, in fewer
+    header bytes than float16 takes for the same columns."""
+    f = open_pwt(rotated_range["path"])
+    rep = rotated_range["report"]["render"]
+    assert rep["rotation_note"].startswith("stored: "), rep["rotation_note"]
+    assert f.kind.codec == "range-laplace-v2"
+    assert f.render["rotation"]["format"] == PR.ROTATION_RANGE_FORMAT
+    k = f.render_rank
+    n_planes = f.kind.plane_layout()["n_planes"]
+    W = C.to_numpy(f.render_rotation.array, "float64").reshape(f.n_views, n_planes, k)
+    # integers of the scale, each column's largest magnitude exactly 1
+    assert np.allclose(W * PR.ROTATION_SCALE, np.rint(W * PR.ROTATION_SCALE), atol=1e-9)
+    assert abs(W).max(axis=1).min() == 1.0
+    # the stored columns are what the render plan measured
+    views = list(range(f.n_views))
+    chunk = PR.read_chunk(f.kind, views, list(range(n_planes)))
+    G = PR.gram(PR.synthesise(*chunk.packets))
+    means, texels = chunk.means()
+    pr = PR.solve_rotation(chunk.A, f.render_rotation, means, texels, G=G)
+    assert pr.residual(k) == pytest.approx(rep["ranks"][str(k)]["residual"], rel=1e-6)
+    # the same columns as float16 take more bytes (base64 in the zlib-compressed header)
+    as_f16 = PR.encode_rotation(f.render_rotation.array, f.n_views, n_planes, k)
+    as_range = PR.encode_rotation(f.render_rotation.array, f.n_views, n_planes, k,
+                                  PR.ROTATION_RANGE_FORMAT)
+    assert as_range == f.render["rotation"]                  # deterministic, lossless
+    size = [len(zlib.compress(json.dumps(x).encode())) for x in (as_range, as_f16)]
+    assert size[0] < size[1], size
+    # an LZMA file keeps float16
+    assert open_pwt(rotated["ratio"]).render["rotation"]["format"] == PR.ROTATION_FORMAT
+
+
+def test_a_range_coded_subspace_builds_the_store_in_one_pass(rotated_range, monkeypatch):
+    """The plugin reads the range-coded columns like float16 ones: no two-pass build,
+    and lookups as close to the file's values as the load-time solve's."""
+    import mitsuba as mi
+    from pwt_mitsuba.plugins import principalstore as PS
+    path = rotated_range["path"]
+    f = open_pwt(path)
+    pts = _measured_points(f, 200)
+    ref = eval_points(mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
+                                    "store": "coefficients"}), pts)
+    with monkeypatch.context() as mp:
+        mp.setattr(PS, "_build", lambda *a, **kw: (_ for _ in ()).throw(
+            AssertionError("the two-pass build ran")))
+        stored = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
+    solved = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
+                           "rank": 16})                      # above the file's: solved
+    e_stored = _rms(eval_points(stored, pts), ref)
+    e_16 = _rms(eval_points(solved, pts), ref)
+    assert stored.rank == f.render_rank == 8
+    assert e_stored < 0.05 and e_16 <= e_stored * 1.05 + 1e-4, (e_stored, e_16)
+
+
+def _range_data(change):
+    def edit(r):
+        raw = bytearray(base64.b64decode(r["rotation"]["data"]))
+        r["rotation"]["data"] = base64.b64encode(bytes(change(raw))).decode()
+    return edit
+
+
+def _garble_words(raw):
+    raw[-8:] = b"\xff" * 8
+    return raw
+
+
+@pytest.mark.parametrize("change, match", [
+    (_range_data(lambda raw: raw[:3]), "less than its"),
+    (_range_data(lambda raw: raw[:-1]), "not whole words"),
+    (_range_data(lambda raw: raw + bytes(64 * len(raw))), "more than the"),
+    (_range_data(lambda raw: bytes(len(raw))), "bytes for 0 rows"),
+    (_range_data(_garble_words), "does not decode|magnitude|only zeros"),
+])
+def test_bad_range_coded_rotations_are_refused_in_one_line(rotated_range, tmp_path, change,
+                                                          match):
+    p = _with_render(rotated_range["path"], tmp_path / "bad.pwt", change)
+    with pytest.raises(BTFError, match=match) as e:
+        open_pwt(p)
+    assert "bad.pwt" in str(e.value) and "\n" not in str(e.value)

@@ -383,7 +383,7 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
         n1 = np.where(q2 > 0, n2, n1)
     if nb and int(np.abs(means).max()) > limit:       # a median is one of its band's values
         raise StreamError(f"a coefficient of magnitude {int(np.abs(means).max())} (the "
-                          f"header's bits allow {limit})")
+                          f"most allowed is {limit})")
     zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
     # int32 while every sum below stays in range (|value - median| <= 2 limit is checked
     # before a median is added)
@@ -434,7 +434,7 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     def too_big(x, bound):
         if x.size and max(-int(x.min()), int(x.max())) > bound:
             raise StreamError(f"a coefficient of magnitude {max(-int(x.min()), int(x.max()))} "
-                              f"(the header's bits allow {limit})")
+                              f"(the most allowed is {limit})")
 
     plain = modes == 0
     if not plain.all():                 # predicted bands: cumulative sums in int64
