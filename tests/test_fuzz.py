@@ -171,6 +171,18 @@ def build_seeds(folder) -> dict:
     if pwtfile.open_pwt(p).render_rotation is None:
         raise AssertionError("the pwt fuzz seed has no rotation field")
     seeds["pwt"] = _crc_seed("pwt", p, pwtfile.MAGIC, True)
+    # range coded (issue 29): its bands, light functions and subspace by the range coder
+    p = os.path.join(folder, "seed-pwt-range.pwt")
+    render_plan.ROTATION_SHARE = 100.0
+    try:
+        encode_pwt(b, p, target=Target("psnr", 30.0), depth=1, max_degree=2, coder="range",
+                   progress=False)
+    finally:
+        render_plan.ROTATION_SHARE = share
+    f = pwtfile.open_pwt(p)
+    if f.render_rotation is None or f.kind.codec != "range-laplace-v2":
+        raise AssertionError("the pwt-range fuzz seed is not range coded with a rotation")
+    seeds["pwt-range"] = _crc_seed("pwt-range", p, pwtfile.MAGIC, True)
     for kind in ("ptm-rgb", "ptm-lrgb"):
         p = os.path.join(folder, f"seed-{kind}.pwt")
         encode_ptm(_seed_btf(4, 4), p, kind=kind, progress=False)
@@ -214,7 +226,7 @@ def build_seeds(folder) -> dict:
 
 
 #: reader name -> what it reads (the long run reports per reader)
-READERS = ("pwt", "ptm-rgb", "ptm-lrgb", "pca", "rbtf-float16", "rbtf-float32", "dfmf", "fmf",
+READERS = ("pwt", "pwt-range", "ptm-rgb", "ptm-lrgb", "pca", "rbtf-float16", "rbtf-float32", "dfmf", "fmf",
            "zip", "folder")
 
 
@@ -681,6 +693,20 @@ def test_found_header_bugs_are_clear_errors(seeds, scratch, reader, changes, mat
         open_btf(p)
     assert str(e.value).startswith(p)
     assert run_guarded(p, py_limit=4 << 20) == "BTFError"
+
+
+def test_range_coded_views_that_claim_more_values_than_they_hold_are_refused(seeds, scratch):
+    """``fuzz_long --reader pwt-range`` found it: the height grown from 8 to 65536 and a
+    periodic band's zero residual (no bits) decoded to 467 MiB from a 40-byte stream; a
+    stream now decodes to at most ``MAX_VALUES_PER_BYTE`` values a byte."""
+    p = _with_header(seeds["pwt-range"], scratch, height=65536)
+    b = open_btf(p)
+    with pytest.raises(BTFError, match="values a byte") as e:
+        for i in range(b.n_views):
+            b.kind.packets(i)
+    b.close()
+    assert str(e.value).startswith(p) and "\n" not in str(e.value)
+    assert run_guarded(p) == "BTFError"
 
 
 def test_zip_entry_without_a_name_is_a_clear_error(scratch):

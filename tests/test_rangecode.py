@@ -315,3 +315,25 @@ def test_range_files_store_each_function_at_its_own_precision(coded):
         spans.append(np.abs(v.reshape(K, k.n_lights)).max(axis=1))
     assert all(s[0] > 2 * s[-1] for s in spans if len(s) > 1), spans
     assert all(s[0] == s.max() for s in spans if len(s)), spans
+
+
+def test_streams_are_sized_before_decoding():
+    """A range decoder decodes any count from any stream (past its end as if padded), so
+    the count is checked first: against the words at the models' fewest bits a value, and
+    against a cap of values a byte (a zero residual takes no bits: a few bytes could claim
+    any size).  Found by ``bench/fuzz_long.py --reader pwt-range``: a header whose height
+    grew from 8 to 65536 decoded, periodic bands and all, to 467 MiB."""
+    rng = np.random.default_rng(3)
+    q = np.round(rng.laplace(0, 3, (6, 64))).astype(np.int64)
+    side, words = rangecode.encode_bands(q, 8, 8)
+    assert (rangecode.decode_bands(side, words, 6, 8, 8, 1 << 15) == q.ravel()).all()
+    with pytest.raises(rangecode.StreamError, match=r"coded values need at least \d+ bytes"):
+        rangecode.decode_bands(side, words, 6, 64, 8, 1 << 15)       # 8 x the values
+    # a periodic band: its first row coded, the rest a zero residual (no bits)
+    tile = np.tile(rng.integers(-9, 9, (1, 8)), (8, 1)).reshape(1, 64)
+    side, words = rangecode.encode_bands(tile, 8, 8)
+    assert side[0] == 1 and side[3] == 0                 # row period 1, residual index 0
+    assert (rangecode.decode_bands(side, words, 1, 8, 8, 1 << 15) == tile.ravel()).all()
+    tall = rangecode.MAX_VALUES_PER_BYTE * (len(side) + len(words)) // 8 + 8
+    with pytest.raises(rangecode.StreamError, match="more than 1024 values a byte"):
+        rangecode.decode_bands(side, words, 1, tall, 8, 1 << 15)

@@ -133,6 +133,30 @@ def _entropies():
     return m
 
 
+def _least_bits():
+    """The fewest bits a value can take under each scale index's model (``-log2`` of its
+    most probable value's probability, less 2 % for the coder's quantised probabilities;
+    0 for index 0, whose parts take none; cached)."""
+    m = _MODELS.get("least")
+    if m is None:
+        b = [0.0]
+        for z in range(1, N_SCALES):
+            _, probs = _pmf(z)
+            b.append(0.98 * -math.log2(float(probs.max() / probs.sum())))
+        m = _MODELS["least"] = np.array(b)
+    return m
+
+
+#: bits a range coder's stream may hold beyond its symbols' information (its flush)
+_SLACK_BITS = 64
+#: the most values a stream may decode to per byte of its tables and words: a part of
+#: scale index 0 (a periodic band's zero residual) takes no bits at all, so without a cap
+#: a few bytes could claim any size (LZMA2's own expansion ends near 7000 bytes a byte);
+#: real files stay far below (measured: 3 at 400^2 x 151^2, up to 23 on the built-ins at 5 %
+#: of PTM-RGB's bytes and a tiled capture)
+MAX_VALUES_PER_BYTE = 1024
+
+
 def _cost(y):
     """Estimated bits of each row of ``y`` (``[parts, n]``) under its scale index."""
     return _entropies()[scale_indices(y)] * y.shape[1]
@@ -384,7 +408,16 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     if nb and int(np.abs(means).max()) > limit:       # a median is one of its band's values
         raise StreamError(f"a coefficient of magnitude {int(np.abs(means).max())} (the "
                           f"most allowed is {limit})")
+    if nb * hw > MAX_VALUES_PER_BYTE * max(len(side) + len(words), 1):
+        raise StreamError(f"{nb} bands of {h} x {w} values from {len(side) + len(words)} "
+                          f"bytes: more than {MAX_VALUES_PER_BYTE} values a byte")
     zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
+    # sized before decoding: a range decoder decodes any count from any stream (past its
+    # end as if padded), so the count must fit the words at the models' fewest bits
+    least = float(np.dot(sizes, _least_bits()[zk])) if len(zk) else 0.0
+    if least > 8 * len(words) + _SLACK_BITS:
+        raise StreamError(f"{int(sizes.sum())} coded values need at least "
+                          f"{math.ceil(least / 8)} bytes; the stream has {len(words)}")
     # int32 while every sum below stays in range (|value - median| <= 2 limit is checked
     # before a median is added)
     small = limit < (1 << 29)
