@@ -23,7 +23,9 @@ writes ``<out>.json`` (every point) and ``<out>.md`` (the tables).
 [--out ...]`` only times the loads of each pair (what the curves' files give; run it on a
 quiet machine), into ``<out>-load.json`` / ``.md``; ``--encode BTF...`` only times both
 coders' default encodes (``--ratio 0.25``) of each input, alternated, into
-``<out>-encode.json`` / ``.md``.
+``<out>-encode.json`` / ``.md``; ``--real BTF... [--ratios 0.2 0.25] [--keep DIR]`` only
+measures goal 1 at real size (:func:`real_size`: LZMA at 0.25, range at each ratio, the
+encoders' exact RMSE, no ``pwt-eval`` pass), into ``<out>-real.json`` / ``.md``.
 """
 
 from __future__ import annotations
@@ -183,6 +185,65 @@ def encode_times(paths, rounds=2):
     return out
 
 
+def real_size(path, ratios, keep):
+    """Goal 1 at real size, where ``pwt-eval`` over every value and a curve of six points
+    per coder would take hours: ``encode_pwt``'s defaults at ``--ratio 0.25`` with LZMA and
+    at each of ``ratios`` with the range coder, scored by the encoder's own exact RMSE
+    (its report); the range bytes at the LZMA file's RMSE by :func:`at_rmse`.  An encode
+    whose file and report (``<key>.pwt``, ``<key>.json``) are already in ``keep`` is
+    reused."""
+    from encoder.pwt import Target, encode_pwt
+    os.makedirs(keep, exist_ok=True)
+    name = os.path.basename(path).split(".")[0]
+    points = {}
+    for coder, r in [("lzma", 0.25)] + [("range", r) for r in sorted(ratios)]:
+        key = f"{coder}-{r:g}"
+        pwt, rep = os.path.join(keep, key + ".pwt"), os.path.join(keep, key + ".json")
+        if not (os.path.exists(pwt) and os.path.exists(rep)):
+            log(f"{name}: encoding {key}")
+            t0 = time.perf_counter()
+            with open_btf(path) as b:
+                report = encode_pwt(b, pwt, target=Target("ratio", r), coder=coder,
+                                    progress=False)
+            report = {"bytes": report["bytes"], "rmse": report["rmse"],
+                      "render": report.get("render"), "encode_s": time.perf_counter() - t0}
+            with atomic_output(rep) as tmp:
+                with open(tmp, "w") as f:
+                    json.dump(report, f, default=str)
+        with open(rep) as f:
+            report = json.load(f)
+        note = (report.get("render") or {}).get("rotation_note", "")
+        points[key] = {"bytes": int(report["bytes"]), "rmse": float(report["rmse"]),
+                       "subspace": note}
+    lz = points["lzma-0.25"]
+    curve = [(v["bytes"], v["rmse"]) for k, v in points.items() if k.startswith("range")]
+    b = at_rmse(curve, lz["rmse"])
+    rng = points.get("range-0.25")
+    return {"input": name, "points": points, "range_bytes_at_lzma_rmse": b,
+            "saved_at_equal_rmse": None if b is None else 1 - b / lz["bytes"],
+            "rmse_change_at_equal_budget": None if rng is None else rng["rmse"] / lz["rmse"] - 1}
+
+
+def real_markdown(res) -> str:
+    lines = [f"Goal 1 at real size (`bench/coders.py --real`, {res['machine']}, {res['date']}): "
+             "`encode_pwt`'s defaults, LZMA at 25 % of PTM-RGB's bytes and the range coder at "
+             "each budget, scored by the encoder's exact RMSE over every value; range bytes at "
+             "the LZMA file's RMSE by log-log interpolation between the range points.", "",
+             "| input | file | bytes | RMSE | subspace in the header |", "|---|---|---|---|---|"]
+    for o in res["inputs"]:
+        for k, v in o["points"].items():
+            lines.append(f"| {o['input']} | {k} | {v['bytes']} | {v['rmse']:.6g} | "
+                         f"{v['subspace'] or '-'} |")
+    lines += ["", "| input | range bytes at LZMA's RMSE | saved at equal RMSE | "
+              "RMSE at equal budget |", "|---|---|---|---|"]
+    for o in res["inputs"]:
+        b = o["range_bytes_at_lzma_rmse"]
+        lines.append(f"| {o['input']} | {'-' if b is None else round(b)} | "
+                     f"**{pc(o['saved_at_equal_rmse'])}** | "
+                     f"{pc(o['rmse_change_at_equal_budget'])} |")
+    return "\n".join(lines) + "\n"
+
+
 def run_info() -> dict:
     """The machine, date and load average a result was measured with."""
     return {"machine": f"{platform.machine()}, {os.cpu_count()} CPU cores",
@@ -250,7 +311,20 @@ def main(argv=None):
     p.add_argument("--rounds", type=int, default=3, help="--load: alternated rounds (3)")
     p.add_argument("--encode", nargs="+", metavar="BTF",
                    help="only time both coders' default encodes of these inputs")
+    p.add_argument("--real", nargs="+", metavar="BTF",
+                   help="only goal 1 at real size: LZMA at 0.25 and range at --ratios "
+                        "(default 0.2 0.25), the encoders' exact RMSE; encodes kept in --keep")
     a = p.parse_args(argv)
+    if a.real:
+        ratios = a.ratios if a.ratios != list(RATIOS) else [0.2, 0.25]
+        rows = []
+        for path in a.real:
+            keep = os.path.join(a.keep or os.path.join(HERE, "results", "real"),
+                                os.path.basename(path).split(".")[0])
+            rows.append(real_size(path, ratios, keep))
+        write_results(a.out + "-real", dict(run_info(), inputs=rows), real_markdown(dict(
+            run_info(), inputs=rows)))
+        return
     if a.encode:
         rows = encode_times(a.encode, max(a.rounds - 1, 1))
         write_results(a.out + "-encode", dict(run_info(), inputs=rows), (
