@@ -263,7 +263,7 @@ def markdown(res) -> str:
         lines.append(
             f"| {o['input']} ({o['size'][0]}^2) | {len(o['views'])} | "
             f"{o['range_over_entropy0']:.3f} | {o['lzma_over_entropy0']:.3f} | "
-            f"{o['range_words'] / o['lzma_planes']:.3f} | "
+            f"{o['range_over_lzma']:.3f} | "
             + " | ".join(f"{100 * cs[n]:.1f} %" for n in
                          ("checkerboard", "causal", "same term", "earlier terms"))
             + f" | +{100 * o['context_decode_cost']:.0f} % |")
