@@ -112,7 +112,10 @@ def render_store(btf) -> dict:
             "mip_levels": levels, "over_file": n / max(1, btf.bytes_on_disk),
             # the principal subspace in the header: the store is built in one read of
             # each view; without, the plugin solves it at load (two reads)
-            "subspace": "stored" if btf.render_rotation is not None else "solved at load"}
+            "subspace": "stored" if btf.render_rotation is not None else "solved at load",
+            # how the header keeps it: float16, or range coded like a range file's bands
+            "subspace_format": (btf.render["rotation"]["format"]
+                                if btf.render_rotation is not None else None)}
 
 
 def describe(path, *, with_range: bool = True, progress: bool = False,

@@ -232,7 +232,21 @@ def test_the_tools_say_where_the_subspace_is(rotated, capsys):
         "solved at load"
     with pytest.raises(SystemExit) as e:
         info.main([rotated["ratio"], "--no-range"])
-    assert e.value.code == 0 and "subspace stored" in capsys.readouterr().out
+    assert e.value.code == 0 and "subspace stored (float16-le-base64)" in capsys.readouterr().out
+
+
+def test_the_tools_say_how_a_range_file_is_coded(rotated_range, capsys):
+    """``pwt-info`` names the codec and the subspace's format of a range-coded file."""
+    from encoder.cli import info
+    from encoder.info import describe
+    d = describe(rotated_range["path"], with_range=False)
+    assert d["codec"] == "range-laplace-v2"
+    assert d["render_store"]["subspace_format"] == PR.ROTATION_RANGE_FORMAT
+    with pytest.raises(SystemExit) as e:
+        info.main([rotated_range["path"], "--no-range"])
+    out = capsys.readouterr().out
+    assert e.value.code == 0
+    assert "codec range-laplace-v2)" in out and "(range-laplace-v2-base64)" in out
 
 
 def test_a_range_coded_file_range_codes_its_subspace(rotated_range, rotated):

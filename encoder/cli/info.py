@@ -55,13 +55,15 @@ def _main(argv):
         print(f"render      principal planes, rank {rs['rank']} ({src}): "
               f"{rs['bytes']} bytes, {rs['bytes_per_texel_view']:.2f} B per texel and view "
               f"({rs['mip_levels']} mip levels), {rs['over_file']:.2f} x the file; "
-              f"subspace {rs['subspace']}")
+              f"subspace {rs['subspace']}"
+              + (f" ({rs['subspace_format']})" if rs.get("subspace_format") else ""))
     elif rs is not None:
         print("render      coefficient planes (half floats; this kind is not linear in them)")
     if s.get("subband_bases"):
         print(f"pwt         {s['wavelet']} depth {s['depth']}, max degree {s['max_degree']}, "
               f"up to {s.get('pca_max', 0)} principal light functions per view "
-              f"(format version {s.get('format_version', 1)})")
+              f"(format version {s.get('format_version', 1)}, codec "
+              f"{s.get('codec', 'lzma2-raw')})")
         rp = s["render_planes"]
         print(f"planes      {rp['planes']} coefficient planes per view (per opponent channel: "
               f"max degree {rp['max_degree']}, principal functions {rp['principal']})")

@@ -641,7 +641,8 @@ class PWTKind(Kind):
 
     def summary_fields(self):
         return {"wavelet": self.wavelet, "depth": self.depth, "max_degree": self.max_degree,
-                "bits": self.bits, "pca_max": self.pca_max, "format_version": self.version}
+                "bits": self.bits, "pca_max": self.pca_max, "format_version": self.version,
+                "codec": self.codec}
 
     # -- render side ---------------------------------------------------------------
     def check_render(self, path):
