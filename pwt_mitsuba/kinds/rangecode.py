@@ -423,43 +423,40 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     small = limit < (1 << 29)
     flat = np.zeros(nb * hw, dtype=np.int32 if small else np.int64)
     w32 = np.frombuffer(words, dtype="<u4").astype(np.uint32)
-    # zk is sorted: one decode call per scale index, then each part's run copied to its
-    # place (a run is contiguous in the flat array): slice by slice for a few long runs,
-    # by one index array for many short ones
-    heads = np.flatnonzero(np.diff(zk, prepend=-1)).tolist() + [len(zk)]
-    st_a, sz_a = starts, sizes
-    starts, sizes, zl = starts.tolist(), sizes.tolist(), zk.tolist()
+    # zk is sorted: one decode call per scale index, each into its slice of one array in
+    # stream order; escapes found by one max per call group; then every run to its place:
+    # slice by slice for long runs, by one index array for short ones
+    cuts = np.flatnonzero(np.diff(zk, prepend=-1))
+    group_z = zk[cuts].tolist()
+    group_n = np.add.reduceat(sizes, cuts).tolist() if len(cuts) else []
+    total = int(sizes.sum())
+    vals = np.empty(total, dtype=flat.dtype)
     try:
         dec = constriction.stream.queue.RangeDecoder(w32)
-        escs = []
-        for h0, h1 in zip(heads[:-1], heads[1:]):
-            a, cat, _ = _model(zl[h0])
-            n = sum(sizes[h0:h1])
-            sym = dec.decode(cat, n)
-            has_esc = n and int(sym.max()) == 2 * a + 1
-            if h1 - h0 > 16 and n < 64 * (h1 - h0):      # many runs, short on average
-                sz = sz_a[h0:h1]
-                idx = np.repeat(st_a[h0:h1] - (np.cumsum(sz) - sz), sz) + np.arange(n)
-                flat[idx] = sym - a
-                if has_esc:
-                    escs.append(idx[sym == 2 * a + 1])
-                continue
+        at = 0
+        for z, n in zip(group_z, group_n):
+            a, cat, _ = _model(z)
+            np.subtract(dec.decode(cat, n), a, out=vals[at:at + n], casting="unsafe")
+            at += n
+        if total:
+            a_of = _alphabets()[zk[cuts]]
+            starts_g = np.concatenate([[0], np.cumsum(group_n)[:-1]]).astype(np.int64)
+            hit = np.flatnonzero(np.maximum.reduceat(vals, starts_g) > a_of)
+            if len(hit):
+                esc = np.concatenate([np.flatnonzero(vals[starts_g[g]:starts_g[g] + group_n[g]]
+                                                     > a_of[g]) + starts_g[g] for g in hit.tolist()])
+                n_esc = len(esc)
+                u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
+                u = u[:n_esc] | (u[n_esc:] << 16)
+                vals[esc] = (u >> 1) ^ -(u & 1)
+        if total and total < 512 * len(sizes):         # short runs on average
+            flat[np.repeat(starts - (np.cumsum(sizes) - sizes), sizes)
+                 + np.arange(total)] = vals
+        else:
             at = 0
-            for j in range(h0, h1):
-                run = sym[at:at + sizes[j]]
-                np.subtract(run, a, out=flat[starts[j]:starts[j] + sizes[j]],
-                            casting="unsafe")
-                if has_esc:
-                    e = np.flatnonzero(run == 2 * a + 1)
-                    if len(e):
-                        escs.append(e + starts[j])
-                at += sizes[j]
-        if escs:
-            esc = np.concatenate(escs)
-            n_esc = len(esc)
-            u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
-            u = u[:n_esc] | (u[n_esc:] << 16)
-            flat[esc] = (u >> 1) ^ -(u & 1)
+            for s0, n in zip(starts.tolist(), sizes.tolist()):
+                flat[s0:s0 + n] = vals[at:at + n]
+                at += n
     except (ValueError, RuntimeError, OverflowError, AssertionError) as e:
         raise StreamError(f"range-coded stream does not decode ({e})") from None
     flat = flat.reshape(nb, hw)
