@@ -90,13 +90,14 @@ def rounding_energy(P) -> list:
     return C.to_numpy(e, "float64").reshape(V, k).tolist()
 
 
-def _measure(f, progress, rotation: bool) -> dict:
+def _measure(f, progress, fmt=None) -> dict:
     """Truncation and rounding energies per rank over every view of file ``f``: of the
-    subspace the plugin solves at load (``solved``) and, with ``rotation``, of the one
-    the file would store (``stored``: the exact Gram's, its columns rounded as the file
-    keeps them; ``columns`` ``[V, p, max rank]``)."""
+    subspace the plugin solves at load (``solved``) and, with a rotation format ``fmt``
+    (:func:`pwt_mitsuba.principal.rotation_format`), of the one the file would store
+    (``stored``: the exact Gram's, its columns rounded as ``fmt`` keeps them;
+    ``columns`` ``[V, p, max rank]``)."""
     kind = f.kind
-    fmt = PR.rotation_format(kind.codec)         # how the file would keep the columns
+    rotation = fmt is not None
     n_planes = kind.plane_layout()["n_planes"]
     plane_ids = list(range(n_planes))          # as the plugin solves (pwt_bsdf._load)
     kmax = max(PR.RANKS)
@@ -197,7 +198,7 @@ def plan_render(header: dict, blocks, file_sse: float, *, budget=None,
                     else ROTATION_SHARE * size)
             # worth measuring when the smallest rank's columns may fit
             want = PR.rotation_bytes(n_views, n_planes, smallest) <= max(room, 0)
-            m = _measure(f, progress, want)
+            m = _measure(f, progress, fmt if want else None)
     finally:
         os.unlink(tmp)
     field, note, used = None, "not stored: the file is too small for it", m["solved"]

@@ -1018,12 +1018,17 @@ def rotation_bytes(V: int, p: int, k: int) -> int:
     return 2 * V * p * k
 
 
+def _row_bits_bytes(V: int, p: int) -> int:
+    """Bytes of a range-coded rotation's bit per (view, plane) row, packed."""
+    return -(-V * p // 8)
+
+
 def _range_rotation_cap(V: int, p: int, k: int) -> int:
     """The most bytes a range-coded rotation may hold (refused before decoding above):
     its row bits, its band tables and 8 bytes a value (an escaped value, the worst,
     takes 6)."""
     from .kinds import rangecode
-    return -(-V * p // 8) + rangecode.SIDE_BYTES_PER_BAND * k + 8 * V * p * k + 16
+    return _row_bits_bytes(V, p) + rangecode.SIDE_BYTES_PER_BAND * k + 8 * V * p * k + 16
 
 
 def decode_rotation(path, field, V: int, p: int, k: int):
@@ -1070,7 +1075,7 @@ def decode_rotation(path, field, V: int, p: int, k: int):
             raise BTFError(path, f"{where} has non-finite (NaN/Inf) values")
         return C.TensorXf64(C.Float64(a), shape=(V, p, k))
     from .kinds import rangecode
-    n_mask = -(-V * p // 8)
+    n_mask = _row_bits_bytes(V, p)
     if len(raw) < n_mask:
         raise BTFError(path, f"{where}: {len(raw)} bytes, less than its {n_mask} bytes of "
                              f"row bits")

@@ -158,28 +158,27 @@ def build_seeds(folder) -> dict:
     os.makedirs(folder, exist_ok=True)
     b = _seed_btf()
     seeds = {}
-    p = os.path.join(folder, "seed-pwt.pwt")
-    # with its principal subspace in the header (the render field's rotation, version 2),
-    # which a file this small keeps only when the share is raised
     from encoder import render_plan
-    share = render_plan.ROTATION_SHARE
-    render_plan.ROTATION_SHARE = 100.0
-    try:
-        encode_pwt(b, p, target=Target("psnr", 30.0), depth=1, max_degree=2, progress=False)
-    finally:
-        render_plan.ROTATION_SHARE = share
-    if pwtfile.open_pwt(p).render_rotation is None:
+
+    def encode_rotated(name, coder):
+        """``b`` encoded with its principal subspace in the header (the render field's
+        rotation, version 2), which a file this small keeps only when the share is raised."""
+        p = os.path.join(folder, name)
+        share = render_plan.ROTATION_SHARE
+        render_plan.ROTATION_SHARE = 100.0
+        try:
+            encode_pwt(b, p, target=Target("psnr", 30.0), depth=1, max_degree=2, coder=coder,
+                       progress=False)
+        finally:
+            render_plan.ROTATION_SHARE = share
+        return p, pwtfile.open_pwt(p)
+
+    p, f = encode_rotated("seed-pwt.pwt", "lzma")
+    if f.render_rotation is None:
         raise AssertionError("the pwt fuzz seed has no rotation field")
     seeds["pwt"] = _crc_seed("pwt", p, pwtfile.MAGIC, True)
     # range coded (issue 29): its bands, light functions and subspace by the range coder
-    p = os.path.join(folder, "seed-pwt-range.pwt")
-    render_plan.ROTATION_SHARE = 100.0
-    try:
-        encode_pwt(b, p, target=Target("psnr", 30.0), depth=1, max_degree=2, coder="range",
-                   progress=False)
-    finally:
-        render_plan.ROTATION_SHARE = share
-    f = pwtfile.open_pwt(p)
+    p, f = encode_rotated("seed-pwt-range.pwt", "range")
     if f.render_rotation is None or f.kind.codec != "range-laplace-v2":
         raise AssertionError("the pwt-range fuzz seed is not range coded with a rotation")
     seeds["pwt-range"] = _crc_seed("pwt-range", p, pwtfile.MAGIC, True)

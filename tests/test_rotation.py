@@ -125,6 +125,11 @@ def test_the_stored_subspace_is_what_the_encoder_measured(rotated):
         assert abs(gram - np.eye(k)).max() < 1e-9
 
 
+def _refuse_two_pass(*args, **kw):
+    """In place of ``principalstore._build``: the load-time solve must not run."""
+    raise AssertionError("the two-pass build ran")
+
+
 def test_the_plugin_builds_the_store_in_one_pass(variant, rotated, tmp_path, monkeypatch):
     """A file with its subspace loads without the two-pass solve; its store returns the
     file's values as closely as the solved one does (closer: the exact Gram's
@@ -142,9 +147,7 @@ def test_the_plugin_builds_the_store_in_one_pass(variant, rotated, tmp_path, mon
     old = _without_rotation(path, tmp_path / "old.pwt")
     solved = mi.load_dict({"type": "pwt", "filename": old, "filter_type": "bilinear"})
     with monkeypatch.context() as mp:
-        def refuse(*args, **kw):
-            raise AssertionError("the two-pass build ran")
-        mp.setattr(PS, "_build", refuse)
+        mp.setattr(PS, "_build", _refuse_two_pass)
         stored = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
         low = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
                             "rank": 4})
@@ -294,8 +297,7 @@ def test_a_range_coded_subspace_builds_the_store_in_one_pass(rotated_range, monk
     ref = eval_points(mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
                                     "store": "coefficients"}), pts)
     with monkeypatch.context() as mp:
-        mp.setattr(PS, "_build", lambda *a, **kw: (_ for _ in ()).throw(
-            AssertionError("the two-pass build ran")))
+        mp.setattr(PS, "_build", _refuse_two_pass)
         stored = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear"})
     solved = mi.load_dict({"type": "pwt", "filename": path, "filter_type": "bilinear",
                            "rank": 16})                      # above the file's: solved

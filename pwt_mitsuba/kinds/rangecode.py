@@ -414,9 +414,10 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     zk, starts, sizes = _coded_parts(z1, z2, n1, hw)
     # sized before decoding: a range decoder decodes any count from any stream (past its
     # end as if padded), so the count must fit the words at the models' fewest bits
+    total = int(sizes.sum())
     least = float(np.dot(sizes, _least_bits()[zk])) if len(zk) else 0.0
     if least > 8 * len(words) + _SLACK_BITS:
-        raise StreamError(f"{int(sizes.sum())} coded values need at least "
+        raise StreamError(f"{total} coded values need at least "
                           f"{math.ceil(least / 8)} bytes; the stream has {len(words)}")
     # int32 while every sum below stays in range (|value - median| <= 2 limit is checked
     # before a median is added)
@@ -429,7 +430,7 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
     cuts = np.flatnonzero(np.diff(zk, prepend=-1))
     group_z = zk[cuts].tolist()
     group_n = np.add.reduceat(sizes, cuts).tolist() if len(cuts) else []
-    total = int(sizes.sum())
+    offs = np.cumsum(sizes) - sizes                   # each run's place in stream order
     vals = np.empty(total, dtype=flat.dtype)
     try:
         dec = constriction.stream.queue.RangeDecoder(w32)
@@ -440,23 +441,20 @@ def decode_bands(side: bytes, words: bytes, nb: int, h: int, w: int, limit: int,
             at += n
         if total:
             a_of = _alphabets()[zk[cuts]]
-            starts_g = np.concatenate([[0], np.cumsum(group_n)[:-1]]).astype(np.int64)
-            hit = np.flatnonzero(np.maximum.reduceat(vals, starts_g) > a_of)
+            g0 = offs[cuts]                        # each call group's first value
+            hit = np.flatnonzero(np.maximum.reduceat(vals, g0) > a_of)
             if len(hit):
-                esc = np.concatenate([np.flatnonzero(vals[starts_g[g]:starts_g[g] + group_n[g]]
-                                                     > a_of[g]) + starts_g[g] for g in hit.tolist()])
+                esc = np.concatenate([np.flatnonzero(vals[g0[g]:g0[g] + group_n[g]] > a_of[g])
+                                      + g0[g] for g in hit.tolist()])
                 n_esc = len(esc)
                 u = np.asarray(dec.decode(_uniform(), 2 * n_esc), dtype=np.int64)
                 u = u[:n_esc] | (u[n_esc:] << 16)
                 vals[esc] = (u >> 1) ^ -(u & 1)
         if total and total < 512 * len(sizes):         # short runs on average
-            flat[np.repeat(starts - (np.cumsum(sizes) - sizes), sizes)
-                 + np.arange(total)] = vals
+            flat[np.repeat(starts - offs, sizes) + np.arange(total)] = vals
         else:
-            at = 0
-            for s0, n in zip(starts.tolist(), sizes.tolist()):
-                flat[s0:s0 + n] = vals[at:at + n]
-                at += n
+            for s0, o, n in zip(starts.tolist(), offs.tolist(), sizes.tolist()):
+                flat[s0:s0 + n] = vals[o:o + n]
     except (ValueError, RuntimeError, OverflowError, AssertionError) as e:
         raise StreamError(f"range-coded stream does not decode ({e})") from None
     flat = flat.reshape(nb, hw)
